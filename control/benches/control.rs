@@ -1,0 +1,64 @@
+//! Micro-benchmarks of the mathematics: `cargo bench -p pendulab-control`.
+//!
+//! Goals (issue 2): ≥ 1 M closed-loop LQG steps per second per core, a DARE solve well
+//! under 50 µs.
+
+// A benchmark that cannot build its fixture should stop loudly.
+#![allow(clippy::expect_used, missing_docs)]
+
+use std::f64::consts::FRAC_PI_4;
+
+use divan::{black_box, Bencher};
+use pendulab_control::closed_loop::{simulate, LoopCore};
+use pendulab_control::ekf::Ekf;
+use pendulab_control::linear::linearize;
+use pendulab_control::lqr::{lqr, q1_from_rho};
+use pendulab_control::plant::SimPlant;
+use pendulab_control::{Model, Vec2};
+use pendulab_protocol::{presets, EkfSpec};
+
+fn main() {
+    divan::main();
+}
+
+/// One closed-loop LQG period: measure (noise), EKF, schedule, control law, RK4 plant.
+#[divan::bench]
+fn closed_loop_lqg_step(b: Bencher) {
+    let cfg = presets::table1();
+    let mut core = LoopCore::new(&cfg).expect("table1 designs");
+    let mut plant = SimPlant::new(&cfg);
+    b.bench_local(|| black_box(core.step(black_box(&mut plant)).expect("sim plant")));
+}
+
+/// The EKF alone (predict + correct).
+#[divan::bench]
+fn ekf_step(b: Bencher) {
+    let m = Model::new(&presets::table1().params);
+    let lin = linearize(&m, FRAC_PI_4, 1e-3).expect("linearizes");
+    let mut ekf = Ekf::new(lin.x0, &EkfSpec::default(), 1e-3);
+    let y = Vec2::new(lin.x0[0], lin.x0[2]);
+    b.bench_local(|| black_box(ekf.step(&m, black_box(lin.u0), black_box(&y))));
+}
+
+/// One discrete Riccati solve (eqs. 27–29) for the Table 1 model at θ1 = π/4.
+#[divan::bench]
+fn dare_solve(b: Bencher) {
+    let m = Model::new(&presets::table1().params);
+    let lin = linearize(&m, FRAC_PI_4, 1e-3).expect("linearizes");
+    let q1 = q1_from_rho(1.0);
+    b.bench(|| black_box(lqr(black_box(&lin.phi), black_box(&lin.gamma), &q1, 10.0)));
+}
+
+/// Linearization + zero-order hold at one point.
+#[divan::bench]
+fn linearize_zoh(b: Bencher) {
+    let m = Model::new(&presets::table1().params);
+    b.bench(|| black_box(linearize(&m, black_box(FRAC_PI_4), 1e-3)));
+}
+
+/// The whole Table 1 maneuver: 25 s, 25 000 LQG periods, schedule design included.
+#[divan::bench(sample_count = 20)]
+fn table1_maneuver(b: Bencher) {
+    let cfg = presets::table1();
+    b.bench(|| black_box(simulate(black_box(&cfg), |_| {})));
+}

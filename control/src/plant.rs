@@ -1,0 +1,91 @@
+//! The one `Plant` trait every session drives, and the simulated plant.
+
+use pendulab_protocol::RunConfig;
+
+use crate::integrate::advance;
+use crate::noise::Rng;
+use crate::{Model, Vec4};
+
+/// What a plant reports at the top of a control period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    /// Measured angles y = Hx + v (eq. 33) (rad).
+    pub y: [f64; 2],
+    /// The true state, where the plant knows it (a simulation does; a rig does not).
+    pub x_true: Option<[f64; 4]>,
+}
+
+/// Why a plant could not measure or actuate.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlantError {
+    /// The device link is down or timed out.
+    #[error("plant link: {0}")]
+    Link(String),
+    /// The plant refused the command (e.g. its own watchdog or limit tripped).
+    #[error("plant refused: {0}")]
+    Refused(String),
+}
+
+/// A pendulum the loop can drive: simulated or hardware. A session never knows which.
+pub trait Plant: Send {
+    /// Reads the sensors for this period.
+    fn measure(&mut self) -> Result<Measurement, PlantError>;
+    /// Applies torque u (N·m) until the next call.
+    fn apply(&mut self, u_nm: f64) -> Result<(), PlantError>;
+    /// A short name of the plant kind (`simulated`, `device`).
+    fn kind(&self) -> &'static str;
+}
+
+/// The nonlinear model integrated by RK4, with seeded Gaussian angle noise.
+#[derive(Debug, Clone)]
+pub struct SimPlant {
+    model: Model,
+    x: Vec4,
+    ts: f64,
+    substeps: u32,
+    noise_std: [f64; 2],
+    rng: Rng,
+}
+
+impl SimPlant {
+    /// A plant at the maneuver's initial state; the configuration is assumed valid.
+    pub fn new(cfg: &RunConfig) -> Self {
+        Self {
+            model: Model::new(&cfg.params),
+            x: Vec4::from(cfg.maneuver.initial),
+            ts: cfg.loop_.ts,
+            substeps: cfg.loop_.substeps,
+            noise_std: cfg.sensor.noise_std_rad,
+            rng: Rng::new(cfg.sensor.seed),
+        }
+    }
+
+    /// The true state now.
+    pub fn state(&self) -> Vec4 {
+        self.x
+    }
+}
+
+impl Plant for SimPlant {
+    #[inline]
+    fn measure(&mut self) -> Result<Measurement, PlantError> {
+        let y = [
+            self.x[0] + self.noise_std[0] * self.rng.gaussian(),
+            self.x[2] + self.noise_std[1] * self.rng.gaussian(),
+        ];
+        Ok(Measurement {
+            y,
+            x_true: Some(self.x.into()),
+        })
+    }
+
+    #[inline]
+    fn apply(&mut self, u_nm: f64) -> Result<(), PlantError> {
+        self.x = advance(&self.model, &self.x, u_nm, self.ts, self.substeps);
+        Ok(())
+    }
+
+    fn kind(&self) -> &'static str {
+        "simulated"
+    }
+}

@@ -1,0 +1,45 @@
+//! pendulab's vocabulary: the plain data types every other crate speaks.
+//!
+//! # Layout
+//! - [`validate`]: field errors that name the field and the rule broken.
+//! - [`params`]: the pendulum's physical parameters (masses, lengths, damping, inertias).
+//! - [`controller`]: which controller runs, with its tuning (LQR, LQG, pole placement, open loop).
+//! - [`maneuver`]: where the pendulum goes: initial and final state, gain-schedule rule, duration.
+//! - [`sensor`]: the simulated angle sensors (noise, seed).
+//! - [`run`]: a whole experiment ([`run::RunConfig`]), its samples and its summary.
+//! - [`session`]: the server's session, stats and run documents, and its problem body.
+//! - [`presets`]: the paper's Table 1 and Figure 6 configurations.
+//!
+//! Everything here is serde data with `deny_unknown_fields`: a misspelt field is an
+//! error, never silently ignored. No async, no I/O.
+
+pub mod analysis;
+pub mod controller;
+pub mod maneuver;
+pub mod params;
+pub mod presets;
+pub mod run;
+pub mod sensor;
+pub mod session;
+pub mod validate;
+
+pub use analysis::Analysis;
+pub use controller::{
+    ControllerSpec, EkfSpec, LqgSpec, LqrSpec, OpenLoopSpec, Pole, PolePlacementSpec, PolePlane,
+};
+pub use maneuver::{Maneuver, ScheduleRule, ScheduleSpec};
+pub use params::PendulumParams;
+pub use run::{LoopSpec, RunConfig, RunSummary, Sample};
+pub use sensor::SensorSpec;
+pub use session::{Problem, SessionState};
+pub use validate::{FieldError, Validate, ValidationErrors};
+
+/// Schema version carried by every message type that leaves the process.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// A 4×4 matrix as an array of rows (the wire form of Q1, P0, Q).
+pub type Mat4 = [[f64; 4]; 4];
+/// A 2×2 matrix as an array of rows (the wire form of the measurement covariance R).
+pub type Mat2 = [[f64; 2]; 2];
+/// A state vector `[θ1 (rad), ω1 (rad/s), θ2 (rad), ω2 (rad/s)]`, absolute angles from the horizontal.
+pub type State = [f64; 4];

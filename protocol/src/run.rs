@@ -1,0 +1,222 @@
+//! A whole experiment: its configuration, its samples and its summary.
+
+use serde::{Deserialize, Serialize};
+
+use crate::validate::{join, Bound, Validate, ValidationErrors};
+use crate::{ControllerSpec, Maneuver, PendulumParams, SensorSpec, State};
+
+/// Timing and safety of the control loop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoopSpec {
+    /// Sampling period Ts (s); the paper's 0.001 (Table 1).
+    #[serde(default = "default_ts")]
+    pub ts: f64,
+    /// RK4 sub-steps of the plant per control period (the torque is held between them).
+    #[serde(default = "default_substeps")]
+    pub substeps: u32,
+    /// Torque limit |u| ≤ u_max (N·m): the motor saturates, which is not a fault.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub u_max: Option<f64>,
+    /// Safety envelope: |θ2 − π/2| beyond this (rad) ends the run as diverged.
+    #[serde(default = "default_theta2_limit")]
+    pub theta2_limit_rad: f64,
+}
+
+impl Default for LoopSpec {
+    fn default() -> Self {
+        Self {
+            ts: default_ts(),
+            substeps: default_substeps(),
+            u_max: None,
+            theta2_limit_rad: default_theta2_limit(),
+        }
+    }
+}
+
+fn default_ts() -> f64 {
+    0.001
+}
+fn default_substeps() -> u32 {
+    1
+}
+fn default_theta2_limit() -> f64 {
+    std::f64::consts::FRAC_PI_4
+}
+
+impl Validate for LoopSpec {
+    fn validate_into(&self, prefix: &str, e: &mut ValidationErrors) {
+        let f = |n: &str| join(prefix, n);
+        e.range(&f("ts"), self.ts, Bound::Incl(1.0e-5), Bound::Incl(0.05));
+        if self.substeps == 0 || self.substeps > 100 {
+            e.push(f("substeps"), "must satisfy 1 <= value <= 100");
+        }
+        if let Some(u) = self.u_max {
+            e.range(&f("u_max"), u, Bound::Excl(0.0), Bound::Incl(1.0e4));
+        }
+        e.range(
+            &f("theta2_limit_rad"),
+            self.theta2_limit_rad,
+            Bound::Excl(0.0),
+            Bound::Incl(std::f64::consts::PI),
+        );
+    }
+}
+
+/// Everything a run needs; missing parts take the Table 1 defaults.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// The pendulum.
+    #[serde(default)]
+    pub params: PendulumParams,
+    /// The controller and its tuning.
+    #[serde(default)]
+    pub controller: ControllerSpec,
+    /// The path and its duration.
+    #[serde(default)]
+    pub maneuver: Maneuver,
+    /// The simulated sensors.
+    #[serde(default)]
+    pub sensor: SensorSpec,
+    /// Sampling period, sub-steps, torque limit, safety envelope.
+    #[serde(rename = "loop", default)]
+    pub loop_: LoopSpec,
+}
+
+impl Validate for RunConfig {
+    fn validate_into(&self, prefix: &str, e: &mut ValidationErrors) {
+        self.params.validate_into(&join(prefix, "params"), e);
+        self.controller
+            .validate_into(&join(prefix, "controller"), e);
+        self.maneuver.validate_into(&join(prefix, "maneuver"), e);
+        self.sensor.validate_into(&join(prefix, "sensor"), e);
+        self.loop_.validate_into(&join(prefix, "loop"), e);
+        if e.is_empty() && self.maneuver.duration_s / self.loop_.ts > 1.0e9 {
+            e.push(
+                join(prefix, "maneuver.duration_s"),
+                "must be at most 1e9 periods of loop.ts",
+            );
+        }
+    }
+}
+
+impl RunConfig {
+    /// Sets a named scalar (the CLI's `--set NAME=VALUE`): a parameter, a weight or a loop
+    /// setting. Unknown names are an error naming them; nothing is changed then.
+    pub fn set(&mut self, name: &str, value: f64) -> Result<(), String> {
+        match name {
+            "rho" | "eta" => {
+                let (rho, eta) = match &mut self.controller {
+                    ControllerSpec::Lqr(s) => (&mut s.rho, &mut s.eta),
+                    ControllerSpec::Lqg(s) => (&mut s.rho, &mut s.eta),
+                    _ => {
+                        return Err(format!(
+                            "'{name}' applies only to the lqr and lqg controllers"
+                        ))
+                    }
+                };
+                if name == "rho" {
+                    *rho = value
+                } else {
+                    *eta = value
+                }
+            }
+            "ts" => self.loop_.ts = value,
+            "u_max" => self.loop_.u_max = Some(value),
+            "theta2_limit" => self.loop_.theta2_limit_rad = value,
+            "duration" => self.maneuver.duration_s = value,
+            "seed" => {
+                if value < 0.0 || value.fract() != 0.0 || value > 2f64.powi(53) {
+                    return Err("'seed' must be a non-negative integer".into());
+                }
+                self.sensor.seed = value as u64
+            }
+            "noise_std" => self.sensor.noise_std_rad = [value; 2],
+            _ => {
+                return self.params.set(name, value).map_err(|_| {
+                    format!(
+                        "unknown name '{name}' (known: m1, m2, l1, l2, d1, d2, g, i_o1, i_g2, \
+                         rho, eta, ts, u_max, theta2_limit, duration, seed, noise_std)"
+                    )
+                })
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One control period, as recorded: the time it is valid for and what the loop saw and did.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sample {
+    /// Step index k.
+    pub k: u64,
+    /// Time t = k·Ts (s).
+    pub t: f64,
+    /// True state x_k (for a hardware plant: the best state it reports).
+    pub x: State,
+    /// Estimate x̂_k the controller used (equals `x` with the true state).
+    pub x_hat: State,
+    /// Measured angles y_k = Hx_k + v_k (eq. 33).
+    pub y: [f64; 2],
+    /// Reference r_k.
+    pub r: State,
+    /// Torque u_k applied over [t, t + Ts), after saturation (N·m).
+    pub u: f64,
+}
+
+/// How a run went, in the numbers a rig builder needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSummary {
+    /// Steps simulated.
+    pub steps: u64,
+    /// Simulated time covered (s).
+    pub duration_s: f64,
+    /// Largest |u| applied (N·m): the motor must deliver this.
+    pub max_abs_u: f64,
+    /// RMS of u over the run (N·m): the motor's continuous rating.
+    pub rms_u: f64,
+    /// Steps at which the torque limit clipped u.
+    pub saturated_steps: u64,
+    /// Time after which θ1 stays within 1° of its final value; `None` if it never does.
+    pub settling_time_s: Option<f64>,
+    /// Largest |θ2 − π/2| (rad).
+    pub max_theta2_dev: f64,
+    /// Plant state at the end.
+    pub final_state: State,
+    /// The run left the envelope or produced a non-finite number.
+    pub diverged: bool,
+    /// Why it diverged, when it did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub divergence: Option<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_document_is_table1() {
+        let c: RunConfig = serde_json::from_str("{}").unwrap();
+        assert_eq!(c, RunConfig::default());
+        assert!(c.validate().is_ok());
+        assert_eq!(c.loop_.ts, 0.001);
+    }
+
+    #[test]
+    fn set_checks_names_and_changes_nothing_on_error() {
+        let mut c = RunConfig::default();
+        c.set("m2", 0.2).unwrap();
+        c.set("rho", 10.0).unwrap();
+        assert_eq!(c.params.m2, 0.2);
+        let before = c.clone();
+        let err = c.set("mass", 1.0).unwrap_err();
+        assert!(err.contains("unknown name 'mass'"));
+        assert_eq!(c, before);
+        c.set("ts", 0.0).unwrap();
+        let err = c.validate().unwrap_err();
+        assert_eq!(err.errors[0].field, "loop.ts");
+    }
+}
