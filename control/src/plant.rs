@@ -89,3 +89,54 @@ impl Plant for SimPlant {
         "simulated"
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pendulab_protocol::presets;
+
+    #[test]
+    fn measurements_are_the_true_angles_plus_noise_of_the_configured_sigma() {
+        let mut cfg = presets::table1();
+        cfg.sensor.noise_std_rad = [0.01, 0.002];
+        let mut plant = SimPlant::new(&cfg);
+        let n = 50_000;
+        let (mut s1, mut s2, mut m1) = (0.0, 0.0, 0.0);
+        for _ in 0..n {
+            let m = plant.measure().unwrap();
+            let x = m.x_true.unwrap();
+            let e1 = m.y[0] - x[0];
+            s1 += e1 * e1;
+            m1 += e1;
+            s2 += (m.y[1] - x[2]).powi(2);
+        }
+        let nf = n as f64;
+        assert!(((s1 / nf).sqrt() / 0.01 - 1.0).abs() < 0.02);
+        assert!(((s2 / nf).sqrt() / 0.002 - 1.0).abs() < 0.02);
+        // The mean error is within 4 standard errors of zero.
+        assert!((m1 / nf).abs() < 4.0 * 0.01 / nf.sqrt());
+    }
+
+    #[test]
+    fn apply_integrates_the_model_and_equilibrium_torque_holds_the_start() {
+        let cfg = presets::table1();
+        let mut plant = SimPlant::new(&cfg);
+        let model = Model::new(&cfg.params);
+        let u0 = crate::equilibrium::u0(&model, cfg.maneuver.initial[0]);
+        let x0 = plant.state();
+        for _ in 0..1000 {
+            plant.apply(u0).unwrap();
+        }
+        // An equilibrium held exactly stays put for a second (it is unstable, but RK4 of
+        // an exact equilibrium has nothing to amplify but rounding).
+        assert!(
+            (plant.state() - x0).norm() < 1e-9,
+            "{:?}",
+            plant.state() - x0
+        );
+        let before = plant.state();
+        plant.apply(u0 + 0.5).unwrap();
+        let expected = advance(&model, &before, u0 + 0.5, cfg.loop_.ts, cfg.loop_.substeps);
+        assert_eq!(plant.state(), expected);
+    }
+}

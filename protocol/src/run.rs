@@ -156,7 +156,8 @@ pub struct Sample {
     pub t: f64,
     /// True state x_k (for a hardware plant: the best state it reports).
     pub x: State,
-    /// Estimate x̂_k the controller used (equals `x` with the true state).
+    /// The EKF's estimate x̂_k (always computed; it steers unless the controller reads the
+    /// true state).
     pub x_hat: State,
     /// Measured angles y_k = Hx_k + v_k (eq. 33).
     pub y: [f64; 2],

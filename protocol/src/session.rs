@@ -271,7 +271,7 @@ pub struct AnalysisRequest {
     /// The configuration (missing parts are Table 1).
     #[serde(default)]
     pub config: RunConfig,
-    /// The equilibrium's θ1 (rad); default: the maneuver's final θ1.
+    /// The equilibrium's θ1 (rad); default: the maneuver's initial θ1.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub theta1: Option<f64>,
 }

@@ -1,0 +1,229 @@
+//! From the command line to a validated [`RunConfig`]: preset, then controller, then every
+//! `--set` in order, then the explicit flags; validation last, before anything is written.
+
+use pendulab_protocol::{
+    presets, ControllerSpec, LqgSpec, LqrSpec, PolePlacementSpec, RunConfig, Validate,
+};
+
+use crate::args::{ConfigArgs, ControllerChoice, EstimatorChoice};
+use crate::CliError;
+
+/// Parses one `--set NAME=VALUE` (clap's value parser): the name as given, the value as a
+/// number. Whether the name exists is checked by [`RunConfig::set`], which knows them all.
+pub fn parse_assignment(s: &str) -> Result<(String, f64), String> {
+    let Some((name, value)) = s.split_once('=') else {
+        return Err(format!("expected NAME=VALUE, got '{s}'"));
+    };
+    let name = name.trim();
+    if name.is_empty() {
+        return Err(format!("missing the name before '=' in '{s}'"));
+    }
+    let value: f64 = value
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{}' is not a number (setting '{name}')", value.trim()))?;
+    Ok((name.to_string(), value))
+}
+
+/// The command-line choices that shape a configuration beyond the shared [`ConfigArgs`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Overrides {
+    /// `--estimator` (simulate only).
+    pub estimator: Option<EstimatorChoice>,
+    /// `--duration` (s).
+    pub duration_s: Option<f64>,
+    /// `--seed`.
+    pub seed: Option<u64>,
+}
+
+/// Builds and validates the run configuration. Errors are usage errors naming the preset, the
+/// `--set` name or every `field: message` the configuration breaks.
+pub fn build(args: &ConfigArgs, overrides: Overrides) -> Result<RunConfig, CliError> {
+    let Some(mut cfg) = presets::by_name(&args.preset) else {
+        return Err(CliError::usage(format!(
+            "unknown preset '{}' (known: {})",
+            args.preset,
+            presets::NAMES.join(", ")
+        )));
+    };
+    cfg.controller = controller(&cfg.controller, args.controller, overrides.estimator)?;
+    for (name, value) in &args.set {
+        cfg.set(name, *value)
+            .map_err(|e| CliError::usage(format!("--set {name}={value}: {e}")))?;
+    }
+    if let Some(d) = overrides.duration_s {
+        cfg.maneuver.duration_s = d;
+    }
+    if let Some(seed) = overrides.seed {
+        cfg.sensor.seed = seed;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// The controller for `--controller` and `--estimator`, keeping the preset's LQR weights.
+fn controller(
+    preset: &ControllerSpec,
+    choice: Option<ControllerChoice>,
+    estimator: Option<EstimatorChoice>,
+) -> Result<ControllerSpec, CliError> {
+    let (rho, eta, q1) = match preset {
+        ControllerSpec::Lqr(s) => (s.rho, s.eta, s.q1),
+        ControllerSpec::Lqg(s) => (s.rho, s.eta, s.q1),
+        _ => {
+            let d = LqrSpec::default();
+            (d.rho, d.eta, d.q1)
+        }
+    };
+    let choice = choice.unwrap_or(match preset {
+        ControllerSpec::Lqr(_) => ControllerChoice::Lqr,
+        ControllerSpec::PolePlacement(_) => ControllerChoice::Place,
+        _ => ControllerChoice::Lqg,
+    });
+    Ok(match choice {
+        ControllerChoice::Lqg => {
+            let mut spec = match preset {
+                ControllerSpec::Lqg(s) => s.clone(),
+                _ => LqgSpec {
+                    rho,
+                    eta,
+                    q1,
+                    ..LqgSpec::default()
+                },
+            };
+            if let Some(e) = estimator {
+                spec.use_true_state = e == EstimatorChoice::True;
+            }
+            ControllerSpec::Lqg(spec)
+        }
+        ControllerChoice::Lqr => {
+            if estimator == Some(EstimatorChoice::Ekf) {
+                return Err(CliError::usage(
+                    "--controller lqr is fed the true state; for the EKF estimate use \
+                     --controller lqg",
+                ));
+            }
+            ControllerSpec::Lqr(LqrSpec { rho, eta, q1 })
+        }
+        ControllerChoice::Place => ControllerSpec::PolePlacement(PolePlacementSpec {
+            use_true_state: estimator != Some(EstimatorChoice::Ekf),
+            ..PolePlacementSpec::default()
+        }),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(preset: &str, controller: Option<ControllerChoice>, set: &[(&str, f64)]) -> ConfigArgs {
+        ConfigArgs {
+            preset: preset.into(),
+            controller,
+            set: set.iter().map(|(n, v)| (n.to_string(), *v)).collect(),
+        }
+    }
+
+    #[test]
+    fn assignments_parse_or_name_the_problem() {
+        assert_eq!(parse_assignment("m1=-1").unwrap(), ("m1".into(), -1.0));
+        assert_eq!(
+            parse_assignment(" rho = 1e1").unwrap(),
+            ("rho".into(), 10.0)
+        );
+        assert!(parse_assignment("m1").unwrap_err().contains("NAME=VALUE"));
+        assert!(parse_assignment("m1=heavy")
+            .unwrap_err()
+            .contains("'heavy' is not a number"));
+        assert!(parse_assignment("=3")
+            .unwrap_err()
+            .contains("missing the name"));
+    }
+
+    #[test]
+    fn controllers_keep_the_preset_weights() {
+        let lqr = build(
+            &args("figure6", Some(ControllerChoice::Lqr), &[]),
+            Overrides::default(),
+        )
+        .unwrap();
+        assert_eq!(
+            lqr.controller,
+            ControllerSpec::Lqr(LqrSpec {
+                rho: 10.0,
+                eta: 1.0,
+                q1: None
+            })
+        );
+        assert_eq!(lqr.params.l1, 0.2);
+        let lqg = build(&args("figure6", None, &[]), Overrides::default()).unwrap();
+        assert_eq!(lqg, presets::figure6());
+        let place = build(
+            &args("table1", Some(ControllerChoice::Place), &[]),
+            Overrides {
+                estimator: Some(EstimatorChoice::Ekf),
+                ..Overrides::default()
+            },
+        )
+        .unwrap();
+        assert!(!place.controller.uses_true_state());
+        assert!(place.controller.ekf().is_some());
+        let err = build(
+            &args("table1", Some(ControllerChoice::Lqr), &[]),
+            Overrides {
+                estimator: Some(EstimatorChoice::Ekf),
+                ..Overrides::default()
+            },
+        )
+        .unwrap_err();
+        assert_eq!(err.exit_code(), 2);
+    }
+
+    #[test]
+    fn sets_apply_in_order_and_flags_win() {
+        let cfg = build(
+            &args(
+                "table1",
+                None,
+                &[("m2", 0.3), ("m2", 0.25), ("duration", 3.0), ("rho", 2.0)],
+            ),
+            Overrides {
+                duration_s: Some(2.0),
+                seed: Some(7),
+                ..Overrides::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(cfg.params.m2, 0.25);
+        assert_eq!(cfg.maneuver.duration_s, 2.0);
+        assert_eq!(cfg.sensor.seed, 7);
+        let ControllerSpec::Lqg(s) = &cfg.controller else {
+            panic!("{:?}", cfg.controller)
+        };
+        assert_eq!(s.rho, 2.0);
+    }
+
+    #[test]
+    fn bad_input_is_a_usage_error_naming_the_field() {
+        let e = build(&args("table2", None, &[]), Overrides::default()).unwrap_err();
+        assert!(e.to_string().contains("unknown preset 'table2'"), "{e}");
+        let e = build(
+            &args("table1", None, &[("mass", 1.0)]),
+            Overrides::default(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("unknown name 'mass'"), "{e}");
+        let e = build(
+            &args("table1", None, &[("m1", -1.0), ("l2", 0.0)]),
+            Overrides::default(),
+        )
+        .unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains("params.m1: must satisfy 0 < value <= 1000"),
+            "{text}"
+        );
+        assert!(text.contains("params.l2:"), "all errors are listed: {text}");
+        assert_eq!(e.exit_code(), 2);
+    }
+}

@@ -1,0 +1,16 @@
+//! `pendulab`: the command line of the pendulab remote lab (offline subcommands for now).
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let cli = pendulab_cli::args::Cli::parse();
+    match pendulab_cli::run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("pendulab: error: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
