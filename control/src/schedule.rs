@@ -41,20 +41,8 @@ impl GainDesign {
     /// The design a controller spec asks for at sampling period `ts`.
     pub fn from_spec(spec: &ControllerSpec, ts: f64) -> Self {
         match spec {
-            ControllerSpec::Lqr(s) => GainDesign::Lqr {
-                q1: s
-                    .q1
-                    .as_ref()
-                    .map_or_else(|| q1_from_rho(s.rho), mat4_from_rows),
-                q2: s.eta,
-            },
-            ControllerSpec::Lqg(s) => GainDesign::Lqr {
-                q1: s
-                    .q1
-                    .as_ref()
-                    .map_or_else(|| q1_from_rho(s.rho), mat4_from_rows),
-                q2: s.eta,
-            },
+            ControllerSpec::Lqr(s) => Self::lqr(s.rho, s.eta, s.q1.as_ref()),
+            ControllerSpec::Lqg(s) => Self::lqr(s.rho, s.eta, s.q1.as_ref()),
             ControllerSpec::PolePlacement(s) => {
                 let mut z = [Complex::new(0.0, 0.0); 4];
                 for (zi, p) in z.iter_mut().zip(&s.poles) {
@@ -67,6 +55,14 @@ impl GainDesign {
                 GainDesign::Place { z_poles: z }
             }
             ControllerSpec::OpenLoop(s) => GainDesign::OpenLoop { u: s.u },
+        }
+    }
+
+    /// LQR weights: the explicit Q1 or ρHᵀH (eq. 30), and Q2 = η (eq. 42).
+    fn lqr(rho: f64, eta: f64, q1: Option<&pendulab_protocol::Mat4>) -> Self {
+        GainDesign::Lqr {
+            q1: q1.map_or_else(|| q1_from_rho(rho), mat4_from_rows),
+            q2: eta,
         }
     }
 

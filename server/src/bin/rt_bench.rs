@@ -1,0 +1,127 @@
+//! `pendulab-rt-bench`: how many concurrent 1 kHz simulated sessions this machine holds.
+//!
+//! Drives the server's real scheduler, jobs, plants and recorder (a scratch SQLite store),
+//! without HTTP. For each session count N it runs N Table 1 LQG sessions for a few
+//! seconds and reports steps, missed deadlines, and period/lateness p50/p99/max over all
+//! sessions. Run it in release: `cargo run --release -p pendulab-server --bin
+//! pendulab-rt-bench -- [--seconds S] [--threads N] [--rt-priority P] 1 50 100 150`.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use pendulab_control::closed_loop::LoopCore;
+use pendulab_protocol::RunConfig;
+use pendulab_server::plant::PlantKind;
+use pendulab_server::rt::{self, Command, Job, RunShared, Scheduler};
+use pendulab_server::stats::Timing;
+use pendulab_server::store::{now_ms, RunKind, Store, StoreMsg};
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter("warn")
+        .init();
+    let mut counts: Vec<usize> = Vec::new();
+    let mut seconds = 5.0_f64;
+    let mut threads = 0usize;
+    let mut rt_priority = 0u8;
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--seconds" => seconds = args.next().context("--seconds N")?.parse()?,
+            "--threads" => threads = args.next().context("--threads N")?.parse()?,
+            "--rt-priority" => rt_priority = args.next().context("--rt-priority N")?.parse()?,
+            n => counts.push(
+                n.parse()
+                    .with_context(|| format!("not a session count: {n}"))?,
+            ),
+        }
+    }
+    if counts.is_empty() {
+        counts = vec![1, 50, 100];
+    }
+    let threads = if threads == 0 {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    } else {
+        threads
+    };
+    let dir = std::env::temp_dir().join(format!("pendulab-rt-bench-{}", std::process::id()));
+    let store = Store::open(&dir, 16_384)?;
+    println!("# {threads} shard threads (SCHED_FIFO priority {rt_priority}, 0 = off), {seconds} s per point, Ts = 1 ms, Table 1 LQG, samples recorded to SQLite");
+    println!("sessions  steps      misses  miss%    period_p50_us  period_p99_us  period_max_us  late_p50_us  late_p99_us");
+    for n in counts {
+        let scheduler = Scheduler::new(threads, Duration::from_micros(150), rt_priority)?;
+        let mut cfg = RunConfig::default();
+        cfg.maneuver.duration_s = seconds + 5.0;
+        let mut runs = Vec::new();
+        for i in 0..n {
+            let mut c = cfg.clone();
+            c.sensor.seed = i as u64 + 1;
+            let run_id = format!("bench-{n}-{i}-{}", now_ms());
+            store.send_blocking(StoreMsg::RunStart {
+                id: run_id.clone(),
+                session_id: None,
+                kind: RunKind::RealTime,
+                plant: "simulated".into(),
+                started_ms: now_ms(),
+                config: Box::new(c.clone()),
+            })?;
+            let shared = Arc::new(RunShared::new(run_id, rt::wall_period(&c, 1.0)));
+            let (tx, rx) = rt::command_channel();
+            let core = LoopCore::new(&c)?;
+            let job = Job::new(
+                shared.clone(),
+                rx,
+                &c,
+                core,
+                PlantKind::Simulated.build(&c),
+                1.0,
+                store.handle()?,
+            );
+            scheduler.spawn(job)?;
+            runs.push((shared, tx));
+        }
+        let t0 = Instant::now();
+        std::thread::sleep(Duration::from_secs_f64(seconds));
+        let elapsed = t0.elapsed().as_secs_f64();
+        let mut timing = Timing::default();
+        let (mut steps, mut misses) = (0u64, 0u64);
+        for (shared, _) in &runs {
+            let t = shared.stats.timing();
+            timing.period.merge(&t.period);
+            timing.lateness.merge(&t.lateness);
+            steps += shared
+                .stats
+                .steps
+                .load(std::sync::atomic::Ordering::Relaxed);
+            misses += shared
+                .stats
+                .misses
+                .load(std::sync::atomic::Ordering::Relaxed);
+        }
+        for (_, tx) in &runs {
+            // A job that already ended has dropped its receiver: nothing to stop.
+            let _ = tx.try_send(Command::Stop);
+        }
+        scheduler.shutdown();
+        let p = timing.period.percentiles();
+        let l = timing.lateness.percentiles();
+        let expected = n as f64 * elapsed * 1000.0;
+        println!(
+            "{n:8}  {steps:9}  {misses:6}  {:6.3}  {:13.1}  {:13.1}  {:13.1}  {:11.1}  {:11.1}   (expected ~{expected:.0} steps)",
+            100.0 * misses as f64 / steps.max(1) as f64,
+            p.p50,
+            p.p99,
+            p.max,
+            l.p50,
+            l.p99,
+        );
+    }
+    store.close();
+    // Scratch data only.
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}

@@ -1,0 +1,251 @@
+//! The server's options: defaults, an optional TOML file, `PENDULAB_*` variables and flags.
+//!
+//! Precedence, lowest first: built-in defaults, the TOML file (`--config FILE`), then each
+//! flag or its environment variable (clap merges those two: a flag beats its variable).
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// Everything [`crate::run`] needs to know.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Address to listen on; port 0 picks a free one (the bound address is logged).
+    pub listen: SocketAddr,
+    /// Directory of the run store (`pendulab.sqlite` inside), created on first start.
+    pub data_dir: PathBuf,
+    /// This node's name (zenoh key expressions, logs); default: the host name.
+    pub node: String,
+    /// Request bodies larger than this get 413.
+    pub max_body_bytes: usize,
+    /// Sessions that may exist at once; creating more gets 429.
+    pub max_sessions: usize,
+    /// Control periods a single run may have (batch or real time); more is a 422.
+    pub max_run_steps: u64,
+    /// Real-time shard threads that drive the sessions; 0 means one per core.
+    pub rt_threads: usize,
+    /// How long before a deadline the loop stops sleeping and starts spinning (µs).
+    pub spin_margin_us: u64,
+    /// SCHED_FIFO priority (1..=99) of the shard threads; 0 keeps the normal scheduler.
+    /// Needs CAP_SYS_NICE; without it the server warns and runs unprivileged.
+    pub rt_priority: u8,
+    /// Capacity of the recorder's queue, in sample batches (a full queue backs up in the
+    /// loop's own buffer; samples are never dropped).
+    pub recorder_queue_batches: usize,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            listen: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            data_dir: PathBuf::from("./pendulab-data"),
+            node: default_node(),
+            max_body_bytes: 256 * 1024,
+            max_sessions: 256,
+            max_run_steps: 5_000_000,
+            rt_threads: 0,
+            spin_margin_us: 150,
+            rt_priority: 0,
+            recorder_queue_batches: 16_384,
+        }
+    }
+}
+
+/// Why the configuration could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The TOML file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The TOML file is not a valid configuration.
+    #[error("invalid config file {path}: {source}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The TOML error.
+        source: toml::de::Error,
+    },
+    /// A value is out of its range.
+    #[error("invalid option {name}: {message}")]
+    Invalid {
+        /// The option.
+        name: &'static str,
+        /// The rule.
+        message: &'static str,
+    },
+}
+
+impl Config {
+    /// Reads a TOML file (every key optional, unknown keys rejected).
+    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        toml::from_str(&text).map_err(|source| ConfigError::Parse {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+
+    /// Checks the limits.
+    pub fn check(&self) -> Result<(), ConfigError> {
+        let bad = |name, message| Err(ConfigError::Invalid { name, message });
+        if self.max_body_bytes < 1024 {
+            return bad("max_body_bytes", "must be at least 1024");
+        }
+        if self.max_sessions == 0 {
+            return bad("max_sessions", "must be at least 1");
+        }
+        if self.max_run_steps == 0 {
+            return bad("max_run_steps", "must be at least 1");
+        }
+        if self.spin_margin_us > 10_000 {
+            return bad("spin_margin_us", "must be at most 10000");
+        }
+        if self.rt_priority > 99 {
+            return bad("rt_priority", "must be 0 (off) or 1..=99");
+        }
+        if self.recorder_queue_batches == 0 {
+            return bad("recorder_queue_batches", "must be at least 1");
+        }
+        Ok(())
+    }
+
+    /// The number of real-time shard threads to start.
+    pub fn shard_count(&self) -> usize {
+        if self.rt_threads > 0 {
+            self.rt_threads
+        } else {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        }
+    }
+}
+
+/// The host name (from the kernel), or `pendulab` when it cannot be read.
+pub fn default_node() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok().filter(|s| !s.is_empty()))
+        .unwrap_or_else(|| "pendulab".to_string())
+}
+
+/// Command-line flags; each has a `PENDULAB_*` variable.
+#[derive(Debug, Clone, Default, clap::Parser)]
+#[command(
+    name = "pendulab-server",
+    version,
+    about = "pendulab's lab server: sessions, the 1 kHz loop, the run store"
+)]
+pub struct Args {
+    /// TOML file with any of the options below (flags and variables override it).
+    #[arg(long, env = "PENDULAB_CONFIG", value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Address to listen on [default: 127.0.0.1:8080]; port 0 picks a free port.
+    #[arg(long, env = "PENDULAB_LISTEN", value_name = "ADDR:PORT")]
+    pub listen: Option<SocketAddr>,
+    /// Data directory [default: ./pendulab-data].
+    #[arg(long, env = "PENDULAB_DATA_DIR", value_name = "DIR")]
+    pub data_dir: Option<PathBuf>,
+    /// Node name [default: the host name].
+    #[arg(long, env = "PENDULAB_NODE", value_name = "NAME")]
+    pub node: Option<String>,
+    /// Largest request body in bytes [default: 262144].
+    #[arg(long, env = "PENDULAB_MAX_BODY_BYTES", value_name = "BYTES")]
+    pub max_body_bytes: Option<usize>,
+    /// Sessions that may exist at once [default: 256].
+    #[arg(long, env = "PENDULAB_MAX_SESSIONS", value_name = "N")]
+    pub max_sessions: Option<usize>,
+    /// Control periods one run may have [default: 5000000].
+    #[arg(long, env = "PENDULAB_MAX_RUN_STEPS", value_name = "N")]
+    pub max_run_steps: Option<u64>,
+    /// Real-time shard threads; 0 = one per core [default: 0].
+    #[arg(long, env = "PENDULAB_RT_THREADS", value_name = "N")]
+    pub rt_threads: Option<usize>,
+    /// Spin this long before each deadline, in µs [default: 150].
+    #[arg(long, env = "PENDULAB_SPIN_MARGIN_US", value_name = "US")]
+    pub spin_margin_us: Option<u64>,
+    /// SCHED_FIFO priority 1..=99 for the real-time threads; 0 = off [default: 0].
+    #[arg(long, env = "PENDULAB_RT_PRIORITY", value_name = "N")]
+    pub rt_priority: Option<u8>,
+    /// Recorder queue capacity in sample batches [default: 16384].
+    #[arg(long, env = "PENDULAB_RECORDER_QUEUE_BATCHES", value_name = "N")]
+    pub recorder_queue_batches: Option<usize>,
+}
+
+impl Args {
+    /// Defaults, then the file, then flags and variables; checked.
+    pub fn resolve(&self) -> Result<Config, ConfigError> {
+        let mut c = match &self.config {
+            Some(path) => Config::from_file(path)?,
+            None => Config::default(),
+        };
+        if let Some(v) = self.listen {
+            c.listen = v;
+        }
+        if let Some(v) = &self.data_dir {
+            c.data_dir = v.clone();
+        }
+        if let Some(v) = &self.node {
+            c.node = v.clone();
+        }
+        if let Some(v) = self.max_body_bytes {
+            c.max_body_bytes = v;
+        }
+        if let Some(v) = self.max_sessions {
+            c.max_sessions = v;
+        }
+        if let Some(v) = self.max_run_steps {
+            c.max_run_steps = v;
+        }
+        if let Some(v) = self.rt_threads {
+            c.rt_threads = v;
+        }
+        if let Some(v) = self.spin_margin_us {
+            c.spin_margin_us = v;
+        }
+        if let Some(v) = self.rt_priority {
+            c.rt_priority = v;
+        }
+        if let Some(v) = self.recorder_queue_batches {
+            c.recorder_queue_batches = v;
+        }
+        c.check()?;
+        Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn file_then_flags() {
+        let dir = std::env::temp_dir().join(format!("pendulab-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("c.toml");
+        std::fs::write(&path, "listen = \"127.0.0.1:9000\"\nmax_sessions = 3\n").unwrap();
+        let args = Args {
+            config: Some(path.clone()),
+            max_sessions: Some(5),
+            ..Args::default()
+        };
+        let c = args.resolve().unwrap();
+        assert_eq!(c.listen.port(), 9000);
+        assert_eq!(c.max_sessions, 5);
+        std::fs::write(&path, "lisen = 1\n").unwrap();
+        assert!(matches!(args.resolve(), Err(ConfigError::Parse { .. })));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,31 @@
+//! `pendulab-server`: parse the options, bind, serve until SIGINT/SIGTERM.
+
+use anyhow::Context as _;
+use clap::Parser as _;
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("PENDULAB_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let args = pendulab_server::config::Args::parse();
+    let config = args.resolve()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("pendulab-http")
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(config.listen)
+            .await
+            .with_context(|| format!("binding {}", config.listen))?;
+        let addr = listener.local_addr()?;
+        // On stdout, one line, for scripts and tests that started us with port 0.
+        println!("listening on http://{addr}");
+        pendulab_server::run(listener, config, pendulab_server::shutdown::signal()).await?;
+        Ok(())
+    })
+}

@@ -1,0 +1,698 @@
+//! The OpenAPI 3.1 document, generated from the route table in [`OPERATIONS`] and from the
+//! wire types themselves.
+//!
+//! The protocol crate stays free of HTTP libraries, so its types carry no OpenAPI derive;
+//! each component schema here is derived from a fully populated value of the real type
+//! (every optional field filled in), so a renamed or added field changes the document.
+//! [`crate::api::router`] records every route it registers, and a test checks that the
+//! two lists agree.
+
+use pendulab_protocol::session::{
+    AnalysisRequest, CreateSession, Percentiles, RunInfo, RunList, SessionFrame, SessionInfo,
+    SessionList, SessionStats, SimulateRequest, SimulateResponse,
+};
+use pendulab_protocol::{
+    Analysis, ControllerSpec, FieldError, LoopSpec, LqgSpec, LqrSpec, Maneuver, OpenLoopSpec,
+    PendulumParams, PolePlacementSpec, Problem, RunConfig, RunSummary, Sample, SensorSpec,
+    SessionState, SCHEMA_VERSION,
+};
+use serde::Serialize;
+use serde_json::{json, Map, Value};
+
+/// One documented operation.
+pub struct Operation {
+    /// HTTP method, upper case.
+    pub method: &'static str,
+    /// Path template with `{id}` parameters.
+    pub path: &'static str,
+    /// operationId.
+    pub id: &'static str,
+    /// One-line summary.
+    pub summary: &'static str,
+    /// Request body component, if any.
+    pub body: Option<&'static str>,
+    /// Success status and its component (`None`: no body; `"text"`: text/plain).
+    pub ok: (u16, Option<&'static str>),
+    /// Error statuses that return a Problem.
+    pub errors: &'static [u16],
+    /// Query parameters: name, type, description.
+    pub query: &'static [(&'static str, &'static str, &'static str)],
+}
+
+const fn op(
+    method: &'static str,
+    path: &'static str,
+    id: &'static str,
+    summary: &'static str,
+    body: Option<&'static str>,
+    ok: (u16, Option<&'static str>),
+    errors: &'static [u16],
+) -> Operation {
+    Operation {
+        method,
+        path,
+        id,
+        summary,
+        body,
+        ok,
+        errors,
+        query: &[],
+    }
+}
+
+const MUT: &[u16] = &[400, 404, 409, 413, 422];
+const TRANSITION: &[u16] = &[404, 409, 503];
+
+/// Every route the server serves.
+pub const OPERATIONS: &[Operation] = &[
+    op(
+        "GET",
+        "/healthz",
+        "healthz",
+        "Liveness: 200 while the server runs",
+        None,
+        (200, Some("Health")),
+        &[],
+    ),
+    op(
+        "GET",
+        "/metrics",
+        "metrics",
+        "Prometheus metrics (text format)",
+        None,
+        (200, Some("text")),
+        &[],
+    ),
+    op(
+        "GET",
+        "/api/v1/openapi.json",
+        "openapi",
+        "This document",
+        None,
+        (200, Some("OpenApi")),
+        &[],
+    ),
+    op(
+        "POST",
+        "/api/v1/sessions",
+        "create_session",
+        "Create a session (missing parts are Table 1)",
+        Some("CreateSession"),
+        (201, Some("SessionInfo")),
+        &[400, 413, 422, 429],
+    ),
+    op(
+        "GET",
+        "/api/v1/sessions",
+        "list_sessions",
+        "List sessions",
+        None,
+        (200, Some("SessionList")),
+        &[],
+    ),
+    op(
+        "GET",
+        "/api/v1/sessions/{id}",
+        "get_session",
+        "One session",
+        None,
+        (200, Some("SessionInfo")),
+        &[404],
+    ),
+    op(
+        "DELETE",
+        "/api/v1/sessions/{id}",
+        "delete_session",
+        "Delete a session (a running one is stopped first; its runs stay)",
+        None,
+        (204, None),
+        &[404, 409, 503],
+    ),
+    op(
+        "PUT",
+        "/api/v1/sessions/{id}/params",
+        "put_params",
+        "Replace the pendulum parameters (idle only)",
+        Some("PendulumParams"),
+        (200, Some("SessionInfo")),
+        MUT,
+    ),
+    op(
+        "PUT",
+        "/api/v1/sessions/{id}/controller",
+        "put_controller",
+        "Replace the controller (idle only)",
+        Some("ControllerSpec"),
+        (200, Some("SessionInfo")),
+        MUT,
+    ),
+    op(
+        "PUT",
+        "/api/v1/sessions/{id}/maneuver",
+        "put_maneuver",
+        "Replace the maneuver; while running only its final θ1 may change (a new reference)",
+        Some("Maneuver"),
+        (200, Some("SessionInfo")),
+        MUT,
+    ),
+    op(
+        "PUT",
+        "/api/v1/sessions/{id}/sensor",
+        "put_sensor",
+        "Replace the simulated sensors (idle only)",
+        Some("SensorSpec"),
+        (200, Some("SessionInfo")),
+        MUT,
+    ),
+    op(
+        "PUT",
+        "/api/v1/sessions/{id}/loop",
+        "put_loop",
+        "Replace the loop timing and safety (idle only)",
+        Some("LoopSpec"),
+        (200, Some("SessionInfo")),
+        MUT,
+    ),
+    op(
+        "POST",
+        "/api/v1/sessions/{id}/start",
+        "start_session",
+        "idle → running",
+        None,
+        (200, Some("SessionInfo")),
+        &[404, 409, 422, 503],
+    ),
+    op(
+        "POST",
+        "/api/v1/sessions/{id}/stop",
+        "stop_session",
+        "running | paused → stopped (zero torque)",
+        None,
+        (200, Some("SessionInfo")),
+        TRANSITION,
+    ),
+    op(
+        "POST",
+        "/api/v1/sessions/{id}/pause",
+        "pause_session",
+        "running → paused",
+        None,
+        (200, Some("SessionInfo")),
+        TRANSITION,
+    ),
+    op(
+        "POST",
+        "/api/v1/sessions/{id}/resume",
+        "resume_session",
+        "paused → running",
+        None,
+        (200, Some("SessionInfo")),
+        TRANSITION,
+    ),
+    op(
+        "POST",
+        "/api/v1/sessions/{id}/reset",
+        "reset_session",
+        "finished | stopped | faulted → idle",
+        None,
+        (200, Some("SessionInfo")),
+        TRANSITION,
+    ),
+    op(
+        "GET",
+        "/api/v1/sessions/{id}/state",
+        "session_state",
+        "The latest frame of the loop",
+        None,
+        (200, Some("SessionFrame")),
+        &[404],
+    ),
+    op(
+        "GET",
+        "/api/v1/sessions/{id}/stats",
+        "session_stats",
+        "Loop timing: steps, period p50/p99/max, deadline misses, drops",
+        None,
+        (200, Some("SessionStats")),
+        &[404],
+    ),
+    op(
+        "GET",
+        "/api/v1/sessions/{id}/analysis",
+        "session_analysis",
+        "Linear analysis of the session's configuration at its initial θ1",
+        None,
+        (200, Some("Analysis")),
+        &[404, 422],
+    ),
+    op(
+        "POST",
+        "/api/v1/analysis",
+        "analysis",
+        "Linear analysis of a configuration (stateless)",
+        Some("AnalysisRequest"),
+        (200, Some("Analysis")),
+        &[400, 413, 422],
+    ),
+    op(
+        "POST",
+        "/api/v1/runs/simulate",
+        "simulate",
+        "Run a session's or a given configuration as fast as possible and record it",
+        Some("SimulateRequest"),
+        (201, Some("SimulateResponse")),
+        &[400, 404, 413, 422, 503],
+    ),
+    Operation {
+        query: &[
+            ("session", "string", "only runs of this session"),
+            ("limit", "integer", "page size (1..=1000, default 50)"),
+            ("offset", "integer", "runs to skip (default 0)"),
+        ],
+        ..op(
+            "GET",
+            "/api/v1/runs",
+            "list_runs",
+            "Recorded runs, newest first",
+            None,
+            (200, Some("RunList")),
+            &[400],
+        )
+    },
+    op(
+        "GET",
+        "/api/v1/runs/{id}",
+        "get_run",
+        "One recorded run",
+        None,
+        (200, Some("RunInfo")),
+        &[404],
+    ),
+    Operation {
+        query: &[("format", "string", "csv (default), json or mcap")],
+        ..op(
+            "GET",
+            "/api/v1/runs/{id}/samples",
+            "run_samples",
+            "Every sample of a run as CSV, JSON or MCAP",
+            None,
+            (200, Some("samples")),
+            &[400, 404],
+        )
+    },
+];
+
+/// A JSON Schema of the shape of `v`: types, properties and array items.
+fn shape(v: &Value) -> Value {
+    match v {
+        Value::Null => json!({}),
+        Value::Bool(_) => json!({"type": "boolean"}),
+        Value::Number(n) if n.is_f64() => json!({"type": "number"}),
+        Value::Number(_) => json!({"type": "integer"}),
+        Value::String(_) => json!({"type": "string"}),
+        Value::Array(a) => {
+            json!({"type": "array", "items": a.first().map(shape).unwrap_or(json!({}))})
+        }
+        Value::Object(m) => {
+            let props: Map<String, Value> = m.iter().map(|(k, v)| (k.clone(), shape(v))).collect();
+            json!({"type": "object", "properties": props, "additionalProperties": false})
+        }
+    }
+}
+
+fn component<T: Serialize>(description: &str, example: &T) -> Value {
+    let ex = serde_json::to_value(example).unwrap_or(Value::Null);
+    let mut s = shape(&ex);
+    if let Value::Object(m) = &mut s {
+        m.insert("description".into(), json!(description));
+        m.insert("example".into(), ex);
+    }
+    s
+}
+
+fn states() -> Value {
+    json!({"type": "string", "enum": SessionState::ALL.iter().map(|s| s.as_str()).collect::<Vec<_>>()})
+}
+
+fn examples() -> (RunConfig, RunSummary, Sample) {
+    let cfg = RunConfig {
+        loop_: LoopSpec {
+            u_max: Some(5.0),
+            ..LoopSpec::default()
+        },
+        ..RunConfig::default()
+    };
+    let summary = RunSummary {
+        steps: 25_000,
+        duration_s: 25.0,
+        max_abs_u: 1.9,
+        rms_u: 1.1,
+        saturated_steps: 0,
+        settling_time_s: Some(14.2),
+        max_theta2_dev: 0.02,
+        final_state: [2.356, 0.0, std::f64::consts::FRAC_PI_2, 0.0],
+        diverged: false,
+        divergence: Some("only present when diverged".into()),
+    };
+    let sample = Sample {
+        k: 1,
+        t: 0.001,
+        x: [0.78, 0.0, 1.57, 0.0],
+        x_hat: [0.78, 0.0, 1.57, 0.0],
+        y: [0.78, 1.57],
+        r: [0.78, 0.0, 1.57, 0.0],
+        u: 1.2,
+    };
+    (cfg, summary, sample)
+}
+
+fn components() -> Map<String, Value> {
+    let (cfg, summary, sample) = examples();
+    let m44 = vec![vec![0.0; 4]; 4];
+    let analysis = Analysis {
+        v: SCHEMA_VERSION,
+        theta1: 2.356,
+        u0: -0.5,
+        ts: 0.001,
+        f: m44.clone(),
+        g: vec![vec![0.0]; 4],
+        phi: m44.clone(),
+        gamma: vec![vec![0.0]; 4],
+        h: vec![vec![1.0, 0.0, 0.0, 0.0], vec![0.0, 0.0, 1.0, 0.0]],
+        open_loop_poles_s: vec![[0.0, 0.0]; 4],
+        k: vec![0.0; 4],
+        closed_loop_poles: vec![[0.9, 0.0]; 4],
+        closed_loop_poles_s: vec![[-2.0, 0.0]; 4],
+        riccati_residual: Some(1e-12),
+        controllability_rank: 4,
+        controllability_condition: 10.0,
+        observability_rank: 4,
+        observability_condition: 10.0,
+        kalman_gain: vec![vec![0.0; 2]; 4],
+        controller: "lqg".into(),
+    };
+    let session = SessionInfo {
+        v: SCHEMA_VERSION,
+        id: "3f1c…".into(),
+        state: SessionState::Idle,
+        reason: Some("why the last run stopped or faulted".into()),
+        plant: "simulated".into(),
+        real_time_factor: 1.0,
+        config: cfg.clone(),
+        run_id: Some("9a2b…".into()),
+        created_at_ms: 1_700_000_000_000,
+    };
+    let run = RunInfo {
+        v: SCHEMA_VERSION,
+        id: "9a2b…".into(),
+        session_id: Some("3f1c…".into()),
+        kind: "batch".into(),
+        plant: "simulated".into(),
+        state: SessionState::Finished,
+        reason: Some("why it stopped or faulted".into()),
+        started_at_ms: 1_700_000_000_000,
+        ended_at_ms: Some(1_700_000_000_500),
+        samples: 25_000,
+        config: cfg.clone(),
+        summary: Some(summary.clone()),
+    };
+    let pct = Percentiles {
+        p50: 1000.0,
+        p99: 1010.0,
+        max: 1050.0,
+    };
+    let mut c = Map::new();
+    let mut add = |name: &str, v: Value| {
+        c.insert(name.to_string(), v);
+    };
+    add(
+        "RunConfig",
+        component(
+            "A whole experiment; every part optional (Table 1 defaults)",
+            &cfg,
+        ),
+    );
+    add(
+        "PendulumParams",
+        component(
+            "Physical parameters, SI units (g, i_o1, i_g2 optional)",
+            &PendulumParams {
+                i_o1: Some(0.009),
+                i_g2: Some(0.00375),
+                ..PendulumParams::default()
+            },
+        ),
+    );
+    let kinds = [
+        ControllerSpec::Lqr(LqrSpec::default()),
+        ControllerSpec::Lqg(LqgSpec::default()),
+        ControllerSpec::PolePlacement(PolePlacementSpec::default()),
+        ControllerSpec::OpenLoop(OpenLoopSpec { u: 0.0 }),
+    ];
+    add(
+        "ControllerSpec",
+        json!({
+            "description": "The controller, tagged by `kind`",
+            "oneOf": kinds.iter().map(|k| component(k.kind(), k)).collect::<Vec<_>>(),
+            "discriminator": {"propertyName": "kind"},
+        }),
+    );
+    add(
+        "Maneuver",
+        component(
+            "Initial state, final equilibrium, gain schedule, duration",
+            &Maneuver::default(),
+        ),
+    );
+    add(
+        "SensorSpec",
+        component("Simulated sensor noise and seed", &SensorSpec::default()),
+    );
+    add(
+        "LoopSpec",
+        component(
+            "Sampling period, sub-steps, torque limit, safety envelope",
+            &cfg.loop_,
+        ),
+    );
+    add(
+        "CreateSession",
+        component(
+            "A new session; every part optional",
+            &CreateSession {
+                plant: Some("simulated".into()),
+                params: Some(cfg.params),
+                controller: Some(cfg.controller.clone()),
+                maneuver: Some(cfg.maneuver.clone()),
+                sensor: Some(cfg.sensor.clone()),
+                loop_: Some(cfg.loop_.clone()),
+                real_time_factor: Some(1.0),
+            },
+        ),
+    );
+    let mut s = component("A session", &session);
+    s["properties"]["state"] = states();
+    add("SessionInfo", s);
+    add(
+        "SessionList",
+        component(
+            "Sessions, oldest first",
+            &SessionList {
+                sessions: vec![session.clone()],
+            },
+        ),
+    );
+    let frame = SessionFrame {
+        v: SCHEMA_VERSION,
+        state: SessionState::Running,
+        k: Some(sample.k),
+        t: Some(sample.t),
+        x: Some(sample.x),
+        x_hat: Some(sample.x_hat),
+        y: Some(sample.y),
+        r: Some(sample.r),
+        u: Some(sample.u),
+    };
+    let mut s = component(
+        "The latest frame (fields absent before the first step)",
+        &frame,
+    );
+    s["properties"]["state"] = states();
+    add("SessionFrame", s);
+    add(
+        "SessionStats",
+        component(
+            "Loop timing",
+            &SessionStats {
+                v: SCHEMA_VERSION,
+                steps: 2000,
+                wall_s: 2.0,
+                target_period_us: 1000.0,
+                period_us: pct,
+                lateness_us: pct,
+                deadline_misses: 0,
+                queue_drops: 0,
+                recorder_backlog: 0,
+            },
+        ),
+    );
+    add(
+        "SimulateRequest",
+        component(
+            "Exactly one of session or config (neither: Table 1)",
+            &SimulateRequest {
+                session: Some("3f1c…".into()),
+                config: Some(cfg.clone()),
+            },
+        ),
+    );
+    add(
+        "SimulateResponse",
+        component(
+            "A recorded batch run",
+            &SimulateResponse {
+                v: SCHEMA_VERSION,
+                run_id: "9a2b…".into(),
+                summary: summary.clone(),
+            },
+        ),
+    );
+    add("RunSummary", component("How a run went", &summary));
+    let mut s = component("A recorded run", &run);
+    s["properties"]["state"] = states();
+    add("RunInfo", s);
+    add(
+        "RunList",
+        component(
+            "A page of runs",
+            &RunList {
+                runs: vec![run],
+                total: 1,
+                limit: 50,
+                offset: 0,
+            },
+        ),
+    );
+    add("Sample", component("One control period", &sample));
+    add(
+        "AnalysisRequest",
+        component(
+            "A configuration and an optional equilibrium θ1",
+            &AnalysisRequest {
+                config: cfg.clone(),
+                theta1: Some(2.356),
+            },
+        ),
+    );
+    add(
+        "Analysis",
+        component(
+            "Linearization, discretization, gains, poles, ranks",
+            &analysis,
+        ),
+    );
+    let mut s = component(
+        "RFC 9457 problem (application/problem+json)",
+        &Problem {
+            type_: "https://pendulab.invalid/problems/validation".into(),
+            title: "Invalid configuration".into(),
+            status: 422,
+            detail: "params.m1: must satisfy 0 < value <= 1000".into(),
+            errors: vec![FieldError {
+                field: "params.m1".into(),
+                message: "must satisfy 0 < value <= 1000".into(),
+            }],
+            state: Some(SessionState::Running),
+        },
+    );
+    s["properties"]["state"] = states();
+    add("Problem", s);
+    add(
+        "Health",
+        component("Liveness", &json!({"status": "ok", "node": "lab-1"})),
+    );
+    add(
+        "OpenApi",
+        json!({"type": "object", "description": "An OpenAPI 3.1 document"}),
+    );
+    c
+}
+
+fn reference(name: &str) -> Value {
+    json!({"$ref": format!("#/components/schemas/{name}")})
+}
+
+fn success(ok: Option<&str>) -> Value {
+    match ok {
+        None => json!({"description": "done, no body"}),
+        Some("text") => {
+            json!({"description": "ok", "content": {"text/plain": {"schema": {"type": "string"}}}})
+        }
+        Some("samples") => json!({"description": "the samples", "content": {
+            "text/csv": {"schema": {"type": "string"}},
+            "application/json": {"schema": {"type": "array", "items": reference("Sample")}},
+            "application/x-mcap": {"schema": {"type": "string", "format": "binary"}},
+        }}),
+        Some(name) => {
+            json!({"description": "ok", "content": {"application/json": {"schema": reference(name)}}})
+        }
+    }
+}
+
+fn error_text(status: u16) -> &'static str {
+    match status {
+        400 => "malformed body or query",
+        404 => "no such session or run",
+        409 => "invalid in the current state (the body names it)",
+        413 => "body over the size limit",
+        422 => "validation failed; `errors` names each field",
+        429 => "a limit was reached",
+        503 => "busy or shutting down",
+        _ => "error",
+    }
+}
+
+/// The whole document.
+pub fn document() -> Value {
+    let mut paths = Map::new();
+    for o in OPERATIONS {
+        let mut params: Vec<Value> = Vec::new();
+        if o.path.contains("{id}") {
+            params.push(
+                json!({"name": "id", "in": "path", "required": true, "schema": {"type": "string"}}),
+            );
+        }
+        for (name, ty, description) in o.query {
+            params.push(json!({"name": name, "in": "query", "required": false, "description": description, "schema": {"type": ty}}));
+        }
+        let mut responses = Map::new();
+        responses.insert(o.ok.0.to_string(), success(o.ok.1));
+        for e in o.errors {
+            responses.insert(
+                e.to_string(),
+                json!({"description": error_text(*e), "content": {"application/problem+json": {"schema": reference("Problem")}}}),
+            );
+        }
+        let mut operation = json!({
+            "operationId": o.id,
+            "summary": o.summary,
+            "parameters": params,
+            "responses": responses,
+        });
+        if let Some(body) = o.body {
+            operation["requestBody"] = json!({"required": true, "content": {"application/json": {"schema": reference(body)}}});
+        }
+        let item = paths.entry(o.path.to_string()).or_insert_with(|| json!({}));
+        item[o.method.to_ascii_lowercase()] = operation;
+    }
+    json!({
+        "openapi": "3.1.0",
+        "info": {
+            "title": "pendulab",
+            "version": env!("CARGO_PKG_VERSION"),
+            "description": "Remote lab for rotary inverted pendulums: sessions, the 1 kHz loop, recorded runs.",
+        },
+        "paths": paths,
+        "components": {"schemas": components()},
+    })
+}

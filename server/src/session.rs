@@ -1,0 +1,643 @@
+//! Sessions and their state machine: idle → running ⇄ paused → finished | stopped | faulted.
+//!
+//! The table is a `std::sync::Mutex` held only to read or swap a session's fields, never
+//! across an await or a controller design. A change is checked completely (validation,
+//! state, controller design) before anything is written, so a refused request changes
+//! nothing.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use pendulab_control::closed_loop::LoopCore;
+use pendulab_protocol::session::{CreateSession, SessionFrame, SessionInfo, SessionStats};
+use pendulab_protocol::{RunConfig, SessionState, Validate, ValidationErrors, SCHEMA_VERSION};
+
+use crate::plant::PlantKind;
+use crate::problem::ApiError;
+use crate::rt::{self, Command, Job, RunShared, Scheduler};
+use crate::store::{now_ms, RunKind, Store, StoreMsg};
+
+/// One session.
+struct Session {
+    id: String,
+    created_ms: i64,
+    plant: PlantKind,
+    real_time_factor: f64,
+    /// The configuration the next run uses.
+    config: RunConfig,
+    /// The current or last run since the last reset.
+    run: Option<Arc<RunShared>>,
+    /// The running job's command channel.
+    commands: Option<std::sync::mpsc::SyncSender<Command>>,
+    /// Set while a start designs its controller (the table is unlocked then): other
+    /// changes are refused until it is done.
+    starting: bool,
+}
+
+impl Session {
+    fn state(&self) -> SessionState {
+        self.run
+            .as_ref()
+            .map(|r| r.state())
+            .unwrap_or(SessionState::Idle)
+    }
+
+    fn info(&self) -> SessionInfo {
+        SessionInfo {
+            v: SCHEMA_VERSION,
+            id: self.id.clone(),
+            state: self.state(),
+            reason: self.run.as_ref().and_then(|r| r.reason()),
+            plant: self.plant.as_str().to_string(),
+            real_time_factor: self.real_time_factor,
+            config: self.config.clone(),
+            run_id: self.run.as_ref().map(|r| r.run_id.clone()),
+            created_at_ms: self.created_ms,
+        }
+    }
+
+    fn conflict(&self, what: &str) -> ApiError {
+        let state = self.state();
+        let detail = if self.starting {
+            format!("cannot {what}: the session is starting")
+        } else {
+            format!("cannot {what} while the session is {}", state.as_str())
+        };
+        ApiError::Conflict { state, detail }
+    }
+}
+
+/// Totals of runs no longer held by a session (for `/metrics`).
+#[derive(Default)]
+pub struct Retired {
+    /// Steps.
+    pub steps: AtomicU64,
+    /// Deadline misses.
+    pub misses: AtomicU64,
+    /// Telemetry drops.
+    pub drops: AtomicU64,
+}
+
+/// Totals over all real-time runs, live and retired.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct LoopTotals {
+    /// Steps.
+    pub steps: u64,
+    /// Deadline misses.
+    pub misses: u64,
+    /// Telemetry drops.
+    pub drops: u64,
+}
+
+/// Which part of the configuration a `PUT` replaces.
+#[allow(clippy::large_enum_variant)] // short-lived, moved once per request
+pub enum Part {
+    /// `params`.
+    Params(pendulab_protocol::PendulumParams),
+    /// `controller`.
+    Controller(pendulab_protocol::ControllerSpec),
+    /// `maneuver`.
+    Maneuver(pendulab_protocol::Maneuver),
+    /// `sensor`.
+    Sensor(pendulab_protocol::SensorSpec),
+    /// `loop`.
+    Loop(pendulab_protocol::LoopSpec),
+}
+
+/// Every session of this server.
+pub struct Sessions {
+    table: Mutex<HashMap<String, Session>>,
+    store: Arc<Store>,
+    scheduler: Arc<Scheduler>,
+    max_sessions: usize,
+    max_run_steps: u64,
+    retired: Retired,
+}
+
+/// Checks a whole configuration and the run-length limit.
+pub fn check_config(cfg: &RunConfig, max_run_steps: u64) -> Result<(), ApiError> {
+    cfg.validate()?;
+    if rt::total_steps(cfg) > max_run_steps {
+        let mut e = ValidationErrors::new();
+        e.push(
+            "maneuver.duration_s",
+            format!(
+                "must be at most {max_run_steps} periods of loop.ts (the server's max_run_steps)"
+            ),
+        );
+        return Err(e.into());
+    }
+    Ok(())
+}
+
+fn check_rtf(rtf: f64) -> Result<(), ApiError> {
+    let mut e = ValidationErrors::new();
+    e.range(
+        "real_time_factor",
+        rtf,
+        pendulab_protocol::validate::Bound::Incl(0.01),
+        pendulab_protocol::validate::Bound::Incl(100.0),
+    );
+    e.into_result().map_err(ApiError::from)
+}
+
+impl Sessions {
+    /// An empty table, or the sessions an earlier process stored (all idle).
+    pub fn new(
+        store: Arc<Store>,
+        scheduler: Arc<Scheduler>,
+        max_sessions: usize,
+        max_run_steps: u64,
+    ) -> Self {
+        let mut table = HashMap::new();
+        match store.reader().and_then(|r| r.sessions()) {
+            Ok(stored) => {
+                for s in stored {
+                    let Some(plant) = PlantKind::parse(&s.plant) else {
+                        continue;
+                    };
+                    table.insert(
+                        s.id.clone(),
+                        Session {
+                            id: s.id,
+                            created_ms: s.created_ms,
+                            plant,
+                            real_time_factor: s.real_time_factor,
+                            config: s.config,
+                            run: None,
+                            commands: None,
+                            starting: false,
+                        },
+                    );
+                }
+                if !table.is_empty() {
+                    tracing::info!(sessions = table.len(), "sessions restored (idle)");
+                }
+            }
+            Err(e) => tracing::error!(error = %e, "cannot restore sessions"),
+        }
+        Self {
+            table: Mutex::new(table),
+            store,
+            scheduler,
+            max_sessions,
+            max_run_steps,
+            retired: Retired::default(),
+        }
+    }
+
+    fn lock(&self) -> Result<MutexGuard<'_, HashMap<String, Session>>, ApiError> {
+        self.table
+            .lock()
+            .map_err(|_| ApiError::Internal("session table poisoned".into()))
+    }
+
+    fn with<R>(
+        &self,
+        id: &str,
+        f: impl FnOnce(&mut Session) -> Result<R, ApiError>,
+    ) -> Result<R, ApiError> {
+        let mut t = self.lock()?;
+        let s = t.get_mut(id).ok_or_else(|| ApiError::NotFound {
+            what: "session",
+            id: id.into(),
+        })?;
+        f(s)
+    }
+
+    fn persist(&self, s: &Session) {
+        let msg = StoreMsg::SessionUpsert {
+            id: s.id.clone(),
+            created_ms: s.created_ms,
+            plant: s.plant.as_str().to_string(),
+            real_time_factor: s.real_time_factor,
+            config: Box::new(s.config.clone()),
+        };
+        if let Err(e) = self.store.try_send(msg) {
+            tracing::warn!(session = %s.id, error = %e, "session not persisted");
+        }
+    }
+
+    /// `POST /sessions`.
+    pub fn create(&self, req: CreateSession) -> Result<SessionInfo, ApiError> {
+        let plant_name = req.plant.unwrap_or_else(|| "simulated".into());
+        let Some(plant) = PlantKind::parse(&plant_name) else {
+            let mut e = ValidationErrors::new();
+            e.push(
+                "plant",
+                format!("must be one of: {}", PlantKind::NAMES.join(", ")),
+            );
+            return Err(e.into());
+        };
+        let config = RunConfig {
+            params: req.params.unwrap_or_default(),
+            controller: req.controller.unwrap_or_default(),
+            maneuver: req.maneuver.unwrap_or_default(),
+            sensor: req.sensor.unwrap_or_default(),
+            loop_: req.loop_.unwrap_or_default(),
+        };
+        let rtf = req.real_time_factor.unwrap_or(1.0);
+        let mut errs = ValidationErrors::new();
+        config.validate_into("", &mut errs);
+        if let Err(ApiError::Validation(e)) = check_rtf(rtf) {
+            errs.errors.extend(e.errors);
+        }
+        errs.into_result()?;
+        check_config(&config, self.max_run_steps)?;
+        let session = Session {
+            id: uuid::Uuid::new_v4().to_string(),
+            created_ms: now_ms(),
+            plant,
+            real_time_factor: rtf,
+            config,
+            run: None,
+            commands: None,
+            starting: false,
+        };
+        let mut t = self.lock()?;
+        if t.len() >= self.max_sessions {
+            return Err(ApiError::Limit(format!(
+                "at most {} sessions may exist",
+                self.max_sessions
+            )));
+        }
+        let info = session.info();
+        self.persist(&session);
+        tracing::info!(session = %session.id, "session created");
+        t.insert(session.id.clone(), session);
+        Ok(info)
+    }
+
+    /// `GET /sessions`, oldest first.
+    pub fn list(&self) -> Result<Vec<SessionInfo>, ApiError> {
+        let t = self.lock()?;
+        let mut v: Vec<_> = t.values().map(|s| s.info()).collect();
+        v.sort_by(|a, b| a.created_at_ms.cmp(&b.created_at_ms).then(a.id.cmp(&b.id)));
+        Ok(v)
+    }
+
+    /// `GET /sessions/{id}`.
+    pub fn get(&self, id: &str) -> Result<SessionInfo, ApiError> {
+        self.with(id, |s| Ok(s.info()))
+    }
+
+    /// The session's current configuration.
+    pub fn config(&self, id: &str) -> Result<RunConfig, ApiError> {
+        self.with(id, |s| Ok(s.config.clone()))
+    }
+
+    /// `DELETE /sessions/{id}`: a running session is stopped (zero torque) first; its runs stay.
+    pub fn delete(&self, id: &str) -> Result<(), ApiError> {
+        let mut t = self.lock()?;
+        let s = t.get(id).ok_or_else(|| ApiError::NotFound {
+            what: "session",
+            id: id.into(),
+        })?;
+        if s.starting {
+            return Err(s.conflict("delete"));
+        }
+        if let Some(tx) = &s.commands {
+            if !s.state().is_terminal() && tx.try_send(Command::Stop).is_err() {
+                return Err(ApiError::Unavailable(
+                    "the session's loop is busy; try again".into(),
+                ));
+            }
+        }
+        if let Some(s) = t.remove(id) {
+            self.retire(&s);
+        }
+        if let Err(e) = self
+            .store
+            .try_send(StoreMsg::SessionDelete { id: id.to_string() })
+        {
+            tracing::warn!(session = %id, error = %e, "session deletion not persisted");
+        }
+        tracing::info!(session = %id, "session deleted");
+        Ok(())
+    }
+
+    fn retire(&self, s: &Session) {
+        if let Some(run) = &s.run {
+            let st = &run.stats;
+            self.retired
+                .steps
+                .fetch_add(st.steps.load(Ordering::Relaxed), Ordering::Relaxed);
+            self.retired
+                .misses
+                .fetch_add(st.misses.load(Ordering::Relaxed), Ordering::Relaxed);
+            self.retired
+                .drops
+                .fetch_add(st.drops.load(Ordering::Relaxed), Ordering::Relaxed);
+        }
+    }
+
+    /// `PUT /sessions/{id}/{part}`: validated in place of the current part; refused unless
+    /// idle, except a maneuver change that only moves the final θ1 of a running or paused
+    /// session, which reaches the loop as a new target (see [`Sessions::set_target`]).
+    pub fn put(&self, id: &str, part: Part) -> Result<PutOutcome, ApiError> {
+        let mut t = self.lock()?;
+        let s = t.get_mut(id).ok_or_else(|| ApiError::NotFound {
+            what: "session",
+            id: id.into(),
+        })?;
+        let mut cfg = s.config.clone();
+        let what = match &part {
+            Part::Params(_) => "change params",
+            Part::Controller(_) => "change the controller",
+            Part::Maneuver(_) => "change the maneuver",
+            Part::Sensor(_) => "change the sensor",
+            Part::Loop(_) => "change the loop",
+        };
+        match part {
+            Part::Params(p) => cfg.params = p,
+            Part::Controller(c) => cfg.controller = c,
+            Part::Maneuver(m) => cfg.maneuver = m,
+            Part::Sensor(x) => cfg.sensor = x,
+            Part::Loop(l) => cfg.loop_ = l,
+        }
+        check_config(&cfg, self.max_run_steps)?;
+        let state = s.state();
+        if s.starting || !(state == SessionState::Idle || state.is_terminal()) {
+            if s.starting || cfg == s.config {
+                return if cfg == s.config && !s.starting {
+                    Ok(PutOutcome::Done(s.info()))
+                } else {
+                    Err(s.conflict(what))
+                };
+            }
+            // Safe while running: the same controller, a new final reference only.
+            let mut only_target = s.config.clone();
+            only_target.maneuver.final_state = cfg.maneuver.final_state;
+            if only_target == cfg {
+                let Some(tx) = s.commands.clone() else {
+                    return Err(s.conflict(what));
+                };
+                return Ok(PutOutcome::Target {
+                    commands: tx,
+                    config: Box::new(cfg),
+                });
+            }
+            let mut c = s.conflict(what);
+            if let ApiError::Conflict { detail, .. } = &mut c {
+                detail.push_str(
+                    "; while running only the maneuver's final θ1 may change (a new reference \
+                     for the same controller)",
+                );
+            }
+            return Err(c);
+        }
+        s.config = cfg;
+        self.persist(s);
+        Ok(PutOutcome::Done(s.info()))
+    }
+
+    /// Applies a new final reference to a running loop, then records it in the session.
+    pub async fn set_target(
+        &self,
+        id: &str,
+        commands: std::sync::mpsc::SyncSender<Command>,
+        cfg: RunConfig,
+    ) -> Result<SessionInfo, ApiError> {
+        let (reply, rx) = tokio::sync::oneshot::channel();
+        let theta1_final = cfg.maneuver.final_state[0];
+        commands
+            .try_send(Command::SetTarget {
+                theta1_final,
+                reply,
+            })
+            .map_err(|_| ApiError::Unavailable("the session's loop is busy or has ended".into()))?;
+        match tokio::time::timeout(Duration::from_secs(2), rx).await {
+            Ok(Ok(Ok(()))) => {}
+            Ok(Ok(Err(e))) => return Err(ApiError::Control(e)),
+            Ok(Err(_)) => {
+                let state = self.get(id)?.state;
+                return Err(ApiError::Conflict {
+                    state,
+                    detail: "the run ended before the new target reached it".into(),
+                });
+            }
+            Err(_) => {
+                return Err(ApiError::Unavailable(
+                    "the loop did not answer in time".into(),
+                ))
+            }
+        }
+        self.with(id, |s| {
+            s.config.maneuver.final_state = cfg.maneuver.final_state;
+            self.persist(s);
+            Ok(s.info())
+        })
+    }
+
+    /// `POST .../start`: idle → running. Designs the controller on a blocking thread.
+    pub async fn start(&self, id: &str) -> Result<SessionInfo, ApiError> {
+        let (cfg, plant, rtf) = self.with(id, |s| {
+            if s.starting || s.state() != SessionState::Idle {
+                return Err(s.conflict("start"));
+            }
+            s.starting = true;
+            Ok((s.config.clone(), s.plant, s.real_time_factor))
+        })?;
+        let built = {
+            let cfg = cfg.clone();
+            let max = self.max_run_steps;
+            tokio::task::spawn_blocking(move || {
+                check_config(&cfg, max)?;
+                let core = LoopCore::new(&cfg).map_err(|e| ApiError::Control(e.to_string()))?;
+                Ok::<_, ApiError>((core, plant.build(&cfg)))
+            })
+            .await
+            .map_err(|e| ApiError::Internal(format!("controller design task: {e}")))
+            .and_then(|r| r)
+        };
+        let (core, plant_box) = match built {
+            Ok(b) => b,
+            Err(e) => {
+                self.with(id, |s| {
+                    s.starting = false;
+                    Ok(())
+                })?;
+                return Err(e);
+            }
+        };
+        let store = self
+            .store
+            .handle()
+            .map_err(|e| ApiError::Unavailable(e.to_string()))?;
+        let mut t = self.lock()?;
+        let Some(s) = t.get_mut(id) else {
+            return Err(ApiError::NotFound {
+                what: "session",
+                id: id.into(),
+            });
+        };
+        s.starting = false;
+        let run_id = uuid::Uuid::new_v4().to_string();
+        let shared = Arc::new(RunShared::new(run_id.clone(), rt::wall_period(&cfg, rtf)));
+        let (tx, rx) = rt::command_channel();
+        self.store
+            .try_send(StoreMsg::RunStart {
+                id: run_id.clone(),
+                session_id: Some(id.to_string()),
+                kind: RunKind::RealTime,
+                plant: plant.as_str().to_string(),
+                started_ms: now_ms(),
+                config: Box::new(cfg.clone()),
+            })
+            .map_err(|e| ApiError::Unavailable(e.to_string()))?;
+        let job = Job::new(shared.clone(), rx, &cfg, core, plant_box, rtf, store);
+        self.scheduler
+            .spawn(job)
+            .map_err(|e| ApiError::Unavailable(e.to_string()))?;
+        s.run = Some(shared);
+        s.commands = Some(tx);
+        tracing::info!(session = %id, run = %run_id, "session started");
+        Ok(s.info())
+    }
+
+    /// `POST .../pause` and `.../resume`.
+    pub fn pause_resume(&self, id: &str, pause: bool) -> Result<SessionInfo, ApiError> {
+        self.with(id, |s| {
+            let what = if pause { "pause" } else { "resume" };
+            let (Some(run), Some(tx)) = (s.run.clone(), s.commands.clone()) else {
+                return Err(s.conflict(what));
+            };
+            let (from, to, cmd) = if pause {
+                (SessionState::Running, SessionState::Paused, Command::Pause)
+            } else {
+                (SessionState::Paused, SessionState::Running, Command::Resume)
+            };
+            run.transition(from, to).map_err(|_| s.conflict(what))?;
+            if tx.try_send(cmd).is_err() {
+                // Undo: the loop never heard of it.
+                let _ = run.transition(to, from);
+                return Err(ApiError::Unavailable(
+                    "the session's loop is busy; try again".into(),
+                ));
+            }
+            Ok(s.info())
+        })
+    }
+
+    /// `POST .../stop`: running | paused → stopped, torque zero; waits for the loop.
+    pub async fn stop(&self, id: &str) -> Result<SessionInfo, ApiError> {
+        let run = self.with(id, |s| {
+            let state = s.state();
+            let (Some(run), Some(tx)) = (s.run.clone(), s.commands.clone()) else {
+                return Err(s.conflict("stop"));
+            };
+            if state.is_terminal() {
+                return Err(s.conflict("stop"));
+            }
+            tx.try_send(Command::Stop).map_err(|_| {
+                ApiError::Unavailable("the session's loop is busy; try again".into())
+            })?;
+            Ok(run)
+        })?;
+        for _ in 0..200 {
+            if run.state().is_terminal() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        self.get(id)
+    }
+
+    /// `POST .../reset`: a finished, stopped or faulted (or idle) session back to idle.
+    pub fn reset(&self, id: &str) -> Result<SessionInfo, ApiError> {
+        let mut t = self.lock()?;
+        let s = t.get_mut(id).ok_or_else(|| ApiError::NotFound {
+            what: "session",
+            id: id.into(),
+        })?;
+        let state = s.state();
+        if s.starting || !(state == SessionState::Idle || state.is_terminal()) {
+            return Err(s.conflict("reset"));
+        }
+        if let Some(run) = &s.run {
+            let st = &run.stats;
+            self.retired
+                .steps
+                .fetch_add(st.steps.load(Ordering::Relaxed), Ordering::Relaxed);
+            self.retired
+                .misses
+                .fetch_add(st.misses.load(Ordering::Relaxed), Ordering::Relaxed);
+            self.retired
+                .drops
+                .fetch_add(st.drops.load(Ordering::Relaxed), Ordering::Relaxed);
+        }
+        s.run = None;
+        s.commands = None;
+        Ok(s.info())
+    }
+
+    /// `GET .../state`.
+    pub fn frame(&self, id: &str) -> Result<SessionFrame, ApiError> {
+        let (state, run) = self.with(id, |s| Ok((s.state(), s.run.clone())))?;
+        let latest = run.and_then(|r| r.latest());
+        Ok(SessionFrame {
+            v: SCHEMA_VERSION,
+            state,
+            k: latest.map(|l| l.k),
+            t: latest.map(|l| l.t),
+            x: latest.map(|l| l.x),
+            x_hat: latest.map(|l| l.x_hat),
+            y: latest.map(|l| l.y),
+            r: latest.map(|l| l.r),
+            u: latest.map(|l| l.u),
+        })
+    }
+
+    /// `GET .../stats` (zeros before the first run).
+    pub fn stats(&self, id: &str) -> Result<SessionStats, ApiError> {
+        let run = self.with(id, |s| Ok(s.run.clone()))?;
+        Ok(run.map(|r| r.stats.snapshot()).unwrap_or(SessionStats {
+            v: SCHEMA_VERSION,
+            ..SessionStats::default()
+        }))
+    }
+
+    /// Sessions per state, for `/metrics`.
+    pub fn by_state(&self) -> Vec<(SessionState, usize)> {
+        let Ok(t) = self.table.lock() else {
+            return Vec::new();
+        };
+        SessionState::ALL
+            .iter()
+            .map(|st| (*st, t.values().filter(|s| s.state() == *st).count()))
+            .collect()
+    }
+
+    /// Totals over live and retired runs, for `/metrics`.
+    pub fn totals(&self) -> LoopTotals {
+        let mut tot = LoopTotals {
+            steps: self.retired.steps.load(Ordering::Relaxed),
+            misses: self.retired.misses.load(Ordering::Relaxed),
+            drops: self.retired.drops.load(Ordering::Relaxed),
+        };
+        if let Ok(t) = self.table.lock() {
+            for run in t.values().filter_map(|s| s.run.as_ref()) {
+                tot.steps += run.stats.steps.load(Ordering::Relaxed);
+                tot.misses += run.stats.misses.load(Ordering::Relaxed);
+                tot.drops += run.stats.drops.load(Ordering::Relaxed);
+            }
+        }
+        tot
+    }
+}
+
+/// What a `PUT` did, or still has to do with the loop.
+#[allow(clippy::large_enum_variant)] // short-lived, moved once per request
+pub enum PutOutcome {
+    /// Changed (or unchanged) in the session.
+    Done(SessionInfo),
+    /// A new target for the running loop; [`Sessions::set_target`] completes it.
+    Target {
+        /// The loop's command channel.
+        commands: std::sync::mpsc::SyncSender<Command>,
+        /// The configuration with the new final reference.
+        config: Box<RunConfig>,
+    },
+}

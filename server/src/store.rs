@@ -1,0 +1,588 @@
+//! The run store: one SQLite file (WAL) in the data directory, one writer thread.
+//!
+//! Every write goes through the writer's bounded queue ([`Store::try_send`] from code that
+//! must not block, [`Store::send_blocking`] from worker threads), and the writer commits
+//! what it finds queued in one transaction, so a 1 kHz run costs a few commits a second.
+//! Reads open their own connection (WAL lets them run beside the writer) on a blocking
+//! thread. A run's end is committed with `synchronous = FULL`: a run that reads finished
+//! survives a crash and a power cut; a crash loses at most the samples still queued.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError, TrySendError};
+use std::sync::Mutex;
+use std::thread::JoinHandle;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use pendulab_protocol::session::{RunInfo, RunList};
+use pendulab_protocol::{RunConfig, RunSummary, Sample, SessionState, SCHEMA_VERSION};
+use rusqlite::{params, Connection, OptionalExtension};
+
+/// The database file's name inside the data directory.
+pub const DB_FILE: &str = "pendulab.sqlite";
+
+/// Why the store failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// SQLite said no.
+    #[error("database: {0}")]
+    Sqlite(#[from] rusqlite::Error),
+    /// The data directory could not be made.
+    #[error("data directory {path}: {source}")]
+    Dir {
+        /// The directory.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A stored document did not parse.
+    #[error("stored document: {0}")]
+    Json(#[from] serde_json::Error),
+    /// The writer thread is gone (shutdown).
+    #[error("the run store is closed")]
+    Closed,
+    /// The writer's queue is full.
+    #[error("the run store is busy")]
+    Busy,
+}
+
+/// What a run records as its kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunKind {
+    /// As fast as possible, on a worker thread.
+    Batch,
+    /// Paced by the real-time loop.
+    RealTime,
+}
+
+impl RunKind {
+    fn as_str(self) -> &'static str {
+        match self {
+            RunKind::Batch => "batch",
+            RunKind::RealTime => "real_time",
+        }
+    }
+}
+
+/// A reply from the writer once a message is committed.
+pub type Ack = tokio::sync::oneshot::Sender<Result<(), String>>;
+
+/// One message to the writer thread.
+pub enum StoreMsg {
+    /// A session was created or reconfigured.
+    SessionUpsert {
+        /// Session id.
+        id: String,
+        /// Creation time (ms).
+        created_ms: i64,
+        /// Plant kind.
+        plant: String,
+        /// Pacing factor.
+        real_time_factor: f64,
+        /// The session's configuration.
+        config: Box<RunConfig>,
+    },
+    /// A session was deleted (its runs stay).
+    SessionDelete {
+        /// Session id.
+        id: String,
+    },
+    /// A run began.
+    RunStart {
+        /// Run id.
+        id: String,
+        /// Its session.
+        session_id: Option<String>,
+        /// Batch or real time.
+        kind: RunKind,
+        /// Plant kind.
+        plant: String,
+        /// Start (ms).
+        started_ms: i64,
+        /// The configuration it runs with.
+        config: Box<RunConfig>,
+    },
+    /// Samples of a run, in step order.
+    Samples {
+        /// Run id.
+        run_id: String,
+        /// The batch.
+        samples: Vec<Sample>,
+    },
+    /// A run ended (after its last samples).
+    RunEnd {
+        /// Run id.
+        id: String,
+        /// Finished, stopped or faulted.
+        state: SessionState,
+        /// Why it stopped or faulted.
+        reason: Option<String>,
+        /// End (ms).
+        ended_ms: i64,
+        /// Its summary.
+        summary: Box<RunSummary>,
+        /// Told once committed durably.
+        ack: Option<Ack>,
+    },
+}
+
+/// The store handle shared by the API, the loops and the batch workers.
+pub struct Store {
+    /// The writer's queue; `None` once closed.
+    tx: Mutex<Option<SyncSender<StoreMsg>>>,
+    /// The writer thread, joined on close.
+    writer: Mutex<Option<JoinHandle<()>>>,
+    /// The database file.
+    path: PathBuf,
+}
+
+/// Milliseconds since the Unix epoch, now.
+pub fn now_ms() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS sessions (
+    id TEXT PRIMARY KEY,
+    created_ms INTEGER NOT NULL,
+    plant TEXT NOT NULL,
+    real_time_factor REAL NOT NULL,
+    config TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS runs (
+    seq INTEGER PRIMARY KEY,
+    id TEXT NOT NULL UNIQUE,
+    session_id TEXT,
+    kind TEXT NOT NULL,
+    plant TEXT NOT NULL,
+    state TEXT NOT NULL,
+    reason TEXT,
+    started_ms INTEGER NOT NULL,
+    ended_ms INTEGER,
+    samples INTEGER,
+    config TEXT NOT NULL,
+    summary TEXT
+);
+CREATE INDEX IF NOT EXISTS runs_by_session ON runs(session_id, seq);
+CREATE TABLE IF NOT EXISTS samples (
+    run INTEGER NOT NULL,
+    k INTEGER NOT NULL,
+    t REAL NOT NULL,
+    x0 REAL, x1 REAL, x2 REAL, x3 REAL,
+    xh0 REAL, xh1 REAL, xh2 REAL, xh3 REAL,
+    y0 REAL, y1 REAL,
+    r0 REAL, r1 REAL, r2 REAL, r3 REAL,
+    u REAL,
+    PRIMARY KEY (run, k)
+) WITHOUT ROWID;
+";
+
+fn open_conn(path: &Path) -> Result<Connection, StoreError> {
+    let conn = Connection::open(path)?;
+    conn.busy_timeout(Duration::from_secs(5))?;
+    conn.pragma_update(None, "journal_mode", "WAL")?;
+    conn.pragma_update(None, "synchronous", "NORMAL")?;
+    Ok(conn)
+}
+
+impl Store {
+    /// Opens (creating) the database in `data_dir`, marks runs of a crashed process as
+    /// stopped, and starts the writer thread.
+    pub fn open(data_dir: &Path, queue: usize) -> Result<Store, StoreError> {
+        std::fs::create_dir_all(data_dir).map_err(|source| StoreError::Dir {
+            path: data_dir.to_path_buf(),
+            source,
+        })?;
+        let path = data_dir.join(DB_FILE);
+        let conn = open_conn(&path)?;
+        conn.execute_batch(SCHEMA)?;
+        let recovered = conn.execute(
+            "UPDATE runs SET state = 'stopped', reason = 'server exited',
+                 ended_ms = COALESCE(ended_ms, ?1),
+                 samples = (SELECT COUNT(*) FROM samples WHERE samples.run = runs.seq)
+             WHERE state IN ('running', 'paused')",
+            params![now_ms()],
+        )?;
+        if recovered > 0 {
+            tracing::warn!(
+                recovered,
+                "runs of an earlier process marked stopped (server exited)"
+            );
+        }
+        let (tx, rx) = mpsc::sync_channel(queue);
+        let writer = std::thread::Builder::new()
+            .name("pendulab-store".into())
+            .spawn(move || writer_loop(conn, rx))
+            .map_err(|source| StoreError::Dir {
+                path: data_dir.to_path_buf(),
+                source,
+            })?;
+        Ok(Store {
+            tx: Mutex::new(Some(tx)),
+            writer: Mutex::new(Some(writer)),
+            path,
+        })
+    }
+
+    /// The database file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn sender(&self) -> Result<SyncSender<StoreMsg>, StoreError> {
+        let guard = self.tx.lock().map_err(|_| StoreError::Closed)?;
+        guard.clone().ok_or(StoreError::Closed)
+    }
+
+    /// A sender for a loop or worker to keep (no lock per message).
+    pub fn handle(&self) -> Result<StoreSender, StoreError> {
+        Ok(StoreSender(self.sender()?))
+    }
+
+    /// Queues a message without blocking; `Busy` when the queue is full.
+    pub fn try_send(&self, msg: StoreMsg) -> Result<(), StoreError> {
+        self.handle()?.try_send(msg).map_err(|(e, _)| e)
+    }
+
+    /// Queues a message, waiting for room (worker threads only, never async code).
+    pub fn send_blocking(&self, msg: StoreMsg) -> Result<(), StoreError> {
+        self.handle()?.send_blocking(msg)
+    }
+
+    /// Closes the queue and waits for the writer to commit everything and close the file.
+    pub fn close(&self) {
+        if let Ok(mut g) = self.tx.lock() {
+            g.take();
+        }
+        let handle = self.writer.lock().ok().and_then(|mut g| g.take());
+        if let Some(h) = handle {
+            if h.join().is_err() {
+                tracing::error!("the store writer thread panicked");
+            }
+        }
+    }
+
+    /// A connection for reads (run it on a blocking thread).
+    pub fn reader(&self) -> Result<Reader, StoreError> {
+        let conn = Connection::open_with_flags(
+            &self.path,
+            rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX,
+        )?;
+        conn.busy_timeout(Duration::from_secs(5))?;
+        Ok(Reader { conn })
+    }
+}
+
+/// A cloneable sender to the writer.
+#[derive(Clone)]
+pub struct StoreSender(SyncSender<StoreMsg>);
+
+impl StoreSender {
+    /// Queues without blocking; on a full queue the message comes back for a later try.
+    #[allow(clippy::result_large_err)] // handing the message back by value: no allocation in the loop
+    pub fn try_send(&self, msg: StoreMsg) -> Result<(), (StoreError, Option<StoreMsg>)> {
+        match self.0.try_send(msg) {
+            Ok(()) => Ok(()),
+            Err(TrySendError::Full(m)) => Err((StoreError::Busy, Some(m))),
+            Err(TrySendError::Disconnected(_)) => Err((StoreError::Closed, None)),
+        }
+    }
+
+    /// Queues, waiting for room.
+    pub fn send_blocking(&self, msg: StoreMsg) -> Result<(), StoreError> {
+        self.0.send(msg).map_err(|_| StoreError::Closed)
+    }
+}
+
+fn writer_loop(mut conn: Connection, rx: Receiver<StoreMsg>) {
+    let mut seqs: HashMap<String, i64> = HashMap::new();
+    loop {
+        let Ok(first) = rx.recv() else { break };
+        let mut batch = vec![first];
+        let mut disconnected = false;
+        while batch.len() < 256 {
+            match rx.try_recv() {
+                Ok(m) => batch.push(m),
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    disconnected = true;
+                    break;
+                }
+            }
+        }
+        let durable = batch.iter().any(|m| matches!(m, StoreMsg::RunEnd { .. }));
+        let result = commit(&mut conn, &mut seqs, &mut batch, durable);
+        let reply = result.as_ref().map(|_| ()).map_err(|e| e.to_string());
+        if let Err(e) = &result {
+            tracing::error!(error = %e, "store write failed");
+        }
+        for m in batch {
+            if let StoreMsg::RunEnd { ack: Some(ack), .. } = m {
+                // The requester may have gone away (timeout); nothing to tell then.
+                let _ = ack.send(reply.clone());
+            }
+        }
+        if disconnected {
+            break;
+        }
+    }
+    if let Err((_, e)) = conn.close() {
+        tracing::error!(error = %e, "closing the database failed");
+    } else {
+        tracing::info!("run store closed");
+    }
+}
+
+fn commit(
+    conn: &mut Connection,
+    seqs: &mut HashMap<String, i64>,
+    batch: &mut [StoreMsg],
+    durable: bool,
+) -> Result<(), StoreError> {
+    if durable {
+        conn.pragma_update(None, "synchronous", "FULL")?;
+    }
+    let tx = conn.transaction()?;
+    for msg in batch.iter() {
+        match msg {
+            StoreMsg::SessionUpsert {
+                id,
+                created_ms,
+                plant,
+                real_time_factor,
+                config,
+            } => {
+                tx.prepare_cached(
+                    "INSERT INTO sessions (id, created_ms, plant, real_time_factor, config)
+                     VALUES (?1, ?2, ?3, ?4, ?5)
+                     ON CONFLICT(id) DO UPDATE SET plant = ?3, real_time_factor = ?4, config = ?5",
+                )?
+                .execute(params![
+                    id,
+                    created_ms,
+                    plant,
+                    real_time_factor,
+                    serde_json::to_string(config)?
+                ])?;
+            }
+            StoreMsg::SessionDelete { id } => {
+                tx.execute("DELETE FROM sessions WHERE id = ?1", params![id])?;
+            }
+            StoreMsg::RunStart {
+                id,
+                session_id,
+                kind,
+                plant,
+                started_ms,
+                config,
+            } => {
+                tx.prepare_cached(
+                    "INSERT INTO runs (id, session_id, kind, plant, state, started_ms, config)
+                     VALUES (?1, ?2, ?3, ?4, 'running', ?5, ?6)",
+                )?
+                .execute(params![
+                    id,
+                    session_id,
+                    kind.as_str(),
+                    plant,
+                    started_ms,
+                    serde_json::to_string(config)?
+                ])?;
+                seqs.insert(id.clone(), tx.last_insert_rowid());
+            }
+            StoreMsg::Samples { run_id, samples } => {
+                let Some(&seq) = seqs.get(run_id) else {
+                    tracing::error!(%run_id, "samples for an unknown run dropped");
+                    continue;
+                };
+                let mut stmt = tx.prepare_cached(
+                    "INSERT OR REPLACE INTO samples VALUES
+                     (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18)",
+                )?;
+                for s in samples {
+                    stmt.execute(params![
+                        seq, s.k as i64, s.t, s.x[0], s.x[1], s.x[2], s.x[3], s.x_hat[0],
+                        s.x_hat[1], s.x_hat[2], s.x_hat[3], s.y[0], s.y[1], s.r[0], s.r[1], s.r[2],
+                        s.r[3], s.u
+                    ])?;
+                }
+            }
+            StoreMsg::RunEnd {
+                id,
+                state,
+                reason,
+                ended_ms,
+                summary,
+                ..
+            } => {
+                let seq = seqs.remove(id);
+                tx.prepare_cached(
+                    "UPDATE runs SET state = ?2, reason = ?3, ended_ms = ?4, summary = ?5,
+                         samples = (SELECT COUNT(*) FROM samples WHERE samples.run = runs.seq)
+                     WHERE id = ?1",
+                )?
+                .execute(params![
+                    id,
+                    state.as_str(),
+                    reason,
+                    ended_ms,
+                    serde_json::to_string(summary)?
+                ])?;
+                if seq.is_none() {
+                    tracing::warn!(%id, "end of a run the writer never saw start");
+                }
+            }
+        }
+    }
+    tx.commit()?;
+    if durable {
+        conn.pragma_update(None, "synchronous", "NORMAL")?;
+    }
+    Ok(())
+}
+
+/// A session as stored, for restoring sessions after a restart.
+#[derive(Debug, Clone)]
+pub struct StoredSession {
+    /// Session id.
+    pub id: String,
+    /// Creation time (ms).
+    pub created_ms: i64,
+    /// Plant kind.
+    pub plant: String,
+    /// Pacing factor.
+    pub real_time_factor: f64,
+    /// Its configuration.
+    pub config: RunConfig,
+}
+
+/// A read-only connection.
+pub struct Reader {
+    conn: Connection,
+}
+
+const RUN_COLUMNS: &str = "id, session_id, kind, plant, state, reason, started_ms, ended_ms,
+    COALESCE(samples, (SELECT COUNT(*) FROM samples WHERE samples.run = runs.seq)), config, summary";
+
+fn run_from_row(row: &rusqlite::Row<'_>) -> rusqlite::Result<(RunInfo, String, Option<String>)> {
+    let state: String = row.get(4)?;
+    let info = RunInfo {
+        v: SCHEMA_VERSION,
+        id: row.get(0)?,
+        session_id: row.get(1)?,
+        kind: row.get(2)?,
+        plant: row.get(3)?,
+        state: SessionState::parse(&state).unwrap_or(SessionState::Stopped),
+        reason: row.get(5)?,
+        started_at_ms: row.get(6)?,
+        ended_at_ms: row.get(7)?,
+        samples: row.get::<_, i64>(8)?.max(0) as u64,
+        config: RunConfig::default(),
+        summary: None,
+    };
+    Ok((info, row.get(9)?, row.get(10)?))
+}
+
+fn finish_run(
+    (mut info, config, summary): (RunInfo, String, Option<String>),
+) -> Result<RunInfo, StoreError> {
+    info.config = serde_json::from_str(&config)?;
+    info.summary = summary.map(|s| serde_json::from_str(&s)).transpose()?;
+    Ok(info)
+}
+
+impl Reader {
+    /// Runs, newest first, optionally of one session.
+    pub fn list_runs(
+        &self,
+        session: Option<&str>,
+        limit: u64,
+        offset: u64,
+    ) -> Result<RunList, StoreError> {
+        let total: i64 = self.conn.query_row(
+            "SELECT COUNT(*) FROM runs WHERE (?1 IS NULL OR session_id = ?1)",
+            params![session],
+            |r| r.get(0),
+        )?;
+        let mut stmt = self.conn.prepare(&format!(
+            "SELECT {RUN_COLUMNS} FROM runs WHERE (?1 IS NULL OR session_id = ?1)
+             ORDER BY seq DESC LIMIT ?2 OFFSET ?3"
+        ))?;
+        let rows = stmt.query_map(params![session, limit as i64, offset as i64], run_from_row)?;
+        let mut runs = Vec::new();
+        for row in rows {
+            runs.push(finish_run(row?)?);
+        }
+        Ok(RunList {
+            runs,
+            total: total.max(0) as u64,
+            limit,
+            offset,
+        })
+    }
+
+    /// One run.
+    pub fn run(&self, id: &str) -> Result<Option<RunInfo>, StoreError> {
+        let row = self
+            .conn
+            .query_row(
+                &format!("SELECT {RUN_COLUMNS} FROM runs WHERE id = ?1"),
+                params![id],
+                run_from_row,
+            )
+            .optional()?;
+        row.map(finish_run).transpose()
+    }
+
+    /// Every sample of a run, in step order.
+    pub fn samples(&self, id: &str) -> Result<Vec<Sample>, StoreError> {
+        let mut stmt = self.conn.prepare(
+            "SELECT k, t, x0, x1, x2, x3, xh0, xh1, xh2, xh3, y0, y1, r0, r1, r2, r3, u
+             FROM samples WHERE run = (SELECT seq FROM runs WHERE id = ?1) ORDER BY k",
+        )?;
+        let rows = stmt.query_map(params![id], |r| {
+            let f = |i: usize| r.get::<_, f64>(i);
+            Ok(Sample {
+                k: r.get::<_, i64>(0)?.max(0) as u64,
+                t: f(1)?,
+                x: [f(2)?, f(3)?, f(4)?, f(5)?],
+                x_hat: [f(6)?, f(7)?, f(8)?, f(9)?],
+                y: [f(10)?, f(11)?],
+                r: [f(12)?, f(13)?, f(14)?, f(15)?],
+                u: f(16)?,
+            })
+        })?;
+        Ok(rows.collect::<Result<Vec<_>, _>>()?)
+    }
+
+    /// Sessions stored by an earlier process.
+    pub fn sessions(&self) -> Result<Vec<StoredSession>, StoreError> {
+        let mut stmt = self.conn.prepare(
+            "SELECT id, created_ms, plant, real_time_factor, config FROM sessions ORDER BY created_ms",
+        )?;
+        let rows = stmt.query_map([], |r| {
+            Ok((
+                r.get::<_, String>(0)?,
+                r.get(1)?,
+                r.get(2)?,
+                r.get(3)?,
+                r.get::<_, String>(4)?,
+            ))
+        })?;
+        let mut out = Vec::new();
+        for row in rows {
+            let (id, created_ms, plant, real_time_factor, config) = row?;
+            out.push(StoredSession {
+                id,
+                created_ms,
+                plant,
+                real_time_factor,
+                config: serde_json::from_str(&config)?,
+            });
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,296 @@
+//! End-to-end test harness: builds and starts the real `pendulab-server` binary on a free
+//! loopback port, and talks to it over HTTP with bounded timeouts.
+//!
+//! # Layout
+//! - [`server_binary`]: the binary, built once per test process with cargo.
+//! - [`Server`]: one running server process with its own data directory, and HTTP helpers.
+//! - [`TempDir`]: a scratch directory removed on drop.
+//!
+//! The tests themselves live in `tests/e2e/` (one test binary, modules inside).
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+pub use reqwest::blocking::Response;
+pub use reqwest::StatusCode;
+pub use serde_json::{json, Value};
+
+/// Every request gives up after this long.
+pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
+/// A server must print its address within this long.
+pub const START_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// Errors of the harness, as text (tests unwrap them).
+pub type HarnessResult<T> = Result<T, String>;
+
+fn target_dir() -> PathBuf {
+    // The test binary lives in <target>/<profile>/deps/.
+    if let Ok(dir) = std::env::var("CARGO_TARGET_DIR") {
+        return PathBuf::from(dir);
+    }
+    let exe = std::env::current_exe().unwrap_or_default();
+    exe.ancestors()
+        .nth(3)
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("target"))
+}
+
+fn profile_is_release() -> bool {
+    std::env::current_exe()
+        .ok()
+        .and_then(|e| e.ancestors().nth(2).map(|p| p.ends_with("release")))
+        .unwrap_or(false)
+}
+
+/// The server binary, built with cargo the first time it is asked for in this process
+/// (a no-op when it is up to date), in the same profile as the tests.
+pub fn server_binary() -> HarnessResult<PathBuf> {
+    static BIN: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.args(["build", "-p", "pendulab-server", "--bin", "pendulab-server"]);
+        let release = profile_is_release();
+        if release {
+            cmd.arg("--release");
+        }
+        let status = cmd
+            .status()
+            .map_err(|e| format!("running cargo build: {e}"))?;
+        if !status.success() {
+            return Err(format!("cargo build -p pendulab-server failed: {status}"));
+        }
+        let bin = target_dir()
+            .join(if release { "release" } else { "debug" })
+            .join("pendulab-server");
+        if bin.exists() {
+            Ok(bin)
+        } else {
+            Err(format!("built, but {} does not exist", bin.display()))
+        }
+    })
+    .clone()
+}
+
+/// A scratch directory under the system temp dir, removed on drop.
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    /// A new empty directory named after the test.
+    pub fn new(name: &str) -> HarnessResult<TempDir> {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        let p = std::env::temp_dir().join(format!(
+            "pendulab-e2e-{name}-{}-{nanos}",
+            std::process::id()
+        ));
+        std::fs::create_dir_all(&p).map_err(|e| format!("creating {}: {e}", p.display()))?;
+        Ok(TempDir(p))
+    }
+
+    /// Its path.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        // Best effort: a leftover scratch dir is harmless.
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// One running server.
+pub struct Server {
+    child: Option<Child>,
+    /// `http://127.0.0.1:PORT`.
+    pub base: String,
+    client: reqwest::blocking::Client,
+}
+
+impl Server {
+    /// Starts the server on `127.0.0.1:0` with `data_dir`, waiting for its address line.
+    pub fn start(data_dir: &Path) -> HarnessResult<Server> {
+        Self::start_with(data_dir, &[])
+    }
+
+    /// Same, with extra flags.
+    pub fn start_with(data_dir: &Path, extra: &[&str]) -> HarnessResult<Server> {
+        let bin = server_binary()?;
+        let mut child = Command::new(bin)
+            .args(["--listen", "127.0.0.1:0", "--data-dir"])
+            .arg(data_dir)
+            .args(extra)
+            .env("PENDULAB_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .map_err(|e| format!("spawning the server: {e}"))?;
+        let stdout = child.stdout.take().ok_or("no stdout")?;
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if let Some(addr) = line.strip_prefix("listening on ") {
+                    // The receiver may have given up; nothing to do then.
+                    let _ = tx.send(addr.trim().to_string());
+                }
+            }
+        });
+        let base = match rx.recv_timeout(START_TIMEOUT) {
+            Ok(b) => b,
+            Err(_) => {
+                let _ = child.kill();
+                return Err("the server did not print its address in time".into());
+            }
+        };
+        let client = reqwest::blocking::Client::builder()
+            .timeout(REQUEST_TIMEOUT)
+            .no_proxy()
+            .build()
+            .map_err(|e| format!("http client: {e}"))?;
+        Ok(Server {
+            child: Some(child),
+            base,
+            client,
+        })
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    /// GET.
+    pub fn get(&self, path: &str) -> HarnessResult<Response> {
+        self.client
+            .get(self.url(path))
+            .send()
+            .map_err(|e| format!("GET {path}: {e}"))
+    }
+
+    /// POST with a JSON body.
+    pub fn post(&self, path: &str, body: &Value) -> HarnessResult<Response> {
+        self.client
+            .post(self.url(path))
+            .json(body)
+            .send()
+            .map_err(|e| format!("POST {path}: {e}"))
+    }
+
+    /// POST with a raw body.
+    pub fn post_raw(&self, path: &str, body: Vec<u8>) -> HarnessResult<Response> {
+        self.client
+            .post(self.url(path))
+            .header("content-type", "application/json")
+            .body(body)
+            .send()
+            .map_err(|e| format!("POST {path}: {e}"))
+    }
+
+    /// PUT with a JSON body (raw text, so NaN and misspellings can be sent).
+    pub fn put_raw(&self, path: &str, body: &str) -> HarnessResult<Response> {
+        self.client
+            .put(self.url(path))
+            .header("content-type", "application/json")
+            .body(body.to_string())
+            .send()
+            .map_err(|e| format!("PUT {path}: {e}"))
+    }
+
+    /// DELETE.
+    pub fn delete(&self, path: &str) -> HarnessResult<Response> {
+        self.client
+            .delete(self.url(path))
+            .send()
+            .map_err(|e| format!("DELETE {path}: {e}"))
+    }
+
+    /// Any method.
+    pub fn request(&self, method: &str, path: &str) -> HarnessResult<Response> {
+        let m = reqwest::Method::from_bytes(method.as_bytes()).map_err(|e| e.to_string())?;
+        self.client
+            .request(m, self.url(path))
+            .send()
+            .map_err(|e| format!("{method} {path}: {e}"))
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(|c| c.id())
+    }
+
+    /// SIGKILL, and wait for the process to be gone.
+    pub fn kill(mut self) -> HarnessResult<()> {
+        if let Some(mut c) = self.child.take() {
+            c.kill().map_err(|e| format!("kill: {e}"))?;
+            c.wait().map_err(|e| format!("wait: {e}"))?;
+        }
+        Ok(())
+    }
+
+    /// SIGTERM, and wait (bounded) for a clean exit; returns the exit status's success.
+    pub fn terminate(mut self) -> HarnessResult<bool> {
+        let Some(mut c) = self.child.take() else {
+            return Ok(false);
+        };
+        let status = Command::new("kill")
+            .args(["-TERM", &c.id().to_string()])
+            .status()
+            .map_err(|e| format!("kill -TERM: {e}"))?;
+        if !status.success() {
+            return Err("kill -TERM failed".into());
+        }
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            if let Some(st) = c.try_wait().map_err(|e| e.to_string())? {
+                return Ok(st.success());
+            }
+            if Instant::now() > deadline {
+                let _ = c.kill();
+                return Err("the server did not exit within 20 s of SIGTERM".into());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            // A test that failed midway: never leave a server behind.
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Reads a JSON body, with the status, for assertions.
+pub fn json_of(resp: Response) -> HarnessResult<(StatusCode, Value)> {
+    let status = resp.status();
+    let text = resp.text().map_err(|e| format!("body: {e}"))?;
+    let v = serde_json::from_str(&text).map_err(|e| format!("not JSON ({e}): {text}"))?;
+    Ok((status, v))
+}
+
+/// Polls `f` every 20 ms until it returns `Some`, or fails after `timeout`.
+pub fn wait_for<T>(
+    timeout: Duration,
+    mut f: impl FnMut() -> HarnessResult<Option<T>>,
+) -> HarnessResult<T> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f()? {
+            return Ok(v);
+        }
+        if Instant::now() > deadline {
+            return Err(format!("condition not met within {timeout:?}"));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}

@@ -1,0 +1,111 @@
+//! The contract: OpenAPI coverage, health, metrics.
+
+use pendulab_tests::{json, json_of, Server, StatusCode, TempDir};
+
+use crate::serial;
+
+#[test]
+fn openapi_documents_every_served_route() {
+    let _s = serial();
+    let dir = TempDir::new("openapi").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let (st, doc) = json_of(srv.get("/api/v1/openapi.json").unwrap()).unwrap();
+    assert_eq!(st, StatusCode::OK);
+    assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
+    let paths = doc["paths"].as_object().unwrap();
+    // Every documented operation is served: a fake id gets a 404 *problem* for the
+    // session or run, never the router's "no such route".
+    let mut count = 0;
+    for (path, item) in paths {
+        for (method, op) in item.as_object().unwrap() {
+            count += 1;
+            assert!(op["responses"].is_object(), "{method} {path}");
+            let p = path.replace("{id}", "00000000-0000-0000-0000-000000000000");
+            let resp = srv.request(&method.to_uppercase(), &p).unwrap();
+            let status = resp.status();
+            let body = resp.text().unwrap();
+            assert!(
+                !body.contains("(no such route)"),
+                "{method} {path} documented but not served"
+            );
+            assert_ne!(status, StatusCode::METHOD_NOT_ALLOWED, "{method} {path}");
+        }
+    }
+    // And the served routes the issue names are all documented.
+    for (m, p) in [
+        ("post", "/api/v1/sessions"),
+        ("get", "/api/v1/sessions"),
+        ("get", "/api/v1/sessions/{id}"),
+        ("delete", "/api/v1/sessions/{id}"),
+        ("put", "/api/v1/sessions/{id}/params"),
+        ("put", "/api/v1/sessions/{id}/controller"),
+        ("put", "/api/v1/sessions/{id}/maneuver"),
+        ("put", "/api/v1/sessions/{id}/sensor"),
+        ("put", "/api/v1/sessions/{id}/loop"),
+        ("post", "/api/v1/sessions/{id}/start"),
+        ("post", "/api/v1/sessions/{id}/stop"),
+        ("post", "/api/v1/sessions/{id}/pause"),
+        ("post", "/api/v1/sessions/{id}/resume"),
+        ("post", "/api/v1/sessions/{id}/reset"),
+        ("get", "/api/v1/sessions/{id}/state"),
+        ("get", "/api/v1/sessions/{id}/stats"),
+        ("get", "/api/v1/sessions/{id}/analysis"),
+        ("post", "/api/v1/analysis"),
+        ("post", "/api/v1/runs/simulate"),
+        ("get", "/api/v1/runs"),
+        ("get", "/api/v1/runs/{id}"),
+        ("get", "/api/v1/runs/{id}/samples"),
+        ("get", "/healthz"),
+        ("get", "/metrics"),
+        ("get", "/api/v1/openapi.json"),
+    ] {
+        assert!(
+            doc["paths"][p][m].is_object(),
+            "{m} {p} missing from the OpenAPI document"
+        );
+    }
+    assert_eq!(count, 25);
+    for name in [
+        "RunConfig",
+        "PendulumParams",
+        "ControllerSpec",
+        "Problem",
+        "SessionInfo",
+        "RunInfo",
+        "Sample",
+    ] {
+        assert!(
+            doc["components"]["schemas"][name].is_object(),
+            "schema {name}"
+        );
+    }
+    assert!(doc["components"]["schemas"]["PendulumParams"]["properties"]["m1"].is_object());
+}
+
+#[test]
+fn health_and_metrics() {
+    let _s = serial();
+    let dir = TempDir::new("metrics").unwrap();
+    let srv = Server::start_with(dir.path(), &["--node", "rig-7"]).unwrap();
+    let (st, h) = json_of(srv.get("/healthz").unwrap()).unwrap();
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(h["status"], "ok");
+    assert_eq!(h["node"], "rig-7");
+    let _ = srv.post("/api/v1/sessions", &json!({})).unwrap();
+    let _ = srv.get("/api/v1/sessions/nope").unwrap();
+    let text = srv.get("/metrics").unwrap().text().unwrap();
+    assert!(
+        text.contains("pendulab_sessions{node=\"rig-7\",state=\"idle\"} 1"),
+        "{text}"
+    );
+    assert!(text.contains("pendulab_rt_deadline_misses_total"), "{text}");
+    assert!(text.contains("pendulab_telemetry_drops_total"), "{text}");
+    assert!(
+        text.contains("route=\"/api/v1/sessions\",method=\"POST\",status=\"201\"} 1"),
+        "{text}"
+    );
+    assert!(
+        text.contains("route=\"/api/v1/sessions/{id}\",method=\"GET\",status=\"404\"} 1"),
+        "{text}"
+    );
+}
