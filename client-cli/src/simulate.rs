@@ -112,6 +112,10 @@ pub fn describe_controller(c: &ControllerSpec) -> String {
         ControllerSpec::Lqg(s) => format!("LQG ({feed}), ρ = {}, η = {}", s.rho, s.eta),
         ControllerSpec::PolePlacement(_) => format!("pole placement ({feed})"),
         ControllerSpec::OpenLoop(s) => format!("open loop, u = {} N·m", s.u),
+        ControllerSpec::External(s) => format!(
+            "external (offline: fallback {:?} every period), ρ = {}, η = {}",
+            s.fallback, s.rho, s.eta
+        ),
     }
 }
 

@@ -11,11 +11,11 @@
 
 use std::f64::consts::FRAC_PI_2;
 
-use pendulab_protocol::{ControllerSpec, RunConfig, RunSummary, Sample, Validate};
+use pendulab_protocol::{ControllerSpec, Fallback, RunConfig, RunSummary, Sample, Validate};
 
 use crate::ekf::Ekf;
 use crate::plant::{Plant, PlantError, SimPlant};
-use crate::schedule::{GainDesign, Schedule};
+use crate::schedule::{Command, GainDesign, Schedule};
 use crate::{ControlError, Model, Vec2, Vec4};
 
 /// The result of one period.
@@ -28,6 +28,8 @@ pub struct StepOutcome {
     /// The run must end: a non-finite number or the safety envelope was left. Torque was
     /// set to zero for this period; the caller must stop the loop.
     pub fault: Option<&'static str>,
+    /// The external controller's command was late or missing and the fallback applied.
+    pub fallback: bool,
 }
 
 /// The controller's state between periods: schedule, estimator, limits, step counter.
@@ -41,8 +43,10 @@ pub struct LoopCore {
     ekf: Ekf,
     /// Controller reads the true state (when the plant has one) instead of x̂.
     use_true_state: bool,
-    /// Constant torque of the open-loop controller.
-    open_loop_u: Option<f64>,
+    /// Where u comes from.
+    mode: Mode,
+    /// The first half of the current period, between `begin_step` and `finish_step`.
+    pending: Option<Pending>,
     k: u64,
     u_prev: f64,
 }
@@ -74,10 +78,12 @@ impl LoopCore {
             schedule,
             ekf: Ekf::new(Vec4::from(m.initial), &ekf_spec, ts),
             use_true_state: cfg.controller.uses_true_state(),
-            open_loop_u: match &cfg.controller {
-                ControllerSpec::OpenLoop(s) => Some(s.u),
-                _ => None,
+            mode: match &cfg.controller {
+                ControllerSpec::OpenLoop(s) => Mode::OpenLoop(s.u),
+                ControllerSpec::External(s) => Mode::External(s.fallback),
+                _ => Mode::Feedback,
             },
+            pending: None,
             k: 0,
             u_prev: 0.0,
         })
@@ -114,9 +120,18 @@ impl LoopCore {
         self.schedule.retarget(current, theta1_final, t)
     }
 
-    /// One control period against any plant.
+    /// One control period against any plant: [`LoopCore::begin_step`] then
+    /// [`LoopCore::finish_step`] with no external command.
     #[inline]
     pub fn step(&mut self, plant: &mut dyn Plant) -> Result<StepOutcome, PlantError> {
+        self.begin_step(plant)?;
+        self.finish_step(plant, None)
+    }
+
+    /// First half of a period: measure, estimate, and look up the reference and gain.
+    /// Returns what an external controller is sent. Call [`LoopCore::finish_step`] next.
+    #[inline]
+    pub fn begin_step(&mut self, plant: &mut dyn Plant) -> Result<Observation, PlantError> {
         let t = self.t();
         let m = plant.measure()?;
         let y = Vec2::new(m.y[0], m.y[1]);
@@ -127,17 +142,63 @@ impl LoopCore {
             _ => x_hat,
         };
         let cmd = self.schedule.command(t, &x_ctrl);
-        let u_raw = match self.open_loop_u {
-            Some(u) => u,
-            // eq. (24): u = u_ss − K(x − r)
-            None => cmd.u_ss - (cmd.k * (x_ctrl - cmd.r))[(0, 0)],
+        let obs = Observation {
+            k: self.k,
+            t,
+            y: m.y,
+            x_hat: x_hat.into(),
+            r: cmd.r.into(),
+        };
+        self.pending = Some(Pending {
+            y: m.y,
+            x_true,
+            x_hat,
+            x_ctrl,
+            cmd,
+        });
+        Ok(obs)
+    }
+
+    /// Second half of a period: the control law (or the external torque `u_external`, for
+    /// the external controller; its fallback when `None`), saturation, the envelope check,
+    /// and the torque to the plant. Without a preceding `begin_step` it runs one first.
+    #[inline]
+    pub fn finish_step(
+        &mut self,
+        plant: &mut dyn Plant,
+        u_external: Option<f64>,
+    ) -> Result<StepOutcome, PlantError> {
+        let p = match self.pending.take() {
+            Some(p) => p,
+            None => {
+                self.begin_step(plant)?;
+                self.pending
+                    .take()
+                    .ok_or_else(|| PlantError::Refused("no measurement".into()))?
+            }
+        };
+        let law = |p: &Pending| p.cmd.u_ss - (p.cmd.k * (p.x_ctrl - p.cmd.r))[(0, 0)];
+        let mut fallback = false;
+        let u_raw = match (&self.mode, u_external) {
+            (Mode::OpenLoop(u), _) => *u,
+            (Mode::Feedback, _) => law(&p),
+            (Mode::External(_), Some(u)) if u.is_finite() => u,
+            (Mode::External(f), _) => {
+                fallback = true;
+                match f {
+                    Fallback::Hold => self.u_prev,
+                    Fallback::Zero => 0.0,
+                    Fallback::Lqr => law(&p),
+                }
+            }
         };
         let (mut u, saturated) = match self.u_max {
             Some(lim) if u_raw.abs() > lim => (lim.copysign(u_raw), true),
             _ => (u_raw, false),
         };
-        let x_seen = x_true.unwrap_or(x_hat);
-        let fault = if !x_seen.iter().chain(x_hat.iter()).all(|v| v.is_finite()) || !u.is_finite() {
+        let x_seen = p.x_true.unwrap_or(p.x_hat);
+        let finite = x_seen.iter().chain(p.x_hat.iter()).all(|v| v.is_finite()) && u.is_finite();
+        let fault = if !finite {
             Some("non-finite state or torque")
         } else if (x_seen[2] - FRAC_PI_2).abs() > self.theta2_limit {
             Some("theta2 left the safety envelope")
@@ -150,11 +211,11 @@ impl LoopCore {
         plant.apply(u)?;
         let sample = Sample {
             k: self.k,
-            t,
+            t: self.t(),
             x: x_seen.into(),
-            x_hat: x_hat.into(),
-            y: m.y,
-            r: cmd.r.into(),
+            x_hat: p.x_hat.into(),
+            y: p.y,
+            r: p.cmd.r.into(),
             u,
         };
         self.k += 1;
@@ -163,8 +224,45 @@ impl LoopCore {
             sample,
             saturated,
             fault,
+            fallback,
         })
     }
+}
+
+/// What the loop knows at the start of a period: sent to an external controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Observation {
+    /// Step index k.
+    pub k: u64,
+    /// Time k·Ts (s).
+    pub t: f64,
+    /// Measured angles y_k.
+    pub y: [f64; 2],
+    /// The EKF estimate x̂_k.
+    pub x_hat: [f64; 4],
+    /// The reference r_k.
+    pub r: [f64; 4],
+}
+
+/// The first half of a period, kept for the second.
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    y: [f64; 2],
+    x_true: Option<Vec4>,
+    x_hat: Vec4,
+    x_ctrl: Vec4,
+    cmd: Command,
+}
+
+/// Where u comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Mode {
+    /// The scheduled state feedback (LQR, LQG, pole placement).
+    Feedback,
+    /// A constant torque.
+    OpenLoop(f64),
+    /// An external client, with this fallback.
+    External(Fallback),
 }
 
 /// Adds samples up into a [`RunSummary`].
@@ -443,5 +541,70 @@ mod tests {
         }
         let x = last.unwrap().sample.x;
         assert!((x[0] - 0.5).abs() < PI / 180.0, "{x:?}");
+    }
+
+    fn external(fallback: Fallback) -> RunConfig {
+        let spec = pendulab_protocol::ExternalSpec {
+            fallback,
+            ..Default::default()
+        };
+        with(&presets::table1(), ControllerSpec::External(spec))
+    }
+
+    #[test]
+    fn external_with_lqr_fallback_and_no_client_is_exactly_the_lqg_loop() {
+        let lqg = simulate(&presets::table1(), |_| {}).unwrap();
+        let ext = external(Fallback::Lqr);
+        let mut core = LoopCore::new(&ext).unwrap();
+        let mut plant = SimPlant::new(&ext);
+        let mut summary = SummaryBuilder::new(&ext);
+        for _ in 0..step_count(&ext) {
+            core.begin_step(&mut plant).unwrap();
+            let out = core.finish_step(&mut plant, None).unwrap();
+            assert!(out.fallback);
+            summary.push(&out.sample, out.saturated);
+        }
+        assert_eq!(summary.finish(), lqg);
+    }
+
+    #[test]
+    fn a_client_side_lqr_fed_the_observation_balances_like_the_server() {
+        // The client gets (k, y, x̂, r) and computes u = u0(r1) − K(x̂ − r) from its own
+        // copy of the schedule: the run must match the server's own LQG bit for bit.
+        let ext = external(Fallback::Zero);
+        let mut core = LoopCore::new(&ext).unwrap();
+        let client = LoopCore::new(&presets::table1()).unwrap();
+        let mut client_schedule = client.schedule().clone();
+        let model = Model::new(&ext.params);
+        let mut plant = SimPlant::new(&ext);
+        let mut summary = SummaryBuilder::new(&ext);
+        for _ in 0..step_count(&ext) {
+            let obs = core.begin_step(&mut plant).unwrap();
+            let x_hat = Vec4::from(obs.x_hat);
+            let c = client_schedule.command(obs.t, &x_hat);
+            let u = crate::equilibrium::u0(&model, c.r[0]) - (c.k * (x_hat - c.r))[(0, 0)];
+            let out = core.finish_step(&mut plant, Some(u)).unwrap();
+            assert!(!out.fallback);
+            summary.push(&out.sample, out.saturated);
+        }
+        assert_eq!(
+            summary.finish(),
+            simulate(&presets::table1(), |_| {}).unwrap()
+        );
+    }
+
+    #[test]
+    fn missing_commands_with_zero_or_hold_fallback_let_it_fall_and_fault() {
+        for fb in [Fallback::Zero, Fallback::Hold] {
+            let s = simulate(&external(fb), |_| {}).unwrap();
+            assert!(s.diverged, "{fb:?}: {s:?}");
+        }
+        // A non-finite command is not a command: the fallback takes it.
+        let cfg = external(Fallback::Lqr);
+        let mut core = LoopCore::new(&cfg).unwrap();
+        let mut plant = SimPlant::new(&cfg);
+        core.begin_step(&mut plant).unwrap();
+        let out = core.finish_step(&mut plant, Some(f64::NAN)).unwrap();
+        assert!(out.fallback && out.sample.u.is_finite());
     }
 }

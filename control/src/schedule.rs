@@ -55,6 +55,8 @@ impl GainDesign {
                 GainDesign::Place { z_poles: z }
             }
             ControllerSpec::OpenLoop(s) => GainDesign::OpenLoop { u: s.u },
+            // The server's own LQR stands in when the external command is late.
+            ControllerSpec::External(s) => Self::lqr(s.rho, s.eta, None),
         }
     }
 

@@ -20,6 +20,9 @@ pub enum ControllerSpec {
     PolePlacement(PolePlacementSpec),
     /// A constant torque, no feedback.
     OpenLoop(OpenLoopSpec),
+    /// The operator's own controller, in the loop over the network: each period the server
+    /// publishes y_k (and x̂_k) and waits up to `deadline_us` for u_k.
+    External(ExternalSpec),
 }
 
 impl Default for ControllerSpec {
@@ -37,6 +40,7 @@ impl ControllerSpec {
             ControllerSpec::Lqg(_) => "lqg",
             ControllerSpec::PolePlacement(_) => "pole_placement",
             ControllerSpec::OpenLoop(_) => "open_loop",
+            ControllerSpec::External(_) => "external",
         }
     }
 
@@ -46,6 +50,8 @@ impl ControllerSpec {
             ControllerSpec::Lqr(_) | ControllerSpec::OpenLoop(_) => true,
             ControllerSpec::Lqg(s) => s.use_true_state,
             ControllerSpec::PolePlacement(s) => s.use_true_state,
+            // The fallback law reads the EKF estimate, like a rig without a true state.
+            ControllerSpec::External(_) => false,
         }
     }
 
@@ -56,6 +62,7 @@ impl ControllerSpec {
             ControllerSpec::PolePlacement(s) if !s.use_true_state => {
                 Some(EkfSpec::resolve(s.p0, s.q, s.r))
             }
+            ControllerSpec::External(s) => Some(EkfSpec::resolve(s.p0, s.q, s.r)),
             _ => None,
         }
     }
@@ -193,6 +200,69 @@ pub struct OpenLoopSpec {
     /// Torque at joint O (N·m).
     #[serde(default)]
     pub u: f64,
+}
+
+/// What the loop does in a period whose external command is late or missing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Fallback {
+    /// Keep the last applied torque.
+    Hold,
+    /// Apply zero torque.
+    Zero,
+    /// Apply the server's own scheduled LQR law (with `rho`, `eta`) on the EKF estimate.
+    #[default]
+    Lqr,
+}
+
+/// A controller that runs in a client: the server waits for its torque each period.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExternalSpec {
+    /// How long after the start of a period the server waits for u_k (µs); must leave room
+    /// inside the period (< Ts).
+    #[serde(default = "default_deadline_us")]
+    pub deadline_us: u32,
+    /// What a late or missing command is replaced with.
+    #[serde(default)]
+    pub fallback: Fallback,
+    /// LQR state weight of the fallback law (eq. 30).
+    #[serde(default = "default_rho")]
+    pub rho: f64,
+    /// LQR input weight of the fallback law (eq. 42).
+    #[serde(default = "default_eta")]
+    pub eta: f64,
+    /// Publish the EKF estimate x̂_k with each measurement, not only y_k.
+    #[serde(default = "default_true")]
+    pub send_estimate: bool,
+    /// EKF initial covariance (default eq. 43).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p0: Option<Mat4>,
+    /// EKF process noise (default eq. 43).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q: Option<Mat4>,
+    /// EKF measurement noise (default eq. 44).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r: Option<Mat2>,
+}
+
+impl Default for ExternalSpec {
+    fn default() -> Self {
+        Self {
+            deadline_us: default_deadline_us(),
+            fallback: Fallback::Lqr,
+            rho: default_rho(),
+            eta: default_eta(),
+            send_estimate: true,
+            p0: None,
+            q: None,
+            r: None,
+        }
+    }
+}
+
+fn default_deadline_us() -> u32 {
+    700
 }
 
 /// The EKF's tuning with defaults resolved.
@@ -345,6 +415,17 @@ impl Validate for ControllerSpec {
                 if !s.use_true_state {
                     covariances(prefix, &s.p0, &s.q, &s.r, e);
                 }
+            }
+            ControllerSpec::External(s) => {
+                // The bound against Ts is checked by RunConfig, which knows the period.
+                if s.deadline_us == 0 || s.deadline_us > 50_000 {
+                    e.push(
+                        join(prefix, "deadline_us"),
+                        "must satisfy 1 <= value <= 50000",
+                    );
+                }
+                weights(prefix, s.rho, s.eta, &None, e);
+                covariances(prefix, &s.p0, &s.q, &s.r, e);
             }
             ControllerSpec::OpenLoop(s) => e.range(
                 &join(prefix, "u"),

@@ -25,7 +25,8 @@ pub mod validate;
 
 pub use analysis::Analysis;
 pub use controller::{
-    ControllerSpec, EkfSpec, LqgSpec, LqrSpec, OpenLoopSpec, Pole, PolePlacementSpec, PolePlane,
+    ControllerSpec, EkfSpec, ExternalSpec, Fallback, LqgSpec, LqrSpec, OpenLoopSpec, Pole,
+    PolePlacementSpec, PolePlane,
 };
 pub use maneuver::{Maneuver, ScheduleRule, ScheduleSpec};
 pub use params::PendulumParams;

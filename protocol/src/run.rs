@@ -92,6 +92,15 @@ impl Validate for RunConfig {
         self.maneuver.validate_into(&join(prefix, "maneuver"), e);
         self.sensor.validate_into(&join(prefix, "sensor"), e);
         self.loop_.validate_into(&join(prefix, "loop"), e);
+        if let ControllerSpec::External(s) = &self.controller {
+            let period_us = self.loop_.ts * 1e6;
+            if e.is_empty() && f64::from(s.deadline_us) >= period_us {
+                e.push(
+                    join(prefix, "controller.deadline_us"),
+                    format!("must be < the period loop.ts = {period_us} µs"),
+                );
+            }
+        }
         if e.is_empty() && self.maneuver.duration_s / self.loop_.ts > 1.0e9 {
             e.push(
                 join(prefix, "maneuver.duration_s"),
@@ -110,6 +119,7 @@ impl RunConfig {
                 let (rho, eta) = match &mut self.controller {
                     ControllerSpec::Lqr(s) => (&mut s.rho, &mut s.eta),
                     ControllerSpec::Lqg(s) => (&mut s.rho, &mut s.eta),
+                    ControllerSpec::External(s) => (&mut s.rho, &mut s.eta),
                     _ => {
                         return Err(format!(
                             "'{name}' applies only to the lqr and lqg controllers"
@@ -219,5 +229,27 @@ mod tests {
         c.set("ts", 0.0).unwrap();
         let err = c.validate().unwrap_err();
         assert_eq!(err.errors[0].field, "loop.ts");
+    }
+
+    #[test]
+    fn external_deadline_must_fit_in_the_period() {
+        let mut c: RunConfig =
+            serde_json::from_str(r#"{"controller":{"kind":"external","deadline_us":900}}"#)
+                .unwrap();
+        assert!(c.validate().is_ok());
+        c.loop_.ts = 0.0005;
+        let err = c.validate().unwrap_err();
+        assert_eq!(err.errors[0].field, "controller.deadline_us");
+        assert_eq!(
+            err.errors[0].message,
+            "must be < the period loop.ts = 500 µs"
+        );
+        let bad = serde_json::from_str::<RunConfig>(
+            r#"{"controller":{"kind":"external","fallback":"pid"}}"#,
+        );
+        assert!(bad
+            .unwrap_err()
+            .to_string()
+            .contains("unknown variant `pid`"));
     }
 }
