@@ -21,6 +21,12 @@ pub enum Command {
     Analyze(AnalyzeArgs),
     /// Run the preset's maneuver (θ1 from π/4 to 3π/4) on the simulated plant.
     Simulate(SimulateArgs),
+    /// Watch a session live over its WebSocket stream: θ1, θ2, u, state, seq and drops,
+    /// updated in place; ends with the run (or Ctrl-C).
+    Watch(WatchArgs),
+    /// Be a session's `external` controller: answer each period's observation with a
+    /// torque computed here (client-side LQR), over the network.
+    Control(ControlArgs),
 }
 
 /// What both subcommands use to build a configuration.
@@ -100,4 +106,60 @@ pub enum EstimatorChoice {
     Ekf,
     /// The plant's true state (the paper's "real state instead of the EKF").
     True,
+}
+
+/// `pendulab control`.
+#[derive(Debug, Args)]
+pub struct ControlArgs {
+    /// The session id (its controller must be `external`).
+    pub session: String,
+    /// The control law: the LQR gain schedule of the session's maneuver, designed here.
+    #[arg(long)]
+    pub lqr: bool,
+    /// The lab server.
+    #[arg(long, default_value = "http://127.0.0.1:8080", value_name = "URL")]
+    pub server: String,
+    /// LQR state weight ρ (default: the session's external spec's).
+    #[arg(long, value_name = "R")]
+    pub rho: Option<f64>,
+    /// LQR input weight η (default: the session's external spec's).
+    #[arg(long, value_name = "E")]
+    pub eta: Option<f64>,
+    /// How observations and torques travel.
+    #[arg(long, value_enum, default_value = "ws")]
+    pub transport: Transport,
+    /// Start the session once connected (POST …/start), so no period is missed.
+    #[arg(long)]
+    pub start: bool,
+}
+
+/// `--transport`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Transport {
+    /// The session's WebSocket stream (`observations=true`).
+    Ws,
+    /// zenoh (`…/observation`, `…/cmd/torque`).
+    Zenoh,
+}
+
+/// `pendulab watch`.
+#[derive(Debug, Args)]
+pub struct WatchArgs {
+    /// The session id.
+    pub session: String,
+    /// The lab server.
+    #[arg(long, default_value = "http://127.0.0.1:8080", value_name = "URL")]
+    pub server: String,
+    /// Every Nth sample.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub decimation: u32,
+    /// Messages per second.
+    #[arg(long, default_value_t = 10.0, value_name = "HZ")]
+    pub batch_hz: f64,
+    /// Print the first frames message's line and exit.
+    #[arg(long)]
+    pub once: bool,
+    /// Exit after this many frames messages (one line each).
+    #[arg(long, value_name = "N")]
+    pub count: Option<u64>,
 }

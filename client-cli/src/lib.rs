@@ -4,6 +4,9 @@
 //! - [`args`]: the clap command line (`analyze`, `simulate`).
 //! - [`config`]: preset + `--controller` + `--set NAME=VALUE` → a validated [`RunConfig`].
 //! - [`analyze`]: `pendulab analyze`: the linear analysis at an equilibrium, as JSON or a table.
+//! - [`control`]: `pendulab control SESSION --lqr`: a client-side LQR as a session's
+//!   external controller, over the WebSocket stream.
+//! - [`watch`]: `pendulab watch SESSION`: a live terminal view of a session's stream.
 //! - [`simulate`]: `pendulab simulate`: runs a maneuver, streams CSV, keeps a plot's worth of
 //!   samples, prints the [`pendulab_protocol::RunSummary`].
 //! - [`csv`]: the per-step CSV format (header and rows).
@@ -19,10 +22,12 @@
 pub mod analyze;
 pub mod args;
 pub mod config;
+pub mod control;
 pub mod csv;
 pub mod output;
 pub mod plot;
 pub mod simulate;
+pub mod watch;
 
 use std::fmt;
 
@@ -96,5 +101,7 @@ pub fn run(cli: args::Cli) -> Result<(), CliError> {
     match cli.command {
         args::Command::Analyze(a) => analyze::run(&a, &mut out),
         args::Command::Simulate(s) => simulate::run(&s, &mut out),
+        args::Command::Watch(w) => watch::run(&w, &mut out),
+        args::Command::Control(c) => control::run(&c, &mut out),
     }
 }

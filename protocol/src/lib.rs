@@ -9,18 +9,24 @@
 //! - [`run`]: a whole experiment ([`run::RunConfig`]), its samples and its summary.
 //! - [`session`]: the server's session, stats and run documents, and its problem body.
 //! - [`presets`]: the paper's Table 1 and Figure 6 configurations.
+//! - [`telemetry`]: live stream messages (frames, events, drop notices) and client commands.
+//! - [`keys`]: the zenoh key expressions under `pendulab/<node>/…`.
+//! - [`external`]: the external controller's observations, torque commands and stats.
 //!
 //! Everything here is serde data with `deny_unknown_fields`: a misspelt field is an
 //! error, never silently ignored. No async, no I/O.
 
 pub mod analysis;
 pub mod controller;
+pub mod external;
+pub mod keys;
 pub mod maneuver;
 pub mod params;
 pub mod presets;
 pub mod run;
 pub mod sensor;
 pub mod session;
+pub mod telemetry;
 pub mod validate;
 
 pub use analysis::Analysis;

@@ -190,6 +190,9 @@ pub struct SessionStats {
     pub queue_drops: u64,
     /// Sample batches waiting for the recorder (never dropped).
     pub recorder_backlog: u64,
+    /// The external controller's counters and round-trip latency (external runs only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub external: Option<crate::external::ExternalStats>,
 }
 
 /// `POST /api/v1/runs/simulate`: run a session's configuration, or a given one, as fast as possible.

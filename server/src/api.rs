@@ -102,6 +102,14 @@ fn routes() -> Api {
     .add(Method::GET, "/api/v1/runs", get(list_runs))
     .add(Method::GET, "/api/v1/runs/{id}", get(get_run))
     .add(Method::GET, "/api/v1/runs/{id}/samples", get(run_samples))
+    // telemetry: WebSocket streams.
+    .add(
+        Method::GET,
+        "/api/v1/sessions/{id}/stream",
+        get(crate::ws::stream),
+    )
+    // foxglove: the Foxglove WebSocket protocol.
+    .add(Method::GET, "/foxglove", get(crate::foxglove::serve))
 }
 
 /// Every (method, path) the router serves.

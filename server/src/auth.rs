@@ -37,6 +37,13 @@ fn authorize(_req: &Request) -> Result<Caller, ApiError> {
     Ok(Caller::anonymous())
 }
 
+/// Decides whether `caller` may send `command` (`set_reference`, `estop`, `torque`,
+/// `subscribe`) on the stream of `session`. Currently allows all; the security issue
+/// restricts it (observers may only subscribe).
+pub fn authorize_command(_caller: &Caller, _session: &str, _command: &str) -> Result<(), ApiError> {
+    Ok(())
+}
+
 /// The middleware: mutating requests are authorized; every request carries a [`Caller`].
 pub async fn layer(mut req: Request, next: Next) -> Response {
     let caller = if is_mutating(req.method()) {

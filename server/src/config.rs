@@ -34,6 +34,8 @@ pub struct Config {
     /// Capacity of the recorder's queue, in sample batches (a full queue backs up in the
     /// loop's own buffer; samples are never dropped).
     pub recorder_queue_batches: usize,
+    /// zenoh: the `[zenoh]` table (see [`crate::zenoh_link::conf`]).
+    pub zenoh: crate::zenoh_link::ZenohOptions,
 }
 
 impl Default for Config {
@@ -49,6 +51,7 @@ impl Default for Config {
             spin_margin_us: 150,
             rt_priority: 0,
             recorder_queue_batches: 16_384,
+            zenoh: crate::zenoh_link::ZenohOptions::default(),
         }
     }
 }
@@ -116,6 +119,15 @@ impl Config {
         if self.recorder_queue_batches == 0 {
             return bad("recorder_queue_batches", "must be at least 1");
         }
+        if self.zenoh.enabled && !pendulab_protocol::keys::is_valid_chunk(&self.node) {
+            return bad(
+                "node",
+                "must be usable as a zenoh key chunk: no '/', '*', '$', '#', '?' or spaces",
+            );
+        }
+        if let Err(message) = self.zenoh.check() {
+            return bad("zenoh", message);
+        }
         Ok(())
     }
 
@@ -182,6 +194,38 @@ pub struct Args {
     /// Recorder queue capacity in sample batches [default: 16384].
     #[arg(long, env = "PENDULAB_RECORDER_QUEUE_BATCHES", value_name = "N")]
     pub recorder_queue_batches: Option<usize>,
+    /// Run without zenoh.
+    #[arg(long, env = "PENDULAB_NO_ZENOH")]
+    pub no_zenoh: bool,
+    /// A standard zenoh JSON5 config file to start from (the zenoh flags override it).
+    #[arg(long, env = "PENDULAB_ZENOH_CONFIG", value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// zenoh endpoint to listen on, repeatable [default: tcp/127.0.0.1:7447, or an
+    /// OS-chosen port when that one is busy].
+    #[arg(
+        long,
+        env = "PENDULAB_ZENOH_LISTEN",
+        value_name = "ENDPOINT",
+        value_delimiter = ','
+    )]
+    pub zenoh_listen: Vec<String>,
+    /// zenoh endpoint (router or peer) to connect to, repeatable, e.g. tcp/router:7447.
+    #[arg(
+        long,
+        env = "PENDULAB_ZENOH_CONNECT",
+        value_name = "ENDPOINT",
+        value_delimiter = ','
+    )]
+    pub zenoh_connect: Vec<String>,
+    /// zenoh role [default: peer].
+    #[arg(long, env = "PENDULAB_ZENOH_MODE", value_name = "MODE")]
+    pub zenoh_mode: Option<crate::zenoh_link::ZenohMode>,
+    /// Turn on zenoh multicast and gossip scouting (off by default: multicast leaves the machine).
+    #[arg(long, env = "PENDULAB_ZENOH_SCOUTING")]
+    pub zenoh_scouting: bool,
+    /// Telemetry batches per second per session on zenoh, 1..=1000 [default: 1000].
+    #[arg(long, env = "PENDULAB_ZENOH_BATCH_HZ", value_name = "HZ")]
+    pub zenoh_batch_hz: Option<f64>,
 }
 
 impl Args {
@@ -221,6 +265,27 @@ impl Args {
         if let Some(v) = self.recorder_queue_batches {
             c.recorder_queue_batches = v;
         }
+        if self.no_zenoh {
+            c.zenoh.enabled = false;
+        }
+        if let Some(v) = &self.zenoh_config {
+            c.zenoh.config = Some(v.clone());
+        }
+        if !self.zenoh_listen.is_empty() {
+            c.zenoh.listen = self.zenoh_listen.clone();
+        }
+        if !self.zenoh_connect.is_empty() {
+            c.zenoh.connect = self.zenoh_connect.clone();
+        }
+        if let Some(v) = self.zenoh_mode {
+            c.zenoh.mode = Some(v);
+        }
+        if self.zenoh_scouting {
+            c.zenoh.scouting = true;
+        }
+        if let Some(v) = self.zenoh_batch_hz {
+            c.zenoh.batch_hz = v;
+        }
         c.check()?;
         Ok(c)
     }
@@ -244,6 +309,27 @@ mod tests {
         let c = args.resolve().unwrap();
         assert_eq!(c.listen.port(), 9000);
         assert_eq!(c.max_sessions, 5);
+        std::fs::write(
+            &path,
+            "[zenoh]\nmode = \"client\"\nconnect = [\"tcp/127.0.0.1:7999\"]\nbatch_hz = 100\n",
+        )
+        .unwrap();
+        let c = args.resolve().unwrap();
+        assert_eq!(c.zenoh.mode, Some(crate::zenoh_link::ZenohMode::Client));
+        assert_eq!(c.zenoh.connect, vec!["tcp/127.0.0.1:7999".to_string()]);
+        assert_eq!(c.zenoh.batch_hz, 100.0);
+        assert!(c.zenoh.enabled);
+        let off = Args {
+            config: Some(path.clone()),
+            no_zenoh: true,
+            zenoh_listen: vec!["tcp/127.0.0.1:7998".into()],
+            ..Args::default()
+        };
+        let c = off.resolve().unwrap();
+        assert!(!c.zenoh.enabled);
+        assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7998".to_string()]);
+        std::fs::write(&path, "[zenoh]\nbatch_hz = 0\n").unwrap();
+        assert!(matches!(args.resolve(), Err(ConfigError::Invalid { .. })));
         std::fs::write(&path, "lisen = 1\n").unwrap();
         assert!(matches!(args.resolve(), Err(ConfigError::Parse { .. })));
         std::fs::remove_dir_all(&dir).unwrap();

@@ -8,12 +8,17 @@
 //! - [`auth`]: the one hook every mutating request passes through (allows all for now).
 //! - [`session`]: sessions and their state machine (idle → running ⇄ paused → ended).
 //! - [`rt`]: the real-time shards that pace sessions against absolute deadlines.
+//! - [`external`]: the external controller's channel: observations out, torques in, stats.
 //! - [`stats`]: the loop's timing histograms and counters.
 //! - [`plant`]: which [`pendulab_control::plant::Plant`] a session drives.
 //! - [`store`]: the SQLite run store and its writer thread.
 //! - [`export`]: a run's samples as CSV or MCAP.
 //! - [`metrics`]: `/metrics` in the Prometheus text format.
 //! - [`shutdown`]: SIGINT/SIGTERM handling.
+//! - [`telemetry`]: per-session fan-out of the loop's samples and events to subscribers.
+//! - [`ws`]: the WebSocket stream of a session (`/api/v1/sessions/{id}/stream`).
+//! - [`foxglove`]: the Foxglove WebSocket protocol at `/foxglove`.
+//! - [`zenoh_link`]: the zenoh session: telemetry, events, liveliness, queryables, commands.
 //!
 //! [`run`] takes a bound listener, so a test binds `127.0.0.1:0` and knows the address.
 
@@ -21,6 +26,8 @@ pub mod api;
 pub mod auth;
 pub mod config;
 pub mod export;
+pub mod external;
+pub mod foxglove;
 pub mod metrics;
 pub mod openapi;
 pub mod plant;
@@ -30,6 +37,9 @@ pub mod session;
 pub mod shutdown;
 pub mod stats;
 pub mod store;
+pub mod telemetry;
+pub mod ws;
+pub mod zenoh_link;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -49,6 +59,9 @@ pub enum ServerError {
     /// Serving HTTP.
     #[error("http: {0}")]
     Io(#[from] std::io::Error),
+    /// zenoh could not start.
+    #[error(transparent)]
+    Zenoh(#[from] zenoh_link::ZenohError),
     /// A startup or shutdown task.
     #[error("task: {0}")]
     Task(#[from] tokio::task::JoinError),
@@ -89,9 +102,15 @@ pub async fn run(
         batch_permits: Arc::new(tokio::sync::Semaphore::new(config.shard_count())),
         openapi: Arc::new(openapi::document()),
     };
+    let zenoh =
+        zenoh_link::ZenohLink::start(&config.zenoh, &config.node, state.sessions.clone()).await?;
+    let sessions_for_telemetry = state.sessions.clone(); // telemetry
     let app = api::router(state, config.max_body_bytes);
     let addr = listener.local_addr()?;
     tracing::info!(%addr, node = %config.node, db = %store.path().display(), shards = config.shard_count(), "pendulab-server listening on http://{addr}");
+    // telemetry: TCP_NODELAY and a bounded kernel send buffer on every connection.
+    use axum::serve::ListenerExt as _;
+    let listener = listener.tap_io(ws::tune_socket);
     let served = axum::serve(listener, app)
         .with_graceful_shutdown(shutdown)
         .await;
@@ -101,6 +120,10 @@ pub async fn run(
         store.close();
     })
     .await?;
+    sessions_for_telemetry.close_telemetry().await; // telemetry: hub tasks end, streams close
+    if let Some(z) = zenoh {
+        z.shutdown().await;
+    }
     served?;
     tracing::info!("pendulab-server stopped");
     Ok(())

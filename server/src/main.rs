@@ -7,7 +7,12 @@ fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_env("PENDULAB_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                // zenoh's peer routing warns at every start that gossip (off here on
+                // purpose: nothing is discovered beyond the configured endpoints) cannot
+                // de-duplicate across region gateways, which pendulab does not use.
+                .unwrap_or_else(|_| {
+                    tracing_subscriber::EnvFilter::new("info,zenoh::net::routing::hat::peer=error")
+                }),
         )
         .with_writer(std::io::stderr)
         .init();

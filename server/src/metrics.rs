@@ -10,6 +10,7 @@ use axum::middleware::Next;
 use axum::response::Response;
 
 use crate::api::AppState;
+use pendulab_protocol::external::ExternalStats;
 
 /// Counters kept outside the sessions.
 #[derive(Default)]
@@ -99,6 +100,7 @@ pub fn render(state: &AppState) -> String {
             "# HELP {name} {help}\n# TYPE {name} counter\n{name}{{node=\"{node}\"}} {v}"
         );
     }
+    render_external(&mut o, state);
     let _ = writeln!(
         o,
         "# HELP pendulab_http_requests_total HTTP requests by route and status.\n# TYPE pendulab_http_requests_total counter"
@@ -113,4 +115,72 @@ pub fn render(state: &AppState) -> String {
         }
     }
     o
+}
+
+/// A counter series: name, help, and how to read it.
+type Counter = (&'static str, &'static str, fn(&ExternalStats) -> u64);
+
+/// external: per-session counters and round-trip quantiles of external controllers.
+fn render_external(o: &mut String, state: &AppState) {
+    let stats = state.sessions.external_stats();
+    if stats.is_empty() {
+        return;
+    }
+    let node = escape(&state.node);
+    let counters: [Counter; 5] = [
+        (
+            "pendulab_external_commands_total",
+            "External torques applied in time.",
+            |s| s.commands,
+        ),
+        (
+            "pendulab_external_fallbacks_total",
+            "Periods whose external torque was late or missing (fallback applied).",
+            |s| s.fallbacks,
+        ),
+        (
+            "pendulab_external_late_commands_total",
+            "External torques that arrived after their deadline.",
+            |s| s.late_commands,
+        ),
+        (
+            "pendulab_external_stale_commands_total",
+            "External torques for another step than the current one.",
+            |s| s.stale_commands,
+        ),
+        (
+            "pendulab_external_observation_drops_total",
+            "Observations an external controller's queue lost.",
+            |s| s.observation_drops,
+        ),
+    ];
+    for (name, help, get) in counters {
+        let _ = writeln!(o, "# HELP {name} {help}\n# TYPE {name} counter");
+        for (id, s) in &stats {
+            let _ = writeln!(
+                o,
+                "{name}{{node=\"{node}\",session=\"{}\"}} {}",
+                escape(id),
+                get(s)
+            );
+        }
+    }
+    let name = "pendulab_external_rtt_us";
+    let _ = writeln!(
+        o,
+        "# HELP {name} External controller round trip, observation published to torque received (µs).\n# TYPE {name} gauge"
+    );
+    for (id, s) in &stats {
+        for (q, v) in [
+            ("0.5", s.rtt_us.p50),
+            ("0.99", s.rtt_us.p99),
+            ("1", s.rtt_us.max),
+        ] {
+            let _ = writeln!(
+                o,
+                "{name}{{node=\"{node}\",session=\"{}\",quantile=\"{q}\"}} {v}",
+                escape(id)
+            );
+        }
+    }
 }

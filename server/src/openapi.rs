@@ -7,14 +7,15 @@
 //! [`crate::api::router`] records every route it registers, and a test checks that the
 //! two lists agree.
 
+use pendulab_protocol::external::ExternalStats;
 use pendulab_protocol::session::{
     AnalysisRequest, CreateSession, Percentiles, RunInfo, RunList, SessionFrame, SessionInfo,
     SessionList, SessionStats, SimulateRequest, SimulateResponse,
 };
 use pendulab_protocol::{
-    Analysis, ControllerSpec, FieldError, LoopSpec, LqgSpec, LqrSpec, Maneuver, OpenLoopSpec,
-    PendulumParams, PolePlacementSpec, Problem, RunConfig, RunSummary, Sample, SensorSpec,
-    SessionState, SCHEMA_VERSION,
+    Analysis, ControllerSpec, ExternalSpec, FieldError, LoopSpec, LqgSpec, LqrSpec, Maneuver,
+    OpenLoopSpec, PendulumParams, PolePlacementSpec, Problem, RunConfig, RunSummary, Sample,
+    SensorSpec, SessionState, SCHEMA_VERSION,
 };
 use serde::Serialize;
 use serde_json::{json, Map, Value};
@@ -37,6 +38,8 @@ pub struct Operation {
     pub errors: &'static [u16],
     /// Query parameters: name, type, description.
     pub query: &'static [(&'static str, &'static str, &'static str)],
+    /// Longer description (Markdown), empty for none.
+    pub description: &'static str,
 }
 
 const fn op(
@@ -57,6 +60,7 @@ const fn op(
         ok,
         errors,
         query: &[],
+        description: "",
     }
 }
 
@@ -231,7 +235,7 @@ pub const OPERATIONS: &[Operation] = &[
         "GET",
         "/api/v1/sessions/{id}/stats",
         "session_stats",
-        "Loop timing: steps, period p50/p99/max, deadline misses, drops",
+        "Loop timing: steps, period p50/p99/max, deadline misses, drops; external controller: fallbacks, stale commands, round trip p50/p99/max",
         None,
         (200, Some("SessionStats")),
         &[404],
@@ -300,7 +304,82 @@ pub const OPERATIONS: &[Operation] = &[
             &[400, 404],
         )
     },
+    // telemetry: the WebSocket streams.
+    Operation {
+        query: STREAM_QUERY,
+        description: STREAM_DESCRIPTION,
+        ..op(
+            "GET",
+            "/api/v1/sessions/{id}/stream",
+            "session_stream",
+            "WebSocket: the session's live telemetry and operator commands",
+            None,
+            (101, Some("websocket")),
+            &[400, 404, 426],
+        )
+    },
+    // foxglove: the Foxglove WebSocket protocol.
+    Operation {
+        query: crate::foxglove::OPENAPI_QUERY,
+        description: crate::foxglove::OPENAPI_DESCRIPTION,
+        ..op(
+            "GET",
+            "/foxglove",
+            "foxglove",
+            "WebSocket (subprotocol foxglove.websocket.v1): every session as a Foxglove channel",
+            None,
+            (101, Some("websocket")),
+            &[400, 426],
+        )
+    },
 ];
+
+const STREAM_QUERY: &[(&str, &str, &str)] = &[
+    (
+        "batch_hz",
+        "number",
+        "messages per second, 0.1..=1000 (default 50), counted in loop periods",
+    ),
+    (
+        "decimation",
+        "integer",
+        "send the samples whose k is a multiple of N (default 1: every sample)",
+    ),
+    (
+        "fields",
+        "string",
+        "comma-separated: k, t, x, x_hat, y, r, u, ns (server timestamp), all (default: k,t,x,x_hat,y,r,u)",
+    ),
+    (
+        "queue",
+        "integer",
+        "messages the server keeps for this client before dropping the oldest, 1..=4096 (default 64)",
+    ),
+    (
+        "observations",
+        "boolean",
+        "external controller: also send each period's {\"type\":\"observation\",\"k\",\"t\",\"y\",\"x_hat\",\"r\",\"server_ns\"} at once (not batched); answer with {\"type\":\"torque\",\"k\",\"u\"} (no ack; late or stale torques are counted in …/stats)",
+    ),
+];
+
+const STREAM_DESCRIPTION: &str = "Upgrades to a WebSocket (JSON text messages; every message \
+has `v`, the schema version, and `type`). The server first sends `subscribed` (the options in \
+force), then `frames` (schema TelemetryFrames: `seq`, `session`, `run`, `t0`, `k0`, `ns` = when \
+the loop produced the last sample, Unix ns, and `samples` with the chosen fields), `event` \
+(TelemetryEvent: `run_started`, `state_changed` (paused/running), `run_ended` (finished, \
+stopped with its reason, e.g. `e-stop`, or faulted with the fault), `session_closed`) and \
+`dropped` (TelemetryDropped: `count` messages this client lost because it read too slowly; \
+its queue drops the oldest frames, never the loop's deadline or another client's stream). \
+`seq` counts the messages of one subscription without gaps. The client may send \
+(StreamCommand): `{\"type\":\"subscribe\",\"batch_hz\":…,\"decimation\":…,\"fields\":\"x,u\",\"queue\":…}` \
+(replaces the subscription; `seq` restarts), `{\"type\":\"set_reference\",\"theta1\":…}` (new \
+final θ1, rad), `{\"type\":\"estop\"}` (zero torque now; the run ends as stopped, reason \
+`e-stop`) and `{\"type\":\"torque\",\"k\":…,\"u\":…}` (external controllers). Commands are \
+answered with `ack` or `error` (StreamReply); a malformed message gets `error` and the socket \
+stays open. The server pings every 5 s and drops a client silent for 20 s or whose send \
+blocks for 10 s. The same documents are published over zenoh. The Foxglove WebSocket \
+protocol (`foxglove.websocket.v1`) is served at `/foxglove`: one JSON channel \
+`/pendulab/<session>/state` per session.";
 
 /// A JSON Schema of the shape of `v`: types, properties and array items.
 fn shape(v: &Value) -> Value {
@@ -448,11 +527,22 @@ fn components() -> Map<String, Value> {
         ControllerSpec::Lqg(LqgSpec::default()),
         ControllerSpec::PolePlacement(PolePlacementSpec::default()),
         ControllerSpec::OpenLoop(OpenLoopSpec { u: 0.0 }),
+        ControllerSpec::External(ExternalSpec::default()),
     ];
     add(
         "ControllerSpec",
         json!({
-            "description": "The controller, tagged by `kind`",
+            "description": "The controller, tagged by `kind`. `external`: the operator's own \
+                controller in the loop. Each period k the server publishes an observation \
+                `{\"v\":1,\"type\":\"observation\",\"session\",\"k\",\"t\",\"y\",\"x_hat\",\"r\",\"server_ns\"}` \
+                (WebSocket stream clients that subscribed with `observations`; zenoh key \
+                `pendulab/<node>/sessions/<id>/observation`) and waits until `deadline_us` \
+                after the period's start (< loop.ts) for the torque of that k (WebSocket \
+                `{\"type\":\"torque\",\"k\",\"u\"}`, zenoh put `{\"k\",\"u\"}` on `…/cmd/torque`). \
+                A late or missing torque takes the `fallback` (`hold`: last torque, `zero`, \
+                `lqr`: the server's scheduled LQR with `rho`, `eta` on its EKF estimate); \
+                torques for another k are ignored. Counters and round-trip latency: \
+                GET …/stats → `external`.",
             "oneOf": kinds.iter().map(|k| component(k.kind(), k)).collect::<Vec<_>>(),
             "discriminator": {"propertyName": "kind"},
         }),
@@ -522,7 +612,11 @@ fn components() -> Map<String, Value> {
     add(
         "SessionStats",
         component(
-            "Loop timing",
+            "Loop timing; `external` (external controllers only): observations published, \
+             torques applied (`commands`), periods left to the fallback (`fallbacks`: late or \
+             missing torque), ignored torques (`late_commands` after the deadline, \
+             `stale_commands` for another k, `duplicate_commands`), and the round trip \
+             observation published → torque received (`rtt_us`, µs)",
             &SessionStats {
                 v: SCHEMA_VERSION,
                 steps: 2000,
@@ -533,6 +627,20 @@ fn components() -> Map<String, Value> {
                 deadline_misses: 0,
                 queue_drops: 0,
                 recorder_backlog: 0,
+                external: Some(ExternalStats {
+                    observations: 2000,
+                    observation_drops: 0,
+                    commands: 1990,
+                    fallbacks: 10,
+                    late_commands: 8,
+                    stale_commands: 0,
+                    duplicate_commands: 0,
+                    rtt_us: Percentiles {
+                        p50: 150.0,
+                        p99: 420.0,
+                        max: 900.0,
+                    },
+                }),
             },
         ),
     );
@@ -607,6 +715,7 @@ fn components() -> Map<String, Value> {
     );
     s["properties"]["state"] = states();
     add("Problem", s);
+    telemetry_components(&mut add, &sample);
     add(
         "Health",
         component("Liveness", &json!({"status": "ok", "node": "lab-1"})),
@@ -633,6 +742,9 @@ fn success(ok: Option<&str>) -> Value {
             "application/json": {"schema": {"type": "array", "items": reference("Sample")}},
             "application/x-mcap": {"schema": {"type": "string", "format": "binary"}},
         }}),
+        Some("websocket") => {
+            json!({"description": "switching protocols: a WebSocket (see the operation's description)"})
+        }
         Some(name) => {
             json!({"description": "ok", "content": {"application/json": {"schema": reference(name)}}})
         }
@@ -645,6 +757,7 @@ fn error_text(status: u16) -> &'static str {
         404 => "no such session or run",
         409 => "invalid in the current state (the body names it)",
         413 => "body over the size limit",
+        426 => "not a WebSocket upgrade request",
         422 => "validation failed; `errors` names each field",
         429 => "a limit was reached",
         503 => "busy or shutting down",
@@ -679,6 +792,9 @@ pub fn document() -> Value {
             "parameters": params,
             "responses": responses,
         });
+        if !o.description.is_empty() {
+            operation["description"] = json!(o.description);
+        }
         if let Some(body) = o.body {
             operation["requestBody"] = json!({"required": true, "content": {"application/json": {"schema": reference(body)}}});
         }
@@ -695,4 +811,109 @@ pub fn document() -> Value {
         "paths": paths,
         "components": {"schemas": components()},
     })
+}
+
+/// telemetry: example-derived schemas of the stream's messages.
+fn telemetry_components(add: &mut impl FnMut(&str, Value), sample: &Sample) {
+    use pendulab_protocol::telemetry::{
+        ClientMsg, DroppedMsg, EventKind, EventMsg, FrameSample, FramesMsg, ReplyMsg,
+        SubscribeRequest, TelemetryMsg,
+    };
+    let frames = TelemetryMsg::Frames(FramesMsg {
+        v: SCHEMA_VERSION,
+        seq: 12,
+        session: "3f1c…".into(),
+        run: "9a2b…".into(),
+        t0: sample.t,
+        k0: sample.k,
+        ns: 1_700_000_000_000_000_000,
+        samples: vec![FrameSample {
+            k: Some(sample.k),
+            t: Some(sample.t),
+            x: Some(sample.x),
+            x_hat: Some(sample.x_hat),
+            y: Some(sample.y),
+            r: Some(sample.r),
+            u: Some(sample.u),
+            ns: Some(1_700_000_000_000_000_000),
+        }],
+    });
+    add(
+        "TelemetryFrames",
+        component(
+            "A batch of samples (only the subscribed fields present)",
+            &frames,
+        ),
+    );
+    let event = TelemetryMsg::Event(EventMsg {
+        v: SCHEMA_VERSION,
+        seq: 13,
+        session: "3f1c…".into(),
+        event: EventKind::RunEnded,
+        run: Some("9a2b…".into()),
+        state: SessionState::Stopped,
+        reason: Some("e-stop".into()),
+        steps: Some(2000),
+        ns: 1_700_000_000_000_000_000,
+    });
+    let mut e = component("A state change of the session or its run", &event);
+    e["properties"]["state"] = states();
+    e["properties"]["event"] = json!({"type": "string", "enum": ["run_started", "state_changed", "run_ended", "session_closed"]});
+    add("TelemetryEvent", e);
+    add(
+        "TelemetryDropped",
+        component(
+            "Messages this client lost (its queue was full)",
+            &TelemetryMsg::Dropped(DroppedMsg {
+                v: SCHEMA_VERSION,
+                seq: 14,
+                count: 3,
+            }),
+        ),
+    );
+    let commands = [
+        ClientMsg::Subscribe(SubscribeRequest {
+            batch_hz: Some(50.0),
+            decimation: Some(1),
+            fields: Some(pendulab_protocol::telemetry::Fields::all()),
+            queue: Some(64),
+        }),
+        ClientMsg::SetReference { theta1: 2.0 },
+        ClientMsg::Estop {},
+        ClientMsg::Torque { k: 1234, u: 0.5 },
+    ];
+    add(
+        "StreamCommand",
+        json!({
+            "description": "What a client may send on the stream, tagged by `type`",
+            "oneOf": commands.iter().map(|c| component(c.name(), c)).collect::<Vec<_>>(),
+            "discriminator": {"propertyName": "type"},
+        }),
+    );
+    let replies = [
+        ReplyMsg::Subscribed {
+            v: SCHEMA_VERSION,
+            session: "3f1c…".into(),
+            batch_hz: 50.0,
+            decimation: 1,
+            fields: pendulab_protocol::telemetry::Fields::all(),
+            queue: 64,
+        },
+        ReplyMsg::Ack {
+            v: SCHEMA_VERSION,
+            command: "estop".into(),
+        },
+        ReplyMsg::Error {
+            v: SCHEMA_VERSION,
+            message: "malformed command: …".into(),
+        },
+    ];
+    add(
+        "StreamReply",
+        json!({
+            "description": "The server's answers on the stream, tagged by `type`",
+            "oneOf": replies.iter().map(|r| component("reply", r)).collect::<Vec<_>>(),
+            "discriminator": {"propertyName": "type"},
+        }),
+    );
 }

@@ -20,8 +20,8 @@ use std::sync::{Arc, Mutex, OnceLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use pendulab_control::closed_loop::{LoopCore, SummaryBuilder};
-use pendulab_control::plant::Plant;
+use pendulab_control::closed_loop::{LoopCore, StepOutcome, SummaryBuilder};
+use pendulab_control::plant::{Plant, PlantError};
 use pendulab_protocol::{RunConfig, Sample, SessionState};
 
 use crate::stats::LoopStats;
@@ -46,6 +46,8 @@ pub enum Command {
     Resume,
     /// End the run as stopped, with zero torque.
     Stop,
+    /// Emergency stop: zero torque now, the run ends as stopped with reason "e-stop".
+    EStop,
     /// A new final reference θ1 for the same controller.
     SetTarget {
         /// The new final θ1 (rad).
@@ -157,6 +159,12 @@ pub struct Job {
     poll_at: Instant,
     paused: bool,
     ended: bool,
+    /// telemetry: the run's tap into its session's hub (see [`Job::with_telemetry`]).
+    tele: Option<crate::telemetry::Tap>,
+    /// external: the run's end of its external-controller channel.
+    external: Option<crate::external::LoopSide>,
+    /// external: a period between its halves: (k, its start deadline, when to finish it).
+    waiting: Option<(u64, Instant, Instant)>,
 }
 
 impl Job {
@@ -192,13 +200,30 @@ impl Job {
             poll_at: now,
             paused: false,
             ended: false,
+            tele: None,
+            external: None,
+            waiting: None,
         }
+    }
+
+    /// telemetry: streams this run's samples and state changes through `tap`.
+    pub fn with_telemetry(mut self, tap: crate::telemetry::Tap) -> Self {
+        self.tele = Some(tap);
+        self
+    }
+
+    /// external: splits each period at `side.deadline` for the client's torque.
+    pub fn with_external(mut self, side: crate::external::LoopSide) -> Self {
+        self.external = Some(side);
+        self
     }
 
     /// When the shard should look at this job next.
     fn wake_at(&self) -> Instant {
         if self.ended || self.paused {
             self.poll_at
+        } else if let Some((_, _, finish_at)) = self.waiting {
+            finish_at
         } else {
             self.next_deadline
         }
@@ -218,6 +243,12 @@ impl Job {
     }
 
     fn tick(&mut self, epoch: Instant) {
+        if self.waiting.is_some() && !self.ended {
+            self.finish_external();
+            self.flush(false);
+            self.poll_at = Instant::now() + POLL;
+            return;
+        }
         if !self.ended {
             while let Ok(cmd) = self.commands.try_recv() {
                 self.command(cmd, epoch);
@@ -241,13 +272,20 @@ impl Job {
                     self.wall_before += since.elapsed();
                 }
                 self.last_start = None;
+                if let Some(t) = self.tele.as_mut() {
+                    t.state(SessionState::Paused, &self.shared.stats); // telemetry
+                }
             }
             Command::Resume if self.paused => {
                 self.paused = false;
                 self.align(epoch, Instant::now());
+                if let Some(t) = self.tele.as_mut() {
+                    t.state(SessionState::Running, &self.shared.stats); // telemetry
+                }
             }
             Command::Pause | Command::Resume => {}
             Command::Stop => self.end(SessionState::Stopped, Some("stopped by request".into())),
+            Command::EStop => self.end(SessionState::Stopped, Some("e-stop".into())),
             Command::SetTarget {
                 theta1_final,
                 reply,
@@ -278,7 +316,39 @@ impl Job {
         self.last_start = Some(start);
         self.pending.push((period, lateness));
 
-        let outcome = self.core.step(&mut *self.plant);
+        // external: the first half now, the second at `deadline + ext.deadline` (see
+        // `finish_external`); the shard steps other jobs in between.
+        let outcome = match self.external.as_ref() {
+            Some(ext) => match self.core.begin_step(&mut *self.plant) {
+                Ok(obs) => {
+                    ext.publish(&obs);
+                    self.waiting = Some((obs.k, deadline, deadline + ext.deadline));
+                    return;
+                }
+                Err(e) => Err(e),
+            },
+            None => self.core.step(&mut *self.plant),
+        };
+        self.after_step(outcome, deadline);
+    }
+
+    /// external: the second half of a split period, at its deadline inside the period,
+    /// with the client's torque for that k if it came in time (else the fallback).
+    fn finish_external(&mut self) {
+        let Some((k, deadline, _)) = self.waiting.take() else {
+            return;
+        };
+        let u = self.external.as_ref().and_then(|e| e.take(k));
+        let outcome = self.core.finish_step(&mut *self.plant, u);
+        if let (Some(ext), Ok(out)) = (self.external.as_ref(), outcome.as_ref()) {
+            ext.record(out.fallback);
+        }
+        self.after_step(outcome, deadline);
+    }
+
+    /// What follows the control law: the sample's consumers, the end checks, the timing
+    /// of the period that started at `deadline`.
+    fn after_step(&mut self, outcome: Result<StepOutcome, PlantError>, deadline: Instant) {
         let shared = Arc::clone(&self.shared);
         let stats = &shared.stats;
         stats.steps.fetch_add(1, Ordering::Relaxed);
@@ -289,6 +359,9 @@ impl Job {
                     s.push(&out.sample, out.saturated);
                 }
                 self.batch.push(out.sample);
+                if let Some(t) = self.tele.as_mut() {
+                    t.push(&out.sample, Instant::now(), stats); // telemetry
+                }
                 if let Some(fault) = out.fault {
                     self.end(SessionState::Faulted, Some(fault.to_string()));
                 } else if self.core.k() >= self.total_steps {
@@ -369,7 +442,15 @@ impl Job {
             _ => tracing::info!(run = %self.shared.run_id, state = state.as_str(), "run ended"),
         }
         self.ended = true;
+        self.waiting = None;
+        if let Some(ext) = &self.external {
+            ext.close();
+        }
         self.shared.end(state, reason);
+        // telemetry: the last frames, then closing the tap tells the hub the run ended.
+        if let Some(mut t) = self.tele.take() {
+            t.flush(&self.shared.stats);
+        }
     }
 
     fn queue_batch(&mut self) {

@@ -14,10 +14,12 @@ use pendulab_control::closed_loop::LoopCore;
 use pendulab_protocol::session::{CreateSession, SessionFrame, SessionInfo, SessionStats};
 use pendulab_protocol::{RunConfig, SessionState, Validate, ValidationErrors, SCHEMA_VERSION};
 
+use crate::external::{ExternalError, ExternalPort, TorqueOutcome};
 use crate::plant::PlantKind;
 use crate::problem::ApiError;
 use crate::rt::{self, Command, Job, RunShared, Scheduler};
 use crate::store::{now_ms, RunKind, Store, StoreMsg};
+use crate::telemetry::SessionHub;
 
 /// One session.
 struct Session {
@@ -34,6 +36,10 @@ struct Session {
     /// Set while a start designs its controller (the table is unlocked then): other
     /// changes are refused until it is done.
     starting: bool,
+    /// telemetry: the session's fan-out, outliving its runs; closed when it is deleted.
+    hub: Arc<SessionHub>,
+    /// external: the session's external-controller channel (observations out, torques in).
+    external: Arc<ExternalPort>,
 }
 
 impl Session {
@@ -114,6 +120,8 @@ pub struct Sessions {
     max_sessions: usize,
     max_run_steps: u64,
     retired: Retired,
+    /// Bumped when a session is created or deleted (the zenoh link follows it).
+    changes: tokio::sync::watch::Sender<u64>,
 }
 
 /// Checks a whole configuration and the run-length limit.
@@ -158,9 +166,12 @@ impl Sessions {
                     let Some(plant) = PlantKind::parse(&s.plant) else {
                         continue;
                     };
+                    let hub = SessionHub::new(&s.id);
                     table.insert(
                         s.id.clone(),
                         Session {
+                            hub,
+                            external: Arc::new(ExternalPort::new(&s.id)),
                             id: s.id,
                             created_ms: s.created_ms,
                             plant,
@@ -185,6 +196,7 @@ impl Sessions {
             max_sessions,
             max_run_steps,
             retired: Retired::default(),
+            changes: tokio::sync::watch::Sender::new(0),
         }
     }
 
@@ -246,8 +258,11 @@ impl Sessions {
         }
         errs.into_result()?;
         check_config(&config, self.max_run_steps)?;
+        let id = uuid::Uuid::new_v4().to_string();
         let session = Session {
-            id: uuid::Uuid::new_v4().to_string(),
+            hub: SessionHub::new(&id),
+            external: Arc::new(ExternalPort::new(&id)),
+            id,
             created_ms: now_ms(),
             plant,
             real_time_factor: rtf,
@@ -267,7 +282,21 @@ impl Sessions {
         self.persist(&session);
         tracing::info!(session = %session.id, "session created");
         t.insert(session.id.clone(), session);
+        self.changes.send_modify(|n| *n += 1);
         Ok(info)
+    }
+
+    /// Follows creations and deletions: the value changes after each (see [`Sessions::ids`]).
+    pub fn changes(&self) -> tokio::sync::watch::Receiver<u64> {
+        self.changes.subscribe()
+    }
+
+    /// The ids of every session.
+    pub fn ids(&self) -> Vec<String> {
+        self.table
+            .lock()
+            .map(|t| t.keys().cloned().collect())
+            .unwrap_or_default()
     }
 
     /// `GET /sessions`, oldest first.
@@ -307,6 +336,8 @@ impl Sessions {
         }
         if let Some(s) = t.remove(id) {
             self.retire(&s);
+            s.hub.close(); // telemetry: ends the hub's task and its subscribers' streams
+            s.external.close(); // external: ends its fan-out task and observation streams
         }
         if let Err(e) = self
             .store
@@ -314,6 +345,7 @@ impl Sessions {
         {
             tracing::warn!(session = %id, error = %e, "session deletion not persisted");
         }
+        self.changes.send_modify(|n| *n += 1);
         tracing::info!(session = %id, "session deleted");
         Ok(())
     }
@@ -487,7 +519,17 @@ impl Sessions {
                 config: Box::new(cfg.clone()),
             })
             .map_err(|e| ApiError::Unavailable(e.to_string()))?;
-        let job = Job::new(shared.clone(), rx, &cfg, core, plant_box, rtf, store);
+        let job = Job::new(shared.clone(), rx, &cfg, core, plant_box, rtf, store)
+            .with_telemetry(s.hub.attach(shared.clone(), rt::wall_period(&cfg, rtf))); // telemetry
+        let job = match &cfg.controller {
+            pendulab_protocol::ControllerSpec::External(spec) => {
+                job.with_external(s.external.begin_run(spec, rtf))
+            }
+            _ => {
+                s.external.end_run();
+                job
+            }
+        };
         self.scheduler
             .spawn(job)
             .map_err(|e| ApiError::Unavailable(e.to_string()))?;
@@ -570,6 +612,7 @@ impl Sessions {
         }
         s.run = None;
         s.commands = None;
+        s.external.end_run();
         Ok(s.info())
     }
 
@@ -592,11 +635,13 @@ impl Sessions {
 
     /// `GET .../stats` (zeros before the first run).
     pub fn stats(&self, id: &str) -> Result<SessionStats, ApiError> {
-        let run = self.with(id, |s| Ok(s.run.clone()))?;
-        Ok(run.map(|r| r.stats.snapshot()).unwrap_or(SessionStats {
+        let (run, external) = self.with(id, |s| Ok((s.run.clone(), s.external.clone())))?;
+        let mut stats = run.map(|r| r.stats.snapshot()).unwrap_or(SessionStats {
             v: SCHEMA_VERSION,
             ..SessionStats::default()
-        }))
+        });
+        stats.external = external.stats();
+        Ok(stats)
     }
 
     /// Sessions per state, for `/metrics`.
@@ -625,6 +670,137 @@ impl Sessions {
             }
         }
         tot
+    }
+}
+
+// telemetry: the hub of each session and the commands the stream accepts.
+impl Sessions {
+    /// The telemetry hub of a session.
+    pub fn hub(&self, id: &str) -> Option<Arc<SessionHub>> {
+        self.table.lock().ok()?.get(id).map(|s| s.hub.clone())
+    }
+
+    /// Emergency stop: zero torque at the loop's next tick, the run ends as stopped with
+    /// reason "e-stop"; waits (bounded) for the loop.
+    pub async fn estop(&self, id: &str) -> Result<SessionInfo, ApiError> {
+        let run = self.with(id, |s| {
+            let (Some(run), Some(tx)) = (s.run.clone(), s.commands.clone()) else {
+                return Err(s.conflict("e-stop"));
+            };
+            if s.state().is_terminal() {
+                return Err(s.conflict("e-stop"));
+            }
+            tx.try_send(Command::EStop).map_err(|_| {
+                ApiError::Unavailable("the session's loop is busy; try again".into())
+            })?;
+            Ok(run)
+        })?;
+        for _ in 0..200 {
+            if run.state().is_terminal() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        self.get(id)
+    }
+
+    /// A new final reference θ1 (rad): reaches a running loop like a `PUT .../maneuver`
+    /// that changes only the final θ1 (the `SetTarget` command); an idle session keeps it
+    /// for its next run.
+    pub async fn set_reference(&self, id: &str, theta1: f64) -> Result<SessionInfo, ApiError> {
+        let mut m = self.config(id)?.maneuver;
+        m.final_state[0] = theta1;
+        match self.put(id, Part::Maneuver(m))? {
+            PutOutcome::Done(info) => Ok(info),
+            PutOutcome::Target { commands, config } => self.set_target(id, commands, *config).await,
+        }
+    }
+
+    /// An external controller's torque `u` (N·m) for step `k` of the session's run (the
+    /// WebSocket `{"type":"torque"}` message, zenoh `cmd/torque`). Never waits for the
+    /// loop. `Ok` says what became of it (only [`TorqueOutcome::Accepted`] is applied;
+    /// late, stale and duplicate torques are counted in the stats and ignored). Errors:
+    /// 404 for an unknown session, 409 when the session is not running an external
+    /// controller, 422 for a non-finite torque.
+    pub fn external_torque(&self, id: &str, k: u64, u: f64) -> Result<TorqueOutcome, ApiError> {
+        self.external_port(id)?
+            .torque(k, u)
+            .map_err(|e| self.external_error(id, e))
+    }
+
+    /// external: the session's external-controller port, for a transport that sends many
+    /// torques (saves the table lookup per message): [`ExternalPort::torque`],
+    /// [`ExternalPort::subscribe`].
+    pub fn external_port(&self, id: &str) -> Result<Arc<ExternalPort>, ApiError> {
+        self.with(id, |s| Ok(s.external.clone()))
+    }
+
+    /// external: every observation of the session's external runs from now on, as JSON
+    /// text `{"v":1,"type":"observation",…}` for a stream client (WebSocket, zenoh); a
+    /// queue of `queue` messages (a full queue loses observations, counted). The stream
+    /// ends (`recv` → `None`) when the session is deleted.
+    pub fn observations(
+        &self,
+        id: &str,
+        queue: usize,
+    ) -> Result<tokio::sync::mpsc::Receiver<Arc<str>>, ApiError> {
+        Ok(self.external_port(id)?.subscribe(queue))
+    }
+
+    /// external: each session's current or last external run's stats, for `/metrics`.
+    pub fn external_stats(&self) -> Vec<(String, pendulab_protocol::external::ExternalStats)> {
+        let ports: Vec<_> = self
+            .table
+            .lock()
+            .map(|t| {
+                t.values()
+                    .map(|s| (s.id.clone(), s.external.clone()))
+                    .collect()
+            })
+            .unwrap_or_default();
+        let mut v: Vec<_> = ports
+            .into_iter()
+            .filter_map(|(id, p)| p.stats().map(|st| (id, st)))
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+
+    /// An [`ExternalError`] as the API's problem.
+    pub fn external_error(&self, id: &str, e: ExternalError) -> ApiError {
+        match e {
+            ExternalError::NotFound(id) => ApiError::NotFound {
+                what: "session",
+                id,
+            },
+            ExternalError::NotExternal(_) => {
+                let (kind, state) = self
+                    .with(id, |s| Ok((s.config.controller.kind(), s.state())))
+                    .unwrap_or(("unknown", SessionState::Idle));
+                ApiError::Conflict {
+                    state,
+                    detail: format!("{e} (controller: {kind}, state: {})", state.as_str()),
+                }
+            }
+            ExternalError::NonFinite => {
+                let mut v = ValidationErrors::new();
+                v.push("u", "must be a finite number");
+                v.into()
+            }
+        }
+    }
+
+    /// Closes every hub and waits (bounded) for their tasks: at server shutdown, after
+    /// the loops have stopped.
+    pub async fn close_telemetry(&self) {
+        let hubs: Vec<_> = self
+            .table
+            .lock()
+            .map(|t| t.values().map(|s| s.hub.clone()).collect())
+            .unwrap_or_default();
+        for h in hubs {
+            h.shutdown().await;
+        }
     }
 }
 

@@ -184,6 +184,7 @@ impl LoopStats {
             deadline_misses: self.misses.load(Ordering::Relaxed),
             queue_drops: self.drops.load(Ordering::Relaxed),
             recorder_backlog: self.backlog.load(Ordering::Relaxed),
+            external: None,
         }
     }
 }

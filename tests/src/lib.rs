@@ -3,8 +3,10 @@
 //!
 //! # Layout
 //! - [`server_binary`]: the binary, built once per test process with cargo.
+//! - [`cli_binary`]: the `pendulab` CLI, likewise (for tests that drive real clients).
 //! - [`Server`]: one running server process with its own data directory, and HTTP helpers.
 //! - [`TempDir`]: a scratch directory removed on drop.
+//! - [`zenoh_peer`]: zenoh sessions for tests (loopback, scouting off), free ports, `zsub`.
 //!
 //! The tests themselves live in `tests/e2e/` (one test binary, modules inside).
 
@@ -14,6 +16,8 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
+
+pub mod zenoh_peer;
 
 pub use reqwest::blocking::Response;
 pub use reqwest::StatusCode;
@@ -76,6 +80,36 @@ pub fn server_binary() -> HarnessResult<PathBuf> {
     .clone()
 }
 
+/// The CLI binary `pendulab`, built with cargo the first time it is asked for in this
+/// process, in the same profile as the tests.
+pub fn cli_binary() -> HarnessResult<PathBuf> {
+    static BIN: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.args(["build", "-p", "pendulab-cli", "--bin", "pendulab"]);
+        let release = profile_is_release();
+        if release {
+            cmd.arg("--release");
+        }
+        let status = cmd
+            .status()
+            .map_err(|e| format!("running cargo build: {e}"))?;
+        if !status.success() {
+            return Err(format!("cargo build -p pendulab-cli failed: {status}"));
+        }
+        let bin = target_dir()
+            .join(if release { "release" } else { "debug" })
+            .join("pendulab");
+        if bin.exists() {
+            Ok(bin)
+        } else {
+            Err(format!("built, but {} does not exist", bin.display()))
+        }
+    })
+    .clone()
+}
+
 /// A scratch directory under the system temp dir, removed on drop.
 pub struct TempDir(PathBuf);
 
@@ -124,9 +158,16 @@ impl Server {
     /// Same, with extra flags.
     pub fn start_with(data_dir: &Path, extra: &[&str]) -> HarnessResult<Server> {
         let bin = server_binary()?;
+        // zenoh: never the default port in tests; an OS-chosen one unless the test picks.
+        let zenoh_default: &[&str] = if extra.iter().any(|a| a.contains("zenoh")) {
+            &[]
+        } else {
+            &["--zenoh-listen", "tcp/127.0.0.1:0"]
+        };
         let mut child = Command::new(bin)
             .args(["--listen", "127.0.0.1:0", "--data-dir"])
             .arg(data_dir)
+            .args(zenoh_default)
             .args(extra)
             .env("PENDULAB_LOG", "warn")
             .stdout(Stdio::piped())

@@ -58,13 +58,15 @@ fn openapi_documents_every_served_route() {
         ("get", "/healthz"),
         ("get", "/metrics"),
         ("get", "/api/v1/openapi.json"),
+        ("get", "/api/v1/sessions/{id}/stream"),
+        ("get", "/foxglove"),
     ] {
         assert!(
             doc["paths"][p][m].is_object(),
             "{m} {p} missing from the OpenAPI document"
         );
     }
-    assert_eq!(count, 25);
+    assert_eq!(count, 27);
     for name in [
         "RunConfig",
         "PendulumParams",

@@ -9,8 +9,12 @@ use std::sync::{Mutex, MutexGuard};
 
 mod api;
 mod durability;
+mod external;
+mod foxglove;
 mod runs;
 mod sessions;
+mod telemetry;
+mod zenoh;
 
 /// Runs tests one at a time (a poisoned lock from a failed test still serializes).
 fn serial() -> MutexGuard<'static, ()> {

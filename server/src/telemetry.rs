@@ -1,0 +1,770 @@
+//! The telemetry fan-out: one [`SessionHub`] per session, created with it and outliving
+//! its runs, that turns the loop's samples into per-subscriber streams.
+//!
+//! ```text
+//! real-time job ──Tap::push──▶ bounded tokio mpsc (TapBatch by value, try_send)
+//!                                   │ full: the batch is dropped, counted in queue_drops
+//!                                   ▼
+//!                 hub task (one per session, async) ── decimate, pick fields, batch
+//!                                   │ per subscriber
+//!                                   ▼
+//!              subscriber queue (bounded, drop-oldest, drop counter) ──▶ Subscriber::recv
+//! ```
+//!
+//! The loop never waits: it copies each sample into a fixed array ([`TapBatch`], no heap
+//! allocation) and hands the array over with `try_send` every few samples — as often as
+//! the fastest subscriber needs, at most [`TAP_BATCH`] samples. A subscriber that does not
+//! keep up loses its oldest frames messages (events are kept) and its next message is a
+//! `dropped` notice with the count; the loop and the other subscribers never notice.
+//!
+//! Ownership: [`crate::session::Sessions`] creates a hub with each session and closes it
+//! when the session is deleted or the server stops; closing ends the hub's task, and every
+//! subscriber's `recv` then returns `None` after a final `session_closed` event.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use pendulab_protocol::telemetry::{DroppedMsg, EventKind, EventMsg, FrameSample, FramesMsg};
+use pendulab_protocol::{Sample, SessionState, SCHEMA_VERSION};
+use tokio::sync::{mpsc, watch, Notify};
+
+pub use pendulab_protocol::telemetry::{Fields, TelemetryMsg};
+
+use crate::rt::RunShared;
+use crate::stats::LoopStats;
+
+/// Most samples the loop hands over at once.
+pub const TAP_BATCH: usize = 16;
+/// Hand-overs that may wait for the hub task (beyond: dropped and counted).
+pub const TAP_QUEUE: usize = 256;
+/// Fastest batch rate a subscriber may ask for (messages per second).
+pub const MAX_BATCH_HZ: f64 = 1000.0;
+/// Longest subscriber queue (messages).
+pub const MAX_QUEUE: usize = 4096;
+/// Most samples in one frames message, whatever the rate.
+const MAX_SAMPLES_PER_MSG: usize = 10_000;
+
+/// What a subscriber wants.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SubscribeOpts {
+    /// Messages per second (e.g. 50; at most [`MAX_BATCH_HZ`]). Counted in loop periods,
+    /// so at 1 kHz and 50 Hz every message holds 20 periods' worth of samples.
+    pub batch_hz: f64,
+    /// Every Nth sample (k divisible by N), >= 1.
+    pub decimation: u32,
+    /// Which of k, t, x, x_hat, y, r, u (and ns) each sample carries.
+    pub fields: Fields,
+    /// Messages kept for this subscriber before the oldest is dropped (>= 1).
+    pub queue: usize,
+}
+
+impl Default for SubscribeOpts {
+    fn default() -> Self {
+        Self {
+            batch_hz: 50.0,
+            decimation: 1,
+            fields: Fields::all(),
+            queue: 64,
+        }
+    }
+}
+
+impl SubscribeOpts {
+    /// Checks the ranges; the message names the option and its rule.
+    pub fn check(&self) -> Result<(), String> {
+        if !(self.batch_hz.is_finite() && self.batch_hz >= 0.1 && self.batch_hz <= MAX_BATCH_HZ) {
+            return Err(format!(
+                "batch_hz must satisfy 0.1 <= value <= {MAX_BATCH_HZ}"
+            ));
+        }
+        if self.decimation == 0 {
+            return Err("decimation must be >= 1".into());
+        }
+        if self.queue == 0 || self.queue > MAX_QUEUE {
+            return Err(format!("queue must satisfy 1 <= value <= {MAX_QUEUE}"));
+        }
+        if self.fields == Fields::none() {
+            return Err("fields must name at least one field".into());
+        }
+        Ok(())
+    }
+
+    /// Loop periods per message at a wall-clock period.
+    fn steps_per_msg(&self, wall_period: Duration) -> u64 {
+        let rate_hz = 1.0 / wall_period.as_secs_f64().max(1e-9);
+        ((rate_hz / self.batch_hz).round() as u64).max(1)
+    }
+}
+
+/// Nanoseconds since the Unix epoch at a monotonic instant (anchored once per process, so
+/// stamps never jump with the wall clock).
+pub fn unix_ns(at: Instant) -> u64 {
+    static ANCHOR: OnceLock<(Instant, u64)> = OnceLock::new();
+    let (i0, u0) = *ANCHOR.get_or_init(|| {
+        let u = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0);
+        (Instant::now(), u)
+    });
+    if at >= i0 {
+        u0 + at.duration_since(i0).as_nanos() as u64
+    } else {
+        u0.saturating_sub(i0.duration_since(at).as_nanos() as u64)
+    }
+}
+
+/// Samples handed over at once, by value.
+#[derive(Clone, Copy)]
+pub struct TapBatch {
+    len: usize,
+    samples: [Sample; TAP_BATCH],
+    /// When each sample was produced (Unix ns).
+    ns: [u64; TAP_BATCH],
+}
+
+const ZERO_SAMPLE: Sample = Sample {
+    k: 0,
+    t: 0.0,
+    x: [0.0; 4],
+    x_hat: [0.0; 4],
+    y: [0.0; 2],
+    r: [0.0; 4],
+    u: 0.0,
+};
+
+impl TapBatch {
+    const EMPTY: TapBatch = TapBatch {
+        len: 0,
+        samples: [ZERO_SAMPLE; TAP_BATCH],
+        ns: [0; TAP_BATCH],
+    };
+
+    fn iter(&self) -> impl Iterator<Item = (&Sample, u64)> {
+        self.samples[..self.len]
+            .iter()
+            .zip(self.ns[..self.len].iter().copied())
+    }
+}
+
+#[allow(clippy::large_enum_variant)] // by value on purpose: no allocation per hand-over
+enum TapItem {
+    Frames(TapBatch),
+    /// Paused or running again.
+    State(SessionState),
+}
+
+/// The loop's end of one run's telemetry. Never blocks, never allocates per sample.
+pub struct Tap {
+    tx: mpsc::Sender<TapItem>,
+    batch: TapBatch,
+    /// Samples per hand-over, set by the hub from its fastest subscriber.
+    every: Arc<AtomicUsize>,
+}
+
+impl Tap {
+    /// Adds one sample produced at `at`; hands the batch over when it is due.
+    #[inline]
+    pub fn push(&mut self, sample: &Sample, at: Instant, stats: &LoopStats) {
+        let i = self.batch.len;
+        if i < TAP_BATCH {
+            self.batch.samples[i] = *sample;
+            self.batch.ns[i] = unix_ns(at);
+            self.batch.len = i + 1;
+        }
+        let every = self.every.load(Ordering::Relaxed).clamp(1, TAP_BATCH);
+        if self.batch.len >= every {
+            self.flush(stats);
+        }
+    }
+
+    /// Hands over what is batched (a full queue drops it, counted in `stats.drops`).
+    pub fn flush(&mut self, stats: &LoopStats) {
+        if self.batch.len == 0 {
+            return;
+        }
+        let n = self.batch.len as u64;
+        if let Err(mpsc::error::TrySendError::Full(_)) =
+            self.tx.try_send(TapItem::Frames(self.batch))
+        {
+            stats.drops.fetch_add(n, Ordering::Relaxed);
+        }
+        // Closed: the hub is gone (session deleted); nobody to count for.
+        self.batch.len = 0;
+    }
+
+    /// Tells the subscribers the run paused or resumed (after what is batched).
+    pub fn state(&mut self, state: SessionState, stats: &LoopStats) {
+        self.flush(stats);
+        if let Err(mpsc::error::TrySendError::Full(_)) = self.tx.try_send(TapItem::State(state)) {
+            stats.drops.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+struct Attach {
+    run: Arc<RunShared>,
+    wall_period: Duration,
+    rx: mpsc::Receiver<TapItem>,
+}
+
+/// A subscriber's queue, shared by the hub task (pushes) and the [`Subscriber`] (pops).
+struct SubQueue {
+    msgs: VecDeque<TelemetryMsg>,
+    /// Dropped since the last notice.
+    dropped: u64,
+    /// Next message number.
+    seq: u64,
+    /// The hub closed: nothing more will come.
+    closed: bool,
+}
+
+/// The hub task's per-subscriber batching state.
+#[derive(Default)]
+struct Builder {
+    samples: Vec<FrameSample>,
+    k0: u64,
+    t0: f64,
+    last_ns: u64,
+    steps_per_msg: u64,
+}
+
+struct SubShared {
+    opts: SubscribeOpts,
+    queue: Mutex<SubQueue>,
+    notify: Notify,
+    /// Messages dropped over the subscription's life.
+    dropped_total: std::sync::atomic::AtomicU64,
+    /// The [`Subscriber`] was dropped; the hub forgets it.
+    gone: AtomicBool,
+    /// Only the hub task touches it.
+    builder: Mutex<Builder>,
+}
+
+impl SubShared {
+    fn push(&self, msg: TelemetryMsg) {
+        let Ok(mut q) = self.queue.lock() else {
+            return;
+        };
+        if q.closed {
+            return;
+        }
+        if q.msgs.len() >= self.opts.queue {
+            // Drop the oldest frames; events are kept unless there is nothing else.
+            let i = q
+                .msgs
+                .iter()
+                .position(|m| matches!(m, TelemetryMsg::Frames(_)))
+                .unwrap_or(0);
+            q.msgs.remove(i);
+            q.dropped += 1;
+            self.dropped_total.fetch_add(1, Ordering::Relaxed);
+        }
+        q.msgs.push_back(msg);
+        drop(q);
+        self.notify.notify_one();
+    }
+
+    fn pop(&self) -> Result<TelemetryMsg, bool> {
+        let Ok(mut q) = self.queue.lock() else {
+            return Err(true);
+        };
+        let seq = q.seq;
+        let mut msg = if q.dropped > 0 {
+            let count = std::mem::take(&mut q.dropped);
+            TelemetryMsg::Dropped(DroppedMsg {
+                v: SCHEMA_VERSION,
+                seq,
+                count,
+            })
+        } else {
+            match q.msgs.pop_front() {
+                Some(m) => m,
+                None => return Err(q.closed),
+            }
+        };
+        match &mut msg {
+            TelemetryMsg::Frames(m) => m.seq = seq,
+            TelemetryMsg::Event(m) => m.seq = seq,
+            TelemetryMsg::Dropped(m) => m.seq = seq,
+        }
+        q.seq += 1;
+        Ok(msg)
+    }
+
+    fn close(&self) {
+        if let Ok(mut q) = self.queue.lock() {
+            q.closed = true;
+        }
+        self.notify.notify_one();
+    }
+}
+
+/// One subscription to a session's stream. Dropping it unsubscribes.
+pub struct Subscriber {
+    shared: Arc<SubShared>,
+}
+
+impl Subscriber {
+    /// The next message: a `dropped` notice first if messages were lost; `None` once the
+    /// hub is closed and the queue is empty. Cancel-safe.
+    pub async fn recv(&mut self) -> Option<TelemetryMsg> {
+        loop {
+            let notified = self.shared.notify.notified();
+            match self.shared.pop() {
+                Ok(m) => return Some(m),
+                Err(true) => return None,
+                Err(false) => notified.await,
+            }
+        }
+    }
+
+    /// The next message if one is waiting; `Err(true)` once the stream has ended,
+    /// `Err(false)` if nothing is waiting yet.
+    pub fn try_recv(&mut self) -> Result<TelemetryMsg, bool> {
+        self.shared.pop()
+    }
+
+    /// The options in force.
+    pub fn opts(&self) -> SubscribeOpts {
+        self.shared.opts
+    }
+
+    /// Messages dropped for this subscriber so far.
+    pub fn dropped_total(&self) -> u64 {
+        self.shared.dropped_total.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for Subscriber {
+    fn drop(&mut self) {
+        self.shared.gone.store(true, Ordering::Relaxed);
+    }
+}
+
+/// A session's telemetry hub.
+pub struct SessionHub {
+    session: String,
+    subs: Mutex<Vec<Arc<SubShared>>>,
+    /// Samples per hand-over for the current run's tap.
+    every: Arc<AtomicUsize>,
+    /// The wall period of the current run (for the hand-over size).
+    wall_period_ns: std::sync::atomic::AtomicU64,
+    /// The current or last run.
+    run: Mutex<Option<Arc<RunShared>>>,
+    attach_tx: mpsc::Sender<Attach>,
+    close_tx: watch::Sender<bool>,
+    task: Mutex<Option<tokio::task::JoinHandle<()>>>,
+}
+
+impl SessionHub {
+    /// A hub for `session`, its task spawned on the current tokio runtime (without one the
+    /// hub stays inert: taps drop their samples silently and subscribers see nothing).
+    pub fn new(session: &str) -> Arc<SessionHub> {
+        let (attach_tx, attach_rx) = mpsc::channel(4);
+        let (close_tx, close_rx) = watch::channel(false);
+        let hub = Arc::new(SessionHub {
+            session: session.to_string(),
+            subs: Mutex::new(Vec::new()),
+            every: Arc::new(AtomicUsize::new(TAP_BATCH)),
+            wall_period_ns: std::sync::atomic::AtomicU64::new(1_000_000),
+            run: Mutex::new(None),
+            attach_tx,
+            close_tx,
+            task: Mutex::new(None),
+        });
+        match tokio::runtime::Handle::try_current() {
+            Ok(rt) => {
+                let task = rt.spawn(hub_task(Arc::downgrade(&hub), attach_rx, close_rx));
+                if let Ok(mut t) = hub.task.lock() {
+                    *t = Some(task);
+                }
+            }
+            Err(_) => tracing::debug!(session, "no async runtime: telemetry hub inert"),
+        }
+        hub
+    }
+
+    /// The session id.
+    pub fn session(&self) -> &str {
+        &self.session
+    }
+
+    /// Subscribes with `opts` (clamped into range: see [`SubscribeOpts::check`] to refuse
+    /// instead).
+    pub fn subscribe(&self, opts: SubscribeOpts) -> Subscriber {
+        let opts = SubscribeOpts {
+            batch_hz: if opts.batch_hz.is_finite() {
+                opts.batch_hz.clamp(0.1, MAX_BATCH_HZ)
+            } else {
+                SubscribeOpts::default().batch_hz
+            },
+            decimation: opts.decimation.max(1),
+            fields: if opts.fields == Fields::none() {
+                Fields::all()
+            } else {
+                opts.fields
+            },
+            queue: opts.queue.clamp(1, MAX_QUEUE),
+        };
+        let closed = *self.close_tx.borrow();
+        let wall = Duration::from_nanos(self.wall_period_ns.load(Ordering::Relaxed));
+        let shared = Arc::new(SubShared {
+            opts,
+            queue: Mutex::new(SubQueue {
+                msgs: VecDeque::with_capacity(opts.queue.min(256)),
+                dropped: 0,
+                seq: 0,
+                closed,
+            }),
+            notify: Notify::new(),
+            dropped_total: Default::default(),
+            gone: AtomicBool::new(false),
+            builder: Mutex::new(Builder {
+                steps_per_msg: opts.steps_per_msg(wall),
+                ..Builder::default()
+            }),
+        });
+        if let Ok(mut subs) = self.subs.lock() {
+            subs.push(shared.clone());
+            self.retune(&subs);
+        }
+        Subscriber { shared }
+    }
+
+    /// The latest sample of the current or last run.
+    pub fn latest(&self) -> Option<pendulab_protocol::Sample> {
+        self.run
+            .lock()
+            .ok()
+            .and_then(|r| r.as_ref().and_then(|r| r.latest()))
+    }
+
+    /// Subscribers right now.
+    pub fn subscriber_count(&self) -> usize {
+        self.subs
+            .lock()
+            .map(|s| s.iter().filter(|x| !x.gone.load(Ordering::Relaxed)).count())
+            .unwrap_or(0)
+    }
+
+    /// Connects a new run: returns the tap its job pushes into. Runs attach one after
+    /// another; the hub finishes the previous run's stream first.
+    pub fn attach(&self, run: Arc<RunShared>, wall_period: Duration) -> Tap {
+        let (tx, rx) = mpsc::channel(TAP_QUEUE);
+        self.wall_period_ns
+            .store(wall_period.as_nanos().max(1) as u64, Ordering::Relaxed);
+        if let Ok(mut r) = self.run.lock() {
+            *r = Some(run.clone());
+        }
+        if let Ok(subs) = self.subs.lock() {
+            self.retune(&subs);
+        }
+        let attach = Attach {
+            run,
+            wall_period,
+            rx,
+        };
+        if self.attach_tx.try_send(attach).is_err() {
+            tracing::warn!(session = %self.session, "telemetry hub busy or closed; this run is not streamed");
+        }
+        Tap {
+            tx,
+            batch: TapBatch::EMPTY,
+            every: self.every.clone(),
+        }
+    }
+
+    /// Asks the task to stop (a final `session_closed` event, then every subscriber ends).
+    pub fn close(&self) {
+        self.close_tx.send_replace(true);
+    }
+
+    /// Closes and waits (bounded) for the task to end.
+    pub async fn shutdown(&self) {
+        self.close();
+        let task = self.task.lock().ok().and_then(|mut t| t.take());
+        if let Some(task) = task {
+            if tokio::time::timeout(Duration::from_secs(2), task)
+                .await
+                .is_err()
+            {
+                tracing::warn!(session = %self.session, "telemetry hub did not stop in time");
+            }
+        }
+    }
+
+    /// Sets the hand-over size from the fastest subscriber.
+    fn retune(&self, subs: &[Arc<SubShared>]) {
+        let wall = Duration::from_nanos(self.wall_period_ns.load(Ordering::Relaxed));
+        let every = subs
+            .iter()
+            .filter(|s| !s.gone.load(Ordering::Relaxed))
+            .map(|s| s.opts.steps_per_msg(wall))
+            .min()
+            .unwrap_or(TAP_BATCH as u64)
+            .clamp(1, TAP_BATCH as u64);
+        self.every.store(every as usize, Ordering::Relaxed);
+    }
+
+    fn live_subs(&self) -> Vec<Arc<SubShared>> {
+        let Ok(mut subs) = self.subs.lock() else {
+            return Vec::new();
+        };
+        let before = subs.len();
+        subs.retain(|s| !s.gone.load(Ordering::Relaxed));
+        if subs.len() != before {
+            self.retune(&subs);
+        }
+        subs.clone()
+    }
+
+    fn event(&self, kind: EventKind, run: Option<&RunShared>, state: SessionState) {
+        let msg = EventMsg {
+            v: SCHEMA_VERSION,
+            seq: 0,
+            session: self.session.clone(),
+            event: kind,
+            run: run.map(|r| r.run_id.clone()),
+            state,
+            reason: match kind {
+                EventKind::RunEnded => run.and_then(|r| r.reason()),
+                _ => None,
+            },
+            steps: run.map(|r| r.stats.steps.load(Ordering::Relaxed)),
+            ns: unix_ns(Instant::now()),
+        };
+        for s in self.live_subs() {
+            s.flush_frames(&self.session, run);
+            s.push(TelemetryMsg::Event(msg.clone()));
+        }
+    }
+
+    fn frames(&self, run: &RunShared, wall_period: Duration, batch: &TapBatch) {
+        for s in self.live_subs() {
+            s.add(&self.session, run, wall_period, batch);
+        }
+    }
+}
+
+impl SubShared {
+    fn add(&self, session: &str, run: &RunShared, wall_period: Duration, batch: &TapBatch) {
+        let Ok(mut b) = self.builder.lock() else {
+            return;
+        };
+        b.steps_per_msg = self.opts.steps_per_msg(wall_period);
+        let f = self.opts.fields;
+        for (s, ns) in batch.iter() {
+            if s.k % u64::from(self.opts.decimation) == 0 {
+                if b.samples.is_empty() {
+                    b.k0 = s.k;
+                    b.t0 = s.t;
+                }
+                b.last_ns = ns;
+                b.samples.push(FrameSample {
+                    k: f.contains(Fields::K).then_some(s.k),
+                    t: f.contains(Fields::T).then_some(s.t),
+                    x: f.contains(Fields::X).then_some(s.x),
+                    x_hat: f.contains(Fields::X_HAT).then_some(s.x_hat),
+                    y: f.contains(Fields::Y).then_some(s.y),
+                    r: f.contains(Fields::R).then_some(s.r),
+                    u: f.contains(Fields::U).then_some(s.u),
+                    ns: f.contains(Fields::NS).then_some(ns),
+                });
+            }
+            let boundary = (s.k + 1) % b.steps_per_msg == 0;
+            if !b.samples.is_empty() && (boundary || b.samples.len() >= MAX_SAMPLES_PER_MSG) {
+                let msg = take_frames(&mut b, session, &run.run_id);
+                self.push(msg);
+            }
+        }
+    }
+
+    fn flush_frames(&self, session: &str, run: Option<&RunShared>) {
+        let (Some(run), Ok(mut b)) = (run, self.builder.lock()) else {
+            return;
+        };
+        if !b.samples.is_empty() {
+            let msg = take_frames(&mut b, session, &run.run_id);
+            self.push(msg);
+        }
+    }
+}
+
+fn take_frames(b: &mut Builder, session: &str, run: &str) -> TelemetryMsg {
+    let cap = b.samples.capacity();
+    TelemetryMsg::Frames(FramesMsg {
+        v: SCHEMA_VERSION,
+        seq: 0,
+        session: session.to_string(),
+        run: run.to_string(),
+        t0: b.t0,
+        k0: b.k0,
+        ns: b.last_ns,
+        samples: std::mem::replace(&mut b.samples, Vec::with_capacity(cap)),
+    })
+}
+
+struct Current {
+    run: Arc<RunShared>,
+    wall_period: Duration,
+    rx: mpsc::Receiver<TapItem>,
+}
+
+/// The hub's task: drains the current run's tap, fans out, ends on close.
+async fn hub_task(
+    hub: std::sync::Weak<SessionHub>,
+    mut attach_rx: mpsc::Receiver<Attach>,
+    mut close_rx: watch::Receiver<bool>,
+) {
+    let mut current: Option<Current> = None;
+    loop {
+        if *close_rx.borrow() {
+            break;
+        }
+        tokio::select! {
+            biased;
+            changed = close_rx.changed() => {
+                if changed.is_err() {
+                    break;
+                }
+            }
+            item = async {
+                match current.as_mut() {
+                    Some(c) => c.rx.recv().await,
+                    None => std::future::pending().await,
+                }
+            }, if current.is_some() => {
+                let Some(hub) = hub.upgrade() else { break };
+                let Some(c) = current.as_ref() else { continue };
+                match item {
+                    Some(TapItem::Frames(batch)) => hub.frames(&c.run, c.wall_period, &batch),
+                    Some(TapItem::State(state)) => hub.event(EventKind::StateChanged, Some(&c.run), state),
+                    None => {
+                        // The job dropped its tap after setting the terminal state.
+                        hub.event(EventKind::RunEnded, Some(&c.run), c.run.state());
+                        current = None;
+                    }
+                }
+            }
+            attach = attach_rx.recv(), if current.is_none() => {
+                let Some(a) = attach else { break };
+                let Some(hub) = hub.upgrade() else { break };
+                hub.event(EventKind::RunStarted, Some(&a.run), SessionState::Running);
+                current = Some(Current { run: a.run, wall_period: a.wall_period, rx: a.rx });
+            }
+        }
+    }
+    if let Some(hub) = hub.upgrade() {
+        let run = current.as_ref().map(|c| c.run.clone());
+        let state = run
+            .as_ref()
+            .map(|r| r.state())
+            .unwrap_or(SessionState::Idle);
+        hub.event(EventKind::SessionClosed, run.as_deref(), state);
+        if let Ok(subs) = hub.subs.lock() {
+            for s in subs.iter() {
+                s.close();
+            }
+        }
+        tracing::debug!(session = %hub.session, "telemetry hub closed");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(k: u64) -> Sample {
+        Sample {
+            k,
+            t: k as f64 * 1e-3,
+            ..ZERO_SAMPLE
+        }
+    }
+
+    async fn next(sub: &mut Subscriber) -> TelemetryMsg {
+        tokio::time::timeout(Duration::from_secs(5), sub.recv())
+            .await
+            .expect("a message in time")
+            .expect("stream open")
+    }
+
+    #[tokio::test]
+    async fn frames_events_drops_and_close() {
+        let hub = SessionHub::new("s1");
+        let mut fast = hub.subscribe(SubscribeOpts {
+            batch_hz: 100.0,
+            decimation: 2,
+            fields: Fields::parse("k,u").expect("fields"),
+            queue: 1000,
+        });
+        let mut slow = hub.subscribe(SubscribeOpts {
+            batch_hz: 1000.0,
+            queue: 3,
+            ..SubscribeOpts::default()
+        });
+        let run = Arc::new(RunShared::new("r1".into(), Duration::from_millis(1)));
+        let mut tap = hub.attach(run.clone(), Duration::from_millis(1));
+        assert_eq!(hub.every.load(Ordering::Relaxed), 1);
+        let stats = LoopStats::new(1_000_000);
+        for k in 0..100 {
+            tap.push(&sample(k), Instant::now(), &stats);
+        }
+        tap.flush(&stats);
+        run.transition(SessionState::Running, SessionState::Stopped)
+            .expect("running");
+        drop(tap);
+
+        match next(&mut fast).await {
+            TelemetryMsg::Event(e) => assert_eq!(e.event, EventKind::RunStarted),
+            m => panic!("{m:?}"),
+        }
+        let mut ks = Vec::new();
+        let mut seq = 1;
+        loop {
+            let m = next(&mut fast).await;
+            assert_eq!(m.seq(), seq);
+            seq += 1;
+            match m {
+                TelemetryMsg::Frames(f) => {
+                    assert_eq!(f.samples.len(), 5, "10 periods per message, every 2nd");
+                    assert!(f.samples.iter().all(|s| s.x.is_none() && s.u.is_some()));
+                    ks.extend(f.samples.iter().map(|s| s.k.expect("k")));
+                }
+                TelemetryMsg::Event(e) => {
+                    assert_eq!(e.event, EventKind::RunEnded);
+                    assert_eq!(e.state, SessionState::Stopped);
+                    break;
+                }
+                m => panic!("{m:?}"),
+            }
+        }
+        assert_eq!(ks, (0..100).step_by(2).collect::<Vec<_>>());
+
+        // The slow one kept its 3 newest (events survive), and is told what it lost.
+        match next(&mut slow).await {
+            TelemetryMsg::Dropped(d) => assert!(d.count >= 98, "{d:?}"),
+            m => panic!("{m:?}"),
+        }
+        assert!(slow.dropped_total() >= 98);
+
+        hub.shutdown().await;
+        let mut last = None;
+        while let Some(m) = tokio::time::timeout(Duration::from_secs(5), slow.recv())
+            .await
+            .expect("ends")
+        {
+            last = Some(m);
+        }
+        assert!(matches!(
+            last,
+            Some(TelemetryMsg::Event(EventMsg {
+                event: EventKind::SessionClosed,
+                ..
+            }))
+        ));
+    }
+}

@@ -1,0 +1,256 @@
+//! The zenoh options of the server and the one place they become a [`zenoh::Config`].
+//!
+//! Defaults keep traffic on the machine: peer mode, listening on
+//! [`DEFAULT_LISTEN`] (loopback only), multicast and gossip scouting off. A standard zenoh
+//! JSON5 file (`--zenoh-config`) replaces the defaults; the flags then override the file
+//! (mode, listen, connect), and scouting stays off unless the file or `--zenoh-scouting`
+//! turns it on.
+
+use std::path::PathBuf;
+
+use serde::Deserialize;
+
+/// The listen endpoint when neither a flag nor a config file names one. If its port is
+/// busy the server warns and listens on an OS-chosen port instead.
+pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
+/// The fallback when [`DEFAULT_LISTEN`] is busy and no free port can be found.
+pub const FALLBACK_LISTEN: &str = "tcp/127.0.0.1:0";
+/// Telemetry batches per second published per session (1 ms batches at 1 kHz).
+pub const DEFAULT_BATCH_HZ: f64 = 1000.0;
+
+/// Which zenoh role the server's session takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ZenohMode {
+    /// Talks to peers and routers it connects to or that connect to it (the default).
+    Peer,
+    /// Talks through exactly one router or peer (`--zenoh-connect`).
+    Client,
+    /// Routes for others: a small lab can run without a separate `zenohd`.
+    Router,
+}
+
+impl ZenohMode {
+    /// The name zenoh's configuration uses.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
+            ZenohMode::Router => "router",
+        }
+    }
+}
+
+/// `[zenoh]` in the TOML file; each key has a flag and a `PENDULAB_ZENOH_*` variable.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZenohOptions {
+    /// Open a zenoh session at all (`--no-zenoh` turns it off).
+    pub enabled: bool,
+    /// A standard zenoh JSON5 configuration file to start from.
+    pub config: Option<PathBuf>,
+    /// The role; `None` keeps the file's, or peer.
+    pub mode: Option<ZenohMode>,
+    /// Endpoints to listen on; empty keeps the file's, or [`DEFAULT_LISTEN`].
+    pub listen: Vec<String>,
+    /// Endpoints (routers or peers) to connect to.
+    pub connect: Vec<String>,
+    /// Turn multicast and gossip scouting on (off unless asked: multicast leaves the machine).
+    pub scouting: bool,
+    /// Telemetry batches per second per session on `…/telemetry` (1..=1000).
+    pub batch_hz: f64,
+}
+
+impl Default for ZenohOptions {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            config: None,
+            mode: None,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            scouting: false,
+            batch_hz: DEFAULT_BATCH_HZ,
+        }
+    }
+}
+
+/// Why the zenoh configuration could not be built.
+#[derive(Debug, thiserror::Error)]
+#[error("zenoh configuration: {0}")]
+pub struct ConfError(pub String);
+
+/// A zenoh configuration and whether its listen endpoint is the replaceable default.
+pub struct Built {
+    /// The configuration to open.
+    pub config: zenoh::Config,
+    /// True when the listen endpoint is [`DEFAULT_LISTEN`] (nobody asked for it), so a
+    /// busy port may fall back to [`FALLBACK_LISTEN`].
+    pub default_listen: bool,
+}
+
+fn set(c: &mut zenoh::Config, key: &str, value: serde_json::Value) -> Result<(), ConfError> {
+    c.insert_json5(key, &value.to_string())
+        .map_err(|e| ConfError(format!("{key}: {e}")))
+}
+
+/// Whether `key` is left unset in `c` (zenoh reports unset optional values as `null`).
+fn unset(c: &zenoh::Config, key: &str) -> bool {
+    c.get_json(key).map(|v| v == "null").unwrap_or(true)
+}
+
+/// Whether the listen endpoints of `c` are empty for every mode.
+fn no_listen(c: &zenoh::Config) -> bool {
+    let Ok(json) = c.get_json("listen/endpoints") else {
+        return true;
+    };
+    match serde_json::from_str::<serde_json::Value>(&json) {
+        Ok(serde_json::Value::Array(a)) => a.is_empty(),
+        Ok(serde_json::Value::Object(m)) => m
+            .values()
+            .all(|v| v.as_array().is_none_or(|a| a.is_empty())),
+        _ => true,
+    }
+}
+
+impl ZenohOptions {
+    /// Checks the values that zenoh does not check itself.
+    pub fn check(&self) -> Result<(), &'static str> {
+        if !(self.batch_hz.is_finite() && (1.0..=1000.0).contains(&self.batch_hz)) {
+            return Err("zenoh.batch_hz must be within 1..=1000");
+        }
+        Ok(())
+    }
+
+    /// The zenoh configuration for node `node`: the file (or zenoh's defaults), then the
+    /// options on top, scouting off unless asked.
+    pub fn build(&self, node: &str) -> Result<Built, ConfError> {
+        let mut c = match &self.config {
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| ConfError(format!("{}: {e}", path.display())))?,
+            None => zenoh::Config::default(),
+        };
+        let from_file = self.config.is_some();
+        match self.mode {
+            Some(m) => set(&mut c, "mode", m.as_str().into())?,
+            None if !from_file || unset(&c, "mode") => set(&mut c, "mode", "peer".into())?,
+            None => {}
+        }
+        let mut default_listen = false;
+        if !self.listen.is_empty() {
+            set(&mut c, "listen/endpoints", self.listen.clone().into())?;
+        } else if !from_file || no_listen(&c) {
+            set(&mut c, "listen/endpoints", vec![DEFAULT_LISTEN].into())?;
+            default_listen = true;
+        }
+        if !self.connect.is_empty() {
+            set(&mut c, "connect/endpoints", self.connect.clone().into())?;
+        }
+        for key in ["scouting/multicast/enabled", "scouting/gossip/enabled"] {
+            if self.scouting {
+                set(&mut c, key, true.into())?;
+            } else if !from_file || unset(&c, key) {
+                set(&mut c, key, false.into())?;
+            }
+        }
+        if unset(&c, "metadata") {
+            set(
+                &mut c,
+                "metadata",
+                serde_json::json!({"name": node, "software": "pendulab-server"}),
+            )?;
+        }
+        Ok(Built {
+            config: c,
+            default_listen,
+        })
+    }
+}
+
+/// Whether the TCP port of a `tcp/HOST:PORT` endpoint can be bound right now (a busy
+/// default port means another server or a zenoh router already has it).
+pub fn tcp_endpoint_free(endpoint: &str) -> bool {
+    let Some(addr) = endpoint.strip_prefix("tcp/") else {
+        return true;
+    };
+    let addr = addr.split(['?', '#']).next().unwrap_or(addr);
+    std::net::TcpListener::bind(addr).is_ok()
+}
+
+/// `tcp/127.0.0.1:PORT` with a port the OS just found free (so the log can name it), or
+/// [`FALLBACK_LISTEN`].
+pub fn free_loopback_endpoint() -> String {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| format!("tcp/127.0.0.1:{}", a.port()))
+        .unwrap_or_else(|_| FALLBACK_LISTEN.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn get(c: &zenoh::Config, key: &str) -> serde_json::Value {
+        serde_json::from_str(&c.get_json(key).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn defaults_stay_on_loopback_without_scouting() {
+        let b = ZenohOptions::default().build("rig1").unwrap();
+        assert!(b.default_listen);
+        assert_eq!(get(&b.config, "mode"), "peer");
+        assert_eq!(
+            get(&b.config, "listen/endpoints"),
+            serde_json::json!([DEFAULT_LISTEN])
+        );
+        assert_eq!(get(&b.config, "scouting/multicast/enabled"), false);
+        assert_eq!(get(&b.config, "scouting/gossip/enabled"), false);
+        assert_eq!(get(&b.config, "metadata")["name"], "rig1");
+    }
+
+    #[test]
+    fn flags_override_and_file_is_respected() {
+        let dir = std::env::temp_dir().join(format!("pendulab-zconf-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("z.json5");
+        std::fs::write(
+            &path,
+            r#"{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7999"] },
+                 scouting: { multicast: { enabled: true } } }"#,
+        )
+        .unwrap();
+        let o = ZenohOptions {
+            config: Some(path.clone()),
+            ..ZenohOptions::default()
+        };
+        let b = o.build("n").unwrap();
+        assert_eq!(get(&b.config, "mode"), "client");
+        assert_eq!(get(&b.config, "scouting/multicast/enabled"), true);
+        assert_eq!(get(&b.config, "scouting/gossip/enabled"), false);
+        let o = ZenohOptions {
+            config: Some(path),
+            mode: Some(ZenohMode::Router),
+            listen: vec!["tcp/127.0.0.1:7998".into()],
+            ..ZenohOptions::default()
+        };
+        let b = o.build("n").unwrap();
+        assert!(!b.default_listen);
+        assert_eq!(get(&b.config, "mode"), "router");
+        assert_eq!(
+            get(&b.config, "listen/endpoints"),
+            serde_json::json!(["tcp/127.0.0.1:7998"])
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn batch_rate_bounds() {
+        let mut o = ZenohOptions::default();
+        assert!(o.check().is_ok());
+        o.batch_hz = 0.0;
+        assert!(o.check().is_err());
+        o.batch_hz = f64::NAN;
+        assert!(o.check().is_err());
+    }
+}

@@ -1,0 +1,65 @@
+//! A session's telemetry as zenoh payloads: the session hub's messages at decimation 1,
+//! every sample field and the configured batch rate, serialized once to the WebSocket's
+//! JSON schema ([`pendulab_protocol::telemetry::TelemetryMsg`]).
+//!
+//! Frames and `dropped` notices go to `…/telemetry` (a gap in the frames is announced in
+//! the same stream), events to `…/events`; `seq` counts the messages of both keys.
+
+use pendulab_protocol::telemetry::Fields;
+
+use super::NodeCtx;
+use crate::telemetry::{SubscribeOpts, Subscriber, TelemetryMsg};
+
+/// Messages kept for zenoh before the hub drops the oldest frames (1 s at 1 kHz batches).
+const QUEUE: usize = 1024;
+
+/// One message ready to put.
+pub(super) struct Out {
+    /// `true` for `…/telemetry` (frames, drop notices), `false` for `…/events`.
+    pub is_frames: bool,
+    /// The JSON payload.
+    pub json: Vec<u8>,
+}
+
+/// The session's telemetry subscription.
+pub(super) struct Feed {
+    /// `None` once the hub has closed (or when the session has none).
+    sub: Option<Subscriber>,
+}
+
+impl Feed {
+    /// Subscribes to session `id`'s hub.
+    pub fn subscribe(ctx: &NodeCtx, id: &str) -> Feed {
+        let opts = SubscribeOpts {
+            batch_hz: ctx.batch_hz,
+            decimation: 1,
+            fields: Fields::all(),
+            queue: QUEUE,
+        };
+        let sub = ctx.sessions.hub(id).map(|hub| hub.subscribe(opts));
+        if sub.is_none() {
+            tracing::debug!(session = %id, "no telemetry hub (session going away)");
+        }
+        Feed { sub }
+    }
+
+    /// The next message (`None` for one that could not be serialized); pending forever
+    /// once the hub has closed.
+    pub async fn next(&mut self) -> Option<Out> {
+        let Some(sub) = self.sub.as_mut() else {
+            return std::future::pending().await;
+        };
+        let Some(msg) = sub.recv().await else {
+            self.sub = None;
+            return None;
+        };
+        let is_frames = !matches!(msg, TelemetryMsg::Event(_));
+        match serde_json::to_vec(&msg) {
+            Ok(json) => Some(Out { is_frames, json }),
+            Err(e) => {
+                tracing::error!(error = %e, "cannot serialize a telemetry message");
+                None
+            }
+        }
+    }
+}

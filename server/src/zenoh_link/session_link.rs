@@ -1,0 +1,267 @@
+//! One session on zenoh: its publishers, queryable, command subscribers and liveliness
+//! token, owned by one task that lives as long as the session.
+//!
+//! Declared in this order, and the liveliness token last, so that a client that sees the
+//! token `pendulab/<node>/sessions/<id>` knows the telemetry subscription is in place
+//! (every frame of a run started after that reaches `…/telemetry`). zenoh's callbacks
+//! only copy the sample into a bounded queue (`try_send`: a flood of commands or queries
+//! is dropped, never blocks zenoh's receive thread); the task does the work, and a child
+//! task it owns applies the commands.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use pendulab_protocol::keys::{self, Cmd};
+use tokio::sync::{mpsc, oneshot};
+use tokio::task::JoinHandle;
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+use zenoh::query::Query;
+use zenoh::sample::SampleKind;
+
+use super::commands::{self, Incoming, RateLimited};
+use super::{zerr, NodeCtx, ZenohError};
+
+/// Queued state queries per session before new ones are dropped.
+const QUERY_QUEUE: usize = 16;
+/// Queued commands per session before new ones are dropped.
+const COMMAND_QUEUE: usize = 64;
+/// How long a stopping task may take to undeclare before it is aborted.
+const STOP_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// The running task of one session.
+pub(super) struct SessionLink {
+    stop: oneshot::Sender<()>,
+    task: JoinHandle<()>,
+}
+
+impl SessionLink {
+    /// Starts the task of session `id`.
+    pub fn spawn(ctx: Arc<NodeCtx>, id: String) -> SessionLink {
+        let (stop, stopped) = oneshot::channel();
+        let task = tokio::spawn(async move {
+            if let Err(e) = serve(ctx, &id, stopped).await {
+                tracing::error!(session = %id, error = %e, "session not on zenoh");
+            }
+        });
+        SessionLink { stop, task }
+    }
+
+    /// Whether the task has ended on its own (an error at declaration).
+    pub fn is_finished(&self) -> bool {
+        self.task.is_finished()
+    }
+
+    /// Tells the task to undeclare everything and waits for it (bounded).
+    pub async fn stop(self) {
+        // The task may have ended already; then there is nothing to tell.
+        let _ = self.stop.send(());
+        let abort = self.task.abort_handle();
+        if tokio::time::timeout(STOP_TIMEOUT, self.task).await.is_err() {
+            tracing::warn!("a zenoh session task did not stop in time; aborted");
+            abort.abort();
+        }
+    }
+}
+
+async fn serve(
+    ctx: Arc<NodeCtx>,
+    id: &str,
+    mut stopped: oneshot::Receiver<()>,
+) -> Result<(), ZenohError> {
+    let z = &ctx.session;
+    let node = &*ctx.node;
+    let telemetry = z
+        .declare_publisher(keys::telemetry(node, id))
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Drop)
+        .await
+        .map_err(zerr("declaring the telemetry publisher"))?;
+    let events = z
+        .declare_publisher(keys::events(node, id))
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Drop)
+        .await
+        .map_err(zerr("declaring the events publisher"))?;
+    // external: each period's observation, sent at once (express: no batching).
+    let observation = z
+        .declare_publisher(keys::observation(node, id))
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Drop)
+        .express(true)
+        .await
+        .map_err(zerr("declaring the observation publisher"))?;
+    let mut observations = ctx
+        .sessions
+        .observations(id, crate::external::SUBSCRIBER_QUEUE)
+        .ok();
+
+    let (qtx, mut queries) = mpsc::channel::<Query>(QUERY_QUEUE);
+    let state_key = keys::state(node, id);
+    let state_queryable = z
+        .declare_queryable(&state_key)
+        .callback(move |q| {
+            if qtx.try_send(q).is_err() {
+                tracing::debug!("state query dropped: queue full");
+            }
+        })
+        .await
+        .map_err(zerr("declaring the state queryable"))?;
+
+    let (cmd_tx, incoming) = mpsc::channel::<Incoming>(COMMAND_QUEUE);
+    let mut cmd_subscribers = Vec::new();
+    for cmd in Cmd::ALL {
+        let tx = cmd_tx.clone();
+        let sub = z
+            .declare_subscriber(keys::cmd(node, id, cmd))
+            .callback(move |sample| {
+                if sample.kind() != SampleKind::Put {
+                    return;
+                }
+                let msg = Incoming {
+                    cmd,
+                    key: sample.key_expr().as_str().to_string(),
+                    payload: sample.payload().to_bytes().into_owned(),
+                };
+                if tx.try_send(msg).is_err() {
+                    tracing::debug!(cmd = cmd.as_str(), "command dropped: queue full");
+                }
+            })
+            .await
+            .map_err(zerr("declaring a command subscriber"))?;
+        cmd_subscribers.push(sub);
+    }
+    drop(cmd_tx);
+    // Commands run in their own task: a reference change or an e-stop waits for the loop
+    // (a few ms) without holding up the telemetry. It ends when the subscribers (the
+    // only senders) are undeclared.
+    let commands = AbortOnDrop(tokio::spawn(command_loop(
+        ctx.clone(),
+        id.to_string(),
+        incoming,
+    )));
+
+    let mut feed = super::feed::Feed::subscribe(&ctx, id);
+
+    let token = z
+        .liveliness()
+        .declare_token(keys::session(node, id))
+        .await
+        .map_err(zerr("declaring the session's liveliness token"))?;
+    tracing::debug!(session = %id, "session on zenoh");
+
+    loop {
+        tokio::select! {
+            _ = &mut stopped => break,
+            msg = feed.next() => {
+                let Some(out) = msg else { continue };
+                let publisher = if out.is_frames { &telemetry } else { &events };
+                if let Err(e) = publisher.put(out.json).await {
+                    tracing::debug!(session = %id, error = %e, "telemetry put failed");
+                }
+            }
+            Some(text) = next_observation(&mut observations) => {
+                if let Err(e) = observation.put(text.as_bytes().to_vec()).await {
+                    tracing::debug!(session = %id, error = %e, "observation put failed");
+                }
+            }
+            q = queries.recv() => {
+                let Some(q) = q else { break };
+                answer_state(&ctx, id, &state_key, q).await;
+            }
+        }
+    }
+
+    // Token first: a client that sees it go knows the rest is going.
+    let undeclared = async {
+        token.undeclare().await?;
+        for s in cmd_subscribers {
+            s.undeclare().await?;
+        }
+        state_queryable.undeclare().await?;
+        telemetry.undeclare().await?;
+        observation.undeclare().await?;
+        events.undeclare().await
+    };
+    undeclared
+        .await
+        .map_err(zerr("undeclaring the session's zenoh entities"))?;
+    commands.join(STOP_TIMEOUT).await;
+    tracing::debug!(session = %id, "session off zenoh");
+    Ok(())
+}
+
+async fn answer_state(ctx: &NodeCtx, id: &str, key: &str, q: Query) {
+    let body = match ctx.sessions.frame(id) {
+        Ok(frame) => serde_json::to_vec(&frame),
+        Err(e) => {
+            // The session is being deleted; its task is about to stop.
+            tracing::debug!(session = %id, error = %e, "state query for a session going away");
+            return;
+        }
+    };
+    match body {
+        Ok(body) => {
+            if let Err(e) = q
+                .reply(key, body)
+                .encoding(Encoding::APPLICATION_JSON)
+                .await
+            {
+                tracing::debug!(session = %id, error = %e, "state reply failed");
+            }
+        }
+        Err(e) => tracing::error!(session = %id, error = %e, "cannot serialize the state"),
+    }
+}
+
+/// external: the session's next observation (JSON), or never if there are none.
+async fn next_observation(obs: &mut Option<mpsc::Receiver<Arc<str>>>) -> Option<Arc<str>> {
+    match obs.as_mut() {
+        Some(rx) => rx.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Checks each command's key, applies it, logs the outcome (warnings rate-limited).
+async fn command_loop(ctx: Arc<NodeCtx>, id: String, mut incoming: mpsc::Receiver<Incoming>) {
+    let node = &*ctx.node;
+    let mut wildcard_warn = RateLimited::new(Duration::from_secs(5));
+    let mut refused_warn = RateLimited::new(Duration::from_secs(1));
+    while let Some(c) = incoming.recv().await {
+        let exact = keys::cmd(node, &id, c.cmd);
+        if c.key != exact {
+            if let Some(n) = wildcard_warn.allow() {
+                tracing::warn!(session = %id, key = %c.key, suppressed = n, "ignored a command on a wildcard key; put on {exact}");
+            }
+            continue;
+        }
+        match commands::apply(&ctx.sessions, &id, c.cmd, &c.payload).await {
+            Ok(what) => {
+                tracing::info!(session = %id, cmd = c.cmd.as_str(), "zenoh command: {what}")
+            }
+            Err(e) => {
+                if let Some(n) = refused_warn.allow() {
+                    tracing::warn!(session = %id, cmd = c.cmd.as_str(), error = %e, suppressed = n, "zenoh command refused");
+                }
+            }
+        }
+    }
+}
+
+/// A task aborted when its owner drops it (an early error return never leaves it behind).
+struct AbortOnDrop(JoinHandle<()>);
+
+impl AbortOnDrop {
+    /// Waits up to `timeout` for the task to end; aborts it then.
+    async fn join(mut self, timeout: Duration) {
+        if tokio::time::timeout(timeout, &mut self.0).await.is_err() {
+            tracing::warn!("a zenoh command task did not stop in time; aborted");
+        }
+    }
+}
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
