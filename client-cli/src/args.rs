@@ -21,7 +21,7 @@ pub enum Command {
     Analyze(AnalyzeArgs),
     /// Run the preset's maneuver (θ1 from π/4 to 3π/4) on the simulated plant.
     Simulate(SimulateArgs),
-    /// Watch a session live over its WebSocket stream: θ1, θ2, u, state, seq and drops,
+    /// Watch a session live over its WebSocket stream (or zenoh): θ1, θ2, u, state, seq and drops,
     /// updated in place; ends with the run (or Ctrl-C).
     Watch(WatchArgs),
     /// Be a session's `external` controller: answer each period's observation with a
@@ -128,9 +128,26 @@ pub struct ControlArgs {
     /// How observations and torques travel.
     #[arg(long, value_enum, default_value = "ws")]
     pub transport: Transport,
+    /// zenoh endpoints and node (with `--transport zenoh`).
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
     /// Start the session once connected (POST …/start), so no period is missed.
     #[arg(long)]
     pub start: bool,
+}
+
+/// How the CLI reaches a server's zenoh session (with `--transport zenoh`).
+#[derive(Debug, Clone, Args)]
+pub struct ZenohArgs {
+    /// The server's zenoh endpoint (its `--zenoh-listen`, or a router it is connected
+    /// to), e.g. tcp/127.0.0.1:7447. Repeatable; needed with `--transport zenoh`. The CLI
+    /// joins as a zenoh client with scouting off.
+    #[arg(long = "zenoh-connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// The server's node name in the zenoh keys (`pendulab/<node>/…`); default: asked
+    /// of the server (`GET /healthz`).
+    #[arg(long, value_name = "NAME")]
+    pub node: Option<String>,
 }
 
 /// `--transport`.
@@ -162,4 +179,12 @@ pub struct WatchArgs {
     /// Exit after this many frames messages (one line each).
     #[arg(long, value_name = "N")]
     pub count: Option<u64>,
+    /// Where the stream comes from: the WebSocket (`--decimation`, `--batch-hz` ask the
+    /// server), or zenoh's `…/telemetry` and `…/events` (the server's zenoh batch rate;
+    /// `--batch-hz` only limits how many lines a second are printed).
+    #[arg(long, value_enum, default_value = "ws")]
+    pub transport: Transport,
+    /// zenoh endpoints and node (with `--transport zenoh`).
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
 }

@@ -12,6 +12,11 @@
 //!
 //! sent as `{"type":"torque","k":k,"u":u_k}` before the session's deadline. It runs until
 //! the session's run ends (or the socket closes) and prints how many periods it answered.
+//!
+//! With `--transport zenoh` it joins the server's zenoh session as a client instead,
+//! subscribes to `pendulab/<node>/sessions/<id>/observation` and answers each with a put
+//! of `{"k":k,"u":u_k}` on `…/cmd/torque`, from zenoh's callback (no thread hop); the run's
+//! end comes from `…/events`.
 
 use std::io::Write;
 use std::net::TcpStream;
@@ -106,9 +111,9 @@ pub fn run(a: &ControlArgs, out: &mut impl Write) -> Result<(), CliError> {
             "choose the client's control law: --lqr (the only one so far)",
         ));
     }
-    if a.transport != Transport::Ws {
+    if a.transport == Transport::Zenoh && a.zenoh.connect.is_empty() {
         return Err(CliError::usage(
-            "--transport zenoh is not available in this build; use --transport ws",
+            "--transport zenoh needs --zenoh-connect ENDPOINT (the server's --zenoh-listen)",
         ));
     }
     let base = a.server.trim_end_matches('/');
@@ -141,7 +146,10 @@ pub fn run(a: &ControlArgs, out: &mut impl Write) -> Result<(), CliError> {
     }
     let (rho, eta) = weights(&info.config, a);
     let mut law = ClientLqr::new(&info.config, rho, eta)?;
-    let mut report = serve_ws(base, &a.session, &mut law, a.start)?;
+    let mut report = match a.transport {
+        Transport::Ws => serve_ws(base, &a.session, &mut law, a.start)?,
+        Transport::Zenoh => serve_zenoh(a, &http, base, law)?,
+    };
     report.one_way_us.sort_by(f64::total_cmp);
     report.answer_us.sort_by(f64::total_cmp);
     writeln!(
@@ -183,18 +191,7 @@ fn serve_ws(
     let (mut ws, _) = tungstenite::client(url.as_str(), tcp)
         .map_err(|e| anyhow!("WebSocket handshake with {url}: {e}"))?;
     if start {
-        let url = format!("{base}/api/v1/sessions/{session}/start");
-        let resp = reqwest::blocking::Client::new()
-            .post(&url)
-            .timeout(Duration::from_secs(10))
-            .send()
-            .with_context(|| format!("POST {url}"))?;
-        if !resp.status().is_success() {
-            let status = resp.status();
-            return Err(
-                anyhow!("POST {url}: {status}: {}", resp.text().unwrap_or_default()).into(),
-            );
-        }
+        post_start(base, session)?;
     }
     let mut report = ControlReport::default();
     let mut last_k: Option<u64> = None;
@@ -259,6 +256,155 @@ fn serve_ws(
             return Ok(report);
         }
     }
+}
+
+/// `POST …/start`.
+fn post_start(base: &str, session: &str) -> Result<(), CliError> {
+    let url = format!("{base}/api/v1/sessions/{session}/start");
+    let resp = reqwest::blocking::Client::new()
+        .post(&url)
+        .timeout(Duration::from_secs(10))
+        .send()
+        .with_context(|| format!("POST {url}"))?;
+    if !resp.status().is_success() {
+        let status = resp.status();
+        return Err(anyhow!("POST {url}: {status}: {}", resp.text().unwrap_or_default()).into());
+    }
+    Ok(())
+}
+
+/// What the zenoh callbacks tell the main thread.
+enum Heard {
+    /// An observation was answered (or could not be: `Some(why)`).
+    Observation(Option<String>),
+    /// An event said the run (or the session) ended.
+    Ended,
+}
+
+/// The zenoh answering side: the law and the report, used by the observation callback.
+struct ZenohAnswerer {
+    law: ClientLqr,
+    report: ControlReport,
+    last_k: Option<u64>,
+}
+
+/// Answers observations on `…/observation` with puts on `…/cmd/torque` until the run
+/// ends. The torque is computed and put in zenoh's callback itself: no queue and no
+/// thread hop on the round trip.
+fn serve_zenoh(
+    a: &ControlArgs,
+    http: &reqwest::blocking::Client,
+    base: &str,
+    law: ClientLqr,
+) -> Result<ControlReport, CliError> {
+    use std::sync::mpsc::{sync_channel, RecvTimeoutError};
+    use std::sync::{Arc, Mutex};
+
+    use pendulab_protocol::keys::{self, Cmd};
+    use zenoh::bytes::Encoding;
+    use zenoh::qos::{CongestionControl, Priority};
+    use zenoh::Wait as _;
+
+    let id = a.session.as_str();
+    let node = crate::zlink::node(&a.zenoh, http, base)?;
+    let z = crate::zlink::open(&a.zenoh)?;
+    let zerr = |what: &'static str| move |e: zenoh::Error| anyhow!("zenoh: {what}: {e}");
+    let publisher = z
+        .declare_publisher(keys::cmd(&node, id, Cmd::Torque))
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
+        .express(true)
+        .wait()
+        .map_err(zerr("declaring the torque publisher"))?;
+    let answerer = Arc::new(Mutex::new(ZenohAnswerer {
+        law,
+        report: ControlReport::default(),
+        last_k: None,
+    }));
+    // Bounded, never blocks a callback: a full queue only loses a heartbeat.
+    let (tx, heard) = sync_channel::<Heard>(256);
+    let obs_sub = {
+        let answerer = answerer.clone();
+        let tx = tx.clone();
+        z.declare_subscriber(keys::observation(&node, id))
+            .callback(move |sample| {
+                let received = Instant::now();
+                let received_ns = unix_ns();
+                let bytes = sample.payload().to_bytes();
+                let Ok(ExternalMsg::Observation(obs)) =
+                    serde_json::from_slice::<ExternalMsg>(&bytes)
+                else {
+                    return;
+                };
+                let Ok(mut st) = answerer.lock() else { return };
+                let u = match answer(&mut st.law, &obs) {
+                    Ok(u) => u,
+                    Err(e) => {
+                        let _ = tx.try_send(Heard::Observation(Some(e.to_string())));
+                        return;
+                    }
+                };
+                let reply = format!(r#"{{"k":{},"u":{u:e}}}"#, obs.k);
+                let sent = publisher.put(reply).wait().is_ok();
+                let r = &mut st.report;
+                r.observations += 1;
+                if sent {
+                    r.torques += 1;
+                }
+                if r.one_way_us.len() < MAX_TIMINGS {
+                    r.one_way_us
+                        .push(received_ns.saturating_sub(obs.server_ns) as f64 / 1e3);
+                    r.answer_us.push(received.elapsed().as_secs_f64() * 1e6);
+                }
+                if st.last_k.is_some_and(|k| obs.k != k + 1) {
+                    st.report.gaps += 1;
+                }
+                st.last_k = Some(obs.k);
+                let _ = tx.try_send(Heard::Observation(None));
+            })
+            .wait()
+            .map_err(zerr("subscribing to the observations"))?
+    };
+    let events_sub = z
+        .declare_subscriber(keys::events(&node, id))
+        .callback(move |sample| {
+            let text = sample.payload().try_to_string().map(|t| t.into_owned());
+            if text.is_ok_and(|t| run_ended(&t)) {
+                let _ = tx.try_send(Heard::Ended);
+            }
+        })
+        .wait()
+        .map_err(zerr("subscribing to the events"))?;
+    crate::zlink::wait_ready(&z, &node, id)?;
+    if a.start {
+        post_start(base, id)?;
+    }
+    let outcome: Result<(), CliError> = loop {
+        match heard.recv_timeout(SILENCE) {
+            Ok(Heard::Observation(None)) => {}
+            Ok(Heard::Observation(Some(why))) => break Err(anyhow!(why).into()),
+            Ok(Heard::Ended) => {
+                let answered = answerer.lock().map(|s| s.report.observations).unwrap_or(0);
+                if answered > 0 {
+                    break Ok(());
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                break Err(anyhow!("the server sent nothing on zenoh for {SILENCE:?}").into())
+            }
+            Err(RecvTimeoutError::Disconnected) => break Ok(()),
+        }
+    };
+    let _ = obs_sub.undeclare().wait();
+    let _ = events_sub.undeclare().wait();
+    let _ = z.close().wait();
+    outcome?;
+    let report = answerer
+        .lock()
+        .map(|s| s.report.clone())
+        .map_err(|_| anyhow!("the zenoh callback panicked"))?;
+    Ok(report)
 }
 
 /// An observation already waiting in the socket, without blocking (other messages that

@@ -7,6 +7,7 @@
 //! - [`control`]: `pendulab control SESSION --lqr`: a client-side LQR as a session's
 //!   external controller, over the WebSocket stream.
 //! - [`watch`]: `pendulab watch SESSION`: a live terminal view of a session's stream.
+//! - [`zlink`]: the CLI as a zenoh client (`--transport zenoh`): config, node name, readiness.
 //! - [`simulate`]: `pendulab simulate`: runs a maneuver, streams CSV, keeps a plot's worth of
 //!   samples, prints the [`pendulab_protocol::RunSummary`].
 //! - [`csv`]: the per-step CSV format (header and rows).
@@ -28,6 +29,7 @@ pub mod output;
 pub mod plot;
 pub mod simulate;
 pub mod watch;
+pub mod zlink;
 
 use std::fmt;
 

@@ -13,6 +13,7 @@ use pendulab_protocol::keys::Cmd;
 use pendulab_protocol::ValidationErrors;
 use serde::Deserialize;
 
+use crate::external::ExternalPort;
 use crate::problem::{parse_body, ApiError, BodyPrefix};
 use crate::session::{Part, PutOutcome, Sessions};
 
@@ -105,6 +106,16 @@ fn external_torque(sessions: &Sessions, id: &str, t: TorqueCmd) -> Result<String
     sessions
         .external_torque(id, t.k, t.u)
         .map(|outcome| outcome.to_string())
+}
+
+/// `cmd/torque` straight into a session's external inbox (from zenoh's callback): parsed
+/// like the REST bodies; never waits for the loop. Says what became of it, or why it was
+/// refused (not parseable, not finite, no external run in progress).
+pub(super) fn torque(port: &ExternalPort, payload: &[u8]) -> Result<String, String> {
+    let t: TorqueCmd = parse_body(payload).map_err(|e| e.to_string())?;
+    port.torque(t.k, t.u)
+        .map(|outcome| outcome.to_string())
+        .map_err(|e| e.to_string())
 }
 
 /// A warning that is logged at most once per interval, with a count of those suppressed.

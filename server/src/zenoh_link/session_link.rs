@@ -15,9 +15,11 @@ use pendulab_protocol::keys::{self, Cmd};
 use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinHandle;
 use zenoh::bytes::Encoding;
+use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
+use zenoh::qos::Priority;
 use zenoh::query::Query;
-use zenoh::sample::SampleKind;
+use zenoh::sample::{Sample, SampleKind};
 
 use super::commands::{self, Incoming, RateLimited};
 use super::{zerr, NodeCtx, ZenohError};
@@ -83,18 +85,25 @@ async fn serve(
         .congestion_control(CongestionControl::Drop)
         .await
         .map_err(zerr("declaring the events publisher"))?;
-    // external: each period's observation, sent at once (express: no batching).
+    // external: each period's observation, put by its own task (never queued behind a
+    // telemetry batch), at once (express: no batching), on the real-time priority lane.
     let observation = z
         .declare_publisher(keys::observation(node, id))
         .encoding(Encoding::APPLICATION_JSON)
         .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
         .express(true)
         .await
         .map_err(zerr("declaring the observation publisher"))?;
-    let mut observations = ctx
-        .sessions
-        .observations(id, crate::external::SUBSCRIBER_QUEUE)
-        .ok();
+    let (obs_stop, obs_stopped) = oneshot::channel();
+    let observations = AbortOnDrop(tokio::spawn(observation_loop(
+        observation,
+        ctx.sessions
+            .observations(id, crate::external::SUBSCRIBER_QUEUE)
+            .ok(),
+        id.to_string(),
+        obs_stopped,
+    )));
 
     let (qtx, mut queries) = mpsc::channel::<Query>(QUERY_QUEUE);
     let state_key = keys::state(node, id);
@@ -111,10 +120,15 @@ async fn serve(
     let (cmd_tx, incoming) = mpsc::channel::<Incoming>(COMMAND_QUEUE);
     let mut cmd_subscribers = Vec::new();
     for cmd in Cmd::ALL {
-        let tx = cmd_tx.clone();
-        let sub = z
-            .declare_subscriber(keys::cmd(node, id, cmd))
-            .callback(move |sample| {
+        let sub = z.declare_subscriber(keys::cmd(node, id, cmd));
+        let sub = if cmd == Cmd::Torque {
+            // external: applied in zenoh's callback (the inbox is a few atomics and never
+            // waits for the loop): no queue and no task wake-up on the round trip.
+            let torque = TorqueSink::new(&ctx, id);
+            sub.callback(move |sample| torque.handle(&sample)).await
+        } else {
+            let tx = cmd_tx.clone();
+            sub.callback(move |sample| {
                 if sample.kind() != SampleKind::Put {
                     return;
                 }
@@ -128,7 +142,8 @@ async fn serve(
                 }
             })
             .await
-            .map_err(zerr("declaring a command subscriber"))?;
+        }
+        .map_err(zerr("declaring a command subscriber"))?;
         cmd_subscribers.push(sub);
     }
     drop(cmd_tx);
@@ -160,11 +175,6 @@ async fn serve(
                     tracing::debug!(session = %id, error = %e, "telemetry put failed");
                 }
             }
-            Some(text) = next_observation(&mut observations) => {
-                if let Err(e) = observation.put(text.as_bytes().to_vec()).await {
-                    tracing::debug!(session = %id, error = %e, "observation put failed");
-                }
-            }
             q = queries.recv() => {
                 let Some(q) = q else { break };
                 answer_state(&ctx, id, &state_key, q).await;
@@ -180,13 +190,15 @@ async fn serve(
         }
         state_queryable.undeclare().await?;
         telemetry.undeclare().await?;
-        observation.undeclare().await?;
         events.undeclare().await
     };
     undeclared
         .await
         .map_err(zerr("undeclaring the session's zenoh entities"))?;
     commands.join(STOP_TIMEOUT).await;
+    // The observation task undeclares its publisher when told to stop.
+    let _ = obs_stop.send(());
+    observations.join(STOP_TIMEOUT).await;
     tracing::debug!(session = %id, "session off zenoh");
     Ok(())
 }
@@ -214,11 +226,83 @@ async fn answer_state(ctx: &NodeCtx, id: &str, key: &str, q: Query) {
     }
 }
 
-/// external: the session's next observation (JSON), or never if there are none.
-async fn next_observation(obs: &mut Option<mpsc::Receiver<Arc<str>>>) -> Option<Arc<str>> {
-    match obs.as_mut() {
-        Some(rx) => rx.recv().await,
-        None => std::future::pending().await,
+/// external: puts each of the session's observations (JSON) until told to stop or the
+/// session is deleted, then undeclares the publisher.
+async fn observation_loop(
+    publisher: Publisher<'static>,
+    observations: Option<mpsc::Receiver<Arc<str>>>,
+    id: String,
+    mut stopped: oneshot::Receiver<()>,
+) {
+    if let Some(mut rx) = observations {
+        loop {
+            tokio::select! {
+                biased;
+                text = rx.recv() => {
+                    let Some(text) = text else { break };
+                    if let Err(e) = publisher.put(text.as_bytes()).await {
+                        tracing::debug!(session = %id, error = %e, "observation put failed");
+                    }
+                }
+                _ = &mut stopped => break,
+            }
+        }
+    } else {
+        let _ = stopped.await;
+    }
+    if let Err(e) = publisher.undeclare().await {
+        tracing::debug!(session = %id, error = %e, "undeclaring the observation publisher");
+    }
+}
+
+/// `cmd/torque`, handled in zenoh's callback: key check, parse, validate, and straight
+/// into the session's external inbox (lock-free; never waits for the loop).
+struct TorqueSink {
+    exact: String,
+    id: String,
+    port: Option<Arc<crate::external::ExternalPort>>,
+    /// (wildcard keys, refused torques): warnings are rate-limited.
+    warn: std::sync::Mutex<(RateLimited, RateLimited)>,
+}
+
+impl TorqueSink {
+    fn new(ctx: &NodeCtx, id: &str) -> TorqueSink {
+        TorqueSink {
+            exact: keys::cmd(&ctx.node, id, Cmd::Torque),
+            id: id.to_string(),
+            // The port lives as long as the session (and so as this subscriber).
+            port: ctx.sessions.external_port(id).ok(),
+            warn: std::sync::Mutex::new((
+                RateLimited::new(Duration::from_secs(5)),
+                RateLimited::new(Duration::from_secs(1)),
+            )),
+        }
+    }
+
+    fn handle(&self, sample: &Sample) {
+        if sample.kind() != SampleKind::Put {
+            return;
+        }
+        let key = sample.key_expr().as_str();
+        if key != self.exact {
+            if let Some(n) = self.warn.lock().ok().and_then(|mut w| w.0.allow()) {
+                tracing::warn!(session = %self.id, key, suppressed = n, "ignored a command on a wildcard key; put on {}", self.exact);
+            }
+            return;
+        }
+        let payload = sample.payload().to_bytes();
+        let outcome = match &self.port {
+            Some(port) => commands::torque(port, &payload),
+            None => Err("the session is going away".to_string()),
+        };
+        match outcome {
+            Ok(what) => tracing::trace!(session = %self.id, "zenoh torque: {what}"),
+            Err(e) => {
+                if let Some(n) = self.warn.lock().ok().and_then(|mut w| w.1.allow()) {
+                    tracing::warn!(session = %self.id, cmd = "torque", error = %e, suppressed = n, "zenoh command refused");
+                }
+            }
+        }
     }
 }
 

@@ -1,7 +1,8 @@
 //! The external controller in the loop: the real `pendulab control` client balances a
-//! session over WebSocket; killed mid-run, the session's fallback takes over. Over zenoh,
-//! a client-side LQR inside the test (same law as the CLI) balances it through
-//! `…/observation` and `…/cmd/torque`.
+//! session over WebSocket and over zenoh (`…/observation`, `…/cmd/torque`); killed
+//! mid-run, the session's fallback takes over. A client-side LQR inside the test (same
+//! law as the CLI) also drives one through zenoh, and `pendulab watch --transport zenoh`
+//! shows a running session.
 
 use std::f64::consts::FRAC_PI_2;
 use std::process::{Child, Command, Stdio};
@@ -17,8 +18,14 @@ struct Client(Option<Child>);
 impl Client {
     /// `pendulab control ID --lqr --start`: connects, then starts the session itself.
     fn spawn(srv: &Server, id: &str) -> Client {
+        Client::spawn_with(srv, id, &[])
+    }
+
+    /// The same with more arguments (`--transport zenoh …`).
+    fn spawn_with(srv: &Server, id: &str, extra: &[&str]) -> Client {
         let child = Command::new(cli_binary().unwrap())
             .args(["control", id, "--lqr", "--start", "--server", &srv.base])
+            .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
@@ -242,9 +249,10 @@ fn killed_client_zero_fallback_falls_and_faults() {
 }
 
 /// Over zenoh the torques reach the loop and are applied; the fallback is `lqr` because
-/// the round trip through two debug-built zenoh stacks on this shared machine is about
-/// the length of the deadline (p50 ≈ 0.9 ms measured), so a zero fallback would let it
-/// fall: this checks the transport, not the margin.
+/// this client (a FIFO subscriber read by a thread of the debug test binary) is slower
+/// than the CLI's callback one (p50 ≈ 0.6 ms measured, 20–30 % fallbacks), so a zero
+/// fallback could let it fall: this checks the transport, not the margin (the CLI test
+/// below checks the margin).
 #[test]
 fn a_client_side_lqr_drives_an_external_session_over_zenoh() {
     use ::zenoh::Wait as _;
@@ -333,4 +341,85 @@ fn a_client_side_lqr_drives_an_external_session_over_zenoh() {
         .map(|s| (s["x"][2].as_f64().unwrap() - FRAC_PI_2).abs())
         .fold(0.0, f64::max);
     assert!(worst < 0.2, "θ2 strayed {worst} rad from upright");
+}
+
+/// `pendulab control --transport zenoh` (a zenoh client of the server's listen endpoint,
+/// node name from `/healthz`) balances a session whose fallback is `zero`.
+#[test]
+fn the_cli_client_balances_an_external_session_over_zenoh() {
+    let _s = serial();
+    let dir = TempDir::new("ext-zenoh-cli").unwrap();
+    let zep =
+        pendulab_tests::zenoh_peer::endpoint(pendulab_tests::zenoh_peer::free_port().unwrap());
+    let srv = Server::start_with(dir.path(), &["--node", "rig-z", "--zenoh-listen", &zep]).unwrap();
+    let id = create_external(&srv, "zero", 3.0);
+    let mut client = Client::spawn_with(
+        &srv,
+        &id,
+        &["--transport", "zenoh", "--zenoh-connect", &zep],
+    );
+    let info = ended(&srv, &id, Duration::from_secs(60));
+    let out = client.finish(Duration::from_secs(20));
+    let st = stats(&srv, &id);
+    eprintln!(
+        "external over zenoh (CLI): {}\nclient: {out}",
+        st["external"]
+    );
+    assert_eq!(info["state"], "finished", "{info} {st}");
+    let steps = st["steps"].as_u64().unwrap();
+    assert_eq!(steps, 3000, "{st}");
+    let (commands, fallbacks) = (ext(&st, "commands"), ext(&st, "fallbacks"));
+    assert_eq!(commands + fallbacks, steps, "{st}");
+    // Generous, like the WebSocket test: the real check is that it finished upright.
+    assert!(
+        (fallbacks as f64) < 0.3 * steps as f64,
+        "too many fallbacks: {st}"
+    );
+    assert!(out.contains("torques sent"), "{out}");
+    let worst = samples(&srv, &info)
+        .iter()
+        .map(|s| (s["x"][2].as_f64().unwrap() - FRAC_PI_2).abs())
+        .fold(0.0, f64::max);
+    assert!(worst < 0.2, "θ2 strayed {worst} rad from upright");
+}
+
+/// `pendulab watch --transport zenoh --count N` prints N frames lines of a running session.
+#[test]
+fn watch_over_zenoh_prints_frames_of_a_running_session() {
+    let _s = serial();
+    let dir = TempDir::new("watch-zenoh").unwrap();
+    let zep =
+        pendulab_tests::zenoh_peer::endpoint(pendulab_tests::zenoh_peer::free_port().unwrap());
+    let srv = Server::start_with(dir.path(), &["--node", "rig-w", "--zenoh-listen", &zep]).unwrap();
+    let body = json!({"maneuver": {"duration_s": 30.0}});
+    let (st, v) = json_of(srv.post("/api/v1/sessions", &body).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    let id = v["id"].as_str().unwrap().to_string();
+    let (st, v) = json_of(
+        srv.post(&format!("/api/v1/sessions/{id}/start"), &json!({}))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let child = Command::new(cli_binary().unwrap())
+        .args(["watch", &id, "--server", &srv.base, "--transport", "zenoh"])
+        .args(["--zenoh-connect", &zep, "--count", "5", "--batch-hz", "50"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut watch = Client(Some(child));
+    let out = watch.finish(Duration::from_secs(30));
+    let frames: Vec<&str> = out.lines().filter(|l| l.starts_with("seq ")).collect();
+    assert_eq!(frames.len(), 5, "{out}");
+    assert!(frames.iter().all(|l| l.contains("state running")), "{out}");
+    // Frames of a running loop: the step numbers move on.
+    let k = |l: &str| -> u64 { l.split_whitespace().nth(3).unwrap().parse().unwrap() };
+    assert!(k(frames[4]) > k(frames[0]), "{out}");
+    let (st, _) = json_of(
+        srv.post(&format!("/api/v1/sessions/{id}/stop"), &json!({}))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::OK);
 }
