@@ -3,7 +3,10 @@
 //! Drives the server's real scheduler, jobs, plants and recorder (a scratch SQLite store),
 //! without HTTP. For each session count N it runs N Table 1 LQG sessions for a few
 //! seconds and reports steps, missed deadlines, and period/lateness p50/p99/max over all
-//! sessions. Run it in release: `cargo run --release -p pendulab-server --bin
+//! sessions. Before each point it runs a baseline in the same conditions: one thread that
+//! only paces itself at 1 kHz (sleep to 150 µs before each deadline, then spin) with no
+//! work, counted with the same miss rule, so the machine's own stalls are measured beside
+//! the scheduler's. Run it in release: `cargo run --release -p pendulab-server --bin
 //! pendulab-rt-bench -- [--seconds S] [--threads N] [--rt-priority P] 1 50 100 150`.
 
 use std::sync::Arc;
@@ -53,6 +56,11 @@ fn main() -> anyhow::Result<()> {
     println!("# {threads} shard threads (SCHED_FIFO priority {rt_priority}, 0 = off), {seconds} s per point, Ts = 1 ms, Table 1 LQG, samples recorded to SQLite");
     println!("sessions  steps      misses  miss%    period_p50_us  period_p99_us  period_max_us  late_p50_us  late_p99_us");
     for n in counts {
+        let (b_steps, b_misses) = baseline(seconds, rt_priority);
+        println!(
+            "baseline  {b_steps:9}  {b_misses:6}  {:6.3}   (an empty 1 kHz pacing loop, same run)",
+            100.0 * b_misses as f64 / b_steps.max(1) as f64
+        );
         let scheduler = Scheduler::new(threads, Duration::from_micros(150), rt_priority)?;
         let mut cfg = RunConfig::default();
         cfg.maneuver.duration_s = seconds + 5.0;
@@ -124,4 +132,48 @@ fn main() -> anyhow::Result<()> {
     // Scratch data only.
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
+}
+
+/// Paces an empty loop at 1 kHz for `seconds` like a shard does (sleep until 150 µs before
+/// the deadline, then spin) and counts the periods it overran by the shard's rule: a step
+/// that ends after its own period is a miss, and a loop that fell behind catches up.
+fn baseline(seconds: f64, rt_priority: u8) -> (u64, u64) {
+    let handle = std::thread::spawn(move || {
+        if rt_priority > 0 {
+            use thread_priority::{
+                set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy,
+                ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+            };
+            if let Ok(v) = ThreadPriorityValue::try_from(rt_priority) {
+                // Without the capability the baseline runs at normal priority, like the shards.
+                let _ = set_thread_priority_and_policy(
+                    thread_native_id(),
+                    ThreadPriority::Crossplatform(v),
+                    ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+                );
+            }
+        }
+        let period = Duration::from_millis(1);
+        let margin = Duration::from_micros(150);
+        let start = Instant::now();
+        let end = start + Duration::from_secs_f64(seconds);
+        let mut deadline = start + period;
+        let (mut steps, mut misses) = (0u64, 0u64);
+        while deadline < end {
+            let now = Instant::now();
+            if deadline > now + margin {
+                std::thread::sleep(deadline - now - margin);
+            }
+            while Instant::now() < deadline {
+                std::hint::spin_loop();
+            }
+            steps += 1;
+            deadline += period;
+            if Instant::now() > deadline {
+                misses += 1;
+            }
+        }
+        (steps, misses)
+    });
+    handle.join().unwrap_or((0, 0))
 }
