@@ -54,60 +54,41 @@ fn profile_is_release() -> bool {
 /// (a no-op when it is up to date), in the same profile as the tests.
 pub fn server_binary() -> HarnessResult<PathBuf> {
     static BIN: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    BIN.get_or_init(|| {
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut cmd = Command::new(cargo);
-        cmd.args(["build", "-p", "pendulab-server", "--bin", "pendulab-server"]);
-        let release = profile_is_release();
-        if release {
-            cmd.arg("--release");
-        }
-        let status = cmd
-            .status()
-            .map_err(|e| format!("running cargo build: {e}"))?;
-        if !status.success() {
-            return Err(format!("cargo build -p pendulab-server failed: {status}"));
-        }
-        let bin = target_dir()
-            .join(if release { "release" } else { "debug" })
-            .join("pendulab-server");
-        if bin.exists() {
-            Ok(bin)
-        } else {
-            Err(format!("built, but {} does not exist", bin.display()))
-        }
-    })
-    .clone()
+    BIN.get_or_init(|| build_binary("pendulab-server", "pendulab-server"))
+        .clone()
 }
 
 /// The CLI binary `pendulab`, built with cargo the first time it is asked for in this
 /// process, in the same profile as the tests.
 pub fn cli_binary() -> HarnessResult<PathBuf> {
     static BIN: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    BIN.get_or_init(|| {
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut cmd = Command::new(cargo);
-        cmd.args(["build", "-p", "pendulab-cli", "--bin", "pendulab"]);
-        let release = profile_is_release();
-        if release {
-            cmd.arg("--release");
-        }
-        let status = cmd
-            .status()
-            .map_err(|e| format!("running cargo build: {e}"))?;
-        if !status.success() {
-            return Err(format!("cargo build -p pendulab-cli failed: {status}"));
-        }
-        let bin = target_dir()
-            .join(if release { "release" } else { "debug" })
-            .join("pendulab");
-        if bin.exists() {
-            Ok(bin)
-        } else {
-            Err(format!("built, but {} does not exist", bin.display()))
-        }
-    })
-    .clone()
+    BIN.get_or_init(|| build_binary("pendulab-cli", "pendulab"))
+        .clone()
+}
+
+/// Builds `bin` of `package` with cargo in the tests' profile and returns its path.
+fn build_binary(package: &str, bin: &str) -> Result<PathBuf, String> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "-p", package, "--bin", bin]);
+    let release = profile_is_release();
+    if release {
+        cmd.arg("--release");
+    }
+    let status = cmd
+        .status()
+        .map_err(|e| format!("running cargo build: {e}"))?;
+    if !status.success() {
+        return Err(format!("cargo build -p {package} failed: {status}"));
+    }
+    let path = target_dir()
+        .join(if release { "release" } else { "debug" })
+        .join(bin);
+    if path.exists() {
+        Ok(path)
+    } else {
+        Err(format!("built, but {} does not exist", path.display()))
+    }
 }
 
 /// A scratch directory under the system temp dir, removed on drop.
