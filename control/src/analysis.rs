@@ -22,7 +22,7 @@ fn rows<const R: usize, const C: usize>(m: &nalgebra::SMatrix<f64, R, C>) -> Vec
 pub fn analyze(cfg: &RunConfig, theta1: Option<f64>) -> Result<Analysis, ControlError> {
     cfg.validate()?;
     let theta1 = theta1.unwrap_or(cfg.maneuver.initial[0]);
-    if !theta1.is_finite() || theta1.abs() > 2.0 * std::f64::consts::PI {
+    if !pendulab_protocol::validate::angle_ok(theta1) {
         let mut e = pendulab_protocol::ValidationErrors::new();
         e.push(
             "theta1",

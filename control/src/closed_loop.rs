@@ -107,7 +107,7 @@ impl LoopCore {
     /// A new final θ1 for the same controller, from the current reference. On error
     /// (a design that fails along the new path) nothing changes.
     pub fn set_target(&mut self, theta1_final: f64) -> Result<(), ControlError> {
-        if !theta1_final.is_finite() || theta1_final.abs() > 2.0 * std::f64::consts::PI {
+        if !pendulab_protocol::validate::angle_ok(theta1_final) {
             let mut e = pendulab_protocol::ValidationErrors::new();
             e.push(
                 "final[0]",

@@ -1,3 +1,35 @@
 //! pendulab's lab itself, with no transport: sessions, runs, the real-time shards, plants,
-//! the run store and the telemetry hub. It never depends on axum, hyper, tower or zenoh;
-//! `pendulab-server` adapts it to HTTP and zenoh.
+//! the run store and the telemetry hub. It never depends on axum, hyper, tower or zenoh
+//! (the compiler enforces it: they are not among its dependencies); `pendulab-server`
+//! adapts it to HTTP and zenoh and only translates.
+//!
+//! # Layout
+//! Each module imports only from those listed above it.
+//! - [`error`]: [`LabError`], the lab's own errors (not found, conflict, invalid, …).
+//! - [`body`]: transport-neutral JSON decoding that names the field of every error.
+//! - [`stats`]: the loop's timing histograms and counters.
+//! - [`run`]: a run's one state machine, its [`run::EndReason`], and the [`run::RunHandle`].
+//! - [`store`]: the SQLite run store and its writer thread.
+//! - [`export`]: a run's samples as CSV or MCAP.
+//! - [`telemetry`]: per-session fan-out of the loop's samples and events to subscribers.
+//! - [`external`]: the external controller's port: observations out, torques in.
+//! - [`plant`]: which [`pendulab_control::plant::Plant`] a session drives.
+//! - [`shard`]: the real-time shards; the 1 kHz path, top to bottom, is `Job` in there.
+//! - [`session`]: sessions and their life (idle → running ⇄ paused → ended).
+//! - [`lab`]: the [`Lab`] facade the adapters hold: sessions, batch runs, analysis, runs.
+
+pub mod body;
+pub mod error;
+pub mod export;
+pub mod external;
+pub mod lab;
+pub mod plant;
+pub mod run;
+pub mod session;
+pub mod shard;
+pub mod stats;
+pub mod store;
+pub mod telemetry;
+
+pub use error::LabError;
+pub use lab::Lab;

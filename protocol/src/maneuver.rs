@@ -121,26 +121,23 @@ fn default_settle_tol() -> f64 {
 impl Validate for Maneuver {
     fn validate_into(&self, prefix: &str, e: &mut ValidationErrors) {
         let f = |n: &str| join(prefix, n);
-        let two_pi = 2.0 * PI;
         for (i, name) in ["initial[0]", "initial[1]", "initial[2]", "initial[3]"]
             .iter()
             .enumerate()
         {
-            let lim = if i % 2 == 0 { two_pi } else { 100.0 };
-            e.range(
-                &f(name),
-                self.initial[i],
-                Bound::Incl(-lim),
-                Bound::Incl(lim),
-            );
+            if i % 2 == 0 {
+                e.angle(&f(name), self.initial[i]);
+            } else {
+                e.range(
+                    &f(name),
+                    self.initial[i],
+                    Bound::Incl(-100.0),
+                    Bound::Incl(100.0),
+                );
+            }
         }
         let fin = &self.final_state;
-        e.range(
-            &f("final[0]"),
-            fin[0],
-            Bound::Incl(-two_pi),
-            Bound::Incl(two_pi),
-        );
+        e.angle(&f("final[0]"), fin[0]);
         // The final reference must be an equilibrium (f(r, u_ss) = 0, eq. 22): upright link 2, at rest.
         if !fin[1].is_finite() || fin[1] != 0.0 {
             e.push(

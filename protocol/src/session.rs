@@ -12,9 +12,10 @@ use crate::{
 /// Where a session is in its life: idle → running ⇄ paused → finished | stopped | faulted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+#[repr(u8)]
 pub enum SessionState {
     /// Configured, not running; the configuration may change.
-    Idle,
+    Idle = 0,
     /// The control loop runs.
     Running,
     /// The loop is held: no steps, no torque commands (the simulated plant is frozen).
@@ -37,6 +38,14 @@ impl SessionState {
         SessionState::Stopped,
         SessionState::Faulted,
     ];
+
+    /// The state of a code `state as u8`; an unknown code reads as faulted (the safe side).
+    pub fn from_code(code: u8) -> SessionState {
+        SessionState::ALL
+            .get(code as usize)
+            .copied()
+            .unwrap_or(SessionState::Faulted)
+    }
 
     /// The name, as on the wire.
     pub fn as_str(self) -> &'static str {

@@ -77,6 +77,16 @@ impl ValidationErrors {
         }
     }
 
+    /// Checks that an angle (rad) is finite and within ±[`ANGLE_LIMIT_RAD`].
+    pub fn angle(&mut self, field: &str, v: f64) {
+        self.range(
+            field,
+            v,
+            Bound::Incl(-ANGLE_LIMIT_RAD),
+            Bound::Incl(ANGLE_LIMIT_RAD),
+        );
+    }
+
     /// Checks that every entry is finite.
     pub fn finite(&mut self, field: &str, values: &[f64]) {
         if values.iter().any(|v| !v.is_finite()) {
@@ -184,6 +194,15 @@ pub trait Validate {
         self.validate_into("", &mut errs);
         errs.into_result()
     }
+}
+
+/// The widest angle (rad) a reference, an initial angle or a command may name: ±2π, one
+/// turn either way from the horizontal. The one place the rule is written.
+pub const ANGLE_LIMIT_RAD: f64 = 2.0 * std::f64::consts::PI;
+
+/// Whether an angle (rad) is finite and within ±[`ANGLE_LIMIT_RAD`].
+pub fn angle_ok(v: f64) -> bool {
+    v.is_finite() && v.abs() <= ANGLE_LIMIT_RAD
 }
 
 /// Joins a prefix and a field name with a dot (no leading dot at the top).

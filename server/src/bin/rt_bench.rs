@@ -15,10 +15,11 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use pendulab_control::closed_loop::LoopCore;
 use pendulab_protocol::RunConfig;
-use pendulab_server::plant::PlantKind;
-use pendulab_server::rt::{self, Command, Job, RunShared, Scheduler};
-use pendulab_server::stats::Timing;
-use pendulab_server::store::{now_ms, RunKind, Store, StoreMsg};
+use pendulab_lab::plant::PlantKind;
+use pendulab_lab::run::RunShared;
+use pendulab_lab::shard::{self as rt, Job, Scheduler};
+use pendulab_lab::stats::Timing;
+use pendulab_lab::store::{now_ms, RunKind, Store, StoreMsg};
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
@@ -110,9 +111,8 @@ fn main() -> anyhow::Result<()> {
                 .misses
                 .load(std::sync::atomic::Ordering::Relaxed);
         }
-        for (_, tx) in &runs {
-            // A job that already ended has dropped its receiver: nothing to stop.
-            let _ = tx.try_send(Command::Stop);
+        for (shared, _) in &runs {
+            shared.request_stop(false);
         }
         scheduler.shutdown();
         let p = timing.period.percentiles();

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context as _};
 use pendulab_protocol::telemetry::{StreamMsg, TelemetryMsg};
-use pendulab_server::telemetry::unix_ns;
+use pendulab_lab::telemetry::unix_ns;
 use serde_json::{json, Value};
 use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
 

@@ -13,9 +13,10 @@ use pendulab_protocol::keys::Cmd;
 use pendulab_protocol::ValidationErrors;
 use serde::Deserialize;
 
-use crate::external::ExternalPort;
-use crate::problem::{parse_body, ApiError, BodyPrefix};
-use crate::session::{Part, PutOutcome, Sessions};
+use pendulab_lab::external::ExternalPort;
+use pendulab_lab::body::{decode as parse_body, BodyPrefix};
+use pendulab_lab::LabError;
+use pendulab_lab::session::{Part, PutOutcome, Sessions};
 
 /// `cmd/reference`: a new final θ1 for the running controller.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -40,9 +41,6 @@ impl BodyPrefix for ReferenceCmd {
 impl BodyPrefix for EstopCmd {
     const PREFIX: &'static str = "";
 }
-impl BodyPrefix for TorqueCmd {
-    const PREFIX: &'static str = "";
-}
 
 /// A command sample, handed from zenoh's callback to the session's task.
 pub(super) struct Incoming {
@@ -60,7 +58,7 @@ pub(super) async fn apply(
     id: &str,
     cmd: Cmd,
     payload: &[u8],
-) -> Result<String, ApiError> {
+) -> Result<String, LabError> {
     match cmd {
         Cmd::Reference => {
             let r: ReferenceCmd = parse_body(payload)?;
@@ -102,7 +100,7 @@ pub(super) async fn apply(
 /// Hands an external controller's torque to the loop (never waits for it); says what
 /// became of it (accepted, late, stale, duplicate). Refused (409) unless the session runs
 /// an external controller.
-fn external_torque(sessions: &Sessions, id: &str, t: TorqueCmd) -> Result<String, ApiError> {
+fn external_torque(sessions: &Sessions, id: &str, t: TorqueCmd) -> Result<String, LabError> {
     sessions
         .external_torque(id, t.k, t.u)
         .map(|outcome| outcome.to_string())

@@ -8,7 +8,7 @@
 use pendulab_protocol::telemetry::Fields;
 
 use super::NodeCtx;
-use crate::telemetry::{SubscribeOpts, Subscriber, TelemetryMsg};
+use pendulab_lab::telemetry::{SubscribeOpts, Subscriber, TelemetryMsg};
 
 /// Messages kept for zenoh before the hub drops the oldest frames (1 s at 1 kHz batches).
 const QUEUE: usize = 1024;

@@ -35,7 +35,7 @@ use zenoh::query::Query;
 
 pub use conf::{ZenohMode, ZenohOptions};
 
-use crate::session::Sessions;
+use pendulab_lab::session::Sessions;
 use session_link::SessionLink;
 
 /// Queued session-list queries before new ones are dropped.

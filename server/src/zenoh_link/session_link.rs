@@ -99,7 +99,7 @@ async fn serve(
     let observations = AbortOnDrop(tokio::spawn(observation_loop(
         observation,
         ctx.sessions
-            .observations(id, crate::external::SUBSCRIBER_QUEUE)
+            .observations(id, pendulab_lab::external::SUBSCRIBER_QUEUE)
             .ok(),
         id.to_string(),
         obs_stopped,
@@ -260,7 +260,7 @@ async fn observation_loop(
 struct TorqueSink {
     exact: String,
     id: String,
-    port: Option<Arc<crate::external::ExternalPort>>,
+    port: Option<Arc<pendulab_lab::external::ExternalPort>>,
     /// (wildcard keys, refused torques): warnings are rate-limited.
     warn: std::sync::Mutex<(RateLimited, RateLimited)>,
 }

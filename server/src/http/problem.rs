@@ -4,6 +4,8 @@
 use axum::extract::{FromRequest, Request};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
+pub use pendulab_lab::body::BodyPrefix;
+use pendulab_lab::LabError;
 use pendulab_protocol::{FieldError, Problem, SessionState, ValidationErrors};
 use serde::de::DeserializeOwned;
 
@@ -154,12 +156,6 @@ impl IntoResponse for ApiError {
 /// 422 naming the field under `T`'s prefix, an oversized body 413.
 pub struct ApiJson<T>(pub T);
 
-/// The dotted prefix under which a body's fields are named (`params` for `PUT .../params`).
-pub trait BodyPrefix {
-    /// The prefix, empty for top-level documents.
-    const PREFIX: &'static str;
-}
-
 impl<S, T> FromRequest<S> for ApiJson<T>
 where
     S: Send + Sync,
@@ -194,101 +190,59 @@ where
 #[derive(Debug, Clone, Copy)]
 pub struct BodyLimit(pub usize);
 
-/// Parses a JSON document, naming the field of a structural error.
+/// Parses a JSON document with the lab's one decoder (fields named the same on every
+/// transport), as an API error.
 pub fn parse_body<T: DeserializeOwned + BodyPrefix>(bytes: &[u8]) -> Result<T, ApiError> {
-    let de = &mut serde_json::Deserializer::from_slice(bytes);
-    match serde_path_to_error::deserialize::<_, T>(de) {
-        Ok(v) => Ok(v),
-        Err(err) => {
-            let path = err.path().to_string();
-            let inner = err.into_inner();
-            let status = match inner.classify() {
-                serde_json::error::Category::Data => StatusCode::UNPROCESSABLE_ENTITY,
-                _ => StatusCode::BAD_REQUEST,
-            };
-            let message = strip_position(&inner.to_string());
-            let field = (status == StatusCode::UNPROCESSABLE_ENTITY)
-                .then(|| field_of(T::PREFIX, &path, &message));
-            Err(ApiError::BadBody {
-                status,
-                detail: message,
+    pendulab_lab::body::decode(bytes).map_err(ApiError::from)
+}
+
+impl From<LabError> for ApiError {
+    fn from(e: LabError) -> Self {
+        match e {
+            LabError::Invalid(v) => ApiError::Validation(v),
+            LabError::BadBody {
+                syntax,
+                detail,
                 field,
-            })
+            } => ApiError::BadBody {
+                status: if syntax {
+                    StatusCode::BAD_REQUEST
+                } else {
+                    StatusCode::UNPROCESSABLE_ENTITY
+                },
+                detail,
+                field,
+            },
+            LabError::NotFound { what, id } => ApiError::NotFound { what, id },
+            LabError::Conflict { state, detail } => ApiError::Conflict { state, detail },
+            LabError::Limit(m) => ApiError::Limit(m),
+            LabError::Control(m) => ApiError::Control(m),
+            LabError::Unavailable(m) => ApiError::Unavailable(m),
+            LabError::Internal(m) => ApiError::Internal(m),
         }
     }
-}
-
-/// serde_json appends " at line L column C"; the field path says more.
-fn strip_position(msg: &str) -> String {
-    match msg.rfind(" at line ") {
-        Some(i) => msg[..i].to_string(),
-        None => msg.to_string(),
-    }
-}
-
-/// The dotted field of an error: the prefix, the path serde reached, and for an unknown
-/// field its own name (serde reports it before entering it).
-fn field_of(prefix: &str, path: &str, message: &str) -> String {
-    let mut parts: Vec<String> = Vec::new();
-    if !prefix.is_empty() {
-        parts.push(prefix.to_string());
-    }
-    if !path.is_empty() && path != "." {
-        parts.push(path.to_string());
-    }
-    if let Some(rest) = message.strip_prefix("unknown field `") {
-        if let Some(name) = rest.split('`').next() {
-            // serde_path_to_error already names the key in some versions; never twice.
-            if !path.ends_with(name) {
-                parts.push(name.to_string());
-            }
-        }
-    }
-    if parts.is_empty() {
-        "body".to_string()
-    } else {
-        parts.join(".").replace(".[", "[")
-    }
-}
-
-macro_rules! prefix {
-    ($($t:ty => $p:literal),* $(,)?) => {
-        $(impl BodyPrefix for $t { const PREFIX: &'static str = $p; })*
-    };
-}
-
-prefix! {
-    pendulab_protocol::PendulumParams => "params",
-    pendulab_protocol::ControllerSpec => "controller",
-    pendulab_protocol::Maneuver => "maneuver",
-    pendulab_protocol::SensorSpec => "sensor",
-    pendulab_protocol::LoopSpec => "loop",
-    pendulab_protocol::RunConfig => "",
-    pendulab_protocol::session::CreateSession => "",
-    pendulab_protocol::session::SimulateRequest => "",
-    pendulab_protocol::session::AnalysisRequest => "",
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pendulab_protocol::{PendulumParams, RunConfig};
+    use pendulab_protocol::RunConfig;
 
     #[test]
-    fn unknown_fields_are_named() {
-        let err = parse_body::<PendulumParams>(
-            br#"{"m1":0.3,"m2":0.5,"l1":0.3,"l2":0.3,"d1":0.01,"d2":0.01,"mass":1}"#,
-        )
-        .err()
-        .unwrap();
-        let p = err.problem();
-        assert_eq!(p.status, 422);
-        assert_eq!(p.errors[0].field, "params.mass");
+    fn lab_errors_become_problems_naming_the_field() {
         let err = parse_body::<RunConfig>(br#"{"params":{"m1":"x"}}"#)
             .err()
-            .unwrap();
-        assert_eq!(err.problem().errors[0].field, "params.m1");
-        let err = parse_body::<RunConfig>(br#"{"params":"#).err().unwrap();
+            .expect("refused");
+        let p = err.problem();
+        assert_eq!(p.status, 422);
+        assert_eq!(p.errors[0].field, "params.m1");
+        let err = parse_body::<RunConfig>(br#"{"params":"#).err().expect("refused");
         assert_eq!(err.status(), StatusCode::BAD_REQUEST);
+        let conflict = ApiError::from(LabError::Conflict {
+            state: SessionState::Running,
+            detail: "no".into(),
+        });
+        assert_eq!(conflict.problem().state, Some(SessionState::Running));
+        assert_eq!(conflict.status(), StatusCode::CONFLICT);
     }
 }

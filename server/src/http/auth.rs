@@ -9,7 +9,7 @@ use axum::http::Method;
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
-use crate::problem::ApiError;
+use super::problem::ApiError;
 
 /// Who is calling, as far as the server knows.
 #[derive(Debug, Clone, PartialEq, Eq)]

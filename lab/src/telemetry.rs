@@ -32,7 +32,7 @@ use tokio::sync::{mpsc, watch, Notify};
 
 pub use pendulab_protocol::telemetry::{Fields, TelemetryMsg};
 
-use crate::rt::RunShared;
+use crate::run::RunShared;
 use crate::stats::LoopStats;
 
 /// Most samples the loop hands over at once.

@@ -25,10 +25,10 @@ use pendulab_protocol::telemetry::{ClientMsg, Fields, ReplyMsg, SubscribeRequest
 use pendulab_protocol::SCHEMA_VERSION;
 use serde::{Deserialize, Serialize};
 
-use crate::api::AppState;
-use crate::auth::Caller;
-use crate::problem::ApiError;
-use crate::telemetry::{SessionHub, SubscribeOpts, Subscriber};
+use super::state::AppState;
+use super::auth::Caller;
+use super::problem::ApiError;
+use pendulab_lab::telemetry::{SessionHub, SubscribeOpts, Subscriber};
 
 /// Bytes a socket may buffer for a client that does not read (beyond: the client is
 /// dropped). The kernel's socket buffer comes on top (see [`SOCKET_SEND_BUFFER`]).
@@ -103,7 +103,7 @@ pub async fn stream(
     q: Result<Query<StreamQuery>, QueryRejection>,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Response {
-    let Some(hub) = st.sessions.hub(&id) else {
+    let Some(hub) = st.lab.sessions.hub(&id) else {
         return ApiError::NotFound {
             what: "session",
             id,
@@ -144,11 +144,12 @@ pub async fn stream(
     // external: subscribed before the upgrade, so no observation after it is missed.
     let obs = match q.observations {
         Some(true) => match st
+            .lab
             .sessions
-            .observations(&id, crate::external::SUBSCRIBER_QUEUE)
+            .observations(&id, pendulab_lab::external::SUBSCRIBER_QUEUE)
         {
             Ok(rx) => Some(rx),
-            Err(e) => return e.into_response(),
+            Err(e) => return ApiError::from(e).into_response(),
         },
         _ => None,
     };
@@ -279,11 +280,11 @@ impl Conn {
             Ok(c) => c,
             Err(e) => return self.error(format!("malformed command: {e}")).await,
         };
-        if let Err(e) = crate::auth::authorize_command(&self.caller, &self.id, cmd.name()) {
+        if let Err(e) = super::auth::authorize_command(&self.caller, &self.id, cmd.name()) {
             return self.error(e.to_string()).await;
         }
         let name = cmd.name();
-        let sessions = self.st.sessions.clone();
+        let sessions = self.st.lab.sessions.clone();
         let done = match cmd {
             ClientMsg::Subscribe(req) => match opts_from(&req) {
                 Ok(o) => {
@@ -293,26 +294,26 @@ impl Conn {
                 Err(e) => Err(e),
             },
             ClientMsg::SetReference { theta1 } => {
-                if !theta1.is_finite() || theta1.abs() > 2.0 * std::f64::consts::PI {
+                if !pendulab_protocol::validate::angle_ok(theta1) {
                     Err("theta1 must be finite and within ±2π rad".into())
                 } else {
                     sessions
                         .set_reference(&self.id, theta1)
                         .await
                         .map(|_| ())
-                        .map_err(|e| problem_text(&e))
+                        .map_err(|e| problem_text(&ApiError::from(e)))
                 }
             }
             ClientMsg::Estop {} => sessions
                 .estop(&self.id)
                 .await
                 .map(|_| ())
-                .map_err(|e| problem_text(&e)),
+                .map_err(|e| problem_text(&ApiError::from(e))),
             // external: one torque a period, so no ack (late/stale ones are counted in the
             // stats); only a refusal (not external, not finite) is answered.
             ClientMsg::Torque { k, u } => match sessions.external_torque(&self.id, k, u) {
                 Ok(_) => return Ok(()),
-                Err(e) => Err(problem_text(&e)),
+                Err(e) => Err(problem_text(&ApiError::from(e))),
             },
         };
         match done {

@@ -2,46 +2,64 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use axum::extract::{MatchedPath, Request, State};
 use axum::middleware::Next;
 use axum::response::Response;
 
-use crate::api::AppState;
+use axum::http::Method;
+use pendulab_lab::Lab;
 use pendulab_protocol::external::ExternalStats;
 
-/// Counters kept outside the sessions.
+/// HTTP request counters. Every label is drawn from a closed set the server owns (route
+/// templates, a fixed list of methods, the statuses it sends), never from what a client
+/// sends, so the series cannot grow without bound.
 #[derive(Default)]
 pub struct Metrics {
     /// Requests by (route template, method, status).
-    http: Mutex<BTreeMap<(String, String, u16), u64>>,
-    /// Batch runs completed.
-    pub batch_runs: AtomicU64,
-    /// Batch steps simulated.
-    pub batch_steps: AtomicU64,
+    http: Mutex<BTreeMap<(String, &'static str, u16), u64>>,
 }
 
 impl Metrics {
-    fn count(&self, route: String, method: String, status: u16) {
+    fn count(&self, route: String, method: &'static str, status: u16) {
         if let Ok(mut m) = self.http.lock() {
             *m.entry((route, method, status)).or_insert(0) += 1;
         }
     }
 }
 
+/// The method as a label: the standard methods by name, anything else `other`.
+fn method_label(m: &Method) -> &'static str {
+    const KNOWN: [(Method, &str); 9] = [
+        (Method::GET, "GET"),
+        (Method::POST, "POST"),
+        (Method::PUT, "PUT"),
+        (Method::PATCH, "PATCH"),
+        (Method::DELETE, "DELETE"),
+        (Method::HEAD, "HEAD"),
+        (Method::OPTIONS, "OPTIONS"),
+        (Method::CONNECT, "CONNECT"),
+        (Method::TRACE, "TRACE"),
+    ];
+    KNOWN
+        .iter()
+        .find(|(k, _)| k == m)
+        .map(|(_, name)| *name)
+        .unwrap_or("other")
+}
+
 /// Middleware counting every request by its route template (not its path: ids would
 /// grow the label set without bound).
-pub async fn layer(State(state): State<AppState>, req: Request, next: Next) -> Response {
+pub async fn layer(State(metrics): State<Arc<Metrics>>, req: Request, next: Next) -> Response {
     let route = req
         .extensions()
         .get::<MatchedPath>()
         .map(|p| p.as_str().to_string())
         .unwrap_or_else(|| "unmatched".to_string());
-    let method = req.method().as_str().to_string();
+    let method = method_label(req.method());
     let resp = next.run(req).await;
-    state.metrics.count(route, method, resp.status().as_u16());
+    metrics.count(route, method, resp.status().as_u16());
     resp
 }
 
@@ -52,21 +70,22 @@ fn escape(s: &str) -> String {
 }
 
 /// The exposition text.
-pub fn render(state: &AppState) -> String {
+pub fn render(lab: &Lab, http: &Metrics, node: &str) -> String {
     let mut o = String::new();
-    let node = escape(&state.node);
+    let node = escape(node);
     let _ = writeln!(
         o,
         "# HELP pendulab_sessions Sessions by state.\n# TYPE pendulab_sessions gauge"
     );
-    for (st, n) in state.sessions.by_state() {
+    for (st, n) in lab.sessions.by_state() {
         let _ = writeln!(
             o,
             "pendulab_sessions{{node=\"{node}\",state=\"{}\"}} {n}",
             st.as_str()
         );
     }
-    let t = state.sessions.totals();
+    let t = lab.sessions.totals();
+    let (batch_runs, batch_steps) = lab.batch_totals();
     let series = [
         (
             "pendulab_rt_steps_total",
@@ -86,12 +105,12 @@ pub fn render(state: &AppState) -> String {
         (
             "pendulab_batch_runs_total",
             "Batch runs completed.",
-            state.metrics.batch_runs.load(Ordering::Relaxed),
+            batch_runs,
         ),
         (
             "pendulab_batch_steps_total",
             "Batch control periods simulated.",
-            state.metrics.batch_steps.load(Ordering::Relaxed),
+            batch_steps,
         ),
     ];
     for (name, help, v) in series {
@@ -100,12 +119,12 @@ pub fn render(state: &AppState) -> String {
             "# HELP {name} {help}\n# TYPE {name} counter\n{name}{{node=\"{node}\"}} {v}"
         );
     }
-    render_external(&mut o, state);
+    render_external(&mut o, lab, &node);
     let _ = writeln!(
         o,
         "# HELP pendulab_http_requests_total HTTP requests by route and status.\n# TYPE pendulab_http_requests_total counter"
     );
-    if let Ok(m) = state.metrics.http.lock() {
+    if let Ok(m) = http.http.lock() {
         for ((route, method, status), n) in m.iter() {
             let _ = writeln!(
                 o,
@@ -121,12 +140,11 @@ pub fn render(state: &AppState) -> String {
 type Counter = (&'static str, &'static str, fn(&ExternalStats) -> u64);
 
 /// external: per-session counters and round-trip quantiles of external controllers.
-fn render_external(o: &mut String, state: &AppState) {
-    let stats = state.sessions.external_stats();
+fn render_external(o: &mut String, lab: &Lab, node: &str) {
+    let stats = lab.sessions.external_stats();
     if stats.is_empty() {
         return;
     }
-    let node = escape(&state.node);
     let counters: [Counter; 5] = [
         (
             "pendulab_external_commands_total",
@@ -182,5 +200,22 @@ fn render_external(o: &mut String, state: &AppState) {
                 escape(id)
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_client_cannot_add_a_method_label() {
+        let m = Metrics::default();
+        for i in 0..100 {
+            let method = Method::from_bytes(format!("X{i}").as_bytes()).expect("a token");
+            m.count("/healthz".into(), method_label(&method), 405);
+        }
+        m.count("/healthz".into(), method_label(&Method::GET), 200);
+        let series = m.http.lock().expect("lock").len();
+        assert_eq!(series, 2, "100 invented methods are one `other` series");
     }
 }

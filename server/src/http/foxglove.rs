@@ -34,7 +34,7 @@
 //! subscription that lost messages because the client read too slowly gets a `level` 1
 //! status naming how many.
 //!
-//! Bounds: like [`crate::ws`], the socket's write buffer is bounded, every send has
+//! Bounds: like [`super::ws`], the socket's write buffer is bounded, every send has
 //! [`SEND_TIMEOUT`], each subscription's hub queue drops its oldest batches while the
 //! client lags (at most [`FORWARD_QUEUE`] batches wait between the hub and the socket), the
 //! server pings every [`PING_EVERY`] and drops a client silent for [`PONG_TIMEOUT`].
@@ -57,10 +57,10 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use tokio::sync::mpsc;
 
-use crate::api::AppState;
-use crate::problem::ApiError;
-use crate::telemetry::{unix_ns, Fields, SubscribeOpts};
-use crate::ws::{MAX_WRITE_BUFFER, PING_EVERY, PONG_TIMEOUT, SEND_TIMEOUT};
+use super::state::AppState;
+use super::problem::ApiError;
+use pendulab_lab::telemetry::{unix_ns, Fields, SubscribeOpts};
+use super::ws::{MAX_WRITE_BUFFER, PING_EVERY, PONG_TIMEOUT, SEND_TIMEOUT};
 
 /// The WebSocket subprotocol a client must offer.
 pub const SUBPROTOCOL: &str = "foxglove.websocket.v1";
@@ -468,7 +468,7 @@ impl Conn {
 
     async fn serve(&mut self) -> ConnResult {
         // Follow creations and deletions from before the first listing on, so none is missed.
-        let mut changes = self.st.sessions.changes();
+        let mut changes = self.st.lab.sessions.changes();
         changes.borrow_and_update();
         let mut metadata = BTreeMap::new();
         metadata.insert("node", self.st.node.to_string());
@@ -526,7 +526,7 @@ impl Conn {
     /// Advertises new sessions and unadvertises deleted ones (`first`: always sends an
     /// advertise, as the protocol asks of a new connection).
     async fn sync_sessions(&mut self, first: bool) -> ConnResult {
-        let ids: BTreeSet<String> = self.st.sessions.ids().into_iter().collect();
+        let ids: BTreeSet<String> = self.st.lab.sessions.ids().into_iter().collect();
         let gone: Vec<String> = self
             .channels
             .keys()
@@ -728,7 +728,7 @@ impl Conn {
                 ),
             ));
         }
-        let Some(hub) = self.st.sessions.hub(&session) else {
+        let Some(hub) = self.st.lab.sessions.hub(&session) else {
             return Err((ERROR, format!("session {session} is gone")));
         };
         let mut sub = hub.subscribe(self.opts);

@@ -4,7 +4,7 @@
 //! The protocol crate stays free of HTTP libraries, so its types carry no OpenAPI derive;
 //! each component schema here is derived from a fully populated value of the real type
 //! (every optional field filled in), so a renamed or added field changes the document.
-//! [`crate::api::router`] records every route it registers, and a test checks that the
+//! [`super::router`] records every route it registers, and a test checks that the
 //! two lists agree.
 
 use pendulab_protocol::external::ExternalStats;
@@ -320,8 +320,8 @@ pub const OPERATIONS: &[Operation] = &[
     },
     // foxglove: the Foxglove WebSocket protocol.
     Operation {
-        query: crate::foxglove::OPENAPI_QUERY,
-        description: crate::foxglove::OPENAPI_DESCRIPTION,
+        query: super::foxglove::OPENAPI_QUERY,
+        description: super::foxglove::OPENAPI_DESCRIPTION,
         ..op(
             "GET",
             "/foxglove",

@@ -14,9 +14,9 @@
 //! batch waits in the job's own backlog (a run's samples are never dropped).
 
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender, SyncSender, TryRecvError};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -24,7 +24,7 @@ use pendulab_control::closed_loop::{LoopCore, StepOutcome, SummaryBuilder};
 use pendulab_control::plant::{Plant, PlantError};
 use pendulab_protocol::{RunConfig, Sample, SessionState};
 
-use crate::stats::LoopStats;
+use crate::run::{Command, EndReason, FaultKind, RunShared};
 use crate::store::{now_ms, StoreMsg, StoreSender};
 
 /// Samples per recorder batch (100 ms at 1 kHz).
@@ -37,99 +37,6 @@ pub const COMMAND_QUEUE: usize = 16;
 const MAX_BEHIND: u128 = 100;
 /// How often a paused or ending job is looked at.
 const POLL: Duration = Duration::from_millis(1);
-
-/// A command to a running job, read at the top of its next tick.
-pub enum Command {
-    /// Hold the loop.
-    Pause,
-    /// Continue a held loop (deadlines restart from now).
-    Resume,
-    /// End the run as stopped, with zero torque.
-    Stop,
-    /// Emergency stop: zero torque now, the run ends as stopped with reason "e-stop".
-    EStop,
-    /// A new final reference θ1 for the same controller.
-    SetTarget {
-        /// The new final θ1 (rad).
-        theta1_final: f64,
-        /// Told whether the controller took it.
-        reply: tokio::sync::oneshot::Sender<Result<(), String>>,
-    },
-}
-
-fn state_code(s: SessionState) -> u8 {
-    SessionState::ALL.iter().position(|x| *x == s).unwrap_or(0) as u8
-}
-
-/// What a run shares between its job and the API.
-pub struct RunShared {
-    /// Run id.
-    pub run_id: String,
-    /// Current state (a [`SessionState`] code): the API moves running ⇄ paused with a
-    /// compare-and-swap, the job writes terminal states.
-    state: AtomicU8,
-    /// Why the run ended, set once by the job before the terminal state.
-    reason: OnceLock<Option<String>>,
-    /// The latest sample; the job writes it under `try_lock`, readers copy it out.
-    latest: Mutex<Option<Sample>>,
-    /// Timing statistics.
-    pub stats: LoopStats,
-}
-
-impl RunShared {
-    /// A running run.
-    pub fn new(run_id: String, target_period: Duration) -> Self {
-        Self {
-            run_id,
-            state: AtomicU8::new(state_code(SessionState::Running)),
-            reason: OnceLock::new(),
-            latest: Mutex::new(None),
-            stats: LoopStats::new(target_period.as_nanos() as u64),
-        }
-    }
-
-    /// The current state.
-    pub fn state(&self) -> SessionState {
-        SessionState::ALL
-            .get(self.state.load(Ordering::Acquire) as usize)
-            .copied()
-            .unwrap_or(SessionState::Faulted)
-    }
-
-    /// Moves `from` → `to` if the run is still in `from`; returns the state found otherwise.
-    pub fn transition(&self, from: SessionState, to: SessionState) -> Result<(), SessionState> {
-        self.state
-            .compare_exchange(
-                state_code(from),
-                state_code(to),
-                Ordering::AcqRel,
-                Ordering::Acquire,
-            )
-            .map(|_| ())
-            .map_err(|found| {
-                SessionState::ALL
-                    .get(found as usize)
-                    .copied()
-                    .unwrap_or(SessionState::Faulted)
-            })
-    }
-
-    fn end(&self, state: SessionState, reason: Option<String>) {
-        // Only the job ends a run, once; a second set cannot happen.
-        let _ = self.reason.set(reason);
-        self.state.store(state_code(state), Ordering::Release);
-    }
-
-    /// Why the run ended, once it has.
-    pub fn reason(&self) -> Option<String> {
-        self.reason.get().cloned().flatten()
-    }
-
-    /// A copy of the latest sample.
-    pub fn latest(&self) -> Option<Sample> {
-        self.latest.lock().map(|g| *g).unwrap_or(None)
-    }
-}
 
 /// One real-time session's loop, driven by a shard.
 pub struct Job {
@@ -243,6 +150,11 @@ impl Job {
     }
 
     fn tick(&mut self, epoch: Instant) {
+        if !self.ended {
+            if let Some(reason) = self.shared.stop_requested() {
+                self.end(reason);
+            }
+        }
         if self.waiting.is_some() && !self.ended {
             self.finish_external();
             self.flush(false);
@@ -250,11 +162,9 @@ impl Job {
             return;
         }
         if !self.ended {
+            self.follow_state(epoch);
             while let Ok(cmd) = self.commands.try_recv() {
-                self.command(cmd, epoch);
-                if self.ended {
-                    break;
-                }
+                self.command(cmd);
             }
         }
         if !self.ended && !self.paused {
@@ -264,28 +174,34 @@ impl Job {
         self.poll_at = Instant::now() + POLL;
     }
 
-    fn command(&mut self, cmd: Command, epoch: Instant) {
-        match cmd {
-            Command::Pause if !self.paused => {
+    /// Takes up a pause or resume the API wrote into the run's state.
+    fn follow_state(&mut self, epoch: Instant) {
+        match (self.shared.state(), self.paused) {
+            (SessionState::Paused, false) => {
                 self.paused = true;
                 if let Some(since) = self.running_since.take() {
                     self.wall_before += since.elapsed();
                 }
                 self.last_start = None;
+                self.shared.announce(SessionState::Paused);
                 if let Some(t) = self.tele.as_mut() {
                     t.state(SessionState::Paused, &self.shared.stats); // telemetry
                 }
             }
-            Command::Resume if self.paused => {
+            (SessionState::Running, true) => {
                 self.paused = false;
                 self.align(epoch, Instant::now());
+                self.shared.announce(SessionState::Running);
                 if let Some(t) = self.tele.as_mut() {
                     t.state(SessionState::Running, &self.shared.stats); // telemetry
                 }
             }
-            Command::Pause | Command::Resume => {}
-            Command::Stop => self.end(SessionState::Stopped, Some("stopped by request".into())),
-            Command::EStop => self.end(SessionState::Stopped, Some("e-stop".into())),
+            _ => {}
+        }
+    }
+
+    fn command(&mut self, cmd: Command) {
+        match cmd {
             Command::SetTarget {
                 theta1_final,
                 reply,
@@ -354,7 +270,7 @@ impl Job {
         stats.steps.fetch_add(1, Ordering::Relaxed);
         match outcome {
             Ok(out) => {
-                self.publish(&out.sample);
+                self.shared.publish(&out.sample);
                 if let Some(s) = self.summary.as_mut() {
                     s.push(&out.sample, out.saturated);
                 }
@@ -363,12 +279,12 @@ impl Job {
                     t.push(&out.sample, Instant::now(), stats); // telemetry
                 }
                 if let Some(fault) = out.fault {
-                    self.end(SessionState::Faulted, Some(fault.to_string()));
+                    self.end(EndReason::Fault(FaultKind::Loop(fault)));
                 } else if self.core.k() >= self.total_steps {
-                    self.end(SessionState::Finished, None);
+                    self.end(EndReason::Finished);
                 }
             }
-            Err(e) => self.end(SessionState::Faulted, Some(format!("plant: {e}"))),
+            Err(e) => self.end(EndReason::Fault(FaultKind::Plant(e.to_string()))),
         }
 
         if !self.pending.is_empty()
@@ -399,16 +315,7 @@ impl Job {
         }
     }
 
-    fn publish(&self, sample: &Sample) {
-        match self.shared.latest.try_lock() {
-            Ok(mut g) => *g = Some(*sample),
-            Err(_) => {
-                self.shared.stats.drops.fetch_add(1, Ordering::Relaxed);
-            }
-        }
-    }
-
-    fn end(&mut self, state: SessionState, reason: Option<String>) {
+    fn end(&mut self, reason: EndReason) {
         if self.ended {
             return;
         }
@@ -418,8 +325,10 @@ impl Job {
         if let Some(since) = self.running_since.take() {
             self.wall_before += since.elapsed();
         }
+        let state = reason.state();
+        let text = reason.text();
         let summary = self.summary.take().map(|mut b| {
-            if let (SessionState::Faulted, Some(r)) = (state, reason.as_ref()) {
+            if let (SessionState::Faulted, Some(r)) = (state, text.as_ref()) {
                 b.diverged(r.clone());
             }
             b.finish()
@@ -429,7 +338,7 @@ impl Job {
             self.backlog.push_back(StoreMsg::RunEnd {
                 id: self.shared.run_id.clone(),
                 state,
-                reason: reason.clone(),
+                reason: text.clone(),
                 ended_ms: now_ms(),
                 summary: Box::new(summary),
                 ack: None,
@@ -437,7 +346,7 @@ impl Job {
         }
         match state {
             SessionState::Faulted => tracing::warn!(
-                run = %self.shared.run_id, reason = reason.as_deref().unwrap_or(""), "run faulted; torque set to zero"
+                run = %self.shared.run_id, reason = text.as_deref().unwrap_or(""), "run faulted; torque set to zero"
             ),
             _ => tracing::info!(run = %self.shared.run_id, state = state.as_str(), "run ended"),
         }
@@ -446,7 +355,7 @@ impl Job {
         if let Some(ext) = &self.external {
             ext.close();
         }
-        self.shared.end(state, reason);
+        self.shared.end(reason);
         // telemetry: the last frames, then closing the tap tells the hub the run ended.
         if let Some(mut t) = self.tele.take() {
             t.flush(&self.shared.stats);
@@ -667,7 +576,7 @@ fn shard_loop(inbox: Receiver<ShardMsg>, load: Arc<AtomicUsize>, spin_margin: Du
         }
         if shutting_down {
             for job in jobs.iter_mut() {
-                job.end(SessionState::Stopped, Some("server shutting down".into()));
+                job.end(EndReason::Shutdown);
                 job.flush(true);
             }
             load.store(0, Ordering::Relaxed);

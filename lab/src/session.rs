@@ -16,8 +16,9 @@ use pendulab_protocol::{RunConfig, SessionState, Validate, ValidationErrors, SCH
 
 use crate::external::{ExternalError, ExternalPort, TorqueOutcome};
 use crate::plant::PlantKind;
-use crate::problem::ApiError;
-use crate::rt::{self, Command, Job, RunShared, Scheduler};
+use crate::error::LabError;
+use crate::run::{Command, RunHandle, RunShared};
+use crate::shard::{self as rt, Job, Scheduler};
 use crate::store::{now_ms, RunKind, Store, StoreMsg};
 use crate::telemetry::SessionHub;
 
@@ -30,9 +31,7 @@ struct Session {
     /// The configuration the next run uses.
     config: RunConfig,
     /// The current or last run since the last reset.
-    run: Option<Arc<RunShared>>,
-    /// The running job's command channel.
-    commands: Option<std::sync::mpsc::SyncSender<Command>>,
+    run: Option<RunHandle>,
     /// Set while a start designs its controller (the table is unlocked then): other
     /// changes are refused until it is done.
     starting: bool,
@@ -46,7 +45,7 @@ impl Session {
     fn state(&self) -> SessionState {
         self.run
             .as_ref()
-            .map(|r| r.state())
+            .map(RunHandle::state)
             .unwrap_or(SessionState::Idle)
     }
 
@@ -55,23 +54,23 @@ impl Session {
             v: SCHEMA_VERSION,
             id: self.id.clone(),
             state: self.state(),
-            reason: self.run.as_ref().and_then(|r| r.reason()),
+            reason: self.run.as_ref().and_then(|r| r.shared.reason()),
             plant: self.plant.as_str().to_string(),
             real_time_factor: self.real_time_factor,
             config: self.config.clone(),
-            run_id: self.run.as_ref().map(|r| r.run_id.clone()),
+            run_id: self.run.as_ref().map(|r| r.shared.run_id.clone()),
             created_at_ms: self.created_ms,
         }
     }
 
-    fn conflict(&self, what: &str) -> ApiError {
+    fn conflict(&self, what: &str) -> LabError {
         let state = self.state();
         let detail = if self.starting {
             format!("cannot {what}: the session is starting")
         } else {
             format!("cannot {what} while the session is {}", state.as_str())
         };
-        ApiError::Conflict { state, detail }
+        LabError::Conflict { state, detail }
     }
 }
 
@@ -96,6 +95,10 @@ pub struct LoopTotals {
     /// Telemetry drops.
     pub drops: u64,
 }
+
+/// How long a stop or delete waits for the loop to announce the end (the loop reads the
+/// flag every period; this bounds a stalled host, not the normal case).
+const END_WAIT: Duration = Duration::from_secs(2);
 
 /// Which part of the configuration a `PUT` replaces.
 #[allow(clippy::large_enum_variant)] // short-lived, moved once per request
@@ -125,7 +128,7 @@ pub struct Sessions {
 }
 
 /// Checks a whole configuration and the run-length limit.
-pub fn check_config(cfg: &RunConfig, max_run_steps: u64) -> Result<(), ApiError> {
+pub fn check_config(cfg: &RunConfig, max_run_steps: u64) -> Result<(), LabError> {
     cfg.validate()?;
     if rt::total_steps(cfg) > max_run_steps {
         let mut e = ValidationErrors::new();
@@ -140,7 +143,7 @@ pub fn check_config(cfg: &RunConfig, max_run_steps: u64) -> Result<(), ApiError>
     Ok(())
 }
 
-fn check_rtf(rtf: f64) -> Result<(), ApiError> {
+fn check_rtf(rtf: f64) -> Result<(), LabError> {
     let mut e = ValidationErrors::new();
     e.range(
         "real_time_factor",
@@ -148,7 +151,7 @@ fn check_rtf(rtf: f64) -> Result<(), ApiError> {
         pendulab_protocol::validate::Bound::Incl(0.01),
         pendulab_protocol::validate::Bound::Incl(100.0),
     );
-    e.into_result().map_err(ApiError::from)
+    e.into_result().map_err(LabError::from)
 }
 
 impl Sessions {
@@ -178,7 +181,6 @@ impl Sessions {
                             real_time_factor: s.real_time_factor,
                             config: s.config,
                             run: None,
-                            commands: None,
                             starting: false,
                         },
                     );
@@ -200,19 +202,19 @@ impl Sessions {
         }
     }
 
-    fn lock(&self) -> Result<MutexGuard<'_, HashMap<String, Session>>, ApiError> {
+    fn lock(&self) -> Result<MutexGuard<'_, HashMap<String, Session>>, LabError> {
         self.table
             .lock()
-            .map_err(|_| ApiError::Internal("session table poisoned".into()))
+            .map_err(|_| LabError::Internal("session table poisoned".into()))
     }
 
     fn with<R>(
         &self,
         id: &str,
-        f: impl FnOnce(&mut Session) -> Result<R, ApiError>,
-    ) -> Result<R, ApiError> {
+        f: impl FnOnce(&mut Session) -> Result<R, LabError>,
+    ) -> Result<R, LabError> {
         let mut t = self.lock()?;
-        let s = t.get_mut(id).ok_or_else(|| ApiError::NotFound {
+        let s = t.get_mut(id).ok_or_else(|| LabError::NotFound {
             what: "session",
             id: id.into(),
         })?;
@@ -233,7 +235,7 @@ impl Sessions {
     }
 
     /// `POST /sessions`.
-    pub fn create(&self, req: CreateSession) -> Result<SessionInfo, ApiError> {
+    pub fn create(&self, req: CreateSession) -> Result<SessionInfo, LabError> {
         let plant_name = req.plant.unwrap_or_else(|| "simulated".into());
         let Some(plant) = PlantKind::parse(&plant_name) else {
             let mut e = ValidationErrors::new();
@@ -253,7 +255,7 @@ impl Sessions {
         let rtf = req.real_time_factor.unwrap_or(1.0);
         let mut errs = ValidationErrors::new();
         config.validate_into("", &mut errs);
-        if let Err(ApiError::Validation(e)) = check_rtf(rtf) {
+        if let Err(LabError::Invalid(e)) = check_rtf(rtf) {
             errs.errors.extend(e.errors);
         }
         errs.into_result()?;
@@ -268,12 +270,11 @@ impl Sessions {
             real_time_factor: rtf,
             config,
             run: None,
-            commands: None,
             starting: false,
         };
         let mut t = self.lock()?;
         if t.len() >= self.max_sessions {
-            return Err(ApiError::Limit(format!(
+            return Err(LabError::Limit(format!(
                 "at most {} sessions may exist",
                 self.max_sessions
             )));
@@ -300,7 +301,7 @@ impl Sessions {
     }
 
     /// `GET /sessions`, oldest first.
-    pub fn list(&self) -> Result<Vec<SessionInfo>, ApiError> {
+    pub fn list(&self) -> Result<Vec<SessionInfo>, LabError> {
         let t = self.lock()?;
         let mut v: Vec<_> = t.values().map(|s| s.info()).collect();
         v.sort_by(|a, b| a.created_at_ms.cmp(&b.created_at_ms).then(a.id.cmp(&b.id)));
@@ -308,37 +309,42 @@ impl Sessions {
     }
 
     /// `GET /sessions/{id}`.
-    pub fn get(&self, id: &str) -> Result<SessionInfo, ApiError> {
+    pub fn get(&self, id: &str) -> Result<SessionInfo, LabError> {
         self.with(id, |s| Ok(s.info()))
     }
 
     /// The session's current configuration.
-    pub fn config(&self, id: &str) -> Result<RunConfig, ApiError> {
+    pub fn config(&self, id: &str) -> Result<RunConfig, LabError> {
         self.with(id, |s| Ok(s.config.clone()))
     }
 
-    /// `DELETE /sessions/{id}`: a running session is stopped (zero torque) first; its runs stay.
-    pub fn delete(&self, id: &str) -> Result<(), ApiError> {
-        let mut t = self.lock()?;
-        let s = t.get(id).ok_or_else(|| ApiError::NotFound {
-            what: "session",
-            id: id.into(),
+    /// `DELETE /sessions/{id}`: a running session is stopped (zero torque) first, and its
+    /// loop's end awaited; its runs stay in the store.
+    pub async fn delete(&self, id: &str) -> Result<(), LabError> {
+        let run = self.with(id, |s| {
+            if s.starting {
+                return Err(s.conflict("delete"));
+            }
+            Ok(s.run.clone().filter(|r| !r.state().is_terminal()))
         })?;
-        if s.starting {
-            return Err(s.conflict("delete"));
-        }
-        if let Some(tx) = &s.commands {
-            if !s.state().is_terminal() && tx.try_send(Command::Stop).is_err() {
-                return Err(ApiError::Unavailable(
-                    "the session's loop is busy; try again".into(),
+        if let Some(run) = run {
+            run.shared.request_stop(false);
+            if run.ended(END_WAIT).await.is_none() {
+                return Err(LabError::Unavailable(
+                    "the session's loop did not stop in time; it will stop".into(),
                 ));
             }
         }
-        if let Some(s) = t.remove(id) {
-            self.retire(&s);
-            s.hub.close(); // telemetry: ends the hub's task and its subscribers' streams
-            s.external.close(); // external: ends its fan-out task and observation streams
-        }
+        let removed = self.lock()?.remove(id);
+        let Some(s) = removed else {
+            return Err(LabError::NotFound {
+                what: "session",
+                id: id.into(),
+            });
+        };
+        self.retire(&s);
+        s.hub.close(); // telemetry: ends the hub's task and its subscribers' streams
+        s.external.close(); // external: ends its fan-out task and observation streams
         if let Err(e) = self
             .store
             .try_send(StoreMsg::SessionDelete { id: id.to_string() })
@@ -352,7 +358,7 @@ impl Sessions {
 
     fn retire(&self, s: &Session) {
         if let Some(run) = &s.run {
-            let st = &run.stats;
+            let st = &run.shared.stats;
             self.retired
                 .steps
                 .fetch_add(st.steps.load(Ordering::Relaxed), Ordering::Relaxed);
@@ -368,9 +374,9 @@ impl Sessions {
     /// `PUT /sessions/{id}/{part}`: validated in place of the current part; refused unless
     /// idle, except a maneuver change that only moves the final θ1 of a running or paused
     /// session, which reaches the loop as a new target (see [`Sessions::set_target`]).
-    pub fn put(&self, id: &str, part: Part) -> Result<PutOutcome, ApiError> {
+    pub fn put(&self, id: &str, part: Part) -> Result<PutOutcome, LabError> {
         let mut t = self.lock()?;
-        let s = t.get_mut(id).ok_or_else(|| ApiError::NotFound {
+        let s = t.get_mut(id).ok_or_else(|| LabError::NotFound {
             what: "session",
             id: id.into(),
         })?;
@@ -403,16 +409,16 @@ impl Sessions {
             let mut only_target = s.config.clone();
             only_target.maneuver.final_state = cfg.maneuver.final_state;
             if only_target == cfg {
-                let Some(tx) = s.commands.clone() else {
+                let Some(run) = s.run.clone() else {
                     return Err(s.conflict(what));
                 };
                 return Ok(PutOutcome::Target {
-                    commands: tx,
+                    commands: run.commands,
                     config: Box::new(cfg),
                 });
             }
             let mut c = s.conflict(what);
-            if let ApiError::Conflict { detail, .. } = &mut c {
+            if let LabError::Conflict { detail, .. } = &mut c {
                 detail.push_str(
                     "; while running only the maneuver's final θ1 may change (a new reference \
                      for the same controller)",
@@ -431,7 +437,7 @@ impl Sessions {
         id: &str,
         commands: std::sync::mpsc::SyncSender<Command>,
         cfg: RunConfig,
-    ) -> Result<SessionInfo, ApiError> {
+    ) -> Result<SessionInfo, LabError> {
         let (reply, rx) = tokio::sync::oneshot::channel();
         let theta1_final = cfg.maneuver.final_state[0];
         commands
@@ -439,19 +445,19 @@ impl Sessions {
                 theta1_final,
                 reply,
             })
-            .map_err(|_| ApiError::Unavailable("the session's loop is busy or has ended".into()))?;
+            .map_err(|_| LabError::Unavailable("the session's loop is busy or has ended".into()))?;
         match tokio::time::timeout(Duration::from_secs(2), rx).await {
             Ok(Ok(Ok(()))) => {}
-            Ok(Ok(Err(e))) => return Err(ApiError::Control(e)),
+            Ok(Ok(Err(e))) => return Err(LabError::Control(e)),
             Ok(Err(_)) => {
                 let state = self.get(id)?.state;
-                return Err(ApiError::Conflict {
+                return Err(LabError::Conflict {
                     state,
                     detail: "the run ended before the new target reached it".into(),
                 });
             }
             Err(_) => {
-                return Err(ApiError::Unavailable(
+                return Err(LabError::Unavailable(
                     "the loop did not answer in time".into(),
                 ))
             }
@@ -464,7 +470,7 @@ impl Sessions {
     }
 
     /// `POST .../start`: idle → running. Designs the controller on a blocking thread.
-    pub async fn start(&self, id: &str) -> Result<SessionInfo, ApiError> {
+    pub async fn start(&self, id: &str) -> Result<SessionInfo, LabError> {
         let (cfg, plant, rtf) = self.with(id, |s| {
             if s.starting || s.state() != SessionState::Idle {
                 return Err(s.conflict("start"));
@@ -477,11 +483,11 @@ impl Sessions {
             let max = self.max_run_steps;
             tokio::task::spawn_blocking(move || {
                 check_config(&cfg, max)?;
-                let core = LoopCore::new(&cfg).map_err(|e| ApiError::Control(e.to_string()))?;
-                Ok::<_, ApiError>((core, plant.build(&cfg)))
+                let core = LoopCore::new(&cfg).map_err(|e| LabError::Control(e.to_string()))?;
+                Ok::<_, LabError>((core, plant.build(&cfg)))
             })
             .await
-            .map_err(|e| ApiError::Internal(format!("controller design task: {e}")))
+            .map_err(|e| LabError::Internal(format!("controller design task: {e}")))
             .and_then(|r| r)
         };
         let (core, plant_box) = match built {
@@ -497,10 +503,10 @@ impl Sessions {
         let store = self
             .store
             .handle()
-            .map_err(|e| ApiError::Unavailable(e.to_string()))?;
+            .map_err(|e| LabError::Unavailable(e.to_string()))?;
         let mut t = self.lock()?;
         let Some(s) = t.get_mut(id) else {
-            return Err(ApiError::NotFound {
+            return Err(LabError::NotFound {
                 what: "session",
                 id: id.into(),
             });
@@ -518,7 +524,7 @@ impl Sessions {
                 started_ms: now_ms(),
                 config: Box::new(cfg.clone()),
             })
-            .map_err(|e| ApiError::Unavailable(e.to_string()))?;
+            .map_err(|e| LabError::Unavailable(e.to_string()))?;
         let job = Job::new(shared.clone(), rx, &cfg, core, plant_box, rtf, store)
             .with_telemetry(s.hub.attach(shared.clone(), rt::wall_period(&cfg, rtf))); // telemetry
         let job = match &cfg.controller {
@@ -532,65 +538,62 @@ impl Sessions {
         };
         self.scheduler
             .spawn(job)
-            .map_err(|e| ApiError::Unavailable(e.to_string()))?;
-        s.run = Some(shared);
-        s.commands = Some(tx);
+            .map_err(|e| LabError::Unavailable(e.to_string()))?;
+        s.run = Some(RunHandle {
+            shared,
+            commands: tx,
+        });
         tracing::info!(session = %id, run = %run_id, "session started");
         Ok(s.info())
     }
 
-    /// `POST .../pause` and `.../resume`.
-    pub fn pause_resume(&self, id: &str, pause: bool) -> Result<SessionInfo, ApiError> {
+    /// `POST .../pause` and `.../resume`: the run's state moves at once; the loop takes it
+    /// up at its next period. Never refused for traffic: there is no queue to fill.
+    pub fn pause_resume(&self, id: &str, pause: bool) -> Result<SessionInfo, LabError> {
         self.with(id, |s| {
             let what = if pause { "pause" } else { "resume" };
-            let (Some(run), Some(tx)) = (s.run.clone(), s.commands.clone()) else {
+            let Some(run) = s.run.clone() else {
                 return Err(s.conflict(what));
             };
-            let (from, to, cmd) = if pause {
-                (SessionState::Running, SessionState::Paused, Command::Pause)
+            let (from, to) = if pause {
+                (SessionState::Running, SessionState::Paused)
             } else {
-                (SessionState::Paused, SessionState::Running, Command::Resume)
+                (SessionState::Paused, SessionState::Running)
             };
-            run.transition(from, to).map_err(|_| s.conflict(what))?;
-            if tx.try_send(cmd).is_err() {
-                // Undo: the loop never heard of it.
-                let _ = run.transition(to, from);
-                return Err(ApiError::Unavailable(
-                    "the session's loop is busy; try again".into(),
-                ));
-            }
+            run.shared.transition(from, to).map_err(|_| s.conflict(what))?;
             Ok(s.info())
         })
     }
 
-    /// `POST .../stop`: running | paused → stopped, torque zero; waits for the loop.
-    pub async fn stop(&self, id: &str) -> Result<SessionInfo, ApiError> {
+    /// `POST .../stop` and e-stop: running | paused → stopped, torque zero at the loop's
+    /// next period; waits for the loop to announce the end.
+    async fn halt(&self, id: &str, estop: bool) -> Result<SessionInfo, LabError> {
+        let what = if estop { "e-stop" } else { "stop" };
         let run = self.with(id, |s| {
-            let state = s.state();
-            let (Some(run), Some(tx)) = (s.run.clone(), s.commands.clone()) else {
-                return Err(s.conflict("stop"));
+            let Some(run) = s.run.clone() else {
+                return Err(s.conflict(what));
             };
-            if state.is_terminal() {
-                return Err(s.conflict("stop"));
+            if s.starting || run.state().is_terminal() {
+                return Err(s.conflict(what));
             }
-            tx.try_send(Command::Stop).map_err(|_| {
-                ApiError::Unavailable("the session's loop is busy; try again".into())
-            })?;
+            run.shared.request_stop(estop);
             Ok(run)
         })?;
-        for _ in 0..200 {
-            if run.state().is_terminal() {
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(5)).await;
+        if run.ended(END_WAIT).await.is_none() {
+            tracing::warn!(session = %id, "the loop has not announced its end in time");
         }
         self.get(id)
     }
 
+    /// `POST .../stop`.
+    pub async fn stop(&self, id: &str) -> Result<SessionInfo, LabError> {
+        self.halt(id, false).await
+    }
+
     /// `POST .../reset`: a finished, stopped or faulted (or idle) session back to idle.
-    pub fn reset(&self, id: &str) -> Result<SessionInfo, ApiError> {
+    pub fn reset(&self, id: &str) -> Result<SessionInfo, LabError> {
         let mut t = self.lock()?;
-        let s = t.get_mut(id).ok_or_else(|| ApiError::NotFound {
+        let s = t.get_mut(id).ok_or_else(|| LabError::NotFound {
             what: "session",
             id: id.into(),
         })?;
@@ -599,7 +602,7 @@ impl Sessions {
             return Err(s.conflict("reset"));
         }
         if let Some(run) = &s.run {
-            let st = &run.stats;
+            let st = &run.shared.stats;
             self.retired
                 .steps
                 .fetch_add(st.steps.load(Ordering::Relaxed), Ordering::Relaxed);
@@ -611,15 +614,14 @@ impl Sessions {
                 .fetch_add(st.drops.load(Ordering::Relaxed), Ordering::Relaxed);
         }
         s.run = None;
-        s.commands = None;
         s.external.end_run();
         Ok(s.info())
     }
 
     /// `GET .../state`.
-    pub fn frame(&self, id: &str) -> Result<SessionFrame, ApiError> {
+    pub fn frame(&self, id: &str) -> Result<SessionFrame, LabError> {
         let (state, run) = self.with(id, |s| Ok((s.state(), s.run.clone())))?;
-        let latest = run.and_then(|r| r.latest());
+        let latest = run.and_then(|r| r.shared.latest());
         Ok(SessionFrame {
             v: SCHEMA_VERSION,
             state,
@@ -634,9 +636,9 @@ impl Sessions {
     }
 
     /// `GET .../stats` (zeros before the first run).
-    pub fn stats(&self, id: &str) -> Result<SessionStats, ApiError> {
+    pub fn stats(&self, id: &str) -> Result<SessionStats, LabError> {
         let (run, external) = self.with(id, |s| Ok((s.run.clone(), s.external.clone())))?;
-        let mut stats = run.map(|r| r.stats.snapshot()).unwrap_or(SessionStats {
+        let mut stats = run.map(|r| r.shared.stats.snapshot()).unwrap_or(SessionStats {
             v: SCHEMA_VERSION,
             ..SessionStats::default()
         });
@@ -663,7 +665,7 @@ impl Sessions {
             drops: self.retired.drops.load(Ordering::Relaxed),
         };
         if let Ok(t) = self.table.lock() {
-            for run in t.values().filter_map(|s| s.run.as_ref()) {
+            for run in t.values().filter_map(|s| s.run.as_ref().map(|r| &r.shared)) {
                 tot.steps += run.stats.steps.load(Ordering::Relaxed);
                 tot.misses += run.stats.misses.load(Ordering::Relaxed);
                 tot.drops += run.stats.drops.load(Ordering::Relaxed);
@@ -680,34 +682,16 @@ impl Sessions {
         self.table.lock().ok()?.get(id).map(|s| s.hub.clone())
     }
 
-    /// Emergency stop: zero torque at the loop's next tick, the run ends as stopped with
-    /// reason "e-stop"; waits (bounded) for the loop.
-    pub async fn estop(&self, id: &str) -> Result<SessionInfo, ApiError> {
-        let run = self.with(id, |s| {
-            let (Some(run), Some(tx)) = (s.run.clone(), s.commands.clone()) else {
-                return Err(s.conflict("e-stop"));
-            };
-            if s.state().is_terminal() {
-                return Err(s.conflict("e-stop"));
-            }
-            tx.try_send(Command::EStop).map_err(|_| {
-                ApiError::Unavailable("the session's loop is busy; try again".into())
-            })?;
-            Ok(run)
-        })?;
-        for _ in 0..200 {
-            if run.state().is_terminal() {
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(5)).await;
-        }
-        self.get(id)
+    /// Emergency stop: zero torque at the loop's next period, the run ends as stopped with
+    /// reason "e-stop"; waits (bounded) for the loop to announce it.
+    pub async fn estop(&self, id: &str) -> Result<SessionInfo, LabError> {
+        self.halt(id, true).await
     }
 
     /// A new final reference θ1 (rad): reaches a running loop like a `PUT .../maneuver`
     /// that changes only the final θ1 (the `SetTarget` command); an idle session keeps it
     /// for its next run.
-    pub async fn set_reference(&self, id: &str, theta1: f64) -> Result<SessionInfo, ApiError> {
+    pub async fn set_reference(&self, id: &str, theta1: f64) -> Result<SessionInfo, LabError> {
         let mut m = self.config(id)?.maneuver;
         m.final_state[0] = theta1;
         match self.put(id, Part::Maneuver(m))? {
@@ -722,7 +706,7 @@ impl Sessions {
     /// late, stale and duplicate torques are counted in the stats and ignored). Errors:
     /// 404 for an unknown session, 409 when the session is not running an external
     /// controller, 422 for a non-finite torque.
-    pub fn external_torque(&self, id: &str, k: u64, u: f64) -> Result<TorqueOutcome, ApiError> {
+    pub fn external_torque(&self, id: &str, k: u64, u: f64) -> Result<TorqueOutcome, LabError> {
         self.external_port(id)?
             .torque(k, u)
             .map_err(|e| self.external_error(id, e))
@@ -731,7 +715,7 @@ impl Sessions {
     /// external: the session's external-controller port, for a transport that sends many
     /// torques (saves the table lookup per message): [`ExternalPort::torque`],
     /// [`ExternalPort::subscribe`].
-    pub fn external_port(&self, id: &str) -> Result<Arc<ExternalPort>, ApiError> {
+    pub fn external_port(&self, id: &str) -> Result<Arc<ExternalPort>, LabError> {
         self.with(id, |s| Ok(s.external.clone()))
     }
 
@@ -743,7 +727,7 @@ impl Sessions {
         &self,
         id: &str,
         queue: usize,
-    ) -> Result<tokio::sync::mpsc::Receiver<Arc<str>>, ApiError> {
+    ) -> Result<tokio::sync::mpsc::Receiver<Arc<str>>, LabError> {
         Ok(self.external_port(id)?.subscribe(queue))
     }
 
@@ -767,9 +751,9 @@ impl Sessions {
     }
 
     /// An [`ExternalError`] as the API's problem.
-    pub fn external_error(&self, id: &str, e: ExternalError) -> ApiError {
+    pub fn external_error(&self, id: &str, e: ExternalError) -> LabError {
         match e {
-            ExternalError::NotFound(id) => ApiError::NotFound {
+            ExternalError::NotFound(id) => LabError::NotFound {
                 what: "session",
                 id,
             },
@@ -777,7 +761,7 @@ impl Sessions {
                 let (kind, state) = self
                     .with(id, |s| Ok((s.config.controller.kind(), s.state())))
                     .unwrap_or(("unknown", SessionState::Idle));
-                ApiError::Conflict {
+                LabError::Conflict {
                     state,
                     detail: format!("{e} (controller: {kind}, state: {})", state.as_str()),
                 }

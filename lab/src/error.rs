@@ -1,0 +1,66 @@
+//! The lab's own errors: what went wrong in the lab's terms. The HTTP adapter maps them to
+//! problem documents and statuses, the zenoh adapter to a reply; the lab knows neither.
+
+use pendulab_protocol::{SessionState, ValidationErrors};
+
+/// Every way a request to the lab can fail.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum LabError {
+    /// The configuration or command broke validation rules, each naming its field.
+    #[error("{0}")]
+    Invalid(ValidationErrors),
+    /// The document is not the one expected: a syntax error (`syntax`), or a structural
+    /// mismatch such as an unknown field or a wrong type (naming `field` when known).
+    #[error("{detail}")]
+    BadBody {
+        /// A syntax error (not JSON at all) rather than a structural one.
+        syntax: bool,
+        /// The decoder's message, without its line and column.
+        detail: String,
+        /// The dotted field it concerns, when known.
+        field: Option<String>,
+    },
+    /// No such session, run or other resource.
+    #[error("{what} {id} not found")]
+    NotFound {
+        /// `session`, `run`, `preset`, …
+        what: &'static str,
+        /// The id asked for.
+        id: String,
+    },
+    /// The session's state does not allow this.
+    #[error("{detail}")]
+    Conflict {
+        /// The state the session is in.
+        state: SessionState,
+        /// What was refused and why.
+        detail: String,
+    },
+    /// A resource limit (sessions, queue room) is reached.
+    #[error("{0}")]
+    Limit(String),
+    /// The controller or analysis cannot be built for a valid configuration.
+    #[error("{0}")]
+    Control(String),
+    /// The lab is shutting down, or a part of it (the store, a loop) cannot answer now.
+    #[error("{0}")]
+    Unavailable(String),
+    /// A fault on the lab's side; the detail is for the log, not the client.
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+impl From<ValidationErrors> for LabError {
+    fn from(v: ValidationErrors) -> Self {
+        LabError::Invalid(v)
+    }
+}
+
+impl LabError {
+    /// One validation error naming `field` and its rule.
+    pub fn invalid(field: &str, message: impl Into<String>) -> Self {
+        let mut e = ValidationErrors::new();
+        e.push(field, message);
+        LabError::Invalid(e)
+    }
+}

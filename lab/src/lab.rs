@@ -1,0 +1,316 @@
+//! The [`Lab`] facade: what every adapter (HTTP, zenoh, a test) holds. It owns the run
+//! store, the real-time scheduler and the sessions, and runs batch simulations and analyses
+//! on blocking threads, never on the async workers or the shards.
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use pendulab_control::closed_loop::{simulate, LoopCore};
+use pendulab_protocol::session::{
+    AnalysisRequest, RunInfo, RunList, SimulateRequest, SimulateResponse,
+};
+use pendulab_protocol::{Analysis, RunConfig, RunSummary, Sample, SessionState, SCHEMA_VERSION};
+use tokio::sync::Semaphore;
+
+use crate::error::LabError;
+use crate::plant::PlantKind;
+use crate::session::{check_config, Sessions};
+use crate::shard::Scheduler;
+use crate::store::{now_ms, Reader, RunKind, Store, StoreError, StoreMsg};
+
+/// Samples per recorder batch of a batch run.
+const BATCH_SAMPLES: usize = 2_000;
+/// How long a batch run waits for the store to confirm it.
+const CONFIRM_WAIT: Duration = Duration::from_secs(60);
+
+/// What the lab needs to open.
+#[derive(Debug, Clone)]
+pub struct LabConfig {
+    /// Where the run store lives (created if missing).
+    pub data_dir: PathBuf,
+    /// Sample batches the recorder's queue holds.
+    pub recorder_queue_batches: usize,
+    /// Real-time shard threads.
+    pub shards: usize,
+    /// How long before a deadline a shard stops sleeping and spins.
+    pub spin_margin: Duration,
+    /// SCHED_FIFO priority of the shards (0: normal scheduling).
+    pub rt_priority: u8,
+    /// Sessions that may exist at once.
+    pub max_sessions: usize,
+    /// Longest run, in periods.
+    pub max_run_steps: u64,
+}
+
+/// The lab: sessions, runs and the store, with no transport.
+pub struct Lab {
+    /// The sessions.
+    pub sessions: Arc<Sessions>,
+    store: Arc<Store>,
+    scheduler: Arc<Scheduler>,
+    max_run_steps: u64,
+    /// Batch runs in flight at most (one per shard): the blocking pool is not a CPU limit.
+    batch_permits: Arc<Semaphore>,
+    /// Batch runs and their steps since start (for `/metrics`).
+    batch_runs: std::sync::atomic::AtomicU64,
+    batch_steps: std::sync::atomic::AtomicU64,
+}
+
+impl Lab {
+    /// Opens the store (restoring stored sessions, idle) and starts the shards. Blocking:
+    /// call it from a blocking thread.
+    pub fn open(cfg: &LabConfig) -> Result<Lab, LabError> {
+        let store = Arc::new(
+            Store::open(&cfg.data_dir, cfg.recorder_queue_batches)
+                .map_err(|e| LabError::Unavailable(format!("run store: {e}")))?,
+        );
+        let scheduler = Arc::new(
+            Scheduler::new(cfg.shards, cfg.spin_margin, cfg.rt_priority)
+                .map_err(|e| LabError::Unavailable(e.to_string()))?,
+        );
+        let sessions = Arc::new(Sessions::new(
+            store.clone(),
+            scheduler.clone(),
+            cfg.max_sessions,
+            cfg.max_run_steps,
+        ));
+        Ok(Lab {
+            sessions,
+            store,
+            scheduler,
+            max_run_steps: cfg.max_run_steps,
+            batch_permits: Arc::new(Semaphore::new(cfg.shards.max(1))),
+            batch_runs: Default::default(),
+            batch_steps: Default::default(),
+        })
+    }
+
+    /// The run store's database file.
+    pub fn db_path(&self) -> PathBuf {
+        self.store.path().to_path_buf()
+    }
+
+    /// Jobs per shard.
+    pub fn shard_loads(&self) -> Vec<usize> {
+        self.scheduler.loads()
+    }
+
+    /// Batch runs and their steps since start.
+    pub fn batch_totals(&self) -> (u64, u64) {
+        use std::sync::atomic::Ordering::Relaxed;
+        (self.batch_runs.load(Relaxed), self.batch_steps.load(Relaxed))
+    }
+
+    /// Stops every running session with zero torque (runs finalized as stopped), lets the
+    /// recorder commit, closes the store, then ends every telemetry hub.
+    pub async fn shutdown(&self) {
+        let (scheduler, store) = (self.scheduler.clone(), self.store.clone());
+        if let Err(e) = tokio::task::spawn_blocking(move || {
+            scheduler.shutdown();
+            store.close();
+        })
+        .await
+        {
+            tracing::error!(error = %e, "shutting the loops and the store down failed");
+        }
+        self.sessions.close_telemetry().await;
+    }
+
+    /// The linear analysis of a session's configuration.
+    pub async fn session_analysis(&self, id: &str) -> Result<Analysis, LabError> {
+        let cfg = self.sessions.config(id)?;
+        check_config(&cfg, u64::MAX)?;
+        analyze(cfg, None).await
+    }
+
+    /// The linear analysis of a configuration, at its own or a given θ1.
+    pub async fn analysis(&self, req: AnalysisRequest) -> Result<Analysis, LabError> {
+        check_config(&req.config, u64::MAX)?;
+        if let Some(t) = req.theta1 {
+            let mut e = pendulab_protocol::ValidationErrors::new();
+            e.angle("theta1", t);
+            e.into_result()?;
+        }
+        analyze(req.config, req.theta1).await
+    }
+
+    /// One batch run, as fast as possible, recorded like any other run.
+    pub async fn simulate(&self, req: SimulateRequest) -> Result<SimulateResponse, LabError> {
+        let (cfg, session_id) = match (req.session, req.config) {
+            (Some(_), Some(_)) => {
+                return Err(LabError::invalid(
+                    "session",
+                    "give either session or config, not both",
+                ))
+            }
+            (Some(id), None) => (self.sessions.config(&id)?, Some(id)),
+            (None, Some(cfg)) => (cfg, None),
+            (None, None) => (RunConfig::default(), None),
+        };
+        check_config(&cfg, self.max_run_steps)?;
+        let _permit = self
+            .batch_permits
+            .clone()
+            .acquire_owned()
+            .await
+            .map_err(|_| LabError::Unavailable("shutting down".into()))?;
+        let store = self.store.clone();
+        let (run_id, summary, ack) =
+            tokio::task::spawn_blocking(move || batch(&store, cfg, session_id))
+                .await
+                .map_err(|e| LabError::Internal(format!("batch task: {e}")))??;
+        match tokio::time::timeout(CONFIRM_WAIT, ack).await {
+            Ok(Ok(Ok(()))) => {}
+            Ok(Ok(Err(e))) => return Err(LabError::Internal(format!("recording the run: {e}"))),
+            Ok(Err(_)) | Err(_) => {
+                return Err(LabError::Internal(
+                    "the run store did not confirm the run".into(),
+                ))
+            }
+        }
+        use std::sync::atomic::Ordering::Relaxed;
+        self.batch_runs.fetch_add(1, Relaxed);
+        self.batch_steps.fetch_add(summary.steps, Relaxed);
+        Ok(SimulateResponse {
+            v: SCHEMA_VERSION,
+            run_id,
+            summary,
+        })
+    }
+
+    /// A page of recorded runs, newest first, of one session or all.
+    pub async fn runs(
+        &self,
+        session: Option<String>,
+        limit: u64,
+        offset: u64,
+    ) -> Result<RunList, LabError> {
+        self.read(move |r| r.list_runs(session.as_deref(), limit, offset))
+            .await
+    }
+
+    /// One recorded run.
+    pub async fn run(&self, id: &str) -> Result<RunInfo, LabError> {
+        let key = id.to_string();
+        self.read(move |r| r.run(&key))
+            .await?
+            .ok_or_else(|| LabError::NotFound {
+                what: "run",
+                id: id.into(),
+            })
+    }
+
+    /// A recorded run and all its samples.
+    pub async fn run_samples(&self, id: &str) -> Result<(RunInfo, Vec<Sample>), LabError> {
+        let key = id.to_string();
+        self.read(move |r| {
+            let Some(run) = r.run(&key)? else {
+                return Ok(None);
+            };
+            Ok(Some((run, r.samples(&key)?)))
+        })
+        .await?
+        .ok_or_else(|| LabError::NotFound {
+            what: "run",
+            id: id.into(),
+        })
+    }
+
+    async fn read<T: Send + 'static>(
+        &self,
+        f: impl FnOnce(Reader) -> Result<T, StoreError> + Send + 'static,
+    ) -> Result<T, LabError> {
+        let store = self.store.clone();
+        tokio::task::spawn_blocking(move || store.reader().and_then(f))
+            .await
+            .map_err(|e| LabError::Internal(format!("read task: {e}")))?
+            .map_err(|e| LabError::Internal(e.to_string()))
+    }
+}
+
+async fn analyze(cfg: RunConfig, theta1: Option<f64>) -> Result<Analysis, LabError> {
+    tokio::task::spawn_blocking(move || pendulab_control::analysis::analyze(&cfg, theta1))
+        .await
+        .map_err(|e| LabError::Internal(format!("analysis task: {e}")))?
+        .map_err(|e| LabError::Control(e.to_string()))
+}
+
+type BatchResult = (
+    String,
+    RunSummary,
+    tokio::sync::oneshot::Receiver<Result<(), String>>,
+);
+
+/// One batch run on a worker thread: design check, record start, simulate with samples
+/// streamed to the recorder (waiting for room: nothing is dropped), record the end.
+fn batch(
+    store: &Store,
+    cfg: RunConfig,
+    session_id: Option<String>,
+) -> Result<BatchResult, LabError> {
+    LoopCore::new(&cfg).map_err(|e| LabError::Control(e.to_string()))?;
+    let tx = store
+        .handle()
+        .map_err(|e| LabError::Unavailable(e.to_string()))?;
+    let run_id = uuid::Uuid::new_v4().to_string();
+    let closed = |_| LabError::Unavailable("the run store is closed".into());
+    tx.send_blocking(StoreMsg::RunStart {
+        id: run_id.clone(),
+        session_id,
+        kind: RunKind::Batch,
+        plant: PlantKind::Simulated.as_str().into(),
+        started_ms: now_ms(),
+        config: Box::new(cfg.clone()),
+    })
+    .map_err(closed)?;
+    let lost = Mutex::new(false);
+    let mut buf = Vec::with_capacity(BATCH_SAMPLES);
+    let result = simulate(&cfg, |s| {
+        buf.push(*s);
+        if buf.len() >= BATCH_SAMPLES {
+            let samples = std::mem::replace(&mut buf, Vec::with_capacity(BATCH_SAMPLES));
+            if tx
+                .send_blocking(StoreMsg::Samples {
+                    run_id: run_id.clone(),
+                    samples,
+                })
+                .is_err()
+            {
+                if let Ok(mut l) = lost.lock() {
+                    *l = true;
+                }
+            }
+        }
+    });
+    if !buf.is_empty() {
+        tx.send_blocking(StoreMsg::Samples {
+            run_id: run_id.clone(),
+            samples: buf,
+        })
+        .map_err(closed)?;
+    }
+    if lost.lock().map(|l| *l).unwrap_or(true) {
+        return Err(LabError::Unavailable(
+            "the run store closed during the run".into(),
+        ));
+    }
+    let summary = result.map_err(|e| LabError::Control(e.to_string()))?;
+    let state = if summary.diverged {
+        SessionState::Faulted
+    } else {
+        SessionState::Finished
+    };
+    let reason = summary.divergence.clone();
+    let (ack_tx, ack_rx) = tokio::sync::oneshot::channel();
+    tx.send_blocking(StoreMsg::RunEnd {
+        id: run_id.clone(),
+        state,
+        reason,
+        ended_ms: now_ms(),
+        summary: Box::new(summary.clone()),
+        ack: Some(ack_tx),
+    })
+    .map_err(closed)?;
+    Ok((run_id, summary, ack_rx))
+}

@@ -1,0 +1,20 @@
+//! What every handler sees: the lab, the HTTP counters, the node name, the OpenAPI document.
+
+use std::sync::Arc;
+
+use pendulab_lab::Lab;
+
+use super::metrics::Metrics;
+
+/// The router's state, cheap to clone.
+#[derive(Clone)]
+pub struct AppState {
+    /// The lab behind the API.
+    pub lab: Arc<Lab>,
+    /// Request counters.
+    pub metrics: Arc<Metrics>,
+    /// This node's name.
+    pub node: Arc<str>,
+    /// The OpenAPI document, built once.
+    pub openapi: Arc<serde_json::Value>,
+}
