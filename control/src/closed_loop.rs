@@ -11,11 +11,12 @@
 
 use std::f64::consts::FRAC_PI_2;
 
-use pendulab_protocol::{ControllerSpec, Fallback, RunConfig, RunSummary, Sample, Validate};
+use pendulab_protocol::{Fallback, RunConfig, RunSummary, Sample};
 
+use crate::design::{Law, LoopDesign};
 use crate::ekf::Ekf;
 use crate::plant::{Plant, PlantError, SimPlant};
-use crate::schedule::{Command, GainDesign, Schedule};
+use crate::schedule::{Command, Schedule};
 use crate::{ControlError, Model, Vec2, Vec4};
 
 /// The result of one period.
@@ -44,7 +45,7 @@ pub struct LoopCore {
     /// Controller reads the true state (when the plant has one) instead of x̂.
     use_true_state: bool,
     /// Where u comes from.
-    mode: Mode,
+    law: Law,
     /// The first half of the current period, between `begin_step` and `finish_step`.
     pending: Option<Pending>,
     k: u64,
@@ -54,39 +55,26 @@ pub struct LoopCore {
 impl LoopCore {
     /// Validates the configuration and designs the whole gain schedule.
     pub fn new(cfg: &RunConfig) -> Result<Self, ControlError> {
-        cfg.validate()?;
-        let model = Model::new(&cfg.params);
-        let ts = cfg.loop_.ts;
-        let design = GainDesign::from_spec(&cfg.controller, ts);
-        let m = &cfg.maneuver;
-        let schedule = Schedule::new(
-            &model,
-            &design,
-            &m.schedule,
-            ts,
-            m.initial[0],
-            m.final_state[0],
-            0.0,
-        )?;
+        Ok(Self::from_design(LoopDesign::try_from(cfg)?))
+    }
+
+    /// A loop at step 0 of a design.
+    pub fn from_design(d: LoopDesign) -> Self {
         // Every controller runs the EKF, so x̂ is always recorded; it steers only when asked.
-        let ekf_spec = cfg.controller.ekf().unwrap_or_default();
-        Ok(Self {
-            model,
-            ts,
-            u_max: cfg.loop_.u_max,
-            theta2_limit: cfg.loop_.theta2_limit_rad,
-            schedule,
-            ekf: Ekf::new(Vec4::from(m.initial), &ekf_spec, ts),
-            use_true_state: cfg.controller.uses_true_state(),
-            mode: match &cfg.controller {
-                ControllerSpec::OpenLoop(s) => Mode::OpenLoop(s.u),
-                ControllerSpec::External(s) => Mode::External(s.fallback),
-                _ => Mode::Feedback,
-            },
+        let ekf = Ekf::new(d.initial, &d.ekf, d.ts);
+        Self {
+            model: d.model,
+            ts: d.ts,
+            u_max: d.u_max,
+            theta2_limit: d.theta2_limit,
+            schedule: d.schedule,
+            ekf,
+            use_true_state: d.use_true_state,
+            law: d.law,
             pending: None,
             k: 0,
             u_prev: 0.0,
-        })
+        }
     }
 
     /// Steps done so far.
@@ -179,13 +167,13 @@ impl LoopCore {
         };
         let law = |p: &Pending| p.cmd.u_ss - (p.cmd.k * (p.x_ctrl - p.cmd.r))[(0, 0)];
         let mut fallback = false;
-        let u_raw = match (&self.mode, u_external) {
-            (Mode::OpenLoop(u), _) => *u,
-            (Mode::Feedback, _) => law(&p),
-            (Mode::External(_), Some(u)) if u.is_finite() => u,
-            (Mode::External(f), _) => {
+        let u_raw = match (&self.law, u_external) {
+            (Law::OpenLoop(u), _) => *u,
+            (Law::Feedback, _) => law(&p),
+            (Law::External(_), Some(u)) if u.is_finite() => u,
+            (Law::External(timing), _) => {
                 fallback = true;
-                match f {
+                match timing.fallback {
                     Fallback::Hold => self.u_prev,
                     Fallback::Zero => 0.0,
                     Fallback::Lqr => law(&p),
@@ -252,17 +240,6 @@ struct Pending {
     x_hat: Vec4,
     x_ctrl: Vec4,
     cmd: Command,
-}
-
-/// Where u comes from.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Mode {
-    /// The scheduled state feedback (LQR, LQG, pole placement).
-    Feedback,
-    /// A constant torque.
-    OpenLoop(f64),
-    /// An external client, with this fallback.
-    External(Fallback),
 }
 
 /// Adds samples up into a [`RunSummary`].
@@ -384,7 +361,7 @@ pub fn simulate(
 mod tests {
     use super::*;
     use pendulab_protocol::presets;
-    use pendulab_protocol::{LqrSpec, OpenLoopSpec, PolePlacementSpec};
+    use pendulab_protocol::{ControllerSpec, LqrSpec, OpenLoopSpec, PolePlacementSpec};
     use std::f64::consts::{FRAC_PI_4, PI};
 
     fn with(cfg: &RunConfig, controller: ControllerSpec) -> RunConfig {

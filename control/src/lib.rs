@@ -14,6 +14,8 @@
 //! - [`schedule`]: gain scheduling along the path of equilibria (eqs. 22–25).
 //! - [`noise`]: a seeded Gaussian generator (xoshiro256++ and Box–Muller).
 //! - [`plant`]: the [`plant::Plant`] trait and the simulated plant.
+//! - [`design`]: [`design::LoopDesign`], a run configuration resolved once (the only place
+//!   the controller spec is turned into a loop).
 //! - [`closed_loop`]: one control period, whole runs and their summary.
 //! - [`analysis`]: the linear analysis at an equilibrium, as a wire document.
 //!
@@ -22,6 +24,7 @@
 
 pub mod analysis;
 pub mod closed_loop;
+pub mod design;
 pub mod ekf;
 pub mod equilibrium;
 pub mod integrate;

@@ -103,14 +103,11 @@ mod tests {
         let err = decode::<PendulumParams>(
             br#"{"m1":0.3,"m2":0.5,"l1":0.3,"l2":0.3,"d1":0.01,"d2":0.01,"mass":1}"#,
         )
-        .err()
-        .expect("refused");
+        .expect_err("refused");
         assert_eq!(field(err), (false, Some("params.mass".into())));
-        let err = decode::<RunConfig>(br#"{"params":{"m1":"x"}}"#)
-            .err()
-            .expect("refused");
+        let err = decode::<RunConfig>(br#"{"params":{"m1":"x"}}"#).expect_err("refused");
         assert_eq!(field(err), (false, Some("params.m1".into())));
-        let err = decode::<RunConfig>(br#"{"params":"#).err().expect("refused");
+        let err = decode::<RunConfig>(br#"{"params":"#).expect_err("refused");
         assert_eq!(field(err), (true, None));
     }
 }

@@ -12,18 +12,20 @@
 //!   moves the slot `2k → 2k+1` with a compare-and-swap; at the deadline the loop swaps
 //!   the slot closed and takes u only if it reads `2k+1`. A command after the swap fails
 //!   its compare-and-swap (late); one for another k never matches (stale).
-//! - The loop serializes each observation once and offers it straight to every
-//!   subscriber's own bounded tokio queue (`try_send`; full → that subscriber loses it,
-//!   counted), under `try_lock` of the subscriber list (busy → counted as a drop). No
-//!   task sits in between: one wake-up less on the round trip.
+//! - The loop never serializes: it offers each observation as a fixed, `Copy`
+//!   [`ObservationFrame`] straight to every subscriber's own bounded tokio queue
+//!   (`try_send`; full → that subscriber loses it, counted), under `try_lock` of the
+//!   subscriber list (busy → counted as a drop). The subscriber's own task (a WebSocket, a
+//!   zenoh publisher) encodes it: no task sits in between, and no heap work on the shard.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use pendulab_control::closed_loop::Observation;
+use pendulab_control::design::ExternalTiming;
 use pendulab_protocol::external::{ExternalMsg, ExternalStats, ObservationMsg};
-use pendulab_protocol::{ExternalSpec, SCHEMA_VERSION};
+use pendulab_protocol::SCHEMA_VERSION;
 use tokio::sync::mpsc;
 
 use crate::stats::Histogram;
@@ -77,17 +79,49 @@ impl std::fmt::Display for TorqueOutcome {
     }
 }
 
+/// One period's observation as the loop hands it over: a fixed struct, no heap, encoded by
+/// whoever sends it on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObservationFrame {
+    /// What the loop knows at the start of the period.
+    pub obs: Observation,
+    /// When the loop published it (ns since the Unix epoch, the loop's clock).
+    pub server_ns: u64,
+    /// Whether the run's spec asks for the EKF estimate to be sent.
+    pub send_estimate: bool,
+}
+
+impl ObservationFrame {
+    /// The wire message for session `session`.
+    pub fn message(&self, session: &str) -> ExternalMsg {
+        ExternalMsg::Observation(ObservationMsg {
+            v: SCHEMA_VERSION,
+            session: session.to_string(),
+            k: self.obs.k,
+            t: self.obs.t,
+            y: self.obs.y,
+            x_hat: self.send_estimate.then_some(self.obs.x_hat),
+            r: self.obs.r,
+            server_ns: self.server_ns,
+        })
+    }
+
+    /// The wire message as JSON text (`{"type":"observation","v":1,…}`).
+    pub fn to_json(&self, session: &str) -> String {
+        // Plain numbers and strings always serialize.
+        serde_json::to_string(&self.message(session)).unwrap_or_default()
+    }
+}
+
 /// One run's inbox, counters and latency histogram.
 pub struct ExternalLink {
-    /// Monotonic origin of the `*_ns` fields below.
-    epoch: Instant,
     /// `2k` while period k waits for its torque, `2k+1` once it has one, [`CLOSED`] else.
     slot: AtomicU64,
     /// The torque of the answered period (f64 bits); written before the slot moves.
     u_bits: AtomicU64,
     /// The last published k ([`CLOSED`] while it is being rewritten, or before the first).
     published_k: AtomicU64,
-    /// When it was published (ns since `epoch`).
+    /// When it was published (Unix ns of the loop's clock).
     published_ns: AtomicU64,
     /// Serializes writers (WebSocket, zenoh) among themselves; the loop never takes it.
     writers: Mutex<()>,
@@ -105,7 +139,6 @@ pub struct ExternalLink {
 impl ExternalLink {
     fn new() -> Self {
         Self {
-            epoch: Instant::now(),
             slot: AtomicU64::new(CLOSED),
             u_bits: AtomicU64::new(0),
             published_k: AtomicU64::new(CLOSED),
@@ -122,8 +155,10 @@ impl ExternalLink {
         }
     }
 
+    /// Now, in the Unix ns the loop stamps observations with (one epoch source:
+    /// [`crate::clock::unix_ns`]).
     fn now_ns(&self) -> u64 {
-        self.epoch.elapsed().as_nanos() as u64
+        crate::clock::unix_ns(Instant::now())
     }
 
     /// A torque for step k from any transport; never waits for the loop.
@@ -191,43 +226,32 @@ impl ExternalLink {
 /// The loop's end of a run's link, owned by the real-time job.
 pub struct LoopSide {
     link: Arc<ExternalLink>,
-    session: Arc<str>,
-    subscribers: Arc<Mutex<Vec<mpsc::Sender<Arc<str>>>>>,
+    subscribers: Arc<Mutex<Vec<mpsc::Sender<ObservationFrame>>>>,
     /// How long after the period's start the loop waits for the torque (wall clock).
     pub deadline: Duration,
     send_estimate: bool,
 }
 
 impl LoopSide {
-    /// Opens period `obs.k` for its torque and publishes the observation; never waits.
-    pub fn publish(&self, obs: &Observation) {
+    /// Opens period `obs.k` for its torque and publishes the observation, stamped `ns`
+    /// (Unix ns of the loop's clock); never waits, never allocates.
+    pub fn publish(&self, obs: &Observation, ns: u64) {
         let l = &self.link;
         l.published_k.store(CLOSED, Ordering::SeqCst);
-        l.published_ns.store(l.now_ns(), Ordering::SeqCst);
+        l.published_ns.store(ns, Ordering::SeqCst);
         l.published_k.store(obs.k, Ordering::SeqCst);
         l.slot.store(2 * obs.k, Ordering::SeqCst);
         l.observations.fetch_add(1, Ordering::Relaxed);
-        let msg = ExternalMsg::Observation(ObservationMsg {
-            v: SCHEMA_VERSION,
-            session: self.session.to_string(),
-            k: obs.k,
-            t: obs.t,
-            y: obs.y,
-            x_hat: self.send_estimate.then_some(obs.x_hat),
-            r: obs.r,
-            server_ns: unix_ns(),
-        });
-        let Ok(text) = serde_json::to_string(&msg) else {
-            // Plain numbers and strings always serialize; count it rather than panic.
-            l.observation_drops.fetch_add(1, Ordering::Relaxed);
-            return;
+        let frame = ObservationFrame {
+            obs: *obs,
+            server_ns: ns,
+            send_estimate: self.send_estimate,
         };
-        let text: Arc<str> = text.into();
         let Ok(mut subs) = self.subscribers.try_lock() else {
             l.observation_drops.fetch_add(1, Ordering::Relaxed);
             return;
         };
-        subs.retain(|tx| match tx.try_send(text.clone()) {
+        subs.retain(|tx| match tx.try_send(frame) {
             Ok(()) => true,
             Err(mpsc::error::TrySendError::Full(_)) => {
                 l.observation_drops.fetch_add(1, Ordering::Relaxed);
@@ -260,20 +284,13 @@ impl LoopSide {
     }
 }
 
-fn unix_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
-}
-
 /// A session's external-controller channel, for its whole life.
 pub struct ExternalPort {
     session: Arc<str>,
     /// The current or last external run (none for other controllers).
     current: Mutex<Option<Arc<ExternalLink>>>,
     /// Observation subscribers; closed ones are removed at the next observation.
-    subscribers: Arc<Mutex<Vec<mpsc::Sender<Arc<str>>>>>,
+    subscribers: Arc<Mutex<Vec<mpsc::Sender<ObservationFrame>>>>,
 }
 
 impl ExternalPort {
@@ -288,14 +305,13 @@ impl ExternalPort {
 
     /// A new run of `spec` (the old run's link is dropped): the loop's end of it, with
     /// the deadline scaled by the run's pacing factor.
-    pub fn begin_run(&self, spec: &ExternalSpec, real_time_factor: f64) -> LoopSide {
+    pub fn begin_run(&self, spec: &ExternalTiming, real_time_factor: f64) -> LoopSide {
         let link = Arc::new(ExternalLink::new());
         if let Ok(mut c) = self.current.lock() {
             *c = Some(link.clone());
         }
         LoopSide {
             link,
-            session: self.session.clone(),
             subscribers: self.subscribers.clone(),
             deadline: Duration::from_secs_f64(
                 f64::from(spec.deadline_us) * 1e-6 / real_time_factor,
@@ -335,11 +351,11 @@ impl ExternalPort {
         link.torque(k, u)
     }
 
-    /// Every observation of this session's external runs from now on, as JSON text
-    /// (`{"v":1,"type":"observation",…}`), in a queue of `queue` messages; a full queue
-    /// loses the newest (counted in the run's `observation_drops`). The stream ends when
-    /// the session is deleted.
-    pub fn subscribe(&self, queue: usize) -> mpsc::Receiver<Arc<str>> {
+    /// Every observation of this session's external runs from now on, as frames the
+    /// subscriber encodes ([`ObservationFrame::to_json`]), in a queue of `queue`; a full
+    /// queue loses the newest (counted in the run's `observation_drops`). The stream ends
+    /// when the session is deleted.
+    pub fn subscribe(&self, queue: usize) -> mpsc::Receiver<ObservationFrame> {
         let (tx, rx) = mpsc::channel(queue.clamp(1, 4096));
         if let Ok(mut s) = self.subscribers.lock() {
             s.push(tx);
@@ -377,9 +393,16 @@ mod tests {
             port.torque(0, 1.0),
             Err(ExternalError::NotExternal("s".into()))
         );
-        let side = port.begin_run(&ExternalSpec::default(), 1.0);
+        let side = port.begin_run(
+            &ExternalTiming {
+                deadline_us: 700,
+                fallback: pendulab_protocol::Fallback::Lqr,
+                send_estimate: true,
+            },
+            1.0,
+        );
         let mut rx = port.subscribe(4);
-        side.publish(&obs(0));
+        side.publish(&obs(0), 1);
         assert_eq!(port.torque(0, f64::NAN), Err(ExternalError::NonFinite));
         assert_eq!(
             port.torque(1, 1.0),
@@ -389,14 +412,15 @@ mod tests {
         assert_eq!(port.torque(0, 0.5), Ok(TorqueOutcome::Duplicate));
         assert_eq!(side.take(0), Some(0.25));
         side.record(false);
-        side.publish(&obs(1));
+        side.publish(&obs(1), 2);
         assert_eq!(side.take(1), None);
         side.record(true);
         assert_eq!(port.torque(1, 1.0), Ok(TorqueOutcome::Late));
-        let text = tokio::time::timeout(Duration::from_secs(5), rx.recv())
+        let frame = tokio::time::timeout(Duration::from_secs(5), rx.recv())
             .await
             .unwrap()
             .unwrap();
+        let text = frame.to_json("s");
         assert!(text.starts_with(r#"{"type":"observation","v":1,"session":"s","k":0,"#));
         let s = port.stats().unwrap();
         assert_eq!(

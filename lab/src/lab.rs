@@ -99,7 +99,10 @@ impl Lab {
     /// Batch runs and their steps since start.
     pub fn batch_totals(&self) -> (u64, u64) {
         use std::sync::atomic::Ordering::Relaxed;
-        (self.batch_runs.load(Relaxed), self.batch_steps.load(Relaxed))
+        (
+            self.batch_runs.load(Relaxed),
+            self.batch_steps.load(Relaxed),
+        )
     }
 
     /// Stops every running session with zero torque (runs finalized as stopped), lets the

@@ -7,6 +7,10 @@
 //! Each module imports only from those listed above it.
 //! - [`error`]: [`LabError`], the lab's own errors (not found, conflict, invalid, …).
 //! - [`body`]: transport-neutral JSON decoding that names the field of every error.
+//! - [`clock`]: the [`clock::Clock`] the loop reads time through (monotonic, or manual in
+//!   tests), and the one Unix-time stamp of frames and observations.
+//! - [`pacer`]: one loop's deadlines: grid, miss rule, catch-up; unit-tested under a
+//!   manual clock.
 //! - [`stats`]: the loop's timing histograms and counters.
 //! - [`run`]: a run's one state machine, its [`run::EndReason`], and the [`run::RunHandle`].
 //! - [`store`]: the SQLite run store and its writer thread.
@@ -19,10 +23,12 @@
 //! - [`lab`]: the [`Lab`] facade the adapters hold: sessions, batch runs, analysis, runs.
 
 pub mod body;
+pub mod clock;
 pub mod error;
 pub mod export;
 pub mod external;
 pub mod lab;
+pub mod pacer;
 pub mod plant;
 pub mod run;
 pub mod session;

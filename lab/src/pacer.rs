@@ -68,7 +68,9 @@ impl Pacer {
     /// A step starts at `start`: its period since the last start (0 for the first after a
     /// start or pause) and its lateness against its deadline, both in ns.
     pub fn begin(&mut self, start: Instant) -> (u64, u64) {
-        let lateness = start.saturating_duration_since(self.next_deadline).as_nanos() as u64;
+        let lateness = start
+            .saturating_duration_since(self.next_deadline)
+            .as_nanos() as u64;
         let period = self
             .last_start
             .map(|l| start.saturating_duration_since(l).as_nanos() as u64)
@@ -84,8 +86,8 @@ impl Pacer {
         if end <= self.next_deadline {
             return StepTiming::default();
         }
-        let behind = (end.duration_since(self.next_deadline).as_nanos() / self.period.as_nanos())
-            as u64;
+        let behind =
+            (end.duration_since(self.next_deadline).as_nanos() / self.period.as_nanos()) as u64;
         let mut t = StepTiming {
             missed: true,
             skipped: 0,
@@ -167,7 +169,10 @@ mod tests {
             }
         });
         assert_eq!((steps, skipped), (30, 0));
-        assert!(late[11] > 4 * 1_000_000, "the step after the stall starts late");
+        assert!(
+            late[11] > 4 * 1_000_000,
+            "the step after the stall starts late"
+        );
         assert!(late[20..].iter().all(|&l| l == 0), "caught up: {late:?}");
         assert!(
             (5..=7).contains(&misses),
@@ -184,7 +189,12 @@ mod tests {
         let mut p = Pacer::new(MS, 100, epoch);
         p.align(epoch, epoch);
         let (steps, misses, skipped, _) =
-            run(&mut p, &clock, 3, |i| if i == 1 { 250 * MS } else { 10 * US });
+            run(
+                &mut p,
+                &clock,
+                3,
+                |i| if i == 1 { 250 * MS } else { 10 * US },
+            );
         assert_eq!(steps, 3);
         assert_eq!(misses, 1, "one step overran; the rest were on the new grid");
         assert!((248..=250).contains(&skipped), "{skipped}");
@@ -201,10 +211,18 @@ mod tests {
         let epoch = clock.now();
         let mut p = Pacer::new(MS, 0, epoch);
         p.align(epoch, epoch);
-        let (steps, misses, skipped, late) =
-            run(&mut p, &clock, 10, |i| if i == 3 { 2 * MS + 300 * US } else { 10 * US });
+        let (steps, misses, skipped, late) = run(&mut p, &clock, 10, |i| {
+            if i == 3 {
+                2 * MS + 300 * US
+            } else {
+                10 * US
+            }
+        });
         assert_eq!((steps, misses, skipped), (10, 1, 2));
-        assert!(late.iter().all(|&l| l == 0), "every step starts on a grid point");
+        assert!(
+            late.iter().all(|&l| l == 0),
+            "every step starts on a grid point"
+        );
     }
 
     #[test]
@@ -222,7 +240,11 @@ mod tests {
         let deadline = p.deadline();
         clock.sleep_until(deadline, Duration::ZERO);
         let (period, late) = p.begin(clock.now());
-        assert_eq!((period, late), (0, 0), "no period measured across the pause");
+        assert_eq!(
+            (period, late),
+            (0, 0),
+            "no period measured across the pause"
+        );
         let t = p.end(deadline, clock.now() + 10 * US);
         assert!(!t.missed);
     }
@@ -256,7 +278,10 @@ mod tests {
                 steps += 1;
             }
         }
-        assert!(wakeups <= 101, "one wake-up per millisecond, not per loop: {wakeups}");
+        assert!(
+            wakeups <= 101,
+            "one wake-up per millisecond, not per loop: {wakeups}"
+        );
         assert!((7400..=7600).contains(&steps), "{steps}");
     }
 }

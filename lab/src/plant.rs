@@ -29,6 +29,14 @@ impl PlantKind {
         }
     }
 
+    /// Whether a late loop may replay lost periods: a simulated plant's time is k·Ts, so it
+    /// may; a rig's time is the world's, so a missed period is gone.
+    pub fn catches_up(self) -> bool {
+        match self {
+            PlantKind::Simulated => true,
+        }
+    }
+
     /// A fresh plant at the configuration's initial state.
     pub fn build(self, cfg: &RunConfig) -> Box<dyn Plant> {
         match self {

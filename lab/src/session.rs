@@ -11,14 +11,15 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
 use pendulab_control::closed_loop::LoopCore;
+use pendulab_control::design::LoopDesign;
 use pendulab_protocol::session::{CreateSession, SessionFrame, SessionInfo, SessionStats};
 use pendulab_protocol::{RunConfig, SessionState, Validate, ValidationErrors, SCHEMA_VERSION};
 
+use crate::error::LabError;
 use crate::external::{ExternalError, ExternalPort, TorqueOutcome};
 use crate::plant::PlantKind;
-use crate::error::LabError;
 use crate::run::{Command, RunHandle, RunShared};
-use crate::shard::{self as rt, Job, Scheduler};
+use crate::shard::{self as rt, Job, JobParts, Scheduler};
 use crate::store::{now_ms, RunKind, Store, StoreMsg};
 use crate::telemetry::SessionHub;
 
@@ -143,7 +144,13 @@ pub fn check_config(cfg: &RunConfig, max_run_steps: u64) -> Result<(), LabError>
     Ok(())
 }
 
-fn check_rtf(rtf: f64) -> Result<(), LabError> {
+/// The shortest wall-clock period a real-time session may ask for: a shard steps many
+/// sessions, and one that asks for more than 10 kHz of wall time would only miss every
+/// deadline and cost its neighbours theirs.
+pub const MIN_WALL_PERIOD_S: f64 = 100e-6;
+
+/// Checks the pacing factor, and the wall period `loop.ts / real_time_factor` it gives.
+fn check_rtf(rtf: f64, ts: f64) -> Result<(), LabError> {
     let mut e = ValidationErrors::new();
     e.range(
         "real_time_factor",
@@ -151,6 +158,15 @@ fn check_rtf(rtf: f64) -> Result<(), LabError> {
         pendulab_protocol::validate::Bound::Incl(0.01),
         pendulab_protocol::validate::Bound::Incl(100.0),
     );
+    if e.is_empty() && ts.is_finite() && ts / rtf < MIN_WALL_PERIOD_S {
+        let rule = format!(
+            "loop.ts / real_time_factor must be at least {} µs of wall time (is {:.3} µs)",
+            MIN_WALL_PERIOD_S * 1e6,
+            ts / rtf * 1e6
+        );
+        e.push("loop.ts", rule.clone());
+        e.push("real_time_factor", rule);
+    }
     e.into_result().map_err(LabError::from)
 }
 
@@ -255,7 +271,7 @@ impl Sessions {
         let rtf = req.real_time_factor.unwrap_or(1.0);
         let mut errs = ValidationErrors::new();
         config.validate_into("", &mut errs);
-        if let Err(LabError::Invalid(e)) = check_rtf(rtf) {
+        if let Err(LabError::Invalid(e)) = check_rtf(rtf, config.loop_.ts) {
             errs.errors.extend(e.errors);
         }
         errs.into_result()?;
@@ -396,6 +412,7 @@ impl Sessions {
             Part::Loop(l) => cfg.loop_ = l,
         }
         check_config(&cfg, self.max_run_steps)?;
+        check_rtf(s.real_time_factor, cfg.loop_.ts)?;
         let state = s.state();
         if s.starting || !(state == SessionState::Idle || state.is_terminal()) {
             if s.starting || cfg == s.config {
@@ -483,27 +500,14 @@ impl Sessions {
             let max = self.max_run_steps;
             tokio::task::spawn_blocking(move || {
                 check_config(&cfg, max)?;
-                let core = LoopCore::new(&cfg).map_err(|e| LabError::Control(e.to_string()))?;
-                Ok::<_, LabError>((core, plant.build(&cfg)))
+                let design =
+                    LoopDesign::try_from(&cfg).map_err(|e| LabError::Control(e.to_string()))?;
+                Ok::<_, LabError>((design, plant.build(&cfg)))
             })
             .await
             .map_err(|e| LabError::Internal(format!("controller design task: {e}")))
             .and_then(|r| r)
         };
-        let (core, plant_box) = match built {
-            Ok(b) => b,
-            Err(e) => {
-                self.with(id, |s| {
-                    s.starting = false;
-                    Ok(())
-                })?;
-                return Err(e);
-            }
-        };
-        let store = self
-            .store
-            .handle()
-            .map_err(|e| LabError::Unavailable(e.to_string()))?;
         let mut t = self.lock()?;
         let Some(s) = t.get_mut(id) else {
             return Err(LabError::NotFound {
@@ -512,8 +516,14 @@ impl Sessions {
             });
         };
         s.starting = false;
+        let (design, plant_box) = built?;
+        let store = self
+            .store
+            .handle()
+            .map_err(|e| LabError::Unavailable(e.to_string()))?;
         let run_id = uuid::Uuid::new_v4().to_string();
-        let shared = Arc::new(RunShared::new(run_id.clone(), rt::wall_period(&cfg, rtf)));
+        let wall = rt::wall_period(&cfg, rtf);
+        let shared = Arc::new(RunShared::new(run_id.clone(), wall));
         let (tx, rx) = rt::command_channel();
         self.store
             .try_send(StoreMsg::RunStart {
@@ -525,13 +535,21 @@ impl Sessions {
                 config: Box::new(cfg.clone()),
             })
             .map_err(|e| LabError::Unavailable(e.to_string()))?;
-        let job = Job::new(shared.clone(), rx, &cfg, core, plant_box, rtf, store)
-            .with_telemetry(s.hub.attach(shared.clone(), rt::wall_period(&cfg, rtf))); // telemetry
-        let job = match &cfg.controller {
-            pendulab_protocol::ControllerSpec::External(spec) => {
-                job.with_external(s.external.begin_run(spec, rtf))
-            }
-            _ => {
+        let external = design.external();
+        let parts = JobParts {
+            shared: shared.clone(),
+            commands: rx,
+            core: LoopCore::from_design(design),
+            plant: plant_box,
+            real_time_factor: rtf,
+            store,
+            catch_up: plant.catches_up(),
+        };
+        let job = Job::new(parts, &cfg, self.scheduler.clock().now())
+            .with_telemetry(s.hub.attach(shared.clone(), wall)); // telemetry
+        let job = match external {
+            Some(timing) => job.with_external(s.external.begin_run(&timing, rtf)),
+            None => {
                 s.external.end_run();
                 job
             }
@@ -560,7 +578,9 @@ impl Sessions {
             } else {
                 (SessionState::Paused, SessionState::Running)
             };
-            run.shared.transition(from, to).map_err(|_| s.conflict(what))?;
+            run.shared
+                .transition(from, to)
+                .map_err(|_| s.conflict(what))?;
             Ok(s.info())
         })
     }
@@ -638,10 +658,12 @@ impl Sessions {
     /// `GET .../stats` (zeros before the first run).
     pub fn stats(&self, id: &str) -> Result<SessionStats, LabError> {
         let (run, external) = self.with(id, |s| Ok((s.run.clone(), s.external.clone())))?;
-        let mut stats = run.map(|r| r.shared.stats.snapshot()).unwrap_or(SessionStats {
-            v: SCHEMA_VERSION,
-            ..SessionStats::default()
-        });
+        let mut stats = run
+            .map(|r| r.shared.stats.snapshot())
+            .unwrap_or(SessionStats {
+                v: SCHEMA_VERSION,
+                ..SessionStats::default()
+            });
         stats.external = external.stats();
         Ok(stats)
     }
@@ -719,15 +741,15 @@ impl Sessions {
         self.with(id, |s| Ok(s.external.clone()))
     }
 
-    /// external: every observation of the session's external runs from now on, as JSON
-    /// text `{"v":1,"type":"observation",…}` for a stream client (WebSocket, zenoh); a
-    /// queue of `queue` messages (a full queue loses observations, counted). The stream
+    /// external: every observation of the session's external runs from now on, as frames
+    /// a stream client encodes (`ObservationFrame::to_json`: `{"v":1,"type":"observation",…}`);
+    /// a queue of `queue` frames (a full queue loses observations, counted). The stream
     /// ends (`recv` → `None`) when the session is deleted.
     pub fn observations(
         &self,
         id: &str,
         queue: usize,
-    ) -> Result<tokio::sync::mpsc::Receiver<Arc<str>>, LabError> {
+    ) -> Result<tokio::sync::mpsc::Receiver<crate::external::ObservationFrame>, LabError> {
         Ok(self.external_port(id)?.subscribe(queue))
     }
 

@@ -1,17 +1,23 @@
 //! The real-time loop: a few shard threads, each pacing a set of sessions against
-//! absolute deadlines.
+//! absolute deadlines. The 1 kHz path reads top to bottom in this file: [`shard_loop`]
+//! wakes, [`Job::tick`] follows the run's flags and commands, [`Job::step`] runs one
+//! control period, and [`Sinks::sample`] hands the sample to everyone who wants it.
 //!
 //! One spinning OS thread per session cannot hold 100 sessions at 1 kHz on two cores: the
 //! spinners starve each other. So each of `rt_threads` (default: one per core) shard
 //! threads owns a set of [`Job`]s. A shard sleeps until `spin_margin` before the earliest
 //! deadline of its jobs, spins to it, then steps every job that is due, in deadline order.
-//! Deadlines sit on a grid `epoch + n·period` of the shard, so sessions with the same
-//! period share their wake-ups. New jobs go to the least loaded shard.
+//! Deadlines sit on a grid `epoch + n·period` of the shard ([`crate::pacer`]), so sessions
+//! with the same period share their wake-ups. New jobs go to the least loaded shard. Time
+//! is read only through the scheduler's [`Clock`].
 //!
-//! A job never blocks: commands arrive through its bounded channel and are read at the
-//! top of each of its ticks; the latest frame is published under `try_lock`; samples go
-//! to the recorder in batches through a bounded queue, and when that queue is full the
-//! batch waits in the job's own backlog (a run's samples are never dropped).
+//! A job never blocks and never allocates or serializes per period: stop, e-stop, pause
+//! and resume are flags in [`RunShared`] read every period; data-carrying commands arrive
+//! through a bounded channel; the latest frame is published under `try_lock`; telemetry
+//! gets samples by value in a fixed array; external observations leave as a fixed struct
+//! that the async side encodes; samples go to the recorder in batches through a bounded
+//! queue, and when that queue is full the batch waits in the job's own backlog (a run's
+//! samples are never dropped).
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -24,6 +30,8 @@ use pendulab_control::closed_loop::{LoopCore, StepOutcome, SummaryBuilder};
 use pendulab_control::plant::{Plant, PlantError};
 use pendulab_protocol::{RunConfig, Sample, SessionState};
 
+use crate::clock::Clock;
+use crate::pacer::Pacer;
 use crate::run::{Command, EndReason, FaultKind, RunShared};
 use crate::store::{now_ms, StoreMsg, StoreSender};
 
@@ -33,10 +41,124 @@ const BATCH: usize = 100;
 const PENDING_MAX: usize = 1_024;
 /// Capacity of a job's command channel.
 pub const COMMAND_QUEUE: usize = 16;
-/// Periods a loop may fall behind and still catch up (beyond: the periods are given up).
-const MAX_BEHIND: u128 = 100;
+/// Periods a simulated loop may fall behind and still catch up (beyond: given up).
+const MAX_BEHIND: u64 = 100;
 /// How often a paused or ending job is looked at.
 const POLL: Duration = Duration::from_millis(1);
+
+/// Everything a job is made of.
+pub struct JobParts {
+    /// What the run shares with the API.
+    pub shared: Arc<RunShared>,
+    /// The run's data-carrying commands.
+    pub commands: Receiver<Command>,
+    /// The designed controller.
+    pub core: LoopCore,
+    /// What it drives.
+    pub plant: Box<dyn Plant>,
+    /// Wall-clock pacing: 1.0 is real time.
+    pub real_time_factor: f64,
+    /// Where its samples are recorded.
+    pub store: StoreSender,
+    /// Whether a late loop may replay the periods it lost (simulated plants: their time is
+    /// k·Ts) or must give them up (hardware: a missed period is gone).
+    pub catch_up: bool,
+}
+
+/// Where every sample of a run goes, in this order: the latest frame, the summary, the
+/// recorder, the telemetry tap. A new consumer of samples is a new field here and a line in
+/// [`Sinks::sample`]; the loop itself does not change.
+struct Sinks {
+    /// The run's summary, until the run ends.
+    summary: Option<SummaryBuilder>,
+    /// The current recorder batch.
+    batch: Vec<Sample>,
+    /// Messages waiting for room in the recorder's queue.
+    backlog: VecDeque<StoreMsg>,
+    store: StoreSender,
+    /// telemetry: the run's tap into its session's hub (see [`Job::with_telemetry`]).
+    tele: Option<crate::telemetry::Tap>,
+}
+
+impl Sinks {
+    /// One period's sample, produced at `ns` (Unix ns of the loop's clock).
+    fn sample(&mut self, shared: &RunShared, out: &StepOutcome, ns: u64) {
+        shared.publish(&out.sample);
+        if let Some(s) = self.summary.as_mut() {
+            s.push(&out.sample, out.saturated);
+        }
+        self.batch.push(out.sample);
+        if let Some(t) = self.tele.as_mut() {
+            t.push(&out.sample, ns, &shared.stats); // telemetry
+        }
+    }
+
+    fn queue_batch(&mut self, run_id: &str) {
+        if !self.batch.is_empty() {
+            let samples = std::mem::replace(&mut self.batch, Vec::with_capacity(BATCH));
+            self.backlog.push_back(StoreMsg::Samples {
+                run_id: run_id.to_string(),
+                samples,
+            });
+        }
+    }
+
+    /// Hands batches to the recorder; `blocking` only at shutdown.
+    fn flush(&mut self, shared: &RunShared, blocking: bool) {
+        if self.batch.len() >= BATCH {
+            self.queue_batch(&shared.run_id);
+        }
+        while let Some(msg) = self.backlog.pop_front() {
+            if blocking {
+                if self.store.send_blocking(msg).is_err() {
+                    tracing::error!(run = %shared.run_id, "run store closed; samples lost");
+                    self.backlog.clear();
+                }
+                continue;
+            }
+            match self.store.try_send(msg) {
+                Ok(()) => {}
+                Err((_, Some(msg))) => {
+                    self.backlog.push_front(msg);
+                    break;
+                }
+                Err((e, None)) => {
+                    tracing::error!(run = %shared.run_id, error = %e, "run store closed; samples lost");
+                    self.backlog.clear();
+                }
+            }
+        }
+        shared
+            .stats
+            .backlog
+            .store(self.backlog.len() as u64, Ordering::Relaxed);
+    }
+}
+
+/// Running wall time, pauses excluded.
+#[derive(Default)]
+struct WallTime {
+    /// Before the current stretch.
+    before: Duration,
+    /// Start of the current running stretch.
+    since: Option<Instant>,
+}
+
+impl WallTime {
+    fn stop(&mut self, now: Instant) {
+        if let Some(since) = self.since.take() {
+            self.before += now.saturating_duration_since(since);
+        }
+    }
+
+    fn total(&self, now: Instant) -> Duration {
+        self.before
+            + self
+                .since
+                .map(|s| now.saturating_duration_since(s))
+                .unwrap_or_default()
+    }
+}
 
 /// One real-time session's loop, driven by a shard.
 pub struct Job {
@@ -44,30 +166,17 @@ pub struct Job {
     commands: Receiver<Command>,
     core: LoopCore,
     plant: Box<dyn Plant>,
-    summary: Option<SummaryBuilder>,
     /// Steps the maneuver lasts; the run finishes after this many.
     total_steps: u64,
-    /// Wall-clock period Ts / real_time_factor.
-    period: Duration,
-    /// The deadline of the next step (absolute).
-    next_deadline: Instant,
-    /// When the last step started (for the period histogram); reset by pauses.
-    last_start: Option<Instant>,
-    /// Running wall time before the current stretch (pauses excluded).
-    wall_before: Duration,
-    /// Start of the current running stretch.
-    running_since: Option<Instant>,
-    batch: Vec<Sample>,
-    /// Messages waiting for room in the recorder's queue.
-    backlog: VecDeque<StoreMsg>,
-    store: StoreSender,
+    pacer: Pacer,
+    wall: WallTime,
+    sinks: Sinks,
+    /// Timing measurements not yet merged into the histograms.
     pending: Vec<(u64, u64)>,
-    /// When a paused or ending job is next looked at (commands, backlog).
+    /// When a paused or ending job is next looked at (flags, backlog).
     poll_at: Instant,
     paused: bool,
     ended: bool,
-    /// telemetry: the run's tap into its session's hub (see [`Job::with_telemetry`]).
-    tele: Option<crate::telemetry::Tap>,
     /// external: the run's end of its external-controller channel.
     external: Option<crate::external::LoopSide>,
     /// external: a period between its halves: (k, its start deadline, when to finish it).
@@ -75,39 +184,30 @@ pub struct Job {
 }
 
 impl Job {
-    /// A job for a run whose `RunStart` is already queued to the store.
-    pub fn new(
-        shared: Arc<RunShared>,
-        commands: Receiver<Command>,
-        cfg: &RunConfig,
-        core: LoopCore,
-        plant: Box<dyn Plant>,
-        real_time_factor: f64,
-        store: StoreSender,
-    ) -> Self {
-        let total_steps = total_steps(cfg);
-        let period = wall_period(cfg, real_time_factor);
-        let now = Instant::now();
+    /// A job for a run whose `RunStart` is already queued to the store; `now` of the
+    /// scheduler's clock (the shard puts it on its grid when it takes it).
+    pub fn new(parts: JobParts, cfg: &RunConfig, now: Instant) -> Self {
+        let period = wall_period(cfg, parts.real_time_factor);
+        let max_behind = if parts.catch_up { MAX_BEHIND } else { 0 };
         Self {
-            shared,
-            commands,
-            core,
-            plant,
-            summary: Some(SummaryBuilder::new(cfg)),
-            total_steps,
-            period,
-            next_deadline: now,
-            last_start: None,
-            wall_before: Duration::ZERO,
-            running_since: None,
-            batch: Vec::with_capacity(BATCH),
-            backlog: VecDeque::new(),
-            store,
+            shared: parts.shared,
+            commands: parts.commands,
+            core: parts.core,
+            plant: parts.plant,
+            total_steps: total_steps(cfg),
+            pacer: Pacer::new(period, max_behind, now),
+            wall: WallTime::default(),
+            sinks: Sinks {
+                summary: Some(SummaryBuilder::new(cfg)),
+                batch: Vec::with_capacity(BATCH),
+                backlog: VecDeque::new(),
+                store: parts.store,
+                tele: None,
+            },
             pending: Vec::with_capacity(PENDING_MAX),
             poll_at: now,
             paused: false,
             ended: false,
-            tele: None,
             external: None,
             waiting: None,
         }
@@ -115,7 +215,7 @@ impl Job {
 
     /// telemetry: streams this run's samples and state changes through `tap`.
     pub fn with_telemetry(mut self, tap: crate::telemetry::Tap) -> Self {
-        self.tele = Some(tap);
+        self.sinks.tele = Some(tap);
         self
     }
 
@@ -132,67 +232,60 @@ impl Job {
         } else if let Some((_, _, finish_at)) = self.waiting {
             finish_at
         } else {
-            self.next_deadline
+            self.pacer.deadline()
         }
     }
 
     fn done(&self) -> bool {
-        self.ended && self.backlog.is_empty()
+        self.ended && self.sinks.backlog.is_empty()
     }
 
-    /// Puts the first deadline on the shard's grid.
-    fn align(&mut self, epoch: Instant, now: Instant) {
-        let p = self.period.as_nanos().max(1);
-        let since = now.saturating_duration_since(epoch).as_nanos();
-        let n = since / p + 1;
-        self.next_deadline = epoch + Duration::from_nanos((n * p) as u64);
-        self.running_since = Some(now);
+    /// Puts the next deadline on the shard's grid and starts the running stretch.
+    fn start(&mut self, epoch: Instant, now: Instant) {
+        self.pacer.align(epoch, now);
+        self.wall.since = Some(now);
     }
 
-    fn tick(&mut self, epoch: Instant) {
+    fn tick(&mut self, epoch: Instant, clock: &dyn Clock) {
         if !self.ended {
             if let Some(reason) = self.shared.stop_requested() {
-                self.end(reason);
+                self.end(reason, clock);
             }
         }
         if self.waiting.is_some() && !self.ended {
-            self.finish_external();
-            self.flush(false);
-            self.poll_at = Instant::now() + POLL;
-            return;
-        }
-        if !self.ended {
-            self.follow_state(epoch);
-            while let Ok(cmd) = self.commands.try_recv() {
-                self.command(cmd);
+            self.finish_external(clock);
+        } else {
+            if !self.ended {
+                self.follow_state(epoch, clock);
+                while let Ok(cmd) = self.commands.try_recv() {
+                    self.command(cmd);
+                }
+            }
+            if !self.ended && !self.paused {
+                self.step(clock);
             }
         }
-        if !self.ended && !self.paused {
-            self.step();
-        }
-        self.flush(false);
-        self.poll_at = Instant::now() + POLL;
+        self.sinks.flush(&self.shared, false);
+        self.poll_at = clock.now() + POLL;
     }
 
     /// Takes up a pause or resume the API wrote into the run's state.
-    fn follow_state(&mut self, epoch: Instant) {
+    fn follow_state(&mut self, epoch: Instant, clock: &dyn Clock) {
         match (self.shared.state(), self.paused) {
             (SessionState::Paused, false) => {
                 self.paused = true;
-                if let Some(since) = self.running_since.take() {
-                    self.wall_before += since.elapsed();
-                }
-                self.last_start = None;
+                self.wall.stop(clock.now());
+                self.pacer.pause();
                 self.shared.announce(SessionState::Paused);
-                if let Some(t) = self.tele.as_mut() {
+                if let Some(t) = self.sinks.tele.as_mut() {
                     t.state(SessionState::Paused, &self.shared.stats); // telemetry
                 }
             }
             (SessionState::Running, true) => {
                 self.paused = false;
-                self.align(epoch, Instant::now());
+                self.start(epoch, clock.now());
                 self.shared.announce(SessionState::Running);
-                if let Some(t) = self.tele.as_mut() {
+                if let Some(t) = self.sinks.tele.as_mut() {
                     t.state(SessionState::Running, &self.shared.stats); // telemetry
                 }
             }
@@ -211,7 +304,7 @@ impl Job {
                     .set_target(theta1_final)
                     .map_err(|e| e.to_string());
                 if r.is_ok() {
-                    if let Some(s) = self.summary.as_mut() {
+                    if let Some(s) = self.sinks.summary.as_mut() {
                         s.set_final(theta1_final);
                     }
                 }
@@ -221,23 +314,19 @@ impl Job {
         }
     }
 
-    fn step(&mut self) {
-        let start = Instant::now();
-        let deadline = self.next_deadline;
-        let lateness = start.saturating_duration_since(deadline).as_nanos() as u64;
-        let period = self
-            .last_start
-            .map(|l| start.duration_since(l).as_nanos() as u64)
-            .unwrap_or(0);
-        self.last_start = Some(start);
-        self.pending.push((period, lateness));
+    /// One control period: measure, estimate, control, apply (in [`LoopCore`]).
+    fn step(&mut self, clock: &dyn Clock) {
+        let deadline = self.pacer.deadline();
+        let start = clock.now();
+        let timing = self.pacer.begin(start);
+        self.pending.push(timing);
 
         // external: the first half now, the second at `deadline + ext.deadline` (see
         // `finish_external`); the shard steps other jobs in between.
         let outcome = match self.external.as_ref() {
             Some(ext) => match self.core.begin_step(&mut *self.plant) {
                 Ok(obs) => {
-                    ext.publish(&obs);
+                    ext.publish(&obs, clock.unix_ns(start));
                     self.waiting = Some((obs.k, deadline, deadline + ext.deadline));
                     return;
                 }
@@ -245,12 +334,12 @@ impl Job {
             },
             None => self.core.step(&mut *self.plant),
         };
-        self.after_step(outcome, deadline);
+        self.after_step(outcome, deadline, clock);
     }
 
     /// external: the second half of a split period, at its deadline inside the period,
     /// with the client's torque for that k if it came in time (else the fallback).
-    fn finish_external(&mut self) {
+    fn finish_external(&mut self, clock: &dyn Clock) {
         let Some((k, deadline, _)) = self.waiting.take() else {
             return;
         };
@@ -259,32 +348,30 @@ impl Job {
         if let (Some(ext), Ok(out)) = (self.external.as_ref(), outcome.as_ref()) {
             ext.record(out.fallback);
         }
-        self.after_step(outcome, deadline);
+        self.after_step(outcome, deadline, clock);
     }
 
-    /// What follows the control law: the sample's consumers, the end checks, the timing
-    /// of the period that started at `deadline`.
-    fn after_step(&mut self, outcome: Result<StepOutcome, PlantError>, deadline: Instant) {
+    /// What follows the control law: the sample's sinks, the end checks, the timing of the
+    /// period that started at `deadline`.
+    fn after_step(
+        &mut self,
+        outcome: Result<StepOutcome, PlantError>,
+        deadline: Instant,
+        clock: &dyn Clock,
+    ) {
         let shared = Arc::clone(&self.shared);
         let stats = &shared.stats;
         stats.steps.fetch_add(1, Ordering::Relaxed);
         match outcome {
             Ok(out) => {
-                self.shared.publish(&out.sample);
-                if let Some(s) = self.summary.as_mut() {
-                    s.push(&out.sample, out.saturated);
-                }
-                self.batch.push(out.sample);
-                if let Some(t) = self.tele.as_mut() {
-                    t.push(&out.sample, Instant::now(), stats); // telemetry
-                }
+                self.sinks.sample(&shared, &out, clock.unix_ns(clock.now()));
                 if let Some(fault) = out.fault {
-                    self.end(EndReason::Fault(FaultKind::Loop(fault)));
+                    self.end(EndReason::Fault(FaultKind::Loop(fault)), clock);
                 } else if self.core.k() >= self.total_steps {
-                    self.end(EndReason::Finished);
+                    self.end(EndReason::Finished, clock);
                 }
             }
-            Err(e) => self.end(EndReason::Fault(FaultKind::Plant(e.to_string()))),
+            Err(e) => self.end(EndReason::Fault(FaultKind::Plant(e.to_string())), clock),
         }
 
         if !self.pending.is_empty()
@@ -293,49 +380,40 @@ impl Job {
         {
             self.pending.clear();
         }
-        let wall = self.wall_before + self.running_since.map(|s| s.elapsed()).unwrap_or_default();
+        let end = clock.now();
         stats
             .wall_ns
-            .store(wall.as_nanos() as u64, Ordering::Relaxed);
-
-        // A step must end within its own period, or it is a miss. A loop that fell behind
-        // (the thread was preempted) catches up with back-to-back steps, so simulated time
-        // keeps pace with the wall clock; more than MAX_BEHIND periods behind, it gives the
-        // lost periods up instead (counted as misses) and resynchronizes.
-        let end = Instant::now();
-        self.next_deadline = deadline + self.period;
-        if end > self.next_deadline {
+            .store(self.wall.total(end).as_nanos() as u64, Ordering::Relaxed);
+        let t = self.pacer.end(deadline, end);
+        if t.missed {
             stats.misses.fetch_add(1, Ordering::Relaxed);
-            let behind =
-                end.duration_since(self.next_deadline).as_nanos() / self.period.as_nanos().max(1);
-            if behind > MAX_BEHIND {
-                stats.misses.fetch_add(behind as u64, Ordering::Relaxed);
-                self.next_deadline += self.period * behind as u32;
-            }
+        }
+        if t.skipped > 0 {
+            stats.skipped.fetch_add(t.skipped, Ordering::Relaxed);
         }
     }
 
-    fn end(&mut self, reason: EndReason) {
+    /// Ends the run: zero torque first, then the summary and the last samples to the
+    /// recorder, then the announcement.
+    fn end(&mut self, reason: EndReason, clock: &dyn Clock) {
         if self.ended {
             return;
         }
         if let Err(e) = self.plant.apply(0.0) {
             tracing::warn!(run = %self.shared.run_id, error = %e, "zero torque at the end failed");
         }
-        if let Some(since) = self.running_since.take() {
-            self.wall_before += since.elapsed();
-        }
+        self.wall.stop(clock.now());
         let state = reason.state();
         let text = reason.text();
-        let summary = self.summary.take().map(|mut b| {
+        let summary = self.sinks.summary.take().map(|mut b| {
             if let (SessionState::Faulted, Some(r)) = (state, text.as_ref()) {
                 b.diverged(r.clone());
             }
             b.finish()
         });
-        self.queue_batch();
+        self.sinks.queue_batch(&self.shared.run_id);
         if let Some(summary) = summary {
-            self.backlog.push_back(StoreMsg::RunEnd {
+            self.sinks.backlog.push_back(StoreMsg::RunEnd {
                 id: self.shared.run_id.clone(),
                 state,
                 reason: text.clone(),
@@ -357,50 +435,9 @@ impl Job {
         }
         self.shared.end(reason);
         // telemetry: the last frames, then closing the tap tells the hub the run ended.
-        if let Some(mut t) = self.tele.take() {
+        if let Some(mut t) = self.sinks.tele.take() {
             t.flush(&self.shared.stats);
         }
-    }
-
-    fn queue_batch(&mut self) {
-        if !self.batch.is_empty() {
-            let samples = std::mem::replace(&mut self.batch, Vec::with_capacity(BATCH));
-            self.backlog.push_back(StoreMsg::Samples {
-                run_id: self.shared.run_id.clone(),
-                samples,
-            });
-        }
-    }
-
-    /// Hands batches to the recorder; `blocking` only at shutdown.
-    fn flush(&mut self, blocking: bool) {
-        if self.batch.len() >= BATCH {
-            self.queue_batch();
-        }
-        while let Some(msg) = self.backlog.pop_front() {
-            if blocking {
-                if self.store.send_blocking(msg).is_err() {
-                    tracing::error!(run = %self.shared.run_id, "run store closed; samples lost");
-                    self.backlog.clear();
-                }
-                continue;
-            }
-            match self.store.try_send(msg) {
-                Ok(()) => {}
-                Err((_, Some(msg))) => {
-                    self.backlog.push_front(msg);
-                    break;
-                }
-                Err((e, None)) => {
-                    tracing::error!(run = %self.shared.run_id, error = %e, "run store closed; samples lost");
-                    self.backlog.clear();
-                }
-            }
-        }
-        self.shared
-            .stats
-            .backlog
-            .store(self.backlog.len() as u64, Ordering::Relaxed);
     }
 }
 
@@ -428,6 +465,7 @@ struct Shard {
 /// The real-time shards.
 pub struct Scheduler {
     shards: Vec<Shard>,
+    clock: Arc<dyn Clock>,
 }
 
 /// Why the scheduler failed.
@@ -442,17 +480,34 @@ pub enum RtError {
 }
 
 impl Scheduler {
-    /// Starts `threads` shard threads, with SCHED_FIFO at `rt_priority` unless it is 0.
+    /// Starts `threads` shard threads on the machine's monotonic clock, with SCHED_FIFO at
+    /// `rt_priority` unless it is 0.
     pub fn new(
         threads: usize,
         spin_margin: Duration,
         rt_priority: u8,
+    ) -> Result<Scheduler, RtError> {
+        Self::with_clock(
+            threads,
+            spin_margin,
+            rt_priority,
+            Arc::new(crate::clock::MonotonicClock),
+        )
+    }
+
+    /// Starts `threads` shard threads that read time from `clock`.
+    pub fn with_clock(
+        threads: usize,
+        spin_margin: Duration,
+        rt_priority: u8,
+        clock: Arc<dyn Clock>,
     ) -> Result<Scheduler, RtError> {
         let mut shards = Vec::new();
         for i in 0..threads.max(1) {
             let (tx, rx) = mpsc::channel();
             let load = Arc::new(AtomicUsize::new(0));
             let l = load.clone();
+            let c = clock.clone();
             let thread = std::thread::Builder::new()
                 .name(format!("pendulab-rt-{i}"))
                 .spawn(move || {
@@ -462,7 +517,7 @@ impl Scheduler {
                             Err(e) => tracing::warn!(shard = i, error = %e, "cannot use SCHED_FIFO; normal scheduling"),
                         }
                     }
-                    shard_loop(rx, l, spin_margin)
+                    shard_loop(rx, l, spin_margin, &*c)
                 })?;
             shards.push(Shard {
                 tx,
@@ -470,7 +525,12 @@ impl Scheduler {
                 thread: Mutex::new(Some(thread)),
             });
         }
-        Ok(Scheduler { shards })
+        Ok(Scheduler { shards, clock })
+    }
+
+    /// The clock the shards read.
+    pub fn clock(&self) -> &dyn Clock {
+        &*self.clock
     }
 
     /// Hands a job to the least loaded shard.
@@ -536,19 +596,15 @@ fn set_realtime(_priority: u8) -> Result<(), String> {
     Err("real-time priority is only supported on unix".into())
 }
 
-/// Sleeps until `margin` before `deadline`, then spins to it.
-fn sleep_until(deadline: Instant, margin: Duration) {
-    let now = Instant::now();
-    if deadline > now + margin {
-        std::thread::sleep(deadline - now - margin);
-    }
-    while Instant::now() < deadline {
-        std::hint::spin_loop();
-    }
-}
-
-fn shard_loop(inbox: Receiver<ShardMsg>, load: Arc<AtomicUsize>, spin_margin: Duration) {
-    let epoch = Instant::now();
+/// One shard: takes new jobs, sleeps to the earliest wake-up, steps every due job, drops
+/// the jobs that are done; at shutdown ends every run with zero torque and flushes it.
+fn shard_loop(
+    inbox: Receiver<ShardMsg>,
+    load: Arc<AtomicUsize>,
+    spin_margin: Duration,
+    clock: &dyn Clock,
+) {
+    let epoch = clock.now();
     let mut jobs: Vec<Box<Job>> = Vec::new();
     let mut shutting_down = false;
     loop {
@@ -564,7 +620,7 @@ fn shard_loop(inbox: Receiver<ShardMsg>, load: Arc<AtomicUsize>, spin_margin: Du
             };
             match msg {
                 Ok(ShardMsg::Add(mut job)) => {
-                    job.align(epoch, Instant::now());
+                    job.start(epoch, clock.now());
                     jobs.push(job);
                 }
                 Ok(ShardMsg::Shutdown) | Err(TryRecvError::Disconnected) => {
@@ -576,8 +632,8 @@ fn shard_loop(inbox: Receiver<ShardMsg>, load: Arc<AtomicUsize>, spin_margin: Du
         }
         if shutting_down {
             for job in jobs.iter_mut() {
-                job.end(EndReason::Shutdown);
-                job.flush(true);
+                job.end(EndReason::Shutdown, clock);
+                job.sinks.flush(&job.shared, true);
             }
             load.store(0, Ordering::Relaxed);
             return;
@@ -588,12 +644,12 @@ fn shard_loop(inbox: Receiver<ShardMsg>, load: Arc<AtomicUsize>, spin_margin: Du
         let Some(next) = jobs.iter().map(|j| j.wake_at()).min() else {
             continue;
         };
-        sleep_until(next, spin_margin);
+        clock.sleep_until(next, spin_margin);
         jobs.sort_by_key(|j| j.wake_at());
-        let now = Instant::now();
+        let now = clock.now();
         for job in jobs.iter_mut() {
             if job.wake_at() <= now {
-                job.tick(epoch);
+                job.tick(epoch, clock);
             }
         }
         let before = jobs.len();

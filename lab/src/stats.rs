@@ -119,8 +119,10 @@ pub struct Timing {
 pub struct LoopStats {
     /// Steps executed.
     pub steps: AtomicU64,
-    /// Deadline misses (overruns and skipped periods).
+    /// Steps that ended after their period (never more than `steps`).
     pub misses: AtomicU64,
+    /// Periods given up to resynchronize after the loop fell too far behind (not steps).
+    pub skipped: AtomicU64,
     /// Telemetry frames dropped.
     pub drops: AtomicU64,
     /// Sample batches waiting in the loop for room in the recorder's queue.
@@ -139,6 +141,7 @@ impl LoopStats {
         Self {
             steps: AtomicU64::new(0),
             misses: AtomicU64::new(0),
+            skipped: AtomicU64::new(0),
             drops: AtomicU64::new(0),
             backlog: AtomicU64::new(0),
             wall_ns: AtomicU64::new(0),
@@ -182,6 +185,7 @@ impl LoopStats {
             period_us,
             lateness_us,
             deadline_misses: self.misses.load(Ordering::Relaxed),
+            skipped_periods: self.skipped.load(Ordering::Relaxed),
             queue_drops: self.drops.load(Ordering::Relaxed),
             recorder_backlog: self.backlog.load(Ordering::Relaxed),
             external: None,

@@ -17,19 +17,20 @@
 //! keep up loses its oldest frames messages (events are kept) and its next message is a
 //! `dropped` notice with the count; the loop and the other subscribers never notice.
 //!
-//! Ownership: [`crate::session::Sessions`] creates a hub with each session and closes it
+//! Ownership: the session table creates a hub with each session and closes it
 //! when the session is deleted or the server stops; closing ends the hub's task, and every
 //! subscriber's `recv` then returns `None` after a final `session_closed` event.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex, OnceLock};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use pendulab_protocol::telemetry::{DroppedMsg, EventKind, EventMsg, FrameSample, FramesMsg};
 use pendulab_protocol::{Sample, SessionState, SCHEMA_VERSION};
 use tokio::sync::{mpsc, watch, Notify};
 
+pub use crate::clock::unix_ns;
 pub use pendulab_protocol::telemetry::{Fields, TelemetryMsg};
 
 use crate::run::RunShared;
@@ -98,24 +99,6 @@ impl SubscribeOpts {
     }
 }
 
-/// Nanoseconds since the Unix epoch at a monotonic instant (anchored once per process, so
-/// stamps never jump with the wall clock).
-pub fn unix_ns(at: Instant) -> u64 {
-    static ANCHOR: OnceLock<(Instant, u64)> = OnceLock::new();
-    let (i0, u0) = *ANCHOR.get_or_init(|| {
-        let u = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map(|d| d.as_nanos() as u64)
-            .unwrap_or(0);
-        (Instant::now(), u)
-    });
-    if at >= i0 {
-        u0 + at.duration_since(i0).as_nanos() as u64
-    } else {
-        u0.saturating_sub(i0.duration_since(at).as_nanos() as u64)
-    }
-}
-
 /// Samples handed over at once, by value.
 #[derive(Clone, Copy)]
 pub struct TapBatch {
@@ -165,13 +148,14 @@ pub struct Tap {
 }
 
 impl Tap {
-    /// Adds one sample produced at `at`; hands the batch over when it is due.
+    /// Adds one sample produced at `ns` (Unix ns of the loop's clock); hands the batch
+    /// over when it is due.
     #[inline]
-    pub fn push(&mut self, sample: &Sample, at: Instant, stats: &LoopStats) {
+    pub fn push(&mut self, sample: &Sample, ns: u64, stats: &LoopStats) {
         let i = self.batch.len;
         if i < TAP_BATCH {
             self.batch.samples[i] = *sample;
-            self.batch.ns[i] = unix_ns(at);
+            self.batch.ns[i] = ns;
             self.batch.len = i + 1;
         }
         let every = self.every.load(Ordering::Relaxed).clamp(1, TAP_BATCH);
@@ -711,7 +695,7 @@ mod tests {
         assert_eq!(hub.every.load(Ordering::Relaxed), 1);
         let stats = LoopStats::new(1_000_000);
         for k in 0..100 {
-            tap.push(&sample(k), Instant::now(), &stats);
+            tap.push(&sample(k), unix_ns(Instant::now()), &stats);
         }
         tap.flush(&stats);
         run.transition(SessionState::Running, SessionState::Stopped)

@@ -195,6 +195,10 @@ pub struct SessionStats {
     pub lateness_us: Percentiles,
     /// Steps that ended after their period was over, or periods skipped entirely.
     pub deadline_misses: u64,
+    /// Periods given up after the loop fell too far behind to catch up (not steps; a
+    /// rig gives up every period it misses).
+    #[serde(default)]
+    pub skipped_periods: u64,
     /// Frames dropped for telemetry consumers (full queue, busy latest-frame slot).
     pub queue_drops: u64,
     /// Sample batches waiting for the recorder (never dropped).
@@ -310,4 +314,18 @@ pub struct Problem {
     /// For state conflicts: the session's current state.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state: Option<SessionState>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_state_round_trips_through_its_code() {
+        for (i, st) in SessionState::ALL.iter().enumerate() {
+            assert_eq!(*st as u8 as usize, i, "ALL is in declaration order");
+            assert_eq!(SessionState::from_code(*st as u8), *st);
+        }
+        assert_eq!(SessionState::from_code(200), SessionState::Faulted);
+    }
 }

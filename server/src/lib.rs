@@ -2,9 +2,10 @@
 //! runs, the real-time loop and the run store. This crate only translates to HTTP and zenoh.
 //!
 //! # Layout
-//! - [`config`]: options from defaults, a TOML file, `PENDULAB_*` variables and flags.
+//! Each module imports only from those listed above it.
 //! - [`shutdown`]: SIGINT/SIGTERM handling.
 //! - [`zenoh_link`]: the zenoh adapter: telemetry, events, liveliness, queryables, commands.
+//! - [`config`]: options from defaults, a TOML file, `PENDULAB_*` variables and flags.
 //! - [`http`]: the HTTP adapter: router, handlers, WebSocket, Foxglove, OpenAPI, problem
 //!   documents, metrics, the auth hook.
 //!

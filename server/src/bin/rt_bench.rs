@@ -14,12 +14,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use pendulab_control::closed_loop::LoopCore;
-use pendulab_protocol::RunConfig;
 use pendulab_lab::plant::PlantKind;
 use pendulab_lab::run::RunShared;
-use pendulab_lab::shard::{self as rt, Job, Scheduler};
+use pendulab_lab::shard::{self as rt, Job, JobParts, Scheduler};
 use pendulab_lab::stats::Timing;
 use pendulab_lab::store::{now_ms, RunKind, Store, StoreMsg};
+use pendulab_protocol::RunConfig;
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
@@ -81,15 +81,16 @@ fn main() -> anyhow::Result<()> {
             let shared = Arc::new(RunShared::new(run_id, rt::wall_period(&c, 1.0)));
             let (tx, rx) = rt::command_channel();
             let core = LoopCore::new(&c)?;
-            let job = Job::new(
-                shared.clone(),
-                rx,
-                &c,
+            let parts = JobParts {
+                shared: shared.clone(),
+                commands: rx,
                 core,
-                PlantKind::Simulated.build(&c),
-                1.0,
-                store.handle()?,
-            );
+                plant: PlantKind::Simulated.build(&c),
+                real_time_factor: 1.0,
+                store: store.handle()?,
+                catch_up: true,
+            };
+            let job = Job::new(parts, &c, scheduler.clock().now());
             scheduler.spawn(job)?;
             runs.push((shared, tx));
         }

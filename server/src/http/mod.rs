@@ -93,11 +93,7 @@ fn routes() -> Api {
     .add(Method::GET, "/api/v1/runs/{id}", get(get_run))
     .add(Method::GET, "/api/v1/runs/{id}/samples", get(run_samples))
     // telemetry: WebSocket streams.
-    .add(
-        Method::GET,
-        "/api/v1/sessions/{id}/stream",
-        get(ws::stream),
-    )
+    .add(Method::GET, "/api/v1/sessions/{id}/stream", get(ws::stream))
     // foxglove: the Foxglove WebSocket protocol.
     .add(Method::GET, "/foxglove", get(foxglove::serve))
 }

@@ -625,6 +625,7 @@ fn components() -> Map<String, Value> {
                 period_us: pct,
                 lateness_us: pct,
                 deadline_misses: 0,
+                skipped_periods: 0,
                 queue_drops: 0,
                 recorder_backlog: 0,
                 external: Some(ExternalStats {

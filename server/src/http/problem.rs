@@ -230,13 +230,11 @@ mod tests {
 
     #[test]
     fn lab_errors_become_problems_naming_the_field() {
-        let err = parse_body::<RunConfig>(br#"{"params":{"m1":"x"}}"#)
-            .err()
-            .expect("refused");
+        let err = parse_body::<RunConfig>(br#"{"params":{"m1":"x"}}"#).expect_err("refused");
         let p = err.problem();
         assert_eq!(p.status, 422);
         assert_eq!(p.errors[0].field, "params.m1");
-        let err = parse_body::<RunConfig>(br#"{"params":"#).err().expect("refused");
+        let err = parse_body::<RunConfig>(br#"{"params":"#).expect_err("refused");
         assert_eq!(err.status(), StatusCode::BAD_REQUEST);
         let conflict = ApiError::from(LabError::Conflict {
             state: SessionState::Running,

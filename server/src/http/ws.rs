@@ -25,9 +25,10 @@ use pendulab_protocol::telemetry::{ClientMsg, Fields, ReplyMsg, SubscribeRequest
 use pendulab_protocol::SCHEMA_VERSION;
 use serde::{Deserialize, Serialize};
 
-use super::state::AppState;
 use super::auth::Caller;
 use super::problem::ApiError;
+use super::state::AppState;
+use pendulab_lab::external::ObservationFrame;
 use pendulab_lab::telemetry::{SessionHub, SubscribeOpts, Subscriber};
 
 /// Bytes a socket may buffer for a client that does not read (beyond: the client is
@@ -182,13 +183,13 @@ struct Conn {
     socket: WebSocket,
     sub: Subscriber,
     /// external: the session's observations, when the client asked for them.
-    obs: Option<tokio::sync::mpsc::Receiver<std::sync::Arc<str>>>,
+    obs: Option<tokio::sync::mpsc::Receiver<ObservationFrame>>,
 }
 
 /// external: the next observation, or never when none were asked for (or they ended).
 async fn next_observation(
-    obs: &mut Option<tokio::sync::mpsc::Receiver<std::sync::Arc<str>>>,
-) -> Option<std::sync::Arc<str>> {
+    obs: &mut Option<tokio::sync::mpsc::Receiver<ObservationFrame>>,
+) -> Option<ObservationFrame> {
     match obs.as_mut() {
         Some(rx) => rx.recv().await,
         None => std::future::pending().await,
@@ -242,8 +243,9 @@ impl Conn {
                         return Ok(());
                     }
                 },
-                Some(text) = next_observation(&mut self.obs) => {
-                    let msg = Message::text(text.to_string());
+                Some(frame) = next_observation(&mut self.obs) => {
+                    // Encoded here, off the loop's thread.
+                    let msg = Message::text(frame.to_json(&self.id));
                     match tokio::time::timeout(SEND_TIMEOUT, self.socket.send(msg)).await {
                         Ok(Ok(())) => {}
                         Ok(Err(_)) => return Err("send failed"),

@@ -230,7 +230,7 @@ async fn answer_state(ctx: &NodeCtx, id: &str, key: &str, q: Query) {
 /// session is deleted, then undeclares the publisher.
 async fn observation_loop(
     publisher: Publisher<'static>,
-    observations: Option<mpsc::Receiver<Arc<str>>>,
+    observations: Option<mpsc::Receiver<pendulab_lab::external::ObservationFrame>>,
     id: String,
     mut stopped: oneshot::Receiver<()>,
 ) {
@@ -238,9 +238,10 @@ async fn observation_loop(
         loop {
             tokio::select! {
                 biased;
-                text = rx.recv() => {
-                    let Some(text) = text else { break };
-                    if let Err(e) = publisher.put(text.as_bytes()).await {
+                frame = rx.recv() => {
+                    let Some(frame) = frame else { break };
+                    // Encoded here, off the loop's thread.
+                    if let Err(e) = publisher.put(frame.to_json(&id)).await {
                         tracing::debug!(session = %id, error = %e, "observation put failed");
                     }
                 }

@@ -11,6 +11,7 @@ mod api;
 mod durability;
 mod external;
 mod foxglove;
+mod layers;
 mod runs;
 mod sessions;
 mod telemetry;

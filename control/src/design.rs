@@ -1,0 +1,145 @@
+//! [`LoopDesign`]: a [`RunConfig`] resolved once into everything a control loop needs —
+//! the model, the designed gain schedule, the estimator, the law and its limits, the
+//! external controller's timing. The controller spec is interpreted here and nowhere else:
+//! the loop ([`crate::closed_loop::LoopCore`]), the lab and the server read only this.
+
+use pendulab_protocol::{ControllerSpec, EkfSpec, Fallback, RunConfig, Validate};
+
+use crate::closed_loop::step_count;
+use crate::model::Model;
+use crate::schedule::{GainDesign, Schedule};
+use crate::{ControlError, Vec4};
+
+/// Where a period's torque comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Law {
+    /// The scheduled state feedback u = u_ss − K(x − r) (eq. 24): LQR, LQG, pole placement.
+    Feedback,
+    /// A constant torque (N·m).
+    OpenLoop(f64),
+    /// An external client within each period, with a fallback when it is late.
+    External(ExternalTiming),
+}
+
+/// How an external controller is waited for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExternalTiming {
+    /// How long after the start of a period its torque may arrive (µs of loop time).
+    pub deadline_us: u32,
+    /// What replaces a late or missing torque.
+    pub fallback: Fallback,
+    /// Whether observations carry the EKF estimate x̂_k.
+    pub send_estimate: bool,
+}
+
+/// A run configuration, validated and designed: built once per run, before the loop starts.
+#[derive(Debug, Clone)]
+pub struct LoopDesign {
+    /// The nonlinear model of the configured pendulum (eqs. 1–5).
+    pub model: Model,
+    /// The sampling period Ts (s).
+    pub ts: f64,
+    /// The torque limit |u| ≤ u_max (N·m), if any.
+    pub u_max: Option<f64>,
+    /// The safety envelope |θ2 − π/2| ≤ limit (rad).
+    pub theta2_limit: f64,
+    /// The gain schedule along the reference path, every grid gain designed (eqs. 22–30).
+    pub schedule: Schedule,
+    /// The EKF's covariances (eqs. 43–44 unless given); every controller runs it.
+    pub ekf: EkfSpec,
+    /// The initial state x_0.
+    pub initial: Vec4,
+    /// Whether the law reads the plant's true state (when it has one) instead of x̂.
+    pub use_true_state: bool,
+    /// Where the torque comes from.
+    pub law: Law,
+    /// Periods the maneuver lasts.
+    pub steps: u64,
+}
+
+impl LoopDesign {
+    /// The external controller's timing, when the law is external.
+    pub fn external(&self) -> Option<ExternalTiming> {
+        match self.law {
+            Law::External(t) => Some(t),
+            _ => None,
+        }
+    }
+}
+
+impl TryFrom<&RunConfig> for LoopDesign {
+    type Error = ControlError;
+
+    /// Validates the configuration and designs the whole gain schedule.
+    fn try_from(cfg: &RunConfig) -> Result<Self, Self::Error> {
+        cfg.validate()?;
+        let model = Model::new(&cfg.params);
+        let ts = cfg.loop_.ts;
+        let gains = GainDesign::from_spec(&cfg.controller, ts);
+        let m = &cfg.maneuver;
+        let schedule = Schedule::new(
+            &model,
+            &gains,
+            &m.schedule,
+            ts,
+            m.initial[0],
+            m.final_state[0],
+            0.0,
+        )?;
+        let law = match &cfg.controller {
+            ControllerSpec::OpenLoop(s) => Law::OpenLoop(s.u),
+            ControllerSpec::External(s) => Law::External(ExternalTiming {
+                deadline_us: s.deadline_us,
+                fallback: s.fallback,
+                send_estimate: s.send_estimate,
+            }),
+            ControllerSpec::Lqr(_) | ControllerSpec::Lqg(_) | ControllerSpec::PolePlacement(_) => {
+                Law::Feedback
+            }
+        };
+        Ok(Self {
+            model,
+            ts,
+            u_max: cfg.loop_.u_max,
+            theta2_limit: cfg.loop_.theta2_limit_rad,
+            schedule,
+            ekf: cfg.controller.ekf().unwrap_or_default(),
+            initial: Vec4::from(m.initial),
+            use_true_state: cfg.controller.uses_true_state(),
+            law,
+            steps: step_count(cfg).max(1),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pendulab_protocol::{presets, ExternalSpec};
+
+    #[test]
+    fn the_spec_is_resolved_once() {
+        let d = LoopDesign::try_from(&presets::table1()).expect("table 1 designs");
+        assert_eq!(d.law, Law::Feedback);
+        assert!(!d.use_true_state, "LQG steers on x̂");
+        assert_eq!(d.steps, step_count(&presets::table1()));
+        assert!(d.external().is_none());
+        let mut ext = presets::table1();
+        ext.controller = ControllerSpec::External(ExternalSpec {
+            deadline_us: 650,
+            fallback: Fallback::Zero,
+            ..ExternalSpec::default()
+        });
+        let t = LoopDesign::try_from(&ext)
+            .expect("designs")
+            .external()
+            .expect("external");
+        assert_eq!((t.deadline_us, t.fallback), (650, Fallback::Zero));
+        let mut bad = presets::table1();
+        bad.params.m1 = -1.0;
+        assert!(matches!(
+            LoopDesign::try_from(&bad),
+            Err(ControlError::Invalid(_))
+        ));
+    }
+}
