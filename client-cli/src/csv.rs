@@ -5,25 +5,18 @@
 
 use std::io::{self, Write};
 
-use pendulab_protocol::Sample;
+use pendulab_protocol::{columns, Sample};
 
-/// Column names, in order: step, time (s), true state, estimate, measured angles (rad),
-/// reference, torque (N·m).
-pub const HEADER: &str = "k,t,theta1,omega1,theta2,omega2,theta1_hat,omega1_hat,theta2_hat,\
-omega2_hat,y1,y2,r_theta1,r_omega1,r_theta2,r_omega2,u";
-
-/// Writes the header line.
+/// Writes the header line (the columns of [`pendulab_protocol::columns::COLUMNS`]).
 pub fn write_header(w: &mut impl Write) -> io::Result<()> {
-    writeln!(w, "{HEADER}")
+    writeln!(w, "{}", columns::csv_header())
 }
 
 /// Writes one sample as a row.
 pub fn write_row(w: &mut impl Write, s: &Sample) -> io::Result<()> {
-    write!(w, "{},{}", s.k, s.t)?;
-    for v in s.x.iter().chain(&s.x_hat).chain(&s.y).chain(&s.r) {
-        write!(w, ",{v}")?;
-    }
-    writeln!(w, ",{}", s.u)
+    let mut row = String::with_capacity(256);
+    columns::csv_row(&mut row, s);
+    w.write_all(row.as_bytes())
 }
 
 /// A streaming CSV writer for the loop's sink callback, which cannot return an error: it

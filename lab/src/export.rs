@@ -1,27 +1,20 @@
 //! A run's samples as CSV, JSON or MCAP (JSON-schema'd channels, so Foxglove opens it).
 
 use std::collections::BTreeMap;
-use std::fmt::Write as _;
 use std::io::Cursor;
 
+use pendulab_protocol::columns;
 use pendulab_protocol::session::RunInfo;
 use pendulab_protocol::Sample;
 
-/// The CSV header; one row per sample follows.
-pub const CSV_HEADER: &str =
-    "k,t,theta1,omega1,theta2,omega2,theta1_hat,omega1_hat,theta2_hat,omega2_hat,y1,y2,r_theta1,r_omega1,r_theta2,r_omega2,u";
-
-/// CSV with a header line, full float precision.
+/// CSV with a header line, full float precision, the columns of
+/// [`pendulab_protocol::columns::COLUMNS`].
 pub fn csv(samples: &[Sample]) -> String {
     let mut o = String::with_capacity(64 + samples.len() * 200);
-    o.push_str(CSV_HEADER);
+    o.push_str(&columns::csv_header());
     o.push('\n');
     for s in samples {
-        let _ = write!(o, "{},{}", s.k, s.t);
-        for v in s.x.iter().chain(&s.x_hat).chain(&s.y).chain(&s.r) {
-            let _ = write!(o, ",{v}");
-        }
-        let _ = writeln!(o, ",{}", s.u);
+        columns::csv_row(&mut o, s);
     }
     o
 }
@@ -37,27 +30,20 @@ pub enum ExportError {
     Json(#[from] serde_json::Error),
 }
 
-const SAMPLE_SCHEMA: &str = r#"{
-  "title": "pendulab.Sample",
-  "type": "object",
-  "properties": {
-    "k": {"type": "integer", "description": "step index"},
-    "t": {"type": "number", "description": "time (s)"},
-    "x": {"type": "array", "items": {"type": "number"}, "description": "[theta1, omega1, theta2, omega2]"},
-    "x_hat": {"type": "array", "items": {"type": "number"}, "description": "estimate"},
-    "y": {"type": "array", "items": {"type": "number"}, "description": "measured [theta1, theta2]"},
-    "r": {"type": "array", "items": {"type": "number"}, "description": "reference"},
-    "u": {"type": "number", "description": "torque (N m)"}
-  }
-}"#;
+/// The schema name of the exported channel: the same flat sample Foxglove streams.
+const SCHEMA_NAME: &str = "pendulab.State";
 
-/// MCAP: one `/pendulab/sample` channel (JSON with a JSON schema), log time = t.
+/// MCAP: one `/pendulab/sample` channel of flat samples (JSON, with the JSON Schema of
+/// [`columns::flat_json_schema`], as the live Foxglove channels), log time = start + t.
 pub fn mcap(run: &RunInfo, samples: &[Sample]) -> Result<Vec<u8>, ExportError> {
     let mut w = mcap::Writer::with_options(
         Cursor::new(Vec::new()),
         mcap::WriteOptions::new().compression(None).profile(""),
     )?;
-    let schema = w.add_schema("pendulab.Sample", "jsonschema", SAMPLE_SCHEMA.as_bytes())?;
+    let schema_text =
+        columns::flat_json_schema(SCHEMA_NAME, "One sample of a pendulab run").to_string();
+    let schema = w.add_schema(SCHEMA_NAME, "jsonschema", schema_text.as_bytes())?;
+    let mut payload = Vec::with_capacity(400);
     let mut meta = BTreeMap::new();
     meta.insert("run_id".to_string(), run.id.clone());
     let channel = w.add_channel(schema, "/pendulab/sample", "json", &meta)?;
@@ -71,7 +57,11 @@ pub fn mcap(run: &RunInfo, samples: &[Sample]) -> Result<Vec<u8>, ExportError> {
                 log_time: t_ns,
                 publish_time: t_ns,
             },
-            &serde_json::to_vec(s)?,
+            {
+                payload.clear();
+                columns::flat_json_into(&mut payload, s);
+                &payload
+            },
         )?;
     }
     let mut m = BTreeMap::new();

@@ -7,6 +7,8 @@
 //! - [`maneuver`]: where the pendulum goes: initial and final state, gain-schedule rule, duration.
 //! - [`sensor`]: the simulated angle sensors (noise, seed).
 //! - [`run`]: a whole experiment ([`run::RunConfig`]), its samples and its summary.
+//! - [`columns`]: the one table of a sample's columns (name, unit, accessor) behind the
+//!   CSV, Foxglove's flat payload and schema, and MCAP exports.
 //! - [`session`]: the server's session, stats and run documents, and its problem body.
 //! - [`presets`]: the paper's Table 1 and Figure 6 configurations.
 //! - [`telemetry`]: live stream messages (frames, events, drop notices) and client commands.
@@ -17,6 +19,7 @@
 //! error, never silently ignored. No async, no I/O.
 
 pub mod analysis;
+pub mod columns;
 pub mod controller;
 pub mod external;
 pub mod keys;

@@ -26,7 +26,7 @@
 //!      |                          |  server's loop produced the sample) | JSON payload
 //! ```
 //!
-//! with the payload a flat [`StatePayload`] (`{"k":…,"t":…,"theta1":…,…,"u":…}`; a
+//! with the payload a flat sample ([`pendulab_protocol::columns`]) (`{"k":…,"t":…,"theta1":…,…,"u":…}`; a
 //! non-finite number is `null`). Anything the server cannot carry out, an unknown `op`, an
 //! op of a capability it does not offer or a binary client message gets
 //! `{"op":"status","level":2,"message":…}` (`level` 1 for harmless ones, e.g. unsubscribing
@@ -51,8 +51,9 @@ use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
 use axum::http::{HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
+use pendulab_protocol::columns;
 use pendulab_protocol::telemetry::{EventKind, EventMsg, FrameSample, TelemetryMsg};
-use pendulab_protocol::SCHEMA_VERSION;
+use pendulab_protocol::{Sample, SCHEMA_VERSION};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use tokio::sync::mpsc;
@@ -138,141 +139,41 @@ binary client messages get an error status; the socket stays open. A client that
 loses its oldest samples (and is told by a warning status); the server pings every 5 s and \
 drops a client silent for 20 s or whose send blocks for 10 s.";
 
-/// One sample as a Foxglove message: flat numbers, so every field plots directly.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct StatePayload {
-    /// Step index.
-    pub k: u64,
-    /// Simulated time k·Ts (s).
-    pub t: f64,
-    /// Arm angle θ1 (rad).
-    pub theta1: f64,
-    /// Arm rate ω1 (rad/s).
-    pub omega1: f64,
-    /// Pendulum angle θ2 (rad).
-    pub theta2: f64,
-    /// Pendulum rate ω2 (rad/s).
-    pub omega2: f64,
-    /// Estimate of θ1.
-    pub theta1_hat: f64,
-    /// Estimate of ω1.
-    pub omega1_hat: f64,
-    /// Estimate of θ2.
-    pub theta2_hat: f64,
-    /// Estimate of ω2.
-    pub omega2_hat: f64,
-    /// Measured θ1.
-    pub y1: f64,
-    /// Measured θ2.
-    pub y2: f64,
-    /// Reference θ1.
-    pub r_theta1: f64,
-    /// Reference ω1.
-    pub r_omega1: f64,
-    /// Reference θ2.
-    pub r_theta2: f64,
-    /// Reference ω2.
-    pub r_omega2: f64,
-    /// Torque (N·m).
-    pub u: f64,
+/// A hub sample as a whole [`Sample`] for the flat payload (missing fields are NaN, sent as
+/// null; a missing k is 0).
+pub fn sample_of(s: &FrameSample) -> Sample {
+    let nan4 = [f64::NAN; 4];
+    Sample {
+        k: s.k.unwrap_or(0),
+        t: s.t.unwrap_or(f64::NAN),
+        x: s.x.unwrap_or(nan4),
+        x_hat: s.x_hat.unwrap_or(nan4),
+        y: s.y.unwrap_or([f64::NAN; 2]),
+        r: s.r.unwrap_or(nan4),
+        u: s.u.unwrap_or(f64::NAN),
+    }
 }
 
-/// The payload's fields: name, JSON type, description (the schema is built from it; a
-/// test checks it against [`StatePayload`]).
-const PAYLOAD_FIELDS: [(&str, &str, &str); 17] = [
-    ("k", "integer", "step index"),
-    ("t", "number", "simulated time k·Ts (s)"),
-    ("theta1", "number", "arm angle θ1 (rad)"),
-    ("omega1", "number", "arm rate ω1 (rad/s)"),
-    (
-        "theta2",
-        "number",
-        "pendulum angle θ2 (rad, absolute from the horizontal)",
-    ),
-    ("omega2", "number", "pendulum rate ω2 (rad/s)"),
-    ("theta1_hat", "number", "estimate of θ1 (rad)"),
-    ("omega1_hat", "number", "estimate of ω1 (rad/s)"),
-    ("theta2_hat", "number", "estimate of θ2 (rad)"),
-    ("omega2_hat", "number", "estimate of ω2 (rad/s)"),
-    ("y1", "number", "measured θ1 (rad)"),
-    ("y2", "number", "measured θ2 (rad)"),
-    ("r_theta1", "number", "reference θ1 (rad)"),
-    ("r_omega1", "number", "reference ω1 (rad/s)"),
-    ("r_theta2", "number", "reference θ2 (rad)"),
-    ("r_omega2", "number", "reference ω2 (rad/s)"),
-    ("u", "number", "torque u after saturation (N·m)"),
-];
-
-/// The channels' JSON Schema, as the string `advertise` carries.
+/// The channels' JSON Schema, as the string `advertise` carries: the flat sample of
+/// [`pendulab_protocol::columns`], every column one plottable field.
 pub fn schema() -> &'static str {
     static SCHEMA: OnceLock<String> = OnceLock::new();
     SCHEMA.get_or_init(|| {
-        let props: serde_json::Map<String, Value> = PAYLOAD_FIELDS
-            .iter()
-            .map(|(name, ty, description)| {
-                let ty = if *ty == "number" {
-                    // Non-finite numbers travel as null.
-                    serde_json::json!(["number", "null"])
-                } else {
-                    serde_json::json!(ty)
-                };
-                (
-                    name.to_string(),
-                    serde_json::json!({"type": ty, "description": description}),
-                )
-            })
-            .collect();
-        let required: Vec<&str> = PAYLOAD_FIELDS.iter().map(|(n, _, _)| *n).collect();
-        serde_json::json!({
-            "$schema": "https://json-schema.org/draft/2020-12/schema",
-            "title": SCHEMA_NAME,
-            "description": "One sample of a pendulab session's control loop",
-            "type": "object",
-            "properties": props,
-            "required": required,
-        })
+        columns::flat_json_schema(
+            SCHEMA_NAME,
+            "One sample of a pendulab session's control loop",
+        )
         .to_string()
     })
 }
 
-impl StatePayload {
-    /// From a hub sample (missing fields are NaN, sent as null).
-    pub fn from_sample(s: &FrameSample) -> StatePayload {
-        let nan4 = [f64::NAN; 4];
-        let x = s.x.unwrap_or(nan4);
-        let xh = s.x_hat.unwrap_or(nan4);
-        let y = s.y.unwrap_or([f64::NAN; 2]);
-        let r = s.r.unwrap_or(nan4);
-        StatePayload {
-            k: s.k.unwrap_or(0),
-            t: s.t.unwrap_or(f64::NAN),
-            theta1: x[0],
-            omega1: x[1],
-            theta2: x[2],
-            omega2: x[3],
-            theta1_hat: xh[0],
-            omega1_hat: xh[1],
-            theta2_hat: xh[2],
-            omega2_hat: xh[3],
-            y1: y[0],
-            y2: y[1],
-            r_theta1: r[0],
-            r_omega1: r[1],
-            r_theta2: r[2],
-            r_omega2: r[3],
-            u: s.u.unwrap_or(f64::NAN),
-        }
-    }
-}
-
-/// A Message Data frame: opcode, subscription id, log time, JSON payload.
-pub fn message_data(subscription: u32, log_time_ns: u64, payload: &StatePayload) -> Vec<u8> {
+/// A Message Data frame: opcode, subscription id, log time, the flat JSON payload.
+pub fn message_data(subscription: u32, log_time_ns: u64, sample: &Sample) -> Vec<u8> {
     let mut b = Vec::with_capacity(MESSAGE_DATA_HEADER + 400);
     b.push(OP_MESSAGE_DATA);
     b.extend_from_slice(&subscription.to_le_bytes());
     b.extend_from_slice(&log_time_ns.to_le_bytes());
-    // Serializing plain numbers into a Vec cannot fail.
-    let _ = serde_json::to_writer(&mut b, payload);
+    columns::flat_json_into(&mut b, sample);
     b
 }
 
@@ -605,7 +506,7 @@ impl Conn {
                             Some(ns) if ns > 0 => ns,
                             _ => unix_ns(Instant::now()),
                         };
-                        let data = message_data(client_id, ns, &StatePayload::from_sample(s));
+                        let data = message_data(client_id, ns, &sample_of(s));
                         Message::Binary(data.into())
                     })
                     .collect();
@@ -783,7 +684,7 @@ mod tests {
         let schema: Value = serde_json::from_str(schema()).unwrap();
         assert_eq!(schema["title"], SCHEMA_NAME);
         let props = schema["properties"].as_object().unwrap();
-        let payload = StatePayload::from_sample(&FrameSample {
+        let payload = sample_of(&FrameSample {
             k: Some(3),
             t: Some(0.003),
             x: Some([1.0, 2.0, 3.0, 4.0]),
@@ -793,7 +694,8 @@ mod tests {
             u: Some(0.5),
             ns: Some(1),
         });
-        let v = serde_json::to_value(payload).unwrap();
+        let b = message_data(1, 0, &payload);
+        let v: Value = serde_json::from_slice(&b[MESSAGE_DATA_HEADER..]).unwrap();
         let v = v.as_object().unwrap();
         let mut a: Vec<&String> = v.keys().collect();
         let mut b: Vec<&String> = props.keys().collect();
@@ -809,7 +711,7 @@ mod tests {
 
     #[test]
     fn message_data_layout() {
-        let p = StatePayload::from_sample(&FrameSample {
+        let p = sample_of(&FrameSample {
             k: Some(42),
             ..FrameSample::default()
         });
