@@ -4,6 +4,7 @@
 //!
 //! # Layout
 //! - [`model`]: the nonlinear dynamics f(x, u) (eqs. 1–12) and its analytic Jacobians.
+//! - [`inertia`]: a rig of materials and sections resolved to masses, I_O1 and I_G2.
 //! - [`equilibrium`]: upright equilibria and their torque u0(θ1).
 //! - [`integrate`]: fixed-step RK4 with the torque held over the period.
 //! - [`linear`]: linearization (eqs. 13–19), zero-order hold (eq. 20), controllability and
@@ -24,6 +25,7 @@ pub mod analysis;
 pub mod closed_loop;
 pub mod ekf;
 pub mod equilibrium;
+pub mod inertia;
 pub mod integrate;
 pub mod linear;
 pub mod lqr;

@@ -3,6 +3,8 @@
 //! # Layout
 //! - [`validate`]: field errors that name the field and the rule broken.
 //! - [`params`]: the pendulum's physical parameters (masses, lengths, damping, inertias).
+//! - [`geometry`]: a rig by materials and sections (links, joint and tip masses), resolved
+//!   to parameters by `pendulab_control::inertia`.
 //! - [`controller`]: which controller runs, with its tuning (LQR, LQG, pole placement, open loop).
 //! - [`maneuver`]: where the pendulum goes: initial and final state, gain-schedule rule, duration.
 //! - [`sensor`]: the simulated angle sensors (noise, seed).
@@ -19,6 +21,7 @@
 pub mod analysis;
 pub mod controller;
 pub mod external;
+pub mod geometry;
 pub mod keys;
 pub mod maneuver;
 pub mod params;
