@@ -13,8 +13,10 @@
 //! - [`place`]: pole placement by Ackermann's formula.
 //! - [`ekf`]: the extended Kalman filter (eqs. 31–44).
 //! - [`schedule`]: gain scheduling along the path of equilibria (eqs. 22–25).
-//! - [`swing_up`]: energy-based swing-up from hanging (Fantoni–Lozano–Spong) with an LQR
-//!   catch on a cost-to-go level set, and its simulation.
+//! - [`study`]: design studies: expansion into runs, per-point motor metrics, torque
+//!   bisection and the summary.
+//! - [`swing_up`]: swing-up from hanging by energy regulation (passivity, after
+//!   Fantoni–Lozano–Spong and Åström–Furuta), an LQR catch on a cost-to-go level set.
 //! - [`noise`]: a seeded Gaussian generator (xoshiro256++ and Box–Muller).
 //! - [`plant`]: the [`plant::Plant`] trait and the simulated plant.
 //! - [`closed_loop`]: one control period, whole runs and their summary.
@@ -36,6 +38,7 @@ pub mod noise;
 pub mod place;
 pub mod plant;
 pub mod schedule;
+pub mod study;
 pub mod swing_up;
 
 mod error;

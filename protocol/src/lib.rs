@@ -7,6 +7,7 @@
 //!   to parameters by `pendulab_control::inertia`.
 //! - [`controller`]: which controller runs, with its tuning (LQR, LQG, pole placement, open loop).
 //! - [`maneuver`]: where the pendulum goes: initial and final state, gain-schedule rule, duration.
+//! - [`study`]: design-study requests (a base run, axes, seeds, bisection) and results.
 //! - [`swing_up`]: the swing-up controller's tuning (energy law gains, catch levels, u_max).
 //! - [`sensor`]: the simulated angle sensors (noise, seed).
 //! - [`run`]: a whole experiment ([`run::RunConfig`]), its samples and its summary.
@@ -30,6 +31,7 @@ pub mod presets;
 pub mod run;
 pub mod sensor;
 pub mod session;
+pub mod study;
 pub mod swing_up;
 pub mod telemetry;
 pub mod validate;

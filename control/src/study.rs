@@ -1,0 +1,553 @@
+//! Design studies: expand a [`StudyRequest`] into runs and measure what each needs from a
+//! motor (the paper's headline use, §4–6). Pure and sequential; the lab runs points in
+//! parallel by calling [`evaluate`] per point (each is independent and deterministic).
+//!
+//! Order: row-major over the axes as listed (the first outermost), seeds innermost; the
+//! point's index is its position in that order.
+//!
+//! The success rule ([`succeeded`]): the run reached the end without a fault (link 2
+//! inside the safety envelope, every number finite), θ1 settled into the 1° band around
+//! its final value at least 1 s before the end and stayed there, and link 2 ends within
+//! 1° of upright. A torque limit clips u (a motor cannot give more): clipping is allowed,
+//! what it does to the run is judged by the rule.
+//!
+//! Motor work: u is held over each period (zero-order hold, eq. 20), so the work of
+//! period k is exactly u_k (θ1_{k+1} − θ1_k); ∫ u ω1 dt is their sum and ∫ |u ω1| dt the
+//! sum of their magnitudes (ω1 keeps its sign within a 1 ms period except at reversals).
+//! The energy balance E_end − E_0 = ∫ u ω1 dt − ∫ P_d dt is tested below.
+
+use std::f64::consts::FRAC_PI_2;
+
+use pendulab_protocol::geometry::{LinkSpec, RigSpec};
+use pendulab_protocol::study::{
+    AxisParam, AxisValue, BisectSpec, PointMetrics, PointResult, StudyRequest, StudySummary,
+};
+use pendulab_protocol::{RunConfig, RunSummary, Validate, ValidationErrors};
+
+use crate::closed_loop::{simulate, SETTLING_BAND_RAD};
+use crate::inertia::resolve;
+use crate::linear::{controllability, controllability_rank, linearize};
+use crate::schedule::grid;
+use crate::{ControlError, Model};
+
+/// One expanded point: where it sits and the run it stands for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StudyPoint {
+    /// Position in the expansion order.
+    pub index: u64,
+    /// Its value on each axis, in axis order.
+    pub coords: Vec<AxisValue>,
+    /// The sensor seed.
+    pub seed: u64,
+    /// The whole run, or why these axis values make no valid run.
+    pub config: Result<RunConfig, ControlError>,
+}
+
+fn invalid(field: &str, message: impl Into<String>) -> ControlError {
+    let mut e = ValidationErrors::new();
+    e.push(field, message);
+    ControlError::Invalid(e)
+}
+
+/// Link 1 or 2 of the rig, when there is one.
+fn link_mut(rig: &mut Option<RigSpec>, n: u8) -> Option<&mut LinkSpec> {
+    rig.as_mut()
+        .map(move |r| if n == 1 { &mut r.link1 } else { &mut r.link2 })
+}
+
+/// Sets one axis value on a run and its rig.
+fn apply(
+    cfg: &mut RunConfig,
+    rig: &mut Option<RigSpec>,
+    param: AxisParam,
+    v: &AxisValue,
+) -> Result<(), ControlError> {
+    let num = match v {
+        AxisValue::Number(x) => Some(*x),
+        _ => None,
+    };
+    match (param, v, num) {
+        (AxisParam::L1 | AxisParam::L2, _, Some(x)) => {
+            let n = if param == AxisParam::L1 { 1 } else { 2 };
+            match link_mut(rig, n) {
+                Some(LinkSpec::Mass(l)) => l.length_m = x,
+                Some(LinkSpec::Material(l)) => l.length_m = x,
+                None if n == 1 => cfg.params.l1 = x,
+                None => cfg.params.l2 = x,
+            }
+        }
+        (AxisParam::M1 | AxisParam::M2, _, Some(x)) => {
+            let n = if param == AxisParam::M1 { 1 } else { 2 };
+            match link_mut(rig, n) {
+                Some(LinkSpec::Mass(l)) => l.mass_kg = x,
+                Some(LinkSpec::Material(_)) => {
+                    return Err(invalid("axes", "a material link's mass is not an axis"))
+                }
+                None if n == 1 => cfg.params.m1 = x,
+                None => cfg.params.m2 = x,
+            }
+        }
+        (AxisParam::Material1 | AxisParam::Material2, AxisValue::Material(m), _) => {
+            let n = if param == AxisParam::Material1 { 1 } else { 2 };
+            match link_mut(rig, n) {
+                Some(LinkSpec::Material(l)) => l.material = *m,
+                _ => return Err(invalid("axes", "a material axis needs a material link")),
+            }
+        }
+        (AxisParam::Section1 | AxisParam::Section2, AxisValue::Section(s), _) => {
+            let n = if param == AxisParam::Section1 { 1 } else { 2 };
+            match link_mut(rig, n) {
+                Some(LinkSpec::Material(l)) => l.section = *s,
+                _ => return Err(invalid("axes", "a section axis needs a material link")),
+            }
+        }
+        (AxisParam::Rho, _, Some(x)) => cfg.set("rho", x).map_err(|m| invalid("axes", m))?,
+        (AxisParam::Eta, _, Some(x)) => cfg.set("eta", x).map_err(|m| invalid("axes", m))?,
+        (AxisParam::UMax, _, Some(x)) => cfg.loop_.u_max = Some(x),
+        (AxisParam::DwellS, _, Some(x)) => cfg.maneuver.schedule.dwell_s = x,
+        (AxisParam::StepRad, _, Some(x)) => cfg.maneuver.schedule.step_rad = x,
+        (AxisParam::NoiseStd, _, Some(x)) => cfg.sensor.noise_std_rad = [x; 2],
+        (AxisParam::Seed, _, Some(x)) => cfg.sensor.seed = x as u64,
+        (AxisParam::Rule, AxisValue::Rule(r), _) => cfg.maneuver.schedule.rule = *r,
+        _ => return Err(invalid("axes", format!("{param:?} does not take {v:?}"))),
+    }
+    Ok(())
+}
+
+/// Expands a validated study into its points, in the documented order. Each point's
+/// configuration is validated (and its rig resolved) on its own.
+pub fn expand(req: &StudyRequest) -> Result<Vec<StudyPoint>, ControlError> {
+    req.validate()?;
+    let base = req
+        .base_config()
+        .ok_or_else(|| invalid("preset", "give either preset or base, not both"))?;
+    let values: Vec<Vec<AxisValue>> = req.axes.iter().map(|a| a.values()).collect();
+    let seeds = u64::from(req.seeds_per_point);
+    let total = req.point_count();
+    let mut points = Vec::with_capacity(total as usize);
+    let mut idx = vec![0usize; values.len()];
+    for index in 0..total {
+        // Mixed radix: seeds innermost, then the last axis, …, the first axis outermost.
+        let mut rest = index / seeds;
+        for (i, v) in values.iter().enumerate().rev() {
+            idx[i] = (rest % v.len() as u64) as usize;
+            rest /= v.len() as u64;
+        }
+        let coords: Vec<AxisValue> = idx.iter().zip(&values).map(|(&j, v)| v[j]).collect();
+        let mut cfg = base.clone();
+        let mut rig = req.rig;
+        let mut config = Ok(());
+        for (axis, value) in req.axes.iter().zip(&coords) {
+            if let Some(param) = axis.param {
+                config = config.and_then(|_| apply(&mut cfg, &mut rig, param, value));
+            }
+        }
+        cfg.sensor.seed = cfg.sensor.seed.wrapping_add(index % seeds);
+        let seed = cfg.sensor.seed;
+        let config = config
+            .and_then(|_| {
+                if let Some(r) = &rig {
+                    cfg.params = resolve(r)?.params;
+                }
+                cfg.validate()?;
+                Ok(())
+            })
+            .map(|_| cfg);
+        points.push(StudyPoint {
+            index,
+            coords,
+            seed,
+            config,
+        });
+    }
+    Ok(points)
+}
+
+/// The run's summary with the motor's net and absolute work (J).
+pub fn run_with_work(cfg: &RunConfig) -> Result<(RunSummary, f64, f64), ControlError> {
+    let (mut work, mut abs_work) = (0.0, 0.0);
+    let mut prev: Option<(f64, f64)> = None;
+    let summary = simulate(cfg, |s| {
+        if let Some((u, th1)) = prev {
+            let w = u * (s.x[0] - th1);
+            work += w;
+            abs_work += w.abs();
+        }
+        prev = Some((s.u, s.x[0]));
+    })?;
+    Ok((summary, work, abs_work))
+}
+
+/// The success rule of the module doc.
+pub fn succeeded(cfg: &RunConfig, s: &RunSummary) -> bool {
+    let end = s.duration_s;
+    !s.diverged
+        && s.steps == crate::closed_loop::step_count(cfg)
+        && s.settling_time_s.is_some_and(|t| t <= end - 1.0)
+        && (s.final_state[2] - FRAC_PI_2).abs() < SETTLING_BAND_RAD
+}
+
+/// Largest controllability condition number over the schedule's linearization points.
+pub fn max_controllability_cond(cfg: &RunConfig) -> Result<f64, ControlError> {
+    let model = Model::new(&cfg.params);
+    let m = &cfg.maneuver;
+    let mut worst: f64 = 0.0;
+    for theta1 in grid(m.initial[0], m.final_state[0], m.schedule.step_rad) {
+        let lin = linearize(&model, theta1, cfg.loop_.ts)?;
+        let (_, cond) = controllability_rank(&controllability(&lin.phi, &lin.gamma));
+        worst = worst.max(cond);
+    }
+    Ok(worst)
+}
+
+/// Bisects the torque limit in [lo, hi] down to `tol` (N·m): the smallest limit that
+/// still succeeds, keeping `lo_fail` (a limit that does not). `None` when `hi` fails;
+/// `(lo, None)` when `lo` already succeeds.
+pub fn min_u_max(
+    cfg: &RunConfig,
+    b: &BisectSpec,
+) -> Result<Option<(f64, Option<f64>)>, ControlError> {
+    let ok = |u: f64| -> Result<bool, ControlError> {
+        let mut c = cfg.clone();
+        c.loop_.u_max = Some(u);
+        let s = simulate(&c, |_| {})?;
+        Ok(succeeded(&c, &s))
+    };
+    if !ok(b.hi_nm)? {
+        return Ok(None);
+    }
+    if ok(b.lo_nm)? {
+        return Ok(Some((b.lo_nm, None)));
+    }
+    let (mut fail, mut good) = (b.lo_nm, b.hi_nm);
+    while good - fail > b.tol_nm {
+        let mid = 0.5 * (fail + good);
+        if ok(mid)? {
+            good = mid;
+        } else {
+            fail = mid;
+        }
+    }
+    Ok(Some((good, Some(fail))))
+}
+
+/// Evaluates one run: its metrics, the success rule, the controllability along its path,
+/// and (when `bisect` is given) its smallest successful torque limit.
+pub fn evaluate(
+    cfg: &RunConfig,
+    bisect: Option<&BisectSpec>,
+) -> Result<PointMetrics, ControlError> {
+    let (s, work, abs_work) = run_with_work(cfg)?;
+    let min_u = match bisect {
+        Some(b) => min_u_max(cfg, b)?.map(|(u, _)| u),
+        None => None,
+    };
+    Ok(PointMetrics {
+        max_abs_u_nm: s.max_abs_u,
+        rms_u_nm: s.rms_u,
+        motor_work_j: work,
+        motor_abs_work_j: abs_work,
+        settling_time_s: s.settling_time_s,
+        max_theta2_dev_rad: s.max_theta2_dev,
+        saturated_steps: s.saturated_steps,
+        diverged: s.diverged,
+        success: succeeded(cfg, &s),
+        max_controllability_cond: max_controllability_cond(cfg)?,
+        min_u_max_nm: min_u,
+    })
+}
+
+/// Evaluates one expanded point; a point that cannot be designed carries its error.
+pub fn evaluate_point(p: &StudyPoint, bisect: Option<&BisectSpec>) -> PointResult {
+    let outcome = p.config.clone().and_then(|cfg| evaluate(&cfg, bisect));
+    let (metrics, error) = match outcome {
+        Ok(m) => (Some(m), None),
+        Err(e) => (None, Some(e.to_string())),
+    };
+    PointResult {
+        index: p.index,
+        coords: p.coords.clone(),
+        seed: p.seed,
+        metrics,
+        error,
+    }
+}
+
+/// The torque a successful point needs: its bisected min u_max, else its max |u|.
+fn needed_torque(m: &PointMetrics) -> Option<f64> {
+    match m.min_u_max_nm {
+        Some(u) => Some(u),
+        None if m.success => Some(m.max_abs_u_nm),
+        None => None,
+    }
+}
+
+/// Adds the points up: successes, the feasible set at `feasible_at_nm`, the least torque.
+pub fn summarize(results: &[PointResult], feasible_at_nm: Option<f64>) -> StudySummary {
+    let mut s = StudySummary {
+        points: results.len() as u64,
+        feasible_at_nm,
+        ..StudySummary::default()
+    };
+    for r in results {
+        let Some(m) = &r.metrics else {
+            s.errors += 1;
+            continue;
+        };
+        s.successes += u64::from(m.success);
+        let Some(need) = needed_torque(m) else {
+            continue;
+        };
+        if feasible_at_nm.is_some_and(|t| need <= t) {
+            s.feasible.push(r.index);
+        }
+        if s.least_torque_nm.is_none_or(|best| need < best) {
+            s.least_torque_nm = Some(need);
+            s.least_torque_index = Some(r.index);
+        }
+    }
+    s
+}
+
+/// Expands and evaluates a whole study, one point after another.
+pub fn run_study(req: &StudyRequest) -> Result<(Vec<PointResult>, StudySummary), ControlError> {
+    let points = expand(req)?;
+    let results: Vec<PointResult> = points
+        .iter()
+        .map(|p| evaluate_point(p, req.bisect.as_ref()))
+        .collect();
+    let summary = summarize(&results, req.feasible_at_nm);
+    Ok((results, summary))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pendulab_protocol::geometry::{MassLink, Material, MaterialLink, Section};
+    use pendulab_protocol::presets;
+    use pendulab_protocol::study::Axis;
+
+    fn list(param: AxisParam, values: &[f64]) -> Axis {
+        Axis {
+            param: Some(param),
+            values: Some(values.to_vec()),
+            ..Axis::default()
+        }
+    }
+
+    fn with_m2(m2: f64) -> RunConfig {
+        let mut c = presets::table1();
+        c.params.m2 = m2;
+        c
+    }
+
+    const BISECT: BisectSpec = BisectSpec {
+        lo_nm: 0.01,
+        hi_nm: 5.0,
+        tol_nm: 1e-3,
+    };
+
+    #[test]
+    fn a_two_axis_study_expands_to_the_product_in_row_major_order() {
+        let req = StudyRequest {
+            preset: Some("table1".into()),
+            axes: vec![
+                list(AxisParam::M2, &[0.3, 0.5]),
+                Axis {
+                    param: Some(AxisParam::L1),
+                    from: Some(0.2),
+                    to: Some(0.3),
+                    count: Some(3),
+                    ..Axis::default()
+                },
+            ],
+            seeds_per_point: 2,
+            ..StudyRequest::default()
+        };
+        let pts = expand(&req).unwrap();
+        assert_eq!(pts.len(), 12);
+        for (i, p) in pts.iter().enumerate() {
+            let cfg = p.config.as_ref().unwrap();
+            assert_eq!(p.index, i as u64);
+            // First axis outermost, seeds innermost.
+            let (m2_i, l1_i, seed_i) = (i / 6, (i / 2) % 3, i % 2);
+            assert_eq!(cfg.params.m2, [0.3, 0.5][m2_i]);
+            assert!((cfg.params.l1 - (0.2 + 0.05 * l1_i as f64)).abs() < 1e-15);
+            assert_eq!(p.seed, 1 + seed_i as u64);
+            assert_eq!(cfg.sensor.seed, p.seed);
+            assert_eq!(p.coords[0], AxisValue::Number(cfg.params.m2));
+            // Everything not swept is the base's.
+            assert_eq!(cfg.controller, presets::table1().controller);
+            assert_eq!(cfg.maneuver, presets::table1().maneuver);
+        }
+    }
+
+    #[test]
+    fn table1_point_matches_the_closed_loop_run() {
+        let cfg = presets::table1();
+        let m = evaluate(&cfg, None).unwrap();
+        let s = simulate(&cfg, |_| {}).unwrap();
+        assert_eq!(m.max_abs_u_nm, s.max_abs_u);
+        assert_eq!(m.rms_u_nm, s.rms_u);
+        assert_eq!(m.settling_time_s, s.settling_time_s);
+        assert_eq!(m.max_theta2_dev_rad, s.max_theta2_dev);
+        // The project's figure for the Table 1 LQG run with seed 1.
+        assert!((m.max_abs_u_nm - 1.4881).abs() < 5e-5, "{}", m.max_abs_u_nm);
+        assert!(m.success && !m.diverged && m.saturated_steps == 0);
+        assert!(m.motor_abs_work_j >= m.motor_work_j.abs());
+        // Controllable everywhere along the path (finite condition number), and the worst
+        // point is one of the grid's.
+        assert!(m.max_controllability_cond.is_finite() && m.max_controllability_cond > 1.0);
+        let model = Model::new(&cfg.params);
+        let at_start = {
+            let lin = linearize(&model, cfg.maneuver.initial[0], cfg.loop_.ts).unwrap();
+            controllability_rank(&controllability(&lin.phi, &lin.gamma)).1
+        };
+        assert!(m.max_controllability_cond >= at_start);
+    }
+
+    #[test]
+    fn motor_work_balances_the_energy_and_the_dampers() {
+        // E_end − E_0 = ∫ u ω1 dt − ∫ P_d dt (passivity, Ė = u ω1 − P_d).
+        let mut cfg = presets::table1();
+        cfg.maneuver.duration_s = 10.0;
+        let model = Model::new(&cfg.params);
+        let (mut dissipated, mut prev) = (0.0, None::<crate::Vec4>);
+        let (mut first, mut last) = (None, crate::Vec4::zeros());
+        simulate(&cfg, |s| {
+            let x = crate::Vec4::from(s.x);
+            if let Some(p) = prev {
+                // Trapezoid over one period.
+                dissipated +=
+                    0.5 * (model.damping_power(&p) + model.damping_power(&x)) * cfg.loop_.ts;
+            }
+            first.get_or_insert(x);
+            prev = Some(x);
+            last = x;
+        })
+        .unwrap();
+        let (_, work, abs_work) = run_with_work(&cfg).unwrap();
+        let first = first.unwrap();
+        let de = model.energy(&last) - model.energy(&first);
+        let residual = de - (work - dissipated);
+        assert!(
+            residual.abs() < 1e-3 * abs_work,
+            "ΔE {de} W {work} D {dissipated}: residual {residual}"
+        );
+        assert!(
+            de > 0.1,
+            "θ1 rose from π/4 toward π/2: the links were lifted ({de} J)"
+        );
+    }
+
+    #[test]
+    fn bisection_finds_the_smallest_torque_limit_for_table1() {
+        let cfg = presets::table1();
+        let (u, fail) = min_u_max(&cfg, &BISECT).unwrap().expect("5 N·m is enough");
+        let fail = fail.expect("0.01 N·m is not");
+        assert!(u - fail <= BISECT.tol_nm);
+        let run = |lim: f64| {
+            let mut c = cfg.clone();
+            c.loop_.u_max = Some(lim);
+            let s = simulate(&c, |_| {}).unwrap();
+            succeeded(&c, &s)
+        };
+        assert!(run(u), "min u_max {u} succeeds");
+        assert!(!run(u - BISECT.tol_nm), "min u_max − tol fails");
+        // Clipping the peaks is tolerated: less than the unlimited run's max |u|.
+        let unlimited = simulate(&cfg, |_| {}).unwrap().max_abs_u;
+        assert!(u < unlimited, "{u} vs {unlimited}");
+        eprintln!(
+            "table1 min u_max: {u:.4} N·m (fails at {fail:.4}); unlimited max|u| {unlimited:.4}"
+        );
+    }
+
+    #[test]
+    fn a_heavier_link2_needs_more_torque_and_is_better_conditioned() {
+        // Paper §4: a heavier link 2 needs a larger control signal, and improves
+        // controllability (here: a smaller condition number along the path).
+        let mut need = Vec::new();
+        let mut cond = Vec::new();
+        for m2 in [0.3, 0.5, 0.8] {
+            let cfg = with_m2(m2);
+            need.push(min_u_max(&cfg, &BISECT).unwrap().unwrap().0);
+            cond.push(max_controllability_cond(&cfg).unwrap());
+        }
+        assert!(need[0] < need[1] && need[1] < need[2], "{need:?}");
+        assert!(cond[0] > cond[1] && cond[1] > cond[2], "{cond:?}");
+        eprintln!("min u_max for m2 = 0.3, 0.5, 0.8 kg: {need:?}; cond {cond:?}");
+    }
+
+    #[test]
+    fn the_summary_gives_the_feasible_set_and_the_least_torque() {
+        let req = StudyRequest {
+            axes: vec![list(AxisParam::M2, &[0.8, 0.3, 0.5])],
+            bisect: Some(BisectSpec {
+                tol_nm: 1e-2,
+                ..BISECT
+            }),
+            feasible_at_nm: Some(1.5),
+            ..StudyRequest::default()
+        };
+        let (results, s) = run_study(&req).unwrap();
+        assert_eq!((s.points, s.successes, s.errors), (3, 3, 0));
+        let need: Vec<f64> = results
+            .iter()
+            .map(|r| r.metrics.as_ref().unwrap().min_u_max_nm.unwrap())
+            .collect();
+        assert_eq!(
+            s.feasible,
+            [1, 2],
+            "m2 = 0.3 and 0.5 need < 1.5 N·m: {need:?}"
+        );
+        assert_eq!(s.least_torque_index, Some(1));
+        assert_eq!(s.least_torque_nm, Some(need[1]));
+    }
+
+    #[test]
+    fn material_axes_resolve_through_the_rig_and_bad_points_carry_their_error() {
+        let tube = |d: f64| Section::RoundTube {
+            outer_diameter_m: d,
+            wall_m: 0.001,
+        };
+        let rig = RigSpec {
+            link1: LinkSpec::Mass(MassLink {
+                mass_kg: 0.3,
+                length_m: 0.3,
+            }),
+            link2: LinkSpec::Material(MaterialLink {
+                material: Material::Aluminium6061,
+                section: tube(0.02),
+                length_m: 0.3,
+            }),
+            ..RigSpec::default()
+        };
+        let req = StudyRequest {
+            rig: Some(rig),
+            axes: vec![
+                Axis {
+                    param: Some(AxisParam::Material2),
+                    materials: Some(vec![Material::Aluminium6061, Material::Steel]),
+                    ..Axis::default()
+                },
+                list(AxisParam::L2, &[0.3, 0.015]),
+            ],
+            ..StudyRequest::default()
+        };
+        let pts = expand(&req).unwrap();
+        assert_eq!(pts.len(), 4);
+        let area = crate::inertia::section_area(&tube(0.02));
+        for (p, rho) in [(&pts[0], 2700.0), (&pts[2], 7870.0)] {
+            let cfg = p.config.as_ref().unwrap();
+            assert!((cfg.params.m2 - rho * area * 0.3).abs() < 1e-12);
+        }
+        // A 15 mm link of a 20 mm tube is a disc, not a link: that point is refused.
+        let err = pts[1].config.as_ref().unwrap_err().to_string();
+        assert!(err.contains("link2.section"), "{err}");
+        let r = evaluate_point(&pts[1], None);
+        assert!(r.metrics.is_none() && r.error.is_some());
+        // Steel's link 2 (1.4 kg… heavier than Table 1's) still balances along the path.
+        let steel = evaluate(pts[2].config.as_ref().unwrap(), None).unwrap();
+        assert!(steel.success, "{steel:?}");
+    }
+}
