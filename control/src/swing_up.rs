@@ -28,6 +28,14 @@
 //! c_out > c_in. With w = 0 (the paper's Q1) S is nearly singular and its level sets reach
 //! far from upright (a state 1.3 rad and 8 rad/s away costs < 1000): w = 1 fixes that.
 //!
+//! Catch levels, checked in simulation (Table 1, 1.5 N·m): every sampled state on the
+//! level set 1000 returns under the saturated LQR; on the default c_in = 5000 about 70 %
+//! do. The larger c_in is deliberate: the swing-up enters from energy-matched states
+//! (which the LQR catches far more often than arbitrary ones), a failed catch leaves
+//! through c_out = 15000 and pumping resumes, and the catch rate rises from 8 to 20 of 20
+//! seeds within 30 s (c_in = 1000 → 5000). Release above c_out only: a catch that is
+//! converging never chatters back.
+//!
 //! From hanging at rest Ẽ < 0 but ω1 = 0, so the energy term alone is silent: the spring
 //! term (θ̃1 = −π there) gives the first push, so no perturbation is needed when k_p > 0.
 
@@ -547,26 +555,38 @@ mod tests {
         assert!(c.control(&top).0.abs() < 1e-12);
     }
 
-    #[test]
-    fn catch_level_lies_inside_the_saturated_lqr_region_of_attraction() {
-        // States on the level set xᵀSx = c_in, spread uniformly in S's metric
-        // (x = L⁻ᵀz·√c/|z|, S = LLᵀ), all converge under the saturated LQR at 1.5 N·m.
+    /// Of `n` states on the level set xᵀSx = c, spread uniformly in S's metric
+    /// (x = L⁻ᵀz·√c/|z|, S = LLᵀ), how many the saturated LQR brings back within 8 s.
+    fn converging_on_level_set(c: f64, n: usize) -> usize {
         let p = PendulumParams::default();
         let m = Model::new(&p);
-        let base = SwingUp::new(&p, &spec(), 1e-3).unwrap();
-        let (k, s) = base.lqr();
+        let (k, s) = SwingUp::new(&p, &spec(), 1e-3).unwrap().lqr();
         let linv_t = s.cholesky().unwrap().l().try_inverse().unwrap().transpose();
         let mut rng = crate::noise::Rng::new(3);
-        let c_in = spec().catch_level;
-        for _ in 0..60 {
-            let z = Vec4::from_fn(|_, _| rng.gaussian());
-            let mut x = upright(FRAC_PI_2) + linv_t * z * (c_in.sqrt() / z.norm());
-            for _ in 0..8000 {
-                let u = (-(k * upright_error(&x))[(0, 0)]).clamp(-U_MAX, U_MAX);
-                x = crate::integrate::advance(&m, &x, u, 1e-3, 1);
-            }
-            assert!(upright_error(&x).norm() < 1e-2, "{x:?}");
-        }
+        (0..n)
+            .filter(|_| {
+                let z = Vec4::from_fn(|_, _| rng.gaussian());
+                let mut x = upright(FRAC_PI_2) + linv_t * z * (c.sqrt() / z.norm());
+                for _ in 0..8000 {
+                    let u = (-(k * upright_error(&x))[(0, 0)]).clamp(-U_MAX, U_MAX);
+                    x = crate::integrate::advance(&m, &x, u, 1e-3, 1);
+                }
+                upright_error(&x).norm() < 1e-2
+            })
+            .count()
+    }
+
+    #[test]
+    fn catch_levels_against_the_saturated_lqr_region_of_attraction() {
+        // Level 1000 lies inside the region of attraction at 1.5 N·m (every sampled
+        // boundary state returns). The default c_in = 5000 reaches past it on purpose:
+        // the swing-up enters from energy-matched states, which it catches far more often
+        // than these arbitrary ones, and a failed catch leaves through c_out and pumps
+        // again (swing_up_statistics: 20/20 balanced within 60 s at 1–3 N·m).
+        assert_eq!(converging_on_level_set(1000.0, 60), 60);
+        let at_c_in = converging_on_level_set(spec().catch_level, 60);
+        assert!((20..60).contains(&at_c_in), "{at_c_in}/60 at c_in");
+        eprintln!("saturated LQR at 1.5 N·m: {at_c_in}/60 states on the c_in level set return");
     }
 
     #[test]
@@ -607,5 +627,41 @@ mod tests {
         assert!(
             wrap(PI) == -PI && wrap(-PI) == -PI && (wrap(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-15
         );
+    }
+
+    #[test]
+    #[ignore = "statistics for the report: cargo test --release -- --ignored swing_up_statistics"]
+    fn swing_up_statistics() {
+        let p = PendulumParams::default();
+        for u_max in [0.3, 0.5, 1.0, 1.5, 2.0, 3.0] {
+            for noise in [None, Some(SIGMA)] {
+                let (mut ok, mut times, mut peak_sw) = (0, Vec::new(), 0);
+                let n = 20;
+                for seed in 1..=n {
+                    let spec = SwingUpSpec {
+                        u_max_nm: u_max,
+                        ..SwingUpSpec::default()
+                    };
+                    // Without noise the runs are made to differ by the seed scaling d2 by
+                    // (1 + seed·10⁻³): the chaotic pumping phase then takes other paths.
+                    let mut params = p;
+                    if noise.is_none() {
+                        params.d2 = 0.01 * (1.0 + 1e-3 * seed as f64);
+                    }
+                    let s = simulate_swing_up(&params, &spec, 1e-3, noise, 60.0, seed).unwrap();
+                    if let Some(t) = s.time_to_balanced_s {
+                        ok += 1;
+                        times.push(t);
+                    }
+                    peak_sw = peak_sw.max(s.switches);
+                }
+                times.sort_by(f64::total_cmp);
+                let median = times.get(times.len() / 2).copied().unwrap_or(f64::NAN);
+                eprintln!(
+                    "u_max {u_max} noise {}: balanced {ok}/{n} within 60 s, median {median:.1} s, max switches {peak_sw}",
+                    noise.is_some()
+                );
+            }
+        }
     }
 }

@@ -39,7 +39,9 @@ pub struct SwingUpSpec {
     /// neighbourhood of x*.
     #[serde(default = "default_speed_weight")]
     pub speed_weight: f64,
-    /// Enter balance when (x − x*)ᵀS(x − x*) < this (S of eq. 27 at θ1 = π/2).
+    /// Enter balance when (x − x*)ᵀS(x − x*) < this (S of eq. 27 at θ1 = π/2). The
+    /// default 5000 is tuned for Table 1 (see `pendulab_control::swing_up`); S scales with
+    /// the pendulum, so other rigs should check it.
     #[serde(default = "default_catch")]
     pub catch_level: f64,
     /// Leave balance (swing up again) when the cost exceeds this; must be > `catch_level`.
@@ -116,10 +118,10 @@ fn default_speed_weight() -> f64 {
     1.0
 }
 fn default_catch() -> f64 {
-    1000.0
+    5000.0
 }
 fn default_release() -> f64 {
-    3000.0
+    15000.0
 }
 fn default_u_max() -> f64 {
     1.5
