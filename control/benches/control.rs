@@ -62,3 +62,34 @@ fn table1_maneuver(b: Bencher) {
     let cfg = presets::table1();
     b.bench(|| black_box(simulate(black_box(&cfg), |_| {})));
 }
+
+/// One design-study point: the Table 1 run with its metrics (work, controllability).
+#[divan::bench(sample_count = 20)]
+fn study_point_table1(b: Bencher) {
+    let cfg = presets::table1();
+    b.bench(|| black_box(pendulab_control::study::evaluate(black_box(&cfg), None)));
+}
+
+/// One study point with the torque-limit bisection (0.01–5 N·m to 1e-3 N·m, ~13 runs).
+#[divan::bench(sample_count = 5)]
+fn study_point_table1_bisect(b: Bencher) {
+    let cfg = presets::table1();
+    let bisect = pendulab_protocol::study::BisectSpec::default();
+    b.bench(|| {
+        black_box(pendulab_control::study::evaluate(
+            black_box(&cfg),
+            Some(&bisect),
+        ))
+    });
+}
+
+/// One swing-up control period (mode switch, energy law or LQR, saturation).
+#[divan::bench]
+fn swing_up_period(b: Bencher) {
+    let p = presets::table1().params;
+    let spec = pendulab_protocol::swing_up::SwingUpSpec::default();
+    let mut c = pendulab_control::swing_up::SwingUp::new(&p, &spec, 1e-3).expect("designs");
+    let x =
+        pendulab_control::swing_up::hanging() + pendulab_control::Vec4::new(0.3, 1.0, 0.2, -2.0);
+    b.bench_local(|| black_box(c.control(black_box(&x))));
+}

@@ -470,6 +470,7 @@ mod tests {
         );
         let e = upright_error(&s.final_state);
         assert!(e.norm() < 1e-3, "{e:?}");
+        eprintln!("true state, {U_MAX} N·m: {s:?}");
     }
 
     #[test]
@@ -489,6 +490,7 @@ mod tests {
         assert!(t_bal < 10.0, "{s:?}");
         assert!(s.switches <= 2, "{s:?}");
         assert!(max_u <= U_MAX);
+        eprintln!("EKF on σ = π/1620 angles, {U_MAX} N·m: {s:?}");
         // While balancing, the estimate's angles stay within a few σ of the truth.
         assert!(max_est_err < 10.0 * SIGMA, "{max_est_err}");
     }
