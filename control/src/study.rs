@@ -55,13 +55,13 @@ fn link_mut(rig: &mut Option<RigSpec>, n: u8) -> Option<&mut LinkSpec> {
         .map(move |r| if n == 1 { &mut r.link1 } else { &mut r.link2 })
 }
 
-/// Sets one axis value on a run and its rig.
+/// Sets one axis value on a run and its rig; the error says what does not fit.
 fn apply(
     cfg: &mut RunConfig,
     rig: &mut Option<RigSpec>,
     param: AxisParam,
     v: &AxisValue,
-) -> Result<(), ControlError> {
+) -> Result<(), String> {
     let num = match v {
         AxisValue::Number(x) => Some(*x),
         _ => None,
@@ -81,7 +81,7 @@ fn apply(
             match link_mut(rig, n) {
                 Some(LinkSpec::Mass(l)) => l.mass_kg = x,
                 Some(LinkSpec::Material(_)) => {
-                    return Err(invalid("axes", "a material link's mass is not an axis"))
+                    return Err("a material link's mass follows from its material".into())
                 }
                 None if n == 1 => cfg.params.m1 = x,
                 None => cfg.params.m2 = x,
@@ -91,25 +91,25 @@ fn apply(
             let n = if param == AxisParam::Material1 { 1 } else { 2 };
             match link_mut(rig, n) {
                 Some(LinkSpec::Material(l)) => l.material = *m,
-                _ => return Err(invalid("axes", "a material axis needs a material link")),
+                _ => return Err("a material axis needs a material link".into()),
             }
         }
         (AxisParam::Section1 | AxisParam::Section2, AxisValue::Section(s), _) => {
             let n = if param == AxisParam::Section1 { 1 } else { 2 };
             match link_mut(rig, n) {
                 Some(LinkSpec::Material(l)) => l.section = *s,
-                _ => return Err(invalid("axes", "a section axis needs a material link")),
+                _ => return Err("a section axis needs a material link".into()),
             }
         }
-        (AxisParam::Rho, _, Some(x)) => cfg.set("rho", x).map_err(|m| invalid("axes", m))?,
-        (AxisParam::Eta, _, Some(x)) => cfg.set("eta", x).map_err(|m| invalid("axes", m))?,
+        (AxisParam::Rho, _, Some(x)) => cfg.set("rho", x)?,
+        (AxisParam::Eta, _, Some(x)) => cfg.set("eta", x)?,
         (AxisParam::UMax, _, Some(x)) => cfg.loop_.u_max = Some(x),
         (AxisParam::DwellS, _, Some(x)) => cfg.maneuver.schedule.dwell_s = x,
         (AxisParam::StepRad, _, Some(x)) => cfg.maneuver.schedule.step_rad = x,
         (AxisParam::NoiseStd, _, Some(x)) => cfg.sensor.noise_std_rad = [x; 2],
         (AxisParam::Seed, _, Some(x)) => cfg.sensor.seed = x as u64,
         (AxisParam::Rule, AxisValue::Rule(r), _) => cfg.maneuver.schedule.rule = *r,
-        _ => return Err(invalid("axes", format!("{param:?} does not take {v:?}"))),
+        _ => return Err(format!("{param:?} does not take {v:?}")),
     }
     Ok(())
 }
@@ -137,9 +137,12 @@ pub fn expand(req: &StudyRequest) -> Result<Vec<StudyPoint>, ControlError> {
         let mut cfg = base.clone();
         let mut rig = req.rig;
         let mut config = Ok(());
-        for (axis, value) in req.axes.iter().zip(&coords) {
+        for (i, (axis, value)) in req.axes.iter().zip(&coords).enumerate() {
             if let Some(param) = axis.param {
-                config = config.and_then(|_| apply(&mut cfg, &mut rig, param, value));
+                config = config.and_then(|_| {
+                    apply(&mut cfg, &mut rig, param, value)
+                        .map_err(|m| invalid(&format!("axes[{i}]"), m))
+                });
             }
         }
         cfg.sensor.seed = cfg.sensor.seed.wrapping_add(index % seeds);
@@ -380,6 +383,23 @@ mod tests {
             assert_eq!(cfg.controller, presets::table1().controller);
             assert_eq!(cfg.maneuver, presets::table1().maneuver);
         }
+    }
+
+    #[test]
+    fn a_weight_axis_on_pole_placement_names_the_axis() {
+        let mut base = presets::table1();
+        base.controller = pendulab_protocol::ControllerSpec::PolePlacement(Default::default());
+        let req = StudyRequest {
+            base: Some(base),
+            axes: vec![list(AxisParam::Rho, &[1.0])],
+            ..StudyRequest::default()
+        };
+        let pts = expand(&req).unwrap();
+        let Err(ControlError::Invalid(e)) = &pts[0].config else {
+            panic!("ρ does not apply to pole placement")
+        };
+        assert_eq!(e.errors[0].field, "axes[0]");
+        assert!(e.errors[0].message.contains("lqr and lqg"), "{e}");
     }
 
     #[test]
