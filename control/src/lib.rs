@@ -4,6 +4,7 @@
 //!
 //! # Layout
 //! - [`model`]: the nonlinear dynamics f(x, u) (eqs. 1–12) and its analytic Jacobians.
+//! - [`inertia`]: a rig of materials and sections resolved to masses, I_O1 and I_G2.
 //! - [`equilibrium`]: upright equilibria and their torque u0(θ1).
 //! - [`integrate`]: fixed-step RK4 with the torque held over the period.
 //! - [`linear`]: linearization (eqs. 13–19), zero-order hold (eq. 20), controllability and
@@ -12,6 +13,10 @@
 //! - [`place`]: pole placement by Ackermann's formula.
 //! - [`ekf`]: the extended Kalman filter (eqs. 31–44).
 //! - [`schedule`]: gain scheduling along the path of equilibria (eqs. 22–25).
+//! - [`study`]: design studies: expansion into runs, per-point motor metrics, torque
+//!   bisection and the summary.
+//! - [`swing_up`]: swing-up from hanging by energy regulation (passivity, after
+//!   Fantoni–Lozano–Spong and Åström–Furuta), an LQR catch on a cost-to-go level set.
 //! - [`noise`]: a seeded Gaussian generator (xoshiro256++ and Box–Muller).
 //! - [`plant`]: the [`plant::Plant`] trait and the simulated plant.
 //! - [`design`]: [`design::LoopDesign`], a run configuration resolved once (the only place
@@ -27,6 +32,7 @@ pub mod closed_loop;
 pub mod design;
 pub mod ekf;
 pub mod equilibrium;
+pub mod inertia;
 pub mod integrate;
 pub mod linear;
 pub mod lqr;
@@ -35,6 +41,8 @@ pub mod noise;
 pub mod place;
 pub mod plant;
 pub mod schedule;
+pub mod study;
+pub mod swing_up;
 
 mod error;
 

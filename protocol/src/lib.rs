@@ -3,8 +3,12 @@
 //! # Layout
 //! - [`validate`]: field errors that name the field and the rule broken.
 //! - [`params`]: the pendulum's physical parameters (masses, lengths, damping, inertias).
+//! - [`geometry`]: a rig by materials and sections (links, joint and tip masses), resolved
+//!   to parameters by `pendulab_control::inertia`.
 //! - [`controller`]: which controller runs, with its tuning (LQR, LQG, pole placement, open loop).
 //! - [`maneuver`]: where the pendulum goes: initial and final state, gain-schedule rule, duration.
+//! - [`study`]: design-study requests (a base run, axes, seeds, bisection) and results.
+//! - [`swing_up`]: the swing-up controller's tuning (energy law gains, catch levels, u_max).
 //! - [`sensor`]: the simulated angle sensors (noise, seed).
 //! - [`run`]: a whole experiment ([`run::RunConfig`]), its samples and its summary.
 //! - [`columns`]: the one table of a sample's columns (name, unit, accessor) behind the
@@ -22,6 +26,7 @@ pub mod analysis;
 pub mod columns;
 pub mod controller;
 pub mod external;
+pub mod geometry;
 pub mod keys;
 pub mod maneuver;
 pub mod params;
@@ -29,6 +34,8 @@ pub mod presets;
 pub mod run;
 pub mod sensor;
 pub mod session;
+pub mod study;
+pub mod swing_up;
 pub mod telemetry;
 pub mod validate;
 
