@@ -12,12 +12,15 @@
 //! - [`telemetry`]: live stream messages (frames, events, drop notices) and client commands.
 //! - [`keys`]: the zenoh key expressions under `pendulab/<node>/…`.
 //! - [`external`]: the external controller's observations, torque commands and stats.
+//! - [`device`]: the device wire protocol (COBS frames, CRC-32, messages, a streaming
+//!   decoder) between the lab and a rig or the emulator; `DEVICE.md` is its spec.
 //!
-//! Everything here is serde data with `deny_unknown_fields`: a misspelt field is an
+//! Everything here except [`device`] (a binary codec) is serde data with `deny_unknown_fields`: a misspelt field is an
 //! error, never silently ignored. No async, no I/O.
 
 pub mod analysis;
 pub mod controller;
+pub mod device;
 pub mod external;
 pub mod keys;
 pub mod maneuver;
