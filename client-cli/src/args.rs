@@ -27,6 +27,9 @@ pub enum Command {
     /// Be a session's `external` controller: answer each period's observation with a
     /// torque computed here (client-side LQR), over the network.
     Control(ControlArgs),
+    /// Be a pendulum rig: speak the device protocol (protocol/DEVICE.md) over UDP or a
+    /// pseudo-terminal, with the nonlinear model at 1 kHz behind it, and misbehave on demand.
+    EmulateDevice(EmulateArgs),
 }
 
 /// What both subcommands use to build a configuration.
@@ -187,4 +190,65 @@ pub struct WatchArgs {
     /// zenoh endpoints and node (with `--transport zenoh`).
     #[command(flatten)]
     pub zenoh: ZenohArgs,
+}
+
+/// `pendulab emulate-device`.
+#[derive(Debug, Clone, Args)]
+pub struct EmulateArgs {
+    /// Listen for the host on this UDP address (port 0: any free port); the bound address
+    /// is printed as `udp: ADDR`. Answers the host at whatever address it sent from.
+    #[arg(long, value_name = "ADDR", conflicts_with = "pty")]
+    pub udp: Option<std::net::SocketAddr>,
+    /// Open a pseudo-terminal instead and print its path as `pty: PATH`; the host opens it
+    /// as `serial://PATH`.
+    #[arg(long)]
+    pub pty: bool,
+    /// The pendulum: `table1` or `figure6`; it starts at the maneuver's initial state.
+    #[arg(long, default_value = "table1", value_name = "NAME")]
+    pub preset: String,
+    /// Change one physical setting (as `simulate --set`: m1, m2, l1, l2, d1, d2, g, ts, …).
+    #[arg(long = "set", value_name = "NAME=VALUE", value_parser = crate::config::parse_assignment)]
+    pub set: Vec<(String, f64)>,
+    /// Encoder counts per revolution, both joints (the quantization).
+    #[arg(long, default_value_t = 4096, value_name = "N")]
+    pub counts_per_rev: u32,
+    /// Commands are clamped to ±this (N·m); default: the preset's u_max, else 5.
+    #[arg(long, value_name = "NM")]
+    pub torque_limit: Option<f64>,
+    /// Standard deviation of the noise on each encoder's angle before quantization (rad).
+    #[arg(long, default_value_t = 0.0, value_name = "RAD")]
+    pub noise_std: f64,
+    /// Enabled and no Command or Heartbeat for this long: torque zero, Fault{watchdog}.
+    #[arg(long, default_value_t = 50, value_name = "MS")]
+    pub watchdog_ms: u64,
+    /// Drop each frame sent or received with this probability (%).
+    #[arg(long, default_value_t = 0.0, value_name = "PCT")]
+    pub drop_pct: f64,
+    /// Delay every frame sent by this much (ms).
+    #[arg(long, default_value_t = 0.0, value_name = "MS")]
+    pub delay_ms: f64,
+    /// Delay each frame sent by a further uniform [0, this) (ms); frames may reorder.
+    #[arg(long, default_value_t = 0.0, value_name = "MS")]
+    pub jitter_ms: f64,
+    /// Flip one bit of each frame sent with this probability (%).
+    #[arg(long, default_value_t = 0.0, value_name = "PCT")]
+    pub corrupt_pct: f64,
+    /// Stop answering and streaming after this many seconds (a pulled cable).
+    #[arg(long, value_name = "S")]
+    pub stop_after_s: Option<f64>,
+    /// Fault after this many seconds (torque zero, a Fault sent).
+    #[arg(long, value_name = "S")]
+    pub fault_after_s: Option<f64>,
+    /// The injected fault's code: watchdog, overcurrent, limit or internal.
+    #[arg(long, default_value = "internal", value_name = "NAME")]
+    pub fault_code: String,
+    /// Seed of the encoder noise and every fault-injection decision.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub seed: u64,
+    /// The device id in Hello.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub device_id: u32,
+    /// Exit after this many seconds (default: run until killed).
+    #[arg(long, value_name = "S")]
+    pub duration_s: Option<f64>,
 }

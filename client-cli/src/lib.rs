@@ -10,6 +10,8 @@
 //! - [`zlink`]: the CLI as a zenoh client (`--transport zenoh`): config, node name, readiness.
 //! - [`simulate`]: `pendulab simulate`: runs a maneuver, streams CSV, keeps a plot's worth of
 //!   samples, prints the [`pendulab_protocol::RunSummary`].
+//! - [`emulate`]: `pendulab emulate-device`: a rig speaking the device protocol over UDP or a
+//!   pty, the nonlinear model behind it, fault injection; its engine is I/O-free.
 //! - [`csv`]: the per-step CSV format (header and rows).
 //! - [`plot`]: the three-panel PNG of θ1 with its reference, θ2 and u (the paper's Figs. 5, 6).
 //! - [`output`]: files that appear only when complete (temporary file, then rename).
@@ -25,6 +27,7 @@ pub mod args;
 pub mod config;
 pub mod control;
 pub mod csv;
+pub mod emulate;
 pub mod output;
 pub mod plot;
 pub mod simulate;
@@ -105,5 +108,6 @@ pub fn run(cli: args::Cli) -> Result<(), CliError> {
         args::Command::Simulate(s) => simulate::run(&s, &mut out),
         args::Command::Watch(w) => watch::run(&w, &mut out),
         args::Command::Control(c) => control::run(&c, &mut out),
+        args::Command::EmulateDevice(e) => emulate::run(&e, &mut out),
     }
 }

@@ -9,6 +9,10 @@ use std::process::{Command, Output};
 
 use serde_json::Value;
 
+/// `pendulab emulate-device` against the lab's device link.
+#[path = "cli/device.rs"]
+mod device;
+
 fn pendulab(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_pendulab"))
         .args(args)

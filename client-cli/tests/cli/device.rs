@@ -1,0 +1,200 @@
+//! `pendulab emulate-device` as a real process, driven by the lab's `DeviceLink`. Every
+//! wait is bounded; the emulator is killed when a test ends, passing or not.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::thread;
+use std::time::{Duration, Instant};
+
+use pendulab_lab::device::{Calibration, DeviceLink, DeviceUrl, LinkOptions, LinkState};
+use pendulab_protocol::device::{status, FaultCode};
+
+const WAIT: Duration = Duration::from_secs(10);
+
+/// A running emulator, killed on drop.
+struct Emulator {
+    child: Child,
+    /// The first line it printed (`udp: ADDR` or `pty: PATH`).
+    address: String,
+}
+
+impl Emulator {
+    fn start(args: &[&str]) -> Emulator {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_pendulab"))
+            .arg("emulate-device")
+            .args(args)
+            // Bounded even if the test's kill never runs.
+            .args(["--duration-s", "60"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start pendulab emulate-device");
+        let stdout = child.stdout.take().expect("stdout");
+        let (tx, rx) = mpsc::channel();
+        thread::spawn(move || {
+            let mut line = String::new();
+            let _ = BufReader::new(stdout).read_line(&mut line);
+            let _ = tx.send(line);
+        });
+        let address = match rx.recv_timeout(WAIT) {
+            Ok(line) => line.trim().to_string(),
+            Err(_) => {
+                let _ = child.kill();
+                panic!("the emulator printed no address within {WAIT:?}");
+            }
+        };
+        Emulator { child, address }
+    }
+
+    fn url(&self) -> DeviceUrl {
+        let url = if let Some(addr) = self.address.strip_prefix("udp: ") {
+            format!("udp://{addr}")
+        } else if let Some(path) = self.address.strip_prefix("pty: ") {
+            format!("serial://{path}")
+        } else {
+            panic!("unexpected first line {:?}", self.address)
+        };
+        url.parse().expect("a device URL")
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn up(link: &DeviceLink) {
+    assert!(
+        link.wait_for(WAIT, |s| s.state == LinkState::Up).is_some(),
+        "not up: {:?}",
+        link.status()
+    );
+}
+
+/// The latest measurement's status once it satisfies `pred` (bounded).
+fn status_until(link: &DeviceLink, pred: impl Fn(u16) -> bool) -> u16 {
+    let deadline = Instant::now() + WAIT;
+    loop {
+        if let Some(m) = link.latest() {
+            if pred(m.measurement.status) {
+                return m.measurement.status;
+            }
+        }
+        assert!(
+            Instant::now() < deadline,
+            "status never matched: {:?}",
+            link.latest()
+        );
+        thread::sleep(Duration::from_millis(1));
+    }
+}
+
+#[test]
+fn emulator_over_udp_says_hello_streams_at_1khz_and_its_watchdog_trips() {
+    let emu = Emulator::start(&["--udp", "127.0.0.1:0", "--watchdog-ms", "50"]);
+    assert!(
+        emu.address.starts_with("udp: 127.0.0.1:"),
+        "{}",
+        emu.address
+    );
+    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    up(&link);
+    let hello = link.status().hello.unwrap();
+    assert_eq!(hello.counts_per_rev, [4096, 4096]);
+    assert_eq!(hello.max_rate_hz, 1000);
+    // Held at the preset's initial state until enabled: θ1 = π/4, θ2 = π/2 (upright).
+    status_until(&link, |_| true);
+    let cal = Calibration::from_hello(&hello);
+    let [t1, t2] = cal.angles_rad(link.latest().unwrap().measurement.counts);
+    assert!((t1 - std::f64::consts::FRAC_PI_4).abs() < 0.01, "θ1 {t1}");
+    assert!((t2 - std::f64::consts::FRAC_PI_2).abs() < 0.01, "θ2 {t2}");
+
+    let before = link.stats().measurements_rx;
+    let t0 = Instant::now();
+    thread::sleep(Duration::from_secs(1));
+    let n = link.stats().measurements_rx - before;
+    let rate = n as f64 / t0.elapsed().as_secs_f64();
+    eprintln!("emulator → host: {rate:.0} measurements/s");
+    // ~1000 at 1 kHz; a stalled or unpaced emulator breaks this, the host's noise does not.
+    assert!((200.0..1500.0).contains(&rate), "{rate} measurements/s");
+
+    // Enabled and commanded: the device reports ENABLED.
+    link.enable().unwrap();
+    for k in 0..100 {
+        link.send_command(k, 0.5);
+        thread::sleep(Duration::from_millis(1));
+    }
+    let st = status_until(&link, |s| s & status::ENABLED != 0);
+    assert_eq!(st & status::FAULT, 0);
+    // The host goes silent: the watchdog zeroes torque and says why.
+    let silent = Instant::now();
+    let s = link
+        .wait_for(WAIT, |s| s.fault.is_some())
+        .expect("a fault after silence");
+    assert_eq!(s.fault.unwrap().code, FaultCode::WATCHDOG);
+    assert!(
+        silent.elapsed() >= Duration::from_millis(40),
+        "not before 50 ms"
+    );
+    let st = status_until(&link, |s| s & status::FAULT != 0);
+    assert_eq!(st & status::ENABLED, 0, "torque is off in fault");
+
+    // A fresh handshake recovers the board.
+    link.request_hello().unwrap();
+    assert!(link.wait_for(WAIT, |s| s.hellos >= 2).is_some());
+    status_until(&link, |s| s == 0);
+    link.enable().unwrap();
+    link.send_command(1000, 0.1);
+    status_until(&link, |s| s & status::ENABLED != 0);
+    let stats = link.close();
+    assert_eq!(stats.crc_errors + stats.decode_errors, 0, "{stats:?}");
+}
+
+#[test]
+fn emulator_on_a_pty_prints_a_path_the_link_can_open() {
+    let emu = Emulator::start(&["--pty"]);
+    assert!(emu.address.starts_with("pty: /dev/"), "{}", emu.address);
+    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    up(&link);
+    let seq = |l: &DeviceLink| l.latest().map(|m| m.measurement.seq);
+    let deadline = Instant::now() + WAIT;
+    while seq(&link).is_none_or(|s| s < 50) {
+        assert!(Instant::now() < deadline, "no stream over the pty");
+        thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[test]
+fn emulator_fault_injection_shows_up_in_the_link_counters() {
+    let emu = Emulator::start(&[
+        "--udp",
+        "127.0.0.1:0",
+        "--corrupt-pct",
+        "10",
+        "--drop-pct",
+        "10",
+        "--seed",
+        "3",
+    ]);
+    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    up(&link);
+    thread::sleep(Duration::from_millis(500));
+    let s = link.stats();
+    // 10 % of ~500 frames corrupted, 10 % dropped: dozens each, never zero.
+    assert!(s.crc_errors + s.decode_errors >= 5, "{s:?}");
+    assert!(s.measurements_missed >= 10, "{s:?}");
+}
+
+#[test]
+fn emulator_without_a_transport_is_a_usage_error() {
+    let out = Command::new(env!("CARGO_BIN_EXE_pendulab"))
+        .args(["emulate-device", "--preset", "table1"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--udp ADDR") && err.contains("--pty"), "{err}");
+}
