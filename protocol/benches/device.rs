@@ -47,5 +47,10 @@ fn stream_decode_100_measurements(b: Bencher) {
     let (frame, n) = encode_array(&MEASUREMENT);
     let stream: Vec<u8> = (0..100).flat_map(|_| frame[..n].iter().copied()).collect();
     let mut decoder = FrameDecoder::new();
-    b.bench_local(|| decoder.feed(black_box(&stream)).filter(Result::is_ok).count());
+    b.bench_local(|| {
+        decoder
+            .feed(black_box(&stream))
+            .filter(Result::is_ok)
+            .count()
+    });
 }
