@@ -280,6 +280,12 @@ pub struct DeviceLink {
     threads: Vec<JoinHandle<()>>,
 }
 
+// A `Plant` must be `Send`, and the link is shared by a loop and its owner: keep it so.
+const _: () = {
+    const fn send_sync<T: Send + Sync>() {}
+    send_sync::<DeviceLink>();
+};
+
 impl std::fmt::Debug for DeviceLink {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("DeviceLink")

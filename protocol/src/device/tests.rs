@@ -354,3 +354,37 @@ fn device_md_examples_are_exactly_what_the_encoder_produces() {
     );
     check_example("enable", &Message::Enable);
 }
+
+#[test]
+fn device_md_sizes_and_type_table_match_the_code() {
+    // "| `0x10` | Measurement | device → host | 24 |": every type the spec lists has the
+    // code's payload length, and every type the code knows is listed.
+    let mut listed = Vec::new();
+    for line in DEVICE_MD.lines() {
+        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        let [_, t, _, _, len, _] = cells[..] else {
+            continue;
+        };
+        let Some(hex) = t.strip_prefix("`0x").and_then(|t| t.strip_suffix('`')) else {
+            continue;
+        };
+        let t = u8::from_str_radix(hex, 16).unwrap();
+        assert_eq!(payload_len(t), Some(len.parse().unwrap()), "type {t:#04x}");
+        listed.push(t);
+    }
+    let known: Vec<u8> = (0..=255u8).filter(|&t| payload_len(t).is_some()).collect();
+    listed.sort_unstable();
+    assert_eq!(listed, known);
+    for needle in [
+        format!(
+            "a COBS body\n  is at most {MAX_ENCODED_LEN} bytes and a frame at most {MAX_FRAME_LEN}"
+        ),
+        format!("more than {MAX_ENCODED_LEN} non-zero"),
+        format!("a payload is at most {MAX_PAYLOAD_LEN} bytes"),
+    ] {
+        assert!(
+            DEVICE_MD.contains(&needle),
+            "DEVICE.md should say {needle:?}"
+        );
+    }
+}
