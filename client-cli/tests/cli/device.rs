@@ -189,6 +189,32 @@ fn emulator_fault_injection_shows_up_in_the_link_counters() {
 }
 
 #[test]
+fn emulator_injected_fault_and_pulled_cable_reach_the_host() {
+    let emu = Emulator::start(&[
+        "--udp",
+        "127.0.0.1:0",
+        "--fault-after-s",
+        "0.3",
+        "--fault-code",
+        "overcurrent",
+        "--stop-after-s",
+        "1",
+    ]);
+    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    up(&link);
+    let s = link
+        .wait_for(WAIT, |s| s.fault.is_some())
+        .expect("the injected fault");
+    assert_eq!(s.fault.unwrap().code, FaultCode::OVERCURRENT);
+    let t0 = Instant::now();
+    let s = link
+        .wait_for(WAIT, |s| matches!(s.state, LinkState::Lost { .. }))
+        .expect("the link is lost once the device stops");
+    // The device stops at 1 s; the link notices after lost_after (200 ms).
+    assert!(t0.elapsed() >= Duration::from_millis(300), "{s:?}");
+}
+
+#[test]
 fn emulator_without_a_transport_is_a_usage_error() {
     let out = Command::new(env!("CARGO_BIN_EXE_pendulab"))
         .args(["emulate-device", "--preset", "table1"])
