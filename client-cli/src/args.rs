@@ -203,7 +203,8 @@ pub struct EmulateArgs {
     /// as `serial://PATH`.
     #[arg(long)]
     pub pty: bool,
-    /// The pendulum: `table1` or `figure6`; it starts at the maneuver's initial state.
+    /// The pendulum: `table1` or `figure6`; it is held at the maneuver's initial state
+    /// until the first Enable (and put back there by each HelloRequest).
     #[arg(long, default_value = "table1", value_name = "NAME")]
     pub preset: String,
     /// Change one physical setting (as `simulate --set`: m1, m2, l1, l2, d1, d2, g, ts, …).

@@ -2,9 +2,9 @@
 //! with never-block hand-offs to the control loop.
 //!
 //! The hot path, written where it lives: the loop calls [`DeviceLink::latest`] (a seqlock
-//! read) and [`DeviceLink::send_command`] (a seqlock write and an unpark). Neither takes a
-//! lock, allocates or waits for I/O; every read and write of the transport happens on the
-//! link's own threads. Everything else (state, Hello, Fault) sits behind a mutex that the
+//! read) and [`DeviceLink::send_command`] (a seqlock write and an unpark: one futex wake
+//! when the writer sleeps). Neither takes a lock, allocates or waits for I/O; every read
+//! and write of the transport happens on the link's own threads. Everything else (state, Hello, Fault) sits behind a mutex that the
 //! loop never touches.
 
 use std::io::{self, Read, Write};
