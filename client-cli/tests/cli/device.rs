@@ -150,6 +150,10 @@ fn emulator_over_udp_says_hello_streams_at_1khz_and_its_watchdog_trips() {
     link.send_command(1000, 0.1);
     status_until(&link, |s| s & status::ENABLED != 0);
     let stats = link.close();
+    eprintln!(
+        "host ⇄ emulator: heartbeat round trip {:?} µs, {} of {} measurements missed",
+        stats.heartbeat_rtt_us, stats.measurements_missed, stats.measurements_rx
+    );
     assert_eq!(stats.crc_errors + stats.decode_errors, 0, "{stats:?}");
 }
 
