@@ -17,6 +17,8 @@
 //! - [`export`]: a run's samples as CSV or MCAP.
 //! - [`telemetry`]: per-session fan-out of the loop's samples and events to subscribers.
 //! - [`external`]: the external controller's port: observations out, torques in.
+//! - [`device`]: the host side of a device link (UDP or serial, its own I/O threads),
+//!   device URLs and the counts → radians calibration.
 //! - [`plant`]: which [`pendulab_control::plant::Plant`] a session drives.
 //! - [`shard`]: the real-time shards; the 1 kHz path, top to bottom, is `Job` in there.
 //! - [`session`]: sessions and their life (idle → running ⇄ paused → ended).
@@ -24,6 +26,7 @@
 
 pub mod body;
 pub mod clock;
+pub mod device;
 pub mod error;
 pub mod export;
 pub mod external;
