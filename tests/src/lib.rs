@@ -54,23 +54,25 @@ fn profile_is_release() -> bool {
 /// (a no-op when it is up to date), in the same profile as the tests.
 pub fn server_binary() -> HarnessResult<PathBuf> {
     static BIN: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    BIN.get_or_init(|| build_binary("pendulab-server", "pendulab-server"))
-        .clone()
+    BIN.get_or_init(|| build_binary("pendulab-server")).clone()
 }
 
 /// The CLI binary `pendulab`, built with cargo the first time it is asked for in this
 /// process, in the same profile as the tests.
 pub fn cli_binary() -> HarnessResult<PathBuf> {
     static BIN: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    BIN.get_or_init(|| build_binary("pendulab-cli", "pendulab"))
-        .clone()
+    BIN.get_or_init(|| build_binary("pendulab")).clone()
 }
 
-/// Builds `bin` of `package` with cargo in the tests' profile and returns its path.
-fn build_binary(package: &str, bin: &str) -> Result<PathBuf, String> {
+/// Builds the workspace's binaries with cargo in the tests' profile and returns the path
+/// of `bin`.
+fn build_binary(bin: &str) -> Result<PathBuf, String> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
-    cmd.args(["build", "-p", package, "--bin", bin]);
+    // Every binary of the workspace, so the feature set is the one `cargo test --workspace`
+    // already built its dependencies with (`-p` alone resolves other features and rebuilds
+    // tokio, hyper and zenoh a second time).
+    cmd.args(["build", "--workspace", "--bins"]);
     let release = profile_is_release();
     if release {
         cmd.arg("--release");
@@ -79,7 +81,7 @@ fn build_binary(package: &str, bin: &str) -> Result<PathBuf, String> {
         .status()
         .map_err(|e| format!("running cargo build: {e}"))?;
     if !status.success() {
-        return Err(format!("cargo build -p {package} failed: {status}"));
+        return Err(format!("cargo build --workspace --bins failed: {status}"));
     }
     let path = target_dir()
         .join(if release { "release" } else { "debug" })

@@ -1,13 +1,14 @@
-//! `pendulab-rt-bench`: how many concurrent 1 kHz simulated sessions this machine holds.
+//! `rt_bench`: how many concurrent 1 kHz simulated sessions this machine holds.
 //!
-//! Drives the server's real scheduler, jobs, plants and recorder (a scratch SQLite store),
+//! Drives the lab's real scheduler, jobs, plants and recorder (a scratch SQLite store),
 //! without HTTP. For each session count N it runs N Table 1 LQG sessions for a few
 //! seconds and reports steps, missed deadlines, and period/lateness p50/p99/max over all
 //! sessions. Before each point it runs a baseline in the same conditions: one thread that
 //! only paces itself at 1 kHz (sleep to 150 µs before each deadline, then spin) with no
 //! work, counted with the same miss rule, so the machine's own stalls are measured beside
-//! the scheduler's. Run it in release: `cargo run --release -p pendulab-server --bin
-//! pendulab-rt-bench -- [--seconds S] [--threads N] [--rt-priority P] 1 50 100 150`.
+//! the scheduler's. It needs only the lab (no HTTP, no zenoh), so it builds quickly. Run it
+//! in release: `cargo run --release -p pendulab-lab --example rt_bench -- [--seconds S]
+//! [--threads N] [--rt-priority P] 1 50 100 150`.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
