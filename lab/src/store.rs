@@ -44,6 +44,14 @@ pub enum StoreError {
     /// The writer's queue is full.
     #[error("the run store is busy")]
     Busy,
+    /// Another server holds the data directory.
+    #[error("data directory {path} is in use by another pendulab-server ({holder}); stop it or choose another --data-dir")]
+    InUse {
+        /// The directory.
+        path: PathBuf,
+        /// Who holds it, as its lock file says (`pid N`).
+        holder: String,
+    },
 }
 
 /// What a run records as its kind.
@@ -134,6 +142,53 @@ pub struct Store {
     writer: Mutex<Option<JoinHandle<()>>>,
     /// The database file.
     path: PathBuf,
+    /// The data directory's exclusive lock, held for the store's life (released by the OS
+    /// when the process ends, however it ends).
+    _lock: std::fs::File,
+}
+
+/// The data directory's lock file: it holds the owner's pid, for the message a second
+/// server prints.
+const LOCK_FILE: &str = "pendulab.lock";
+
+/// Takes the data directory for this process alone: a second server on the same directory
+/// would mark this one's live runs as crashed and serve rows this one deletes.
+fn lock_dir(data_dir: &Path) -> Result<std::fs::File, StoreError> {
+    use std::io::{Read as _, Seek as _, Write as _};
+    let path = data_dir.join(LOCK_FILE);
+    let dir_err = |source| StoreError::Dir {
+        path: path.clone(),
+        source,
+    };
+    let mut f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(dir_err)?;
+    match f.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let mut holder = String::new();
+            let _ = f.read_to_string(&mut holder);
+            let holder = holder.trim();
+            return Err(StoreError::InUse {
+                path: data_dir.to_path_buf(),
+                holder: if holder.is_empty() {
+                    "unknown pid".into()
+                } else {
+                    holder.chars().take(64).collect()
+                },
+            });
+        }
+        Err(std::fs::TryLockError::Error(e)) => return Err(dir_err(e)),
+    }
+    f.set_len(0).map_err(dir_err)?;
+    f.rewind().map_err(dir_err)?;
+    write!(f, "pid {}", std::process::id()).map_err(dir_err)?;
+    f.flush().map_err(dir_err)?;
+    Ok(f)
 }
 
 /// Milliseconds since the Unix epoch, now.
@@ -196,6 +251,7 @@ impl Store {
             path: data_dir.to_path_buf(),
             source,
         })?;
+        let lock = lock_dir(data_dir)?;
         let path = data_dir.join(DB_FILE);
         let conn = open_conn(&path)?;
         conn.execute_batch(SCHEMA)?;
@@ -224,6 +280,7 @@ impl Store {
             tx: Mutex::new(Some(tx)),
             writer: Mutex::new(Some(writer)),
             path,
+            _lock: lock,
         })
     }
 
@@ -584,5 +641,31 @@ impl Reader {
             });
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+
+    #[test]
+    fn one_store_per_data_directory() {
+        let dir = std::env::temp_dir().join(format!("pendulab-lock-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let first = Store::open(&dir, 4).expect("the first store opens");
+        match Store::open(&dir, 4) {
+            Err(StoreError::InUse { holder, .. }) => {
+                assert_eq!(holder, format!("pid {}", std::process::id()))
+            }
+            Err(other) => panic!("{other}"),
+            Ok(_) => panic!("a second store opened the same directory"),
+        }
+        first.close();
+        drop(first);
+        let again = Store::open(&dir, 4).expect("free again once the first is gone");
+        again.close();
+        drop(again);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

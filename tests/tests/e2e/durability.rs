@@ -132,3 +132,33 @@ fn sigkill_during_a_real_time_run_leaves_finished_runs_intact() {
         assert_eq!(r["summary"], sim["summary"]);
     }
 }
+
+#[test]
+fn a_second_server_on_the_same_data_directory_refuses_to_start() {
+    let _s = serial();
+    let dir = TempDir::new("lock").unwrap();
+    let first = Server::start(dir.path()).unwrap();
+    let (_, s) = json_of(first.post("/api/v1/sessions", &json!({})).unwrap()).unwrap();
+    let out = std::process::Command::new(pendulab_tests::server_binary().unwrap())
+        .args([
+            "--listen",
+            "127.0.0.1:0",
+            "--zenoh-listen",
+            "tcp/127.0.0.1:0",
+        ])
+        .arg("--data-dir")
+        .arg(dir.path())
+        .env("PENDULAB_LOG", "warn")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the second server exited non-zero");
+    assert!(
+        stderr.contains("in use by another pendulab-server") && stderr.contains("pid "),
+        "names the holder: {stderr}"
+    );
+    // The first server is untouched: its session is still there.
+    let id = s["id"].as_str().unwrap();
+    let (st, _) = json_of(first.get(&format!("/api/v1/sessions/{id}")).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::OK);
+}
