@@ -1,7 +1,17 @@
 //! Transport-neutral decoding of JSON documents: one function that the HTTP and zenoh
 //! adapters both call, so a misspelt field is named the same way on every transport.
+//!
+//! Creation and simulate requests are partial documents: [`decode`] merges them (RFC 7396,
+//! [`pendulab_protocol::merge_patch`]) over their preset before decoding, and
+//! [`decode_patch`] merges a `PATCH` body over a session's configuration. Either way the
+//! merged document is decoded whole, so unknown fields and wrong types are named as usual.
 
+use pendulab_protocol::merge_patch::merge_patch;
+use pendulab_protocol::session::{CreateSession, SimulateRequest};
+use pendulab_protocol::{presets, RunConfig};
 use serde::de::DeserializeOwned;
+use serde::Serialize;
+use serde_json::Value;
 
 use crate::error::LabError;
 
@@ -10,25 +20,154 @@ use crate::error::LabError;
 pub trait BodyPrefix {
     /// The prefix, empty for top-level documents.
     const PREFIX: &'static str;
+
+    /// Whether bodies are merged over [`BodyPrefix::base`] (partial documents).
+    const MERGED: bool = false;
+
+    /// The document a body is merged over (RFC 7396) before it is decoded, for documents
+    /// whose parts may be partial; `None` (the default): the body is the whole document.
+    fn base(_body: &Value) -> Result<Option<Value>, LabError> {
+        Ok(None)
+    }
 }
 
-/// Parses a JSON document, naming the field of a structural error.
+/// Parses a JSON document (merged over its [`BodyPrefix::base`], if any), naming the
+/// field of a structural error.
 pub fn decode<T: DeserializeOwned + BodyPrefix>(bytes: &[u8]) -> Result<T, LabError> {
-    let de = &mut serde_json::Deserializer::from_slice(bytes);
-    match serde_path_to_error::deserialize::<_, T>(de) {
-        Ok(v) => Ok(v),
-        Err(err) => {
-            let path = err.path().to_string();
-            let inner = err.into_inner();
-            let syntax = !matches!(inner.classify(), serde_json::error::Category::Data);
-            let message = strip_position(&inner.to_string());
-            let field = (!syntax).then(|| field_of(T::PREFIX, &path, &message));
-            Err(LabError::BadBody {
-                syntax,
-                detail: message,
-                field,
-            })
+    // Only a merged document needs the detour through a Value.
+    let is_object = bytes
+        .iter()
+        .find(|b| !b.is_ascii_whitespace())
+        .is_some_and(|b| *b == b'{');
+    if T::MERGED && is_object {
+        let body = parse_value(bytes)?;
+        if let Some(mut base) = T::base(&body)? {
+            merge_parts(&mut base, &body);
+            return decode_value(base);
         }
+    }
+    let de = &mut serde_json::Deserializer::from_slice(bytes);
+    serde_path_to_error::deserialize::<_, T>(de).map_err(|e| named::<T>(e))
+}
+
+/// Merges a `PATCH` body (RFC 7396) over `current` and decodes the result whole: the
+/// changed document, or an error naming the field. `current` is not touched.
+pub fn decode_patch<T: Serialize + DeserializeOwned + BodyPrefix>(
+    current: &T,
+    patch: &[u8],
+) -> Result<T, LabError> {
+    let patch = parse_value(patch)?;
+    let mut doc = serde_json::to_value(current)
+        .map_err(|e| LabError::Internal(format!("serializing the current document: {e}")))?;
+    merge_parts(&mut doc, &patch);
+    decode_value(doc)
+}
+
+/// A JSON document as a value (a syntax error is a [`LabError::BadBody`] with `syntax`).
+fn parse_value(bytes: &[u8]) -> Result<Value, LabError> {
+    serde_json::from_slice(bytes).map_err(|e| LabError::BadBody {
+        syntax: true,
+        detail: strip_position(&e.to_string()),
+        field: None,
+    })
+}
+
+/// Decodes a merged document, naming the field of a structural error.
+fn decode_value<T: DeserializeOwned + BodyPrefix>(doc: Value) -> Result<T, LabError> {
+    serde_path_to_error::deserialize::<_, T>(doc).map_err(|e| named::<T>(e))
+}
+
+fn named<T: BodyPrefix>(err: serde_path_to_error::Error<serde_json::Error>) -> LabError {
+    let path = err.path().to_string();
+    let inner = err.into_inner();
+    let syntax = !matches!(inner.classify(), serde_json::error::Category::Data);
+    let message = strip_position(&inner.to_string());
+    let field = (!syntax).then(|| field_of(T::PREFIX, &path, &message));
+    LabError::BadBody {
+        syntax,
+        detail: message,
+        field,
+    }
+}
+
+/// RFC 7396 merge, with one rule for tagged parts: a `controller` (at the top or under
+/// `config`) whose patch names another `kind` replaces the base's controller instead of
+/// merging into it (an LQR has no EKF fields to keep).
+fn merge_parts(base: &mut Value, patch: &Value) {
+    for scope in [None, Some("config")] {
+        let (b, p) = match scope {
+            None => (Some(&mut *base), Some(patch)),
+            Some(s) => (base.get_mut(s), patch.get(s)),
+        };
+        let (Some(b), Some(p)) = (b, p) else { continue };
+        let new_kind = p.get("controller").and_then(|c| c.get("kind"));
+        let Some(Value::String(kind)) = new_kind else {
+            continue;
+        };
+        if let Some(c) = b.get_mut("controller") {
+            if c.get("kind").and_then(Value::as_str) != Some(kind.as_str()) {
+                *c = Value::Object(serde_json::Map::new());
+            }
+        }
+    }
+    merge_patch(base, patch);
+}
+
+/// The configuration of a named preset (default Table 1), or an error naming `preset`.
+pub fn preset_config(name: Option<&str>) -> Result<RunConfig, LabError> {
+    let Some(name) = name else {
+        return Ok(presets::table1());
+    };
+    presets::by_name(name).ok_or_else(|| {
+        LabError::invalid(
+            "preset",
+            format!("must be one of: {}", presets::NAMES.join(", ")),
+        )
+    })
+}
+
+/// The preset a request body names; one that is not a string is left to the decoder.
+fn preset_of(body: &Value) -> Result<RunConfig, LabError> {
+    preset_config(body.get("preset").and_then(Value::as_str))
+}
+
+fn to_value<T: Serialize>(doc: &T) -> Result<Value, LabError> {
+    serde_json::to_value(doc).map_err(|e| LabError::Internal(format!("serializing a preset: {e}")))
+}
+
+impl BodyPrefix for CreateSession {
+    const PREFIX: &'static str = "";
+    const MERGED: bool = true;
+
+    fn base(body: &Value) -> Result<Option<Value>, LabError> {
+        let cfg = preset_of(body)?;
+        to_value(&CreateSession {
+            params: Some(cfg.params),
+            controller: Some(cfg.controller),
+            maneuver: Some(cfg.maneuver),
+            sensor: Some(cfg.sensor),
+            loop_: Some(cfg.loop_),
+            ..CreateSession::default()
+        })
+        .map(Some)
+    }
+}
+
+impl BodyPrefix for SimulateRequest {
+    const PREFIX: &'static str = "";
+    const MERGED: bool = true;
+
+    fn base(body: &Value) -> Result<Option<Value>, LabError> {
+        // A session's run takes the session's configuration: nothing to merge over.
+        if body.get("session").is_some_and(|s| !s.is_null()) {
+            return Ok(None);
+        }
+        let cfg = preset_of(body)?;
+        to_value(&SimulateRequest {
+            config: Some(cfg),
+            ..SimulateRequest::default()
+        })
+        .map(Some)
     }
 }
 
@@ -80,8 +219,7 @@ body_prefix! {
     pendulab_protocol::SensorSpec => "sensor",
     pendulab_protocol::LoopSpec => "loop",
     pendulab_protocol::RunConfig => "",
-    pendulab_protocol::session::CreateSession => "",
-    pendulab_protocol::session::SimulateRequest => "",
+    pendulab_protocol::session::SessionConfig => "",
     pendulab_protocol::session::AnalysisRequest => "",
     pendulab_protocol::external::TorqueCmd => "",
 }
@@ -89,6 +227,7 @@ body_prefix! {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use pendulab_protocol::session::{CreateSession, SimulateRequest};
     use pendulab_protocol::{PendulumParams, RunConfig};
 
     fn field(e: LabError) -> (bool, Option<String>) {
@@ -103,14 +242,73 @@ mod tests {
         let err = decode::<PendulumParams>(
             br#"{"m1":0.3,"m2":0.5,"l1":0.3,"l2":0.3,"d1":0.01,"d2":0.01,"mass":1}"#,
         )
-        .err()
-        .expect("refused");
+        .expect_err("refused");
         assert_eq!(field(err), (false, Some("params.mass".into())));
-        let err = decode::<RunConfig>(br#"{"params":{"m1":"x"}}"#)
-            .err()
-            .expect("refused");
+        let err = decode::<RunConfig>(br#"{"params":{"m1":"x"}}"#).expect_err("refused");
         assert_eq!(field(err), (false, Some("params.m1".into())));
-        let err = decode::<RunConfig>(br#"{"params":"#).err().expect("refused");
+        let err = decode::<RunConfig>(br#"{"params":"#).expect_err("refused");
         assert_eq!(field(err), (true, None));
+    }
+
+    #[test]
+    fn creation_merges_a_partial_part_over_the_preset() {
+        let c: CreateSession = decode(br#"{"params":{"m2":0.1}}"#).expect("merged");
+        let p = c.params.expect("params");
+        assert_eq!((p.m1, p.m2, p.l1), (0.3, 0.1, 0.3));
+        assert_eq!(c.controller, Some(RunConfig::default().controller));
+        let c: CreateSession =
+            decode(br#"{"preset":"figure6","maneuver":{"duration_s":2}}"#).expect("merged");
+        let fig6 = presets::figure6();
+        assert_eq!(c.params, Some(fig6.params));
+        assert_eq!(c.controller, Some(fig6.controller));
+        assert_eq!(c.maneuver.expect("maneuver").duration_s, 2.0);
+        // A controller of another kind replaces the preset's (no EKF fields left behind).
+        let c: CreateSession = decode(br#"{"controller":{"kind":"lqr","rho":10}}"#).expect("lqr");
+        assert_eq!(
+            c.controller,
+            Some(pendulab_protocol::ControllerSpec::Lqr(
+                pendulab_protocol::LqrSpec {
+                    rho: 10.0,
+                    ..Default::default()
+                }
+            ))
+        );
+        // null removes a member: back to the part's own default.
+        let c: CreateSession = decode(br#"{"params":{"i_o1":null}}"#).expect("null");
+        assert_eq!(c.params.expect("params").i_o1, None);
+    }
+
+    #[test]
+    fn merged_documents_still_name_bad_fields() {
+        let err = decode::<CreateSession>(br#"{"params":{"mass":1}}"#).expect_err("refused");
+        assert_eq!(field(err), (false, Some("params.mass".into())));
+        let err = decode::<CreateSession>(br#"{"params":{"m1":null}}"#).expect_err("refused");
+        assert_eq!(field(err), (false, Some("params".into())));
+        let err = decode::<CreateSession>(br#"{"preset":"figure7"}"#).expect_err("refused");
+        match err {
+            LabError::Invalid(v) => assert_eq!(v.errors[0].field, "preset"),
+            other => panic!("{other:?}"),
+        }
+        let err =
+            decode::<SimulateRequest>(br#"{"config":{"loop":{"ts":"x"}}}"#).expect_err("refused");
+        assert_eq!(field(err), (false, Some("config.loop.ts".into())));
+        let err = decode::<CreateSession>(br#"{"params":"#).expect_err("refused");
+        assert_eq!(field(err), (true, None));
+    }
+
+    #[test]
+    fn a_patch_changes_one_field_and_keeps_the_rest() {
+        use pendulab_protocol::session::SessionConfig;
+        let current = SessionConfig::new(presets::figure6(), 2.0);
+        let next: SessionConfig =
+            decode_patch(&current, br#"{"params":{"m2":0.1}}"#).expect("patched");
+        assert_eq!(next.params.m2, 0.1);
+        assert_eq!(next.params.l1, 0.2);
+        assert_eq!(next.controller, current.controller);
+        assert_eq!(next.real_time_factor, 2.0);
+        let err = decode_patch(&current, br#"{"sensor":{"seed":-1}}"#).expect_err("refused");
+        assert_eq!(field(err), (false, Some("sensor.seed".into())));
+        let err = decode_patch(&current, br#"{"plant":"device"}"#).expect_err("refused");
+        assert_eq!(field(err), (false, Some("plant".into())));
     }
 }

@@ -7,12 +7,14 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use pendulab_control::closed_loop::{simulate, LoopCore};
+use pendulab_protocol::presets::{Preset, PresetList};
 use pendulab_protocol::session::{
     AnalysisRequest, RunInfo, RunList, SimulateRequest, SimulateResponse,
 };
 use pendulab_protocol::{Analysis, RunConfig, RunSummary, Sample, SessionState, SCHEMA_VERSION};
 use tokio::sync::Semaphore;
 
+use crate::body::preset_config;
 use crate::error::LabError;
 use crate::plant::PlantKind;
 use crate::session::{check_config, Sessions};
@@ -99,7 +101,10 @@ impl Lab {
     /// Batch runs and their steps since start.
     pub fn batch_totals(&self) -> (u64, u64) {
         use std::sync::atomic::Ordering::Relaxed;
-        (self.batch_runs.load(Relaxed), self.batch_steps.load(Relaxed))
+        (
+            self.batch_runs.load(Relaxed),
+            self.batch_steps.load(Relaxed),
+        )
     }
 
     /// Stops every running session with zero torque (runs finalized as stopped), lets the
@@ -137,16 +142,22 @@ impl Lab {
 
     /// One batch run, as fast as possible, recorded like any other run.
     pub async fn simulate(&self, req: SimulateRequest) -> Result<SimulateResponse, LabError> {
-        let (cfg, session_id) = match (req.session, req.config) {
-            (Some(_), Some(_)) => {
+        let (cfg, session_id) = match (req.session, req.preset, req.config) {
+            (Some(_), Some(_), _) | (Some(_), _, Some(_)) => {
                 return Err(LabError::invalid(
                     "session",
-                    "give either session or config, not both",
+                    "give either session or a preset and config, not both",
                 ))
             }
-            (Some(id), None) => (self.sessions.config(&id)?, Some(id)),
-            (None, Some(cfg)) => (cfg, None),
-            (None, None) => (RunConfig::default(), None),
+            (Some(id), None, None) => (self.sessions.config(&id)?, Some(id)),
+            (None, _, Some(cfg)) => {
+                // Named as it sits in the request: `config.params.m1`.
+                let mut e = pendulab_protocol::ValidationErrors::new();
+                pendulab_protocol::Validate::validate_into(&cfg, "config", &mut e);
+                e.into_result()?;
+                (cfg, None)
+            }
+            (None, preset, None) => (preset_config(preset.as_deref())?, None),
         };
         check_config(&cfg, self.max_run_steps)?;
         let _permit = self
@@ -227,6 +238,21 @@ impl Lab {
             .map_err(|e| LabError::Internal(format!("read task: {e}")))?
             .map_err(|e| LabError::Internal(e.to_string()))
     }
+}
+
+/// Every preset (`GET /api/v1/presets`).
+pub fn presets() -> PresetList {
+    PresetList {
+        presets: pendulab_protocol::presets::all(),
+    }
+}
+
+/// One preset by name, or not found.
+pub fn preset(name: &str) -> Result<Preset, LabError> {
+    pendulab_protocol::presets::preset(name).ok_or_else(|| LabError::NotFound {
+        what: "preset",
+        id: name.into(),
+    })
 }
 
 async fn analyze(cfg: RunConfig, theta1: Option<f64>) -> Result<Analysis, LabError> {

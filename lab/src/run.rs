@@ -243,8 +243,7 @@ impl RunHandle {
     /// Waits (at most `timeout`) until the loop has ended the run; returns its status.
     pub async fn ended(&self, timeout: Duration) -> Option<RunStatus> {
         let mut rx = self.shared.status();
-        let waited =
-            tokio::time::timeout(timeout, rx.wait_for(|s| s.state.is_terminal())).await;
+        let waited = tokio::time::timeout(timeout, rx.wait_for(|s| s.state.is_terminal())).await;
         match waited {
             Ok(Ok(s)) => Some(s.clone()),
             _ => None,
@@ -292,7 +291,9 @@ mod tests {
         assert!(handle.ended(Duration::from_millis(10)).await.is_none());
         let ender = std::thread::spawn(move || {
             std::thread::sleep(Duration::from_millis(20));
-            shared.end(EndReason::Fault(FaultKind::Loop("theta2 left the safety envelope")));
+            shared.end(EndReason::Fault(FaultKind::Loop(
+                "theta2 left the safety envelope",
+            )));
         });
         let status = handle.ended(Duration::from_secs(5)).await.expect("ended");
         assert_eq!(status.state, SessionState::Faulted);

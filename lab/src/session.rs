@@ -11,12 +11,14 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
 use pendulab_control::closed_loop::LoopCore;
-use pendulab_protocol::session::{CreateSession, SessionFrame, SessionInfo, SessionStats};
+use pendulab_protocol::session::{
+    CreateSession, SessionConfig, SessionFrame, SessionInfo, SessionStats,
+};
 use pendulab_protocol::{RunConfig, SessionState, Validate, ValidationErrors, SCHEMA_VERSION};
 
+use crate::error::LabError;
 use crate::external::{ExternalError, ExternalPort, TorqueOutcome};
 use crate::plant::PlantKind;
-use crate::error::LabError;
 use crate::run::{Command, RunHandle, RunShared};
 use crate::shard::{self as rt, Job, Scheduler};
 use crate::store::{now_ms, RunKind, Store, StoreMsg};
@@ -245,12 +247,13 @@ impl Sessions {
             );
             return Err(e.into());
         };
+        let base = crate::body::preset_config(req.preset.as_deref())?;
         let config = RunConfig {
-            params: req.params.unwrap_or_default(),
-            controller: req.controller.unwrap_or_default(),
-            maneuver: req.maneuver.unwrap_or_default(),
-            sensor: req.sensor.unwrap_or_default(),
-            loop_: req.loop_.unwrap_or_default(),
+            params: req.params.unwrap_or(base.params),
+            controller: req.controller.unwrap_or(base.controller),
+            maneuver: req.maneuver.unwrap_or(base.maneuver),
+            sensor: req.sensor.unwrap_or(base.sensor),
+            loop_: req.loop_.unwrap_or(base.loop_),
         };
         let rtf = req.real_time_factor.unwrap_or(1.0);
         let mut errs = ValidationErrors::new();
@@ -396,8 +399,50 @@ impl Sessions {
             Part::Loop(l) => cfg.loop_ = l,
         }
         check_config(&cfg, self.max_run_steps)?;
+        let rtf = s.real_time_factor;
+        self.commit(s, cfg, rtf, what)
+    }
+
+    /// `PATCH /sessions/{id}`: an RFC 7396 merge patch over the session's configuration
+    /// and pacing ([`SessionConfig`]), validated whole; the same state rules as
+    /// [`Sessions::put`] (while running only the final θ1 may change). Nothing changes on
+    /// error.
+    pub fn patch(&self, id: &str, patch: &[u8]) -> Result<PutOutcome, LabError> {
+        let mut t = self.lock()?;
+        let s = t.get_mut(id).ok_or_else(|| LabError::NotFound {
+            what: "session",
+            id: id.into(),
+        })?;
+        let current = SessionConfig::new(s.config.clone(), s.real_time_factor);
+        let next: SessionConfig = crate::body::decode_patch(&current, patch)?;
+        let cfg = next.run_config();
+        let mut errs = ValidationErrors::new();
+        cfg.validate_into("", &mut errs);
+        if let Err(LabError::Invalid(e)) = check_rtf(next.real_time_factor) {
+            errs.errors.extend(e.errors);
+        }
+        errs.into_result()?;
+        check_config(&cfg, self.max_run_steps)?;
+        self.commit(s, cfg, next.real_time_factor, "change the configuration")
+    }
+
+    /// Writes a checked configuration and pacing, or hands a running loop its new target.
+    fn commit(
+        &self,
+        s: &mut Session,
+        cfg: RunConfig,
+        rtf: f64,
+        what: &str,
+    ) -> Result<PutOutcome, LabError> {
         let state = s.state();
         if s.starting || !(state == SessionState::Idle || state.is_terminal()) {
+            if rtf != s.real_time_factor {
+                let mut c = s.conflict(what);
+                if let LabError::Conflict { detail, .. } = &mut c {
+                    detail.push_str("; real_time_factor may change only while not running");
+                }
+                return Err(c);
+            }
             if s.starting || cfg == s.config {
                 return if cfg == s.config && !s.starting {
                     Ok(PutOutcome::Done(s.info()))
@@ -427,6 +472,7 @@ impl Sessions {
             return Err(c);
         }
         s.config = cfg;
+        s.real_time_factor = rtf;
         self.persist(s);
         Ok(PutOutcome::Done(s.info()))
     }
@@ -560,7 +606,9 @@ impl Sessions {
             } else {
                 (SessionState::Paused, SessionState::Running)
             };
-            run.shared.transition(from, to).map_err(|_| s.conflict(what))?;
+            run.shared
+                .transition(from, to)
+                .map_err(|_| s.conflict(what))?;
             Ok(s.info())
         })
     }
@@ -638,10 +686,12 @@ impl Sessions {
     /// `GET .../stats` (zeros before the first run).
     pub fn stats(&self, id: &str) -> Result<SessionStats, LabError> {
         let (run, external) = self.with(id, |s| Ok((s.run.clone(), s.external.clone())))?;
-        let mut stats = run.map(|r| r.shared.stats.snapshot()).unwrap_or(SessionStats {
-            v: SCHEMA_VERSION,
-            ..SessionStats::default()
-        });
+        let mut stats = run
+            .map(|r| r.shared.stats.snapshot())
+            .unwrap_or(SessionStats {
+                v: SCHEMA_VERSION,
+                ..SessionStats::default()
+            });
         stats.external = external.stats();
         Ok(stats)
     }

@@ -1,11 +1,12 @@
 //! The linear analysis at one equilibrium (what `pendulab analyze` and `/analysis` return).
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// Linearization, discretization, LQR design and observability at θ1 (paper eqs. 13–30, 37–44).
 ///
 /// Matrices are arrays of rows. Capitalized names follow the paper's symbols.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Analysis {
     /// Schema version of this document.

@@ -1,5 +1,6 @@
 //! Which controller closes the loop, and its tuning (paper §3).
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::validate::{join, Bound, Validate, ValidationErrors};
@@ -9,7 +10,7 @@ use crate::{Mat2, Mat4};
 pub const PAPER_SENSOR_ERROR: f64 = std::f64::consts::PI / 1620.0;
 
 /// The controller of a session or run, tagged by `kind`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum ControllerSpec {
     /// Gain-scheduled discrete LQR fed the true state (eqs. 26–30).
@@ -69,7 +70,7 @@ impl ControllerSpec {
 }
 
 /// LQR weights: Q1 = ρHᵀH (eq. 30) unless `q1` is given, Q2 = η (eq. 42).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LqrSpec {
     /// State weight ρ of Q1 = ρHᵀH (eq. 30).
@@ -94,7 +95,7 @@ impl Default for LqrSpec {
 }
 
 /// LQG: LQR weights plus the EKF's covariances (eqs. 35, 36, 43, 44).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LqgSpec {
     /// State weight ρ of Q1 = ρHᵀH (eq. 30).
@@ -135,7 +136,7 @@ impl Default for LqgSpec {
 }
 
 /// The plane in which desired poles are given.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum PolePlane {
     /// Continuous-time poles s (1/s), mapped to z = e^{s Ts}.
@@ -146,7 +147,7 @@ pub enum PolePlane {
 }
 
 /// One desired closed-loop pole, `re + i·im`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Pole {
     /// Real part.
@@ -157,7 +158,7 @@ pub struct Pole {
 }
 
 /// Pole placement (Ackermann), re-designed at every gain-schedule point.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PolePlacementSpec {
     /// Four desired poles; complex ones in conjugate pairs.
@@ -194,7 +195,7 @@ impl Default for PolePlacementSpec {
 }
 
 /// A constant torque, for identification and for watching the pendulum fall.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct OpenLoopSpec {
     /// Torque at joint O (N·m).
@@ -203,7 +204,7 @@ pub struct OpenLoopSpec {
 }
 
 /// What the loop does in a period whose external command is late or missing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Fallback {
     /// Keep the last applied torque.
@@ -216,7 +217,7 @@ pub enum Fallback {
 }
 
 /// A controller that runs in a client: the server waits for its torque each period.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ExternalSpec {
     /// How long after the start of a period the server waits for u_k (µs); must leave room
@@ -266,7 +267,7 @@ fn default_deadline_us() -> u32 {
 }
 
 /// The EKF's tuning with defaults resolved.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EkfSpec {
     /// Initial estimate covariance.

@@ -10,13 +10,14 @@
 //! command that misses the deadline leaves the period to the fallback; one for any other
 //! k is stale and ignored.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::session::Percentiles;
 use crate::State;
 
 /// `{"type":"observation"}`: what the loop knows at the start of period k.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ObservationMsg {
     /// Schema version.
@@ -39,7 +40,7 @@ pub struct ObservationMsg {
 }
 
 /// Messages the external-controller channel carries from the server (tagged by `type`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ExternalMsg {
     /// One period's observation.
@@ -48,7 +49,7 @@ pub enum ExternalMsg {
 
 /// The external controller's torque for one step (zenoh `cmd/torque` payload; on the
 /// WebSocket the same fields with `"type":"torque"`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TorqueCmd {
     /// The step the torque is for (the observation's k).
@@ -58,7 +59,7 @@ pub struct TorqueCmd {
 }
 
 /// `GET …/stats` → `external`: how the external controller kept up with the loop.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ExternalStats {
     /// Observations the loop published.

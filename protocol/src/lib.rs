@@ -8,19 +8,23 @@
 //! - [`sensor`]: the simulated angle sensors (noise, seed).
 //! - [`run`]: a whole experiment ([`run::RunConfig`]), its samples and its summary.
 //! - [`session`]: the server's session, stats and run documents, and its problem body.
-//! - [`presets`]: the paper's Table 1 and Figure 6 configurations.
+//! - [`merge_patch`]: RFC 7396 JSON merge patch, the one way a partial document changes a whole.
+//! - [`presets`]: the paper's Table 1 and Figure 6 configurations, and their wire form.
 //! - [`telemetry`]: live stream messages (frames, events, drop notices) and client commands.
 //! - [`keys`]: the zenoh key expressions under `pendulab/<node>/…`.
 //! - [`external`]: the external controller's observations, torque commands and stats.
 //!
 //! Everything here is serde data with `deny_unknown_fields`: a misspelt field is an
-//! error, never silently ignored. No async, no I/O.
+//! error, never silently ignored. Every wire type derives `schemars::JsonSchema`, so the
+//! server's OpenAPI document is generated from these types (the crate knows no HTTP).
+//! No async, no I/O.
 
 pub mod analysis;
 pub mod controller;
 pub mod external;
 pub mod keys;
 pub mod maneuver;
+pub mod merge_patch;
 pub mod params;
 pub mod presets;
 pub mod run;

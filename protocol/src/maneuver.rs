@@ -2,6 +2,7 @@
 
 use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::validate::{join, Bound, Validate, ValidationErrors};
@@ -11,7 +12,7 @@ use crate::State;
 pub const MAX_SCHEDULE_STEP: f64 = PI / 36.0;
 
 /// A maneuver: start somewhere, end at an upright equilibrium, via a gain schedule.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Maneuver {
     /// Initial state of the plant `[θ1, ω1, θ2, ω2]`; default Table 1: [π/4, 0, π/2, 0].
@@ -23,7 +24,9 @@ pub struct Maneuver {
     /// How the reference and the active linearization move along the path.
     #[serde(default)]
     pub schedule: ScheduleSpec,
-    /// Length of the run (s).
+    /// Length of the run (s), 0 < duration_s <= 86400.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 86_400.0))]
     #[serde(default = "default_duration")]
     pub duration_s: f64,
 }
@@ -53,7 +56,7 @@ fn default_duration() -> f64 {
 ///
 /// The paper says only that the reference is never more than π/36 from the point the active
 /// model was linearized at; the rule that moves it is ours to choose, so it is explicit here.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ScheduleRule {
     /// Timed stair: during stage j (`dwell_s` long) the model is linearized at p_j and the
@@ -69,7 +72,7 @@ pub enum ScheduleRule {
 }
 
 /// The gain schedule: grid step, rule and its timing.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ScheduleSpec {
     /// Which rule advances the reference.

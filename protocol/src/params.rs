@@ -1,5 +1,6 @@
 //! The pendulum's physical parameters (paper, Fig. 2 and Table 1).
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::validate::{join, Bound, Validate, ValidationErrors};
@@ -9,22 +10,34 @@ use crate::validate::{join, Bound, Validate, ValidationErrors};
 /// Link 1 (motor at joint O) and link 2 (passive joint A at the tip of link 1). Without
 /// explicit inertias both links are uniform rods: `I_O1 = m1 l1²/3`, `I_G2 = m2 l2²/12`,
 /// which turns the paper's eqs. (1)–(5) into eqs. (8) and (10).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PendulumParams {
-    /// Mass of link 1 (kg).
+    /// Mass of link 1 (kg), 0 < m1 <= 1000.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1000.0))]
     pub m1: f64,
-    /// Mass of link 2 (kg).
+    /// Mass of link 2 (kg), 0 < m2 <= 1000.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1000.0))]
     pub m2: f64,
-    /// Length of link 1, O to A (m).
+    /// Length of link 1, O to A (m), 0 < l1 <= 100.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 100.0))]
     pub l1: f64,
-    /// Length of link 2 (m); its centre of mass sits at l2/2.
+    /// Length of link 2 (m), 0 < l2 <= 100; its centre of mass sits at l2/2.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 100.0))]
     pub l2: f64,
-    /// Viscous damping at joint O (N·m·s).
+    /// Viscous damping at joint O (N·m·s), 0 <= d1 <= 1000.
+    #[schemars(range(min = 0.0, max = 1000.0))]
     pub d1: f64,
-    /// Viscous damping at joint A, on the relative speed ω2 − ω1 (N·m·s).
+    /// Viscous damping at joint A, on the relative speed ω2 − ω1 (N·m·s), 0 <= d2 <= 1000.
+    #[schemars(range(min = 0.0, max = 1000.0))]
     pub d2: f64,
-    /// Gravitational acceleration along −y (m/s²).
+    /// Gravitational acceleration along −y (m/s²), 0 < g <= 100.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 100.0))]
     #[serde(default = "default_g")]
     pub g: f64,
     /// Inertia of link 1 about O (kg·m²); `None` means a uniform rod, m1 l1²/3.

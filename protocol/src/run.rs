@@ -1,24 +1,31 @@
 //! A whole experiment: its configuration, its samples and its summary.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::validate::{join, Bound, Validate, ValidationErrors};
 use crate::{ControllerSpec, Maneuver, PendulumParams, SensorSpec, State};
 
 /// Timing and safety of the control loop.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LoopSpec {
-    /// Sampling period Ts (s); the paper's 0.001 (Table 1).
+    /// Sampling period Ts (s), 1e-5 <= ts <= 0.05; the paper's 0.001 (Table 1).
+    #[schemars(range(min = 1.0e-5, max = 0.05))]
     #[serde(default = "default_ts")]
     pub ts: f64,
-    /// RK4 sub-steps of the plant per control period (the torque is held between them).
+    /// RK4 sub-steps of the plant per control period, 1..=100 (the torque is held between them).
+    #[schemars(range(min = 1, max = 100))]
     #[serde(default = "default_substeps")]
     pub substeps: u32,
-    /// Torque limit |u| ≤ u_max (N·m): the motor saturates, which is not a fault.
+    /// Torque limit |u| ≤ u_max (N·m), 0 < u_max <= 1e4: the motor saturates, which is not a fault.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e4))]
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub u_max: Option<f64>,
-    /// Safety envelope: |θ2 − π/2| beyond this (rad) ends the run as diverged.
+    /// Safety envelope: |θ2 − π/2| beyond this (rad, 0 < value <= π) ends the run as diverged.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = std::f64::consts::PI))]
     #[serde(default = "default_theta2_limit")]
     pub theta2_limit_rad: f64,
 }
@@ -64,7 +71,7 @@ impl Validate for LoopSpec {
 }
 
 /// Everything a run needs; missing parts take the Table 1 defaults.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
     /// The pendulum.
@@ -157,7 +164,7 @@ impl RunConfig {
 }
 
 /// One control period, as recorded: the time it is valid for and what the loop saw and did.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Sample {
     /// Step index k.
@@ -178,7 +185,7 @@ pub struct Sample {
 }
 
 /// How a run went, in the numbers a rig builder needs.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RunSummary {
     /// Steps simulated.

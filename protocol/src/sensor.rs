@@ -1,5 +1,6 @@
 //! The simulated angle sensors.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::controller::PAPER_SENSOR_ERROR;
@@ -11,7 +12,7 @@ use crate::validate::{join, Bound, Validate, ValidationErrors};
 /// (σ ≈ 2.5°) makes its LQG loop diverge, while its published runs match a *standard
 /// deviation* of π/1620 rad (1/9°, an encoder's resolution). So the simulated sensors
 /// default to σ = π/1620 rad and the filter keeps R = (π/1620)·I as printed.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SensorSpec {
     /// Standard deviation of the noise on θ1 and θ2 (rad).

@@ -1,6 +1,7 @@
 //! The server's session and run documents: what `/api/v1/sessions` and `/api/v1/runs`
 //! take and return, and the RFC 9457 problem body of every error.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::validate::FieldError;
@@ -10,7 +11,7 @@ use crate::{
 };
 
 /// Where a session is in its life: idle → running ⇄ paused → finished | stopped | faulted.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 #[repr(u8)]
 pub enum SessionState {
@@ -73,10 +74,15 @@ impl SessionState {
     }
 }
 
-/// `POST /api/v1/sessions`: every part optional; missing parts take the Table 1 defaults.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+/// `POST /api/v1/sessions`: every part optional. On the wire the body is merged (RFC 7396)
+/// over the `preset` (default `table1`), so a part may be partial too (`{"params":{"m2":0.1}}`);
+/// a controller of another `kind` replaces the preset's controller.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CreateSession {
+    /// The configuration the body is merged over: `table1` (the default) or `figure6`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preset: Option<String>,
     /// Which plant the session drives: `simulated` (the default; hardware comes later).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plant: Option<String>,
@@ -95,13 +101,60 @@ pub struct CreateSession {
     /// Loop timing and safety.
     #[serde(rename = "loop", default, skip_serializing_if = "Option::is_none")]
     pub loop_: Option<LoopSpec>,
-    /// Wall-clock pacing: 1.0 runs in real time, 2.0 twice as fast.
+    /// Wall-clock pacing, 0.01..=100: 1.0 runs in real time, 2.0 twice as fast.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 0.01, max = 100.0))]
     pub real_time_factor: Option<f64>,
 }
 
+/// What `PATCH /api/v1/sessions/{id}` (RFC 7396 merge patch) changes: a session's whole
+/// configuration and pacing. The patch names only what changes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SessionConfig {
+    /// The pendulum.
+    pub params: PendulumParams,
+    /// The controller (a patch with another `kind` replaces it).
+    pub controller: ControllerSpec,
+    /// The maneuver; while running only its final θ1 may change.
+    pub maneuver: Maneuver,
+    /// The simulated sensors.
+    pub sensor: SensorSpec,
+    /// Loop timing and safety.
+    #[serde(rename = "loop")]
+    pub loop_: LoopSpec,
+    /// Wall-clock pacing, 0.01..=100.
+    #[schemars(range(min = 0.01, max = 100.0))]
+    pub real_time_factor: f64,
+}
+
+impl SessionConfig {
+    /// The run configuration part.
+    pub fn run_config(&self) -> RunConfig {
+        RunConfig {
+            params: self.params,
+            controller: self.controller.clone(),
+            maneuver: self.maneuver.clone(),
+            sensor: self.sensor.clone(),
+            loop_: self.loop_.clone(),
+        }
+    }
+
+    /// A configuration and its pacing.
+    pub fn new(config: RunConfig, real_time_factor: f64) -> Self {
+        SessionConfig {
+            params: config.params,
+            controller: config.controller,
+            maneuver: config.maneuver,
+            sensor: config.sensor,
+            loop_: config.loop_,
+            real_time_factor,
+        }
+    }
+}
+
 /// A session as the API shows it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SessionInfo {
     /// Schema version.
@@ -127,7 +180,7 @@ pub struct SessionInfo {
 }
 
 /// `GET /api/v1/sessions`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SessionList {
     /// The sessions, oldest first.
@@ -135,7 +188,7 @@ pub struct SessionList {
 }
 
 /// `GET .../state`: the latest frame of the loop.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SessionFrame {
     /// Schema version.
@@ -166,7 +219,7 @@ pub struct SessionFrame {
 }
 
 /// Percentiles of a duration distribution, in microseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Percentiles {
     /// Median (µs).
@@ -178,7 +231,7 @@ pub struct Percentiles {
 }
 
 /// `GET .../stats`: how well the loop keeps time.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SessionStats {
     /// Schema version.
@@ -205,19 +258,23 @@ pub struct SessionStats {
 }
 
 /// `POST /api/v1/runs/simulate`: run a session's configuration, or a given one, as fast as possible.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SimulateRequest {
     /// Run this session's current configuration (the run is listed under the session).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub session: Option<String>,
-    /// Or run this configuration (missing parts are Table 1).
+    /// Or a preset (`table1`, `figure6`) that `config` is merged over (RFC 7396).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preset: Option<String>,
+    /// Or run this configuration, merged over the preset (default Table 1): a part may be
+    /// partial.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub config: Option<RunConfig>,
 }
 
 /// The result of a batch run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SimulateResponse {
     /// Schema version.
@@ -229,7 +286,7 @@ pub struct SimulateResponse {
 }
 
 /// A recorded run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RunInfo {
     /// Schema version.
@@ -263,7 +320,7 @@ pub struct RunInfo {
 }
 
 /// `GET /api/v1/runs`: one page.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RunList {
     /// The runs on this page, newest first.
@@ -277,7 +334,7 @@ pub struct RunList {
 }
 
 /// `POST /api/v1/analysis`: the linear analysis of a configuration at one equilibrium.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AnalysisRequest {
     /// The configuration (missing parts are Table 1).
@@ -292,7 +349,7 @@ pub struct AnalysisRequest {
 pub type AnalysisResponse = Analysis;
 
 /// An RFC 9457 problem document (`application/problem+json`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Problem {
     /// A URI naming the kind of problem.

@@ -6,6 +6,7 @@
 //! which counts the messages of one subscription; a gap in `seq` is always announced by a
 //! [`DroppedMsg`] naming how many messages were lost.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::{SessionState, State};
@@ -101,6 +102,20 @@ impl Default for Fields {
     }
 }
 
+impl JsonSchema for Fields {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Fields".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": "string",
+            "description": "Comma-separated sample fields: k, t, x, x_hat, y, r, u, ns, or all",
+            "examples": ["k,t,x,x_hat,y,r,u"],
+        })
+    }
+}
+
 impl Serialize for Fields {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         s.serialize_str(&self.names())
@@ -115,7 +130,7 @@ impl<'de> Deserialize<'de> for Fields {
 }
 
 /// One sample in a frames message: only the fields the subscriber asked for are present.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FrameSample {
     /// Step index k.
@@ -145,7 +160,7 @@ pub struct FrameSample {
 }
 
 /// `{"type":"frames"}`: a batch of consecutive (decimated) samples of one run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FramesMsg {
     /// Schema version.
@@ -167,7 +182,7 @@ pub struct FramesMsg {
 }
 
 /// What happened, in an [`EventMsg`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum EventKind {
     /// A run started (its id in `run`).
@@ -182,7 +197,7 @@ pub enum EventKind {
 }
 
 /// `{"type":"event"}`: a state change of the session or its run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EventMsg {
     /// Schema version.
@@ -210,7 +225,7 @@ pub struct EventMsg {
 
 /// `{"type":"dropped"}`: this many messages were lost before this one (the subscriber's
 /// queue was full; the oldest went).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct DroppedMsg {
     /// Schema version.
@@ -222,7 +237,7 @@ pub struct DroppedMsg {
 }
 
 /// Everything a session's telemetry stream carries.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum TelemetryMsg {
     /// A batch of samples.
@@ -245,7 +260,7 @@ impl TelemetryMsg {
 }
 
 /// Subscription options as a client sends them (query string or a `subscribe` message).
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SubscribeRequest {
     /// Messages per second (1..=1000; default 50).
@@ -264,7 +279,7 @@ pub struct SubscribeRequest {
 }
 
 /// What a client may send on a session's stream.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ClientMsg {
     /// Set or change the subscription (before or while streaming).
@@ -298,7 +313,7 @@ impl ClientMsg {
 }
 
 /// The server's answers to a client's messages.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ReplyMsg {
     /// The subscription now in force.
@@ -333,7 +348,7 @@ pub enum ReplyMsg {
 }
 
 /// Any message a stream client can receive.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(untagged)]
 pub enum StreamMsg {
     /// Telemetry.

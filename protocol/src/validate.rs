@@ -1,9 +1,10 @@
 //! Field errors that say which field broke which rule.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// One broken rule: the dotted path of the field and what it must be.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FieldError {
     /// Dotted path from the top of the document, e.g. `params.m1` or `controller.poles[2]`.

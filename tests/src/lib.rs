@@ -225,6 +225,33 @@ impl Server {
             .map_err(|e| format!("PUT {path}: {e}"))
     }
 
+    /// Any method with a raw body and its content type (PATCH, a wrong media type, …).
+    pub fn send(
+        &self,
+        method: &str,
+        path: &str,
+        content_type: &str,
+        body: &str,
+    ) -> HarnessResult<Response> {
+        let m = reqwest::Method::from_bytes(method.as_bytes()).map_err(|e| e.to_string())?;
+        self.client
+            .request(m, self.url(path))
+            .header("content-type", content_type)
+            .body(body.to_string())
+            .send()
+            .map_err(|e| format!("{method} {path}: {e}"))
+    }
+
+    /// PATCH with an RFC 7396 merge patch (`application/merge-patch+json`).
+    pub fn patch(&self, path: &str, body: &Value) -> HarnessResult<Response> {
+        self.send(
+            "PATCH",
+            path,
+            "application/merge-patch+json",
+            &body.to_string(),
+        )
+    }
+
     /// DELETE.
     pub fn delete(&self, path: &str) -> HarnessResult<Response> {
         self.client

@@ -14,12 +14,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use pendulab_control::closed_loop::LoopCore;
-use pendulab_protocol::RunConfig;
 use pendulab_lab::plant::PlantKind;
 use pendulab_lab::run::RunShared;
 use pendulab_lab::shard::{self as rt, Job, Scheduler};
 use pendulab_lab::stats::Timing;
 use pendulab_lab::store::{now_ms, RunKind, Store, StoreMsg};
+use pendulab_protocol::RunConfig;
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()

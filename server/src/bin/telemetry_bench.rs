@@ -13,8 +13,8 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context as _};
-use pendulab_protocol::telemetry::{StreamMsg, TelemetryMsg};
 use pendulab_lab::telemetry::unix_ns;
+use pendulab_protocol::telemetry::{StreamMsg, TelemetryMsg};
 use serde_json::{json, Value};
 use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
 

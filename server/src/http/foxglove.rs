@@ -57,10 +57,10 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use tokio::sync::mpsc;
 
-use super::state::AppState;
 use super::problem::ApiError;
-use pendulab_lab::telemetry::{unix_ns, Fields, SubscribeOpts};
+use super::state::AppState;
 use super::ws::{MAX_WRITE_BUFFER, PING_EVERY, PONG_TIMEOUT, SEND_TIMEOUT};
+use pendulab_lab::telemetry::{unix_ns, Fields, SubscribeOpts};
 
 /// The WebSocket subprotocol a client must offer.
 pub const SUBPROTOCOL: &str = "foxglove.websocket.v1";
@@ -371,11 +371,10 @@ pub async fn serve(
     let mut ws = match ws {
         Ok(ws) => ws,
         Err(e) => {
-            return (
-                StatusCode::UPGRADE_REQUIRED,
-                format!("a WebSocket upgrade (subprotocol {SUBPROTOCOL}) is required: {e}"),
-            )
-                .into_response()
+            return ApiError::UpgradeRequired(format!(
+                "a WebSocket upgrade (subprotocol {SUBPROTOCOL}) is required: {e}"
+            ))
+            .into_response()
         }
     };
     if !ws.requested_protocols().any(|p| p == SUBPROTOCOL) {

@@ -24,14 +24,14 @@ pub mod ws;
 use axum::extract::{DefaultBodyLimit, Path, Query, State};
 use axum::http::{header, Method, StatusCode};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{delete, get, post, put, MethodRouter};
+use axum::routing::{delete, get, patch, post, put, MethodRouter};
 use axum::{Extension, Json, Router};
 use pendulab_lab::session::{Part, PutOutcome};
 use pendulab_protocol::session::{AnalysisRequest, CreateSession, SessionList, SimulateRequest};
 use pendulab_protocol::{ControllerSpec, LoopSpec, Maneuver, PendulumParams, SensorSpec};
 use serde::Deserialize;
 
-use problem::{ApiError, ApiJson, BodyLimit};
+use problem::{ApiError, ApiJson, BodyLimit, MergePatch};
 pub use state::AppState;
 
 /// The router plus the list of (method, path) it registered, for the OpenAPI check.
@@ -62,6 +62,7 @@ fn routes() -> Api {
     .add(Method::GET, "/api/v1/sessions", get(list_sessions))
     .add(Method::GET, s, get(get_session))
     .add(Method::DELETE, s, delete(delete_session))
+    .add(Method::PATCH, s, patch(patch_session))
     .add(Method::PUT, "/api/v1/sessions/{id}/params", put(put_params))
     .add(
         Method::PUT,
@@ -87,17 +88,15 @@ fn routes() -> Api {
         "/api/v1/sessions/{id}/analysis",
         get(session_analysis),
     )
+    .add(Method::GET, "/api/v1/presets", get(list_presets))
+    .add(Method::GET, "/api/v1/presets/{name}", get(get_preset))
     .add(Method::POST, "/api/v1/analysis", post(analysis))
     .add(Method::POST, "/api/v1/runs/simulate", post(simulate_run))
     .add(Method::GET, "/api/v1/runs", get(list_runs))
     .add(Method::GET, "/api/v1/runs/{id}", get(get_run))
     .add(Method::GET, "/api/v1/runs/{id}/samples", get(run_samples))
     // telemetry: WebSocket streams.
-    .add(
-        Method::GET,
-        "/api/v1/sessions/{id}/stream",
-        get(ws::stream),
-    )
+    .add(Method::GET, "/api/v1/sessions/{id}/stream", get(ws::stream))
     // foxglove: the Foxglove WebSocket protocol.
     .add(Method::GET, "/foxglove", get(foxglove::serve))
 }
@@ -180,6 +179,27 @@ async fn put_part(st: AppState, id: String, part: Part) -> ApiResult<Response> {
             Ok(Json(st.lab.sessions.set_target(&id, commands, *config).await?).into_response())
         }
     }
+}
+
+async fn patch_session(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+    MergePatch(body): MergePatch,
+) -> ApiResult<Response> {
+    match st.lab.sessions.patch(&id, &body)? {
+        PutOutcome::Done(info) => Ok(Json(info).into_response()),
+        PutOutcome::Target { commands, config } => {
+            Ok(Json(st.lab.sessions.set_target(&id, commands, *config).await?).into_response())
+        }
+    }
+}
+
+async fn list_presets() -> Json<pendulab_protocol::presets::PresetList> {
+    Json(pendulab_lab::lab::presets())
+}
+
+async fn get_preset(Path(name): Path<String>) -> ApiResult<Response> {
+    Ok(Json(pendulab_lab::lab::preset(&name)?).into_response())
 }
 
 async fn put_params(

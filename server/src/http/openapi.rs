@@ -1,24 +1,29 @@
-//! The OpenAPI 3.1 document, generated from the route table in [`OPERATIONS`] and from the
-//! wire types themselves.
+//! The OpenAPI 3.1 document, assembled from the route table in [`OPERATIONS`] and from
+//! the JSON Schemas the protocol crate's wire types derive (`schemars`).
 //!
-//! The protocol crate stays free of HTTP libraries, so its types carry no OpenAPI derive;
-//! each component schema here is derived from a fully populated value of the real type
-//! (every optional field filled in), so a renamed or added field changes the document.
-//! [`super::router`] records every route it registers, and a test checks that the
-//! two lists agree.
+//! Components are generated from the types themselves (draft 2020-12, with every `$ref`
+//! under `#/components/schemas`), so an optional, nullable or renamed field, a tagged
+//! union or an unknown-field rule reads in the document exactly as serde treats it.
+//! Request bodies that are merged over a preset or a session (RFC 7396) are described by
+//! `…Patch` components derived from the same schemas: nothing required, members nullable
+//! (`null` removes), `oneOf` relaxed to `anyOf`; arrays are replaced whole, so their items
+//! keep the full schema. [`super::router`] records every route it registers, and a test
+//! checks that the two lists agree; the end-to-end contract test validates real responses
+//! of every operation against the served document.
 
-use pendulab_protocol::external::ExternalStats;
+use pendulab_protocol::external::{ExternalMsg, ObservationMsg, TorqueCmd};
+use pendulab_protocol::presets::{Preset, PresetList};
 use pendulab_protocol::session::{
-    AnalysisRequest, CreateSession, Percentiles, RunInfo, RunList, SessionFrame, SessionInfo,
+    AnalysisRequest, CreateSession, RunInfo, RunList, SessionConfig, SessionFrame, SessionInfo,
     SessionList, SessionStats, SimulateRequest, SimulateResponse,
 };
-use pendulab_protocol::{
-    Analysis, ControllerSpec, ExternalSpec, FieldError, LoopSpec, LqgSpec, LqrSpec, Maneuver,
-    OpenLoopSpec, PendulumParams, PolePlacementSpec, Problem, RunConfig, RunSummary, Sample,
-    SensorSpec, SessionState, SCHEMA_VERSION,
-};
-use serde::Serialize;
+use pendulab_protocol::telemetry::{ClientMsg, ReplyMsg, StreamMsg, TelemetryMsg};
+use pendulab_protocol::{Analysis, Problem, RunConfig, Sample};
+use schemars::generate::{SchemaGenerator, SchemaSettings};
 use serde_json::{json, Map, Value};
+
+/// Where every component lives, as a `$ref` prefix.
+pub const REF_PREFIX: &str = "#/components/schemas/";
 
 /// One documented operation.
 pub struct Operation {
@@ -30,7 +35,8 @@ pub struct Operation {
     pub id: &'static str,
     /// One-line summary.
     pub summary: &'static str,
-    /// Request body component, if any.
+    /// Request body component, if any (a `…Patch` component: a partial document merged
+    /// over a preset or the session's configuration).
     pub body: Option<&'static str>,
     /// Success status and its component (`None`: no body; `"text"`: text/plain).
     pub ok: (u16, Option<&'static str>),
@@ -64,7 +70,7 @@ const fn op(
     }
 }
 
-const MUT: &[u16] = &[400, 404, 409, 413, 422];
+const MUT: &[u16] = &[400, 404, 409, 413, 422, 503];
 const TRANSITION: &[u16] = &[404, 409, 503];
 
 /// Every route the server serves.
@@ -100,8 +106,8 @@ pub const OPERATIONS: &[Operation] = &[
         "POST",
         "/api/v1/sessions",
         "create_session",
-        "Create a session (missing parts are Table 1)",
-        Some("CreateSession"),
+        "Create a session: the body is merged (RFC 7396) over its `preset` (default table1)",
+        Some("CreateSessionPatch"),
         (201, Some("SessionInfo")),
         &[400, 413, 422, 429],
     ),
@@ -132,6 +138,23 @@ pub const OPERATIONS: &[Operation] = &[
         (204, None),
         &[404, 409, 503],
     ),
+    Operation {
+        description: "An RFC 7396 merge patch (`Content-Type: application/merge-patch+json`) \
+            over the session's configuration and pacing: `{\"params\":{\"m2\":0.1}}` changes \
+            one field and keeps the rest, `null` removes a member (back to its default), a \
+            controller of another `kind` replaces the controller. The result is validated \
+            whole; on any error nothing changes. While running or paused only the maneuver's \
+            final θ1 may change (a new reference for the same controller), as with PUT.",
+        ..op(
+            "PATCH",
+            "/api/v1/sessions/{id}",
+            "patch_session",
+            "Change part of the configuration (RFC 7396 merge patch)",
+            Some("SessionConfigPatch"),
+            (200, Some("SessionInfo")),
+            &[400, 404, 409, 413, 415, 422, 503],
+        )
+    },
     op(
         "PUT",
         "/api/v1/sessions/{id}/params",
@@ -202,7 +225,7 @@ pub const OPERATIONS: &[Operation] = &[
         "running → paused",
         None,
         (200, Some("SessionInfo")),
-        TRANSITION,
+        &[404, 409],
     ),
     op(
         "POST",
@@ -211,7 +234,7 @@ pub const OPERATIONS: &[Operation] = &[
         "paused → running",
         None,
         (200, Some("SessionInfo")),
-        TRANSITION,
+        &[404, 409],
     ),
     op(
         "POST",
@@ -220,7 +243,7 @@ pub const OPERATIONS: &[Operation] = &[
         "finished | stopped | faulted → idle",
         None,
         (200, Some("SessionInfo")),
-        TRANSITION,
+        &[404, 409],
     ),
     op(
         "GET",
@@ -250,6 +273,24 @@ pub const OPERATIONS: &[Operation] = &[
         &[404, 422],
     ),
     op(
+        "GET",
+        "/api/v1/presets",
+        "list_presets",
+        "The named configurations a creation or simulate request may start from",
+        None,
+        (200, Some("PresetList")),
+        &[],
+    ),
+    op(
+        "GET",
+        "/api/v1/presets/{name}",
+        "get_preset",
+        "One preset",
+        None,
+        (200, Some("Preset")),
+        &[404],
+    ),
+    op(
         "POST",
         "/api/v1/analysis",
         "analysis",
@@ -262,8 +303,8 @@ pub const OPERATIONS: &[Operation] = &[
         "POST",
         "/api/v1/runs/simulate",
         "simulate",
-        "Run a session's or a given configuration as fast as possible and record it",
-        Some("SimulateRequest"),
+        "Run a session's configuration, or a preset with `config` merged over it (RFC 7396), as fast as possible and record it",
+        Some("SimulateRequestPatch"),
         (201, Some("SimulateResponse")),
         &[400, 404, 413, 422, 503],
     ),
@@ -314,7 +355,7 @@ pub const OPERATIONS: &[Operation] = &[
             "session_stream",
             "WebSocket: the session's live telemetry and operator commands",
             None,
-            (101, Some("websocket")),
+            (101, Some("stream")),
             &[400, 404, 426],
         )
     },
@@ -363,372 +404,152 @@ const STREAM_QUERY: &[(&str, &str, &str)] = &[
 ];
 
 const STREAM_DESCRIPTION: &str = "Upgrades to a WebSocket (JSON text messages; every message \
-has `v`, the schema version, and `type`). The server first sends `subscribed` (the options in \
-force), then `frames` (schema TelemetryFrames: `seq`, `session`, `run`, `t0`, `k0`, `ns` = when \
+has `v`, the schema version, and `type`). The server first sends `subscribed` (ReplyMsg: the options in \
+force), then `frames` (TelemetryMsg / FramesMsg: `seq`, `session`, `run`, `t0`, `k0`, `ns` = when \
 the loop produced the last sample, Unix ns, and `samples` with the chosen fields), `event` \
-(TelemetryEvent: `run_started`, `state_changed` (paused/running), `run_ended` (finished, \
+(EventMsg: `run_started`, `state_changed` (paused/running), `run_ended` (finished, \
 stopped with its reason, e.g. `e-stop`, or faulted with the fault), `session_closed`) and \
-`dropped` (TelemetryDropped: `count` messages this client lost because it read too slowly; \
+`dropped` (DroppedMsg: `count` messages this client lost because it read too slowly; \
 its queue drops the oldest frames, never the loop's deadline or another client's stream). \
 `seq` counts the messages of one subscription without gaps. The client may send \
-(StreamCommand): `{\"type\":\"subscribe\",\"batch_hz\":…,\"decimation\":…,\"fields\":\"x,u\",\"queue\":…}` \
+(ClientMsg): `{\"type\":\"subscribe\",\"batch_hz\":…,\"decimation\":…,\"fields\":\"x,u\",\"queue\":…}` \
 (replaces the subscription; `seq` restarts), `{\"type\":\"set_reference\",\"theta1\":…}` (new \
 final θ1, rad), `{\"type\":\"estop\"}` (zero torque now; the run ends as stopped, reason \
 `e-stop`) and `{\"type\":\"torque\",\"k\":…,\"u\":…}` (external controllers). Commands are \
-answered with `ack` or `error` (StreamReply); a malformed message gets `error` and the socket \
+answered with `ack` or `error` (ReplyMsg); a malformed message gets `error` and the socket \
 stays open. The server pings every 5 s and drops a client silent for 20 s or whose send \
-blocks for 10 s. The same documents are published over zenoh. The Foxglove WebSocket \
+blocks for 10 s. External controllers: ObservationMsg (ExternalMsg) out, TorqueCmd in. \
+The same documents are published over zenoh. The Foxglove WebSocket \
 protocol (`foxglove.websocket.v1`) is served at `/foxglove`: one JSON channel \
 `/pendulab/<session>/state` per session.";
 
-/// A JSON Schema of the shape of `v`: types, properties and array items.
-fn shape(v: &Value) -> Value {
-    match v {
-        Value::Null => json!({}),
-        Value::Bool(_) => json!({"type": "boolean"}),
-        Value::Number(n) if n.is_f64() => json!({"type": "number"}),
-        Value::Number(_) => json!({"type": "integer"}),
-        Value::String(_) => json!({"type": "string"}),
-        Value::Array(a) => {
-            json!({"type": "array", "items": a.first().map(shape).unwrap_or(json!({}))})
-        }
-        Value::Object(m) => {
-            let props: Map<String, Value> = m.iter().map(|(k, v)| (k.clone(), shape(v))).collect();
-            json!({"type": "object", "properties": props, "additionalProperties": false})
-        }
-    }
-}
-
-fn component<T: Serialize>(description: &str, example: &T) -> Value {
-    let ex = serde_json::to_value(example).unwrap_or(Value::Null);
-    let mut s = shape(&ex);
-    if let Value::Object(m) = &mut s {
-        m.insert("description".into(), json!(description));
-        m.insert("example".into(), ex);
-    }
-    s
-}
-
-fn states() -> Value {
-    json!({"type": "string", "enum": SessionState::ALL.iter().map(|s| s.as_str()).collect::<Vec<_>>()})
-}
-
-fn examples() -> (RunConfig, RunSummary, Sample) {
-    let cfg = RunConfig {
-        loop_: LoopSpec {
-            u_max: Some(5.0),
-            ..LoopSpec::default()
-        },
-        ..RunConfig::default()
-    };
-    let summary = RunSummary {
-        steps: 25_000,
-        duration_s: 25.0,
-        max_abs_u: 1.9,
-        rms_u: 1.1,
-        saturated_steps: 0,
-        settling_time_s: Some(14.2),
-        max_theta2_dev: 0.02,
-        final_state: [2.356, 0.0, std::f64::consts::FRAC_PI_2, 0.0],
-        diverged: false,
-        divergence: Some("only present when diverged".into()),
-    };
-    let sample = Sample {
-        k: 1,
-        t: 0.001,
-        x: [0.78, 0.0, 1.57, 0.0],
-        x_hat: [0.78, 0.0, 1.57, 0.0],
-        y: [0.78, 1.57],
-        r: [0.78, 0.0, 1.57, 0.0],
-        u: 1.2,
-    };
-    (cfg, summary, sample)
-}
-
+/// The component schemas: every wire type, each `…Patch` form, and two hand-written ones.
 fn components() -> Map<String, Value> {
-    let (cfg, summary, sample) = examples();
-    let m44 = vec![vec![0.0; 4]; 4];
-    let analysis = Analysis {
-        v: SCHEMA_VERSION,
-        theta1: 2.356,
-        u0: -0.5,
-        ts: 0.001,
-        f: m44.clone(),
-        g: vec![vec![0.0]; 4],
-        phi: m44.clone(),
-        gamma: vec![vec![0.0]; 4],
-        h: vec![vec![1.0, 0.0, 0.0, 0.0], vec![0.0, 0.0, 1.0, 0.0]],
-        open_loop_poles_s: vec![[0.0, 0.0]; 4],
-        k: vec![0.0; 4],
-        closed_loop_poles: vec![[0.9, 0.0]; 4],
-        closed_loop_poles_s: vec![[-2.0, 0.0]; 4],
-        riccati_residual: Some(1e-12),
-        controllability_rank: 4,
-        controllability_condition: 10.0,
-        observability_rank: 4,
-        observability_condition: 10.0,
-        kalman_gain: vec![vec![0.0; 2]; 4],
-        controller: "lqg".into(),
-    };
-    let session = SessionInfo {
-        v: SCHEMA_VERSION,
-        id: "3f1c…".into(),
-        state: SessionState::Idle,
-        reason: Some("why the last run stopped or faulted".into()),
-        plant: "simulated".into(),
-        real_time_factor: 1.0,
-        config: cfg.clone(),
-        run_id: Some("9a2b…".into()),
-        created_at_ms: 1_700_000_000_000,
-    };
-    let run = RunInfo {
-        v: SCHEMA_VERSION,
-        id: "9a2b…".into(),
-        session_id: Some("3f1c…".into()),
-        kind: "batch".into(),
-        plant: "simulated".into(),
-        state: SessionState::Finished,
-        reason: Some("why it stopped or faulted".into()),
-        started_at_ms: 1_700_000_000_000,
-        ended_at_ms: Some(1_700_000_000_500),
-        samples: 25_000,
-        config: cfg.clone(),
-        summary: Some(summary.clone()),
-    };
-    let pct = Percentiles {
-        p50: 1000.0,
-        p99: 1010.0,
-        max: 1050.0,
-    };
-    let mut c = Map::new();
-    let mut add = |name: &str, v: Value| {
-        c.insert(name.to_string(), v);
-    };
-    add(
-        "RunConfig",
-        component(
-            "A whole experiment; every part optional (Table 1 defaults)",
-            &cfg,
-        ),
+    let mut g = SchemaGenerator::new(SchemaSettings::draft2020_12().with(|s| {
+        s.definitions_path = "/components/schemas".into();
+        s.meta_schema = None;
+    }));
+    // Roots: every body, response and stream message; their parts come along.
+    let _ = (
+        g.subschema_for::<RunConfig>(),
+        g.subschema_for::<CreateSession>(),
+        g.subschema_for::<SessionConfig>(),
+        g.subschema_for::<SessionInfo>(),
+        g.subschema_for::<SessionList>(),
+        g.subschema_for::<SessionFrame>(),
+        g.subschema_for::<SessionStats>(),
+        g.subschema_for::<SimulateRequest>(),
+        g.subschema_for::<SimulateResponse>(),
+        g.subschema_for::<RunInfo>(),
+        g.subschema_for::<RunList>(),
+        g.subschema_for::<Sample>(),
+        g.subschema_for::<AnalysisRequest>(),
+        g.subschema_for::<Analysis>(),
+        g.subschema_for::<Problem>(),
+        g.subschema_for::<Preset>(),
+        g.subschema_for::<PresetList>(),
     );
-    add(
-        "PendulumParams",
-        component(
-            "Physical parameters, SI units (g, i_o1, i_g2 optional)",
-            &PendulumParams {
-                i_o1: Some(0.009),
-                i_g2: Some(0.00375),
-                ..PendulumParams::default()
-            },
-        ),
+    let _ = (
+        g.subschema_for::<TelemetryMsg>(),
+        g.subschema_for::<ClientMsg>(),
+        g.subschema_for::<ReplyMsg>(),
+        g.subschema_for::<StreamMsg>(),
+        g.subschema_for::<ExternalMsg>(),
+        g.subschema_for::<ObservationMsg>(),
+        g.subschema_for::<TorqueCmd>(),
     );
-    let kinds = [
-        ControllerSpec::Lqr(LqrSpec::default()),
-        ControllerSpec::Lqg(LqgSpec::default()),
-        ControllerSpec::PolePlacement(PolePlacementSpec::default()),
-        ControllerSpec::OpenLoop(OpenLoopSpec { u: 0.0 }),
-        ControllerSpec::External(ExternalSpec::default()),
-    ];
-    add(
-        "ControllerSpec",
+    let mut c = g.take_definitions(true);
+    for name in ["CreateSession", "SimulateRequest", "SessionConfig"] {
+        add_patch(&mut c, name);
+    }
+    if let Some(Value::Object(spec)) = c.get_mut("ControllerSpec") {
+        spec.insert("description".into(), json!(CONTROLLER_DESCRIPTION));
+    }
+    c.insert(
+        "Health".into(),
         json!({
-            "description": "The controller, tagged by `kind`. `external`: the operator's own \
-                controller in the loop. Each period k the server publishes an observation \
-                `{\"v\":1,\"type\":\"observation\",\"session\",\"k\",\"t\",\"y\",\"x_hat\",\"r\",\"server_ns\"}` \
-                (WebSocket stream clients that subscribed with `observations`; zenoh key \
-                `pendulab/<node>/sessions/<id>/observation`) and waits until `deadline_us` \
-                after the period's start (< loop.ts) for the torque of that k (WebSocket \
-                `{\"type\":\"torque\",\"k\",\"u\"}`, zenoh put `{\"k\",\"u\"}` on `…/cmd/torque`). \
-                A late or missing torque takes the `fallback` (`hold`: last torque, `zero`, \
-                `lqr`: the server's scheduled LQR with `rho`, `eta` on its EKF estimate); \
-                torques for another k are ignored. Counters and round-trip latency: \
-                GET …/stats → `external`.",
-            "oneOf": kinds.iter().map(|k| component(k.kind(), k)).collect::<Vec<_>>(),
-            "discriminator": {"propertyName": "kind"},
+            "description": "Liveness",
+            "type": "object",
+            "properties": {"status": {"type": "string"}, "node": {"type": "string"}},
+            "required": ["status", "node"],
+            "additionalProperties": false,
         }),
     );
-    add(
-        "Maneuver",
-        component(
-            "Initial state, final equilibrium, gain schedule, duration",
-            &Maneuver::default(),
-        ),
-    );
-    add(
-        "SensorSpec",
-        component("Simulated sensor noise and seed", &SensorSpec::default()),
-    );
-    add(
-        "LoopSpec",
-        component(
-            "Sampling period, sub-steps, torque limit, safety envelope",
-            &cfg.loop_,
-        ),
-    );
-    add(
-        "CreateSession",
-        component(
-            "A new session; every part optional",
-            &CreateSession {
-                plant: Some("simulated".into()),
-                params: Some(cfg.params),
-                controller: Some(cfg.controller.clone()),
-                maneuver: Some(cfg.maneuver.clone()),
-                sensor: Some(cfg.sensor.clone()),
-                loop_: Some(cfg.loop_.clone()),
-                real_time_factor: Some(1.0),
-            },
-        ),
-    );
-    let mut s = component("A session", &session);
-    s["properties"]["state"] = states();
-    add("SessionInfo", s);
-    add(
-        "SessionList",
-        component(
-            "Sessions, oldest first",
-            &SessionList {
-                sessions: vec![session.clone()],
-            },
-        ),
-    );
-    let frame = SessionFrame {
-        v: SCHEMA_VERSION,
-        state: SessionState::Running,
-        k: Some(sample.k),
-        t: Some(sample.t),
-        x: Some(sample.x),
-        x_hat: Some(sample.x_hat),
-        y: Some(sample.y),
-        r: Some(sample.r),
-        u: Some(sample.u),
-    };
-    let mut s = component(
-        "The latest frame (fields absent before the first step)",
-        &frame,
-    );
-    s["properties"]["state"] = states();
-    add("SessionFrame", s);
-    add(
-        "SessionStats",
-        component(
-            "Loop timing; `external` (external controllers only): observations published, \
-             torques applied (`commands`), periods left to the fallback (`fallbacks`: late or \
-             missing torque), ignored torques (`late_commands` after the deadline, \
-             `stale_commands` for another k, `duplicate_commands`), and the round trip \
-             observation published → torque received (`rtt_us`, µs)",
-            &SessionStats {
-                v: SCHEMA_VERSION,
-                steps: 2000,
-                wall_s: 2.0,
-                target_period_us: 1000.0,
-                period_us: pct,
-                lateness_us: pct,
-                deadline_misses: 0,
-                queue_drops: 0,
-                recorder_backlog: 0,
-                external: Some(ExternalStats {
-                    observations: 2000,
-                    observation_drops: 0,
-                    commands: 1990,
-                    fallbacks: 10,
-                    late_commands: 8,
-                    stale_commands: 0,
-                    duplicate_commands: 0,
-                    rtt_us: Percentiles {
-                        p50: 150.0,
-                        p99: 420.0,
-                        max: 900.0,
-                    },
-                }),
-            },
-        ),
-    );
-    add(
-        "SimulateRequest",
-        component(
-            "Exactly one of session or config (neither: Table 1)",
-            &SimulateRequest {
-                session: Some("3f1c…".into()),
-                config: Some(cfg.clone()),
-            },
-        ),
-    );
-    add(
-        "SimulateResponse",
-        component(
-            "A recorded batch run",
-            &SimulateResponse {
-                v: SCHEMA_VERSION,
-                run_id: "9a2b…".into(),
-                summary: summary.clone(),
-            },
-        ),
-    );
-    add("RunSummary", component("How a run went", &summary));
-    let mut s = component("A recorded run", &run);
-    s["properties"]["state"] = states();
-    add("RunInfo", s);
-    add(
-        "RunList",
-        component(
-            "A page of runs",
-            &RunList {
-                runs: vec![run],
-                total: 1,
-                limit: 50,
-                offset: 0,
-            },
-        ),
-    );
-    add("Sample", component("One control period", &sample));
-    add(
-        "AnalysisRequest",
-        component(
-            "A configuration and an optional equilibrium θ1",
-            &AnalysisRequest {
-                config: cfg.clone(),
-                theta1: Some(2.356),
-            },
-        ),
-    );
-    add(
-        "Analysis",
-        component(
-            "Linearization, discretization, gains, poles, ranks",
-            &analysis,
-        ),
-    );
-    let mut s = component(
-        "RFC 9457 problem (application/problem+json)",
-        &Problem {
-            type_: "https://pendulab.invalid/problems/validation".into(),
-            title: "Invalid configuration".into(),
-            status: 422,
-            detail: "params.m1: must satisfy 0 < value <= 1000".into(),
-            errors: vec![FieldError {
-                field: "params.m1".into(),
-                message: "must satisfy 0 < value <= 1000".into(),
-            }],
-            state: Some(SessionState::Running),
-        },
-    );
-    s["properties"]["state"] = states();
-    add("Problem", s);
-    telemetry_components(&mut add, &sample);
-    add(
-        "Health",
-        component("Liveness", &json!({"status": "ok", "node": "lab-1"})),
-    );
-    add(
-        "OpenApi",
+    c.insert(
+        "OpenApi".into(),
         json!({"type": "object", "description": "An OpenAPI 3.1 document"}),
     );
     c
 }
 
+const CONTROLLER_DESCRIPTION: &str = "The controller, tagged by `kind`. `external`: the \
+operator's own controller in the loop. Each period k the server publishes an observation \
+(ObservationMsg; WebSocket stream clients that subscribed with `observations`; zenoh key \
+`pendulab/<node>/sessions/<id>/observation`) and waits until `deadline_us` after the period's \
+start (< loop.ts) for the torque of that k (WebSocket `{\"type\":\"torque\",\"k\",\"u\"}`, zenoh \
+put TorqueCmd `{\"k\",\"u\"}` on `…/cmd/torque`). A late or missing torque takes the `fallback` \
+(`hold`: last torque, `zero`, `lqr`: the server's scheduled LQR with `rho`, `eta` on its EKF \
+estimate); torques for another k are ignored. Counters and round-trip latency: GET …/stats → \
+`external`.";
+
+/// Adds `{name}Patch`, the merge-patch form of component `name` (and of every component
+/// it refers to), and returns its name; a component that does not exist is returned as is.
+fn add_patch(defs: &mut Map<String, Value>, name: &str) -> String {
+    let patch_name = format!("{name}Patch");
+    if defs.contains_key(&patch_name) {
+        return patch_name;
+    }
+    let Some(schema) = defs.get(name).cloned() else {
+        return name.to_string();
+    };
+    // A plain enum or scalar has no members to leave out: its own schema serves.
+    if !["properties", "$ref", "anyOf", "oneOf", "allOf"]
+        .iter()
+        .any(|k| schema.get(k).is_some())
+    {
+        return name.to_string();
+    }
+    defs.insert(patch_name.clone(), json!(true)); // a guard against cycles
+    let patch = partial(schema, defs);
+    defs.insert(patch_name.clone(), patch);
+    patch_name
+}
+
+/// The merge-patch form of one schema: nothing required, every member nullable, `oneOf`
+/// relaxed to `anyOf` (a partial variant may match several), references to `…Patch`.
+/// Array items keep the full schema: a patch replaces an array whole.
+fn partial(schema: Value, defs: &mut Map<String, Value>) -> Value {
+    let Value::Object(mut m) = schema else {
+        return schema;
+    };
+    m.remove("required");
+    if let Some(one) = m.remove("oneOf") {
+        m.insert("anyOf".into(), one);
+    }
+    if let Some(Value::String(r)) = m.get("$ref") {
+        if let Some(target) = r.strip_prefix(REF_PREFIX).map(str::to_string) {
+            let patched = add_patch(defs, &target);
+            m.insert("$ref".into(), json!(format!("{REF_PREFIX}{patched}")));
+        }
+    }
+    for key in ["anyOf", "allOf"] {
+        if let Some(Value::Array(branches)) = m.remove(key) {
+            let branches: Vec<Value> = branches.into_iter().map(|b| partial(b, defs)).collect();
+            m.insert(key.into(), Value::Array(branches));
+        }
+    }
+    if let Some(Value::Object(props)) = m.remove("properties") {
+        let props: Map<String, Value> = props
+            .into_iter()
+            .map(|(k, p)| (k, json!({"anyOf": [partial(p, defs), {"type": "null"}]})))
+            .collect();
+        m.insert("properties".into(), Value::Object(props));
+    }
+    Value::Object(m)
+}
+
 fn reference(name: &str) -> Value {
-    json!({"$ref": format!("#/components/schemas/{name}")})
+    json!({"$ref": format!("{REF_PREFIX}{name}")})
 }
 
 fn success(ok: Option<&str>) -> Value {
@@ -742,6 +563,15 @@ fn success(ok: Option<&str>) -> Value {
             "application/json": {"schema": {"type": "array", "items": reference("Sample")}},
             "application/x-mcap": {"schema": {"type": "string", "format": "binary"}},
         }}),
+        Some("stream") => json!({
+            "description": "switching protocols: a WebSocket (see the operation's description). \
+                The server sends StreamMsg (TelemetryMsg or ReplyMsg) and, to clients that asked \
+                for `observations`, ExternalMsg; the client sends ClientMsg.",
+            "x-websocket-messages": {
+                "server": [reference("StreamMsg"), reference("ExternalMsg")],
+                "client": reference("ClientMsg"),
+            },
+        }),
         Some("websocket") => {
             json!({"description": "switching protocols: a WebSocket (see the operation's description)"})
         }
@@ -754,14 +584,30 @@ fn success(ok: Option<&str>) -> Value {
 fn error_text(status: u16) -> &'static str {
     match status {
         400 => "malformed body or query",
-        404 => "no such session or run",
+        404 => "no such session, run or preset",
         409 => "invalid in the current state (the body names it)",
         413 => "body over the size limit",
-        426 => "not a WebSocket upgrade request",
+        415 => "wrong Content-Type (PATCH takes application/merge-patch+json)",
         422 => "validation failed; `errors` names each field",
+        426 => "not a WebSocket upgrade request",
         429 => "a limit was reached",
         503 => "busy or shutting down",
         _ => "error",
+    }
+}
+
+/// The path parameters of a template such as `/api/v1/presets/{name}`.
+fn path_params(path: &str) -> impl Iterator<Item = &str> {
+    path.split('/')
+        .filter_map(|seg| seg.strip_prefix('{').and_then(|s| s.strip_suffix('}')))
+}
+
+/// The request body's media type of an operation.
+fn body_media_type(method: &str) -> &'static str {
+    if method == "PATCH" {
+        "application/merge-patch+json"
+    } else {
+        "application/json"
     }
 }
 
@@ -770,9 +616,9 @@ pub fn document() -> Value {
     let mut paths = Map::new();
     for o in OPERATIONS {
         let mut params: Vec<Value> = Vec::new();
-        if o.path.contains("{id}") {
+        for name in path_params(o.path) {
             params.push(
-                json!({"name": "id", "in": "path", "required": true, "schema": {"type": "string"}}),
+                json!({"name": name, "in": "path", "required": true, "schema": {"type": "string"}}),
             );
         }
         for (name, ty, description) in o.query {
@@ -796,13 +642,19 @@ pub fn document() -> Value {
             operation["description"] = json!(o.description);
         }
         if let Some(body) = o.body {
-            operation["requestBody"] = json!({"required": true, "content": {"application/json": {"schema": reference(body)}}});
+            let mut content = Map::new();
+            content.insert(
+                body_media_type(o.method).into(),
+                json!({"schema": reference(body)}),
+            );
+            operation["requestBody"] = json!({"required": true, "content": content});
         }
         let item = paths.entry(o.path.to_string()).or_insert_with(|| json!({}));
         item[o.method.to_ascii_lowercase()] = operation;
     }
     json!({
         "openapi": "3.1.0",
+        "jsonSchemaDialect": "https://json-schema.org/draft/2020-12/schema",
         "info": {
             "title": "pendulab",
             "version": env!("CARGO_PKG_VERSION"),
@@ -813,107 +665,59 @@ pub fn document() -> Value {
     })
 }
 
-/// telemetry: example-derived schemas of the stream's messages.
-fn telemetry_components(add: &mut impl FnMut(&str, Value), sample: &Sample) {
-    use pendulab_protocol::telemetry::{
-        ClientMsg, DroppedMsg, EventKind, EventMsg, FrameSample, FramesMsg, ReplyMsg,
-        SubscribeRequest, TelemetryMsg,
-    };
-    let frames = TelemetryMsg::Frames(FramesMsg {
-        v: SCHEMA_VERSION,
-        seq: 12,
-        session: "3f1c…".into(),
-        run: "9a2b…".into(),
-        t0: sample.t,
-        k0: sample.k,
-        ns: 1_700_000_000_000_000_000,
-        samples: vec![FrameSample {
-            k: Some(sample.k),
-            t: Some(sample.t),
-            x: Some(sample.x),
-            x_hat: Some(sample.x_hat),
-            y: Some(sample.y),
-            r: Some(sample.r),
-            u: Some(sample.u),
-            ns: Some(1_700_000_000_000_000_000),
-        }],
-    });
-    add(
-        "TelemetryFrames",
-        component(
-            "A batch of samples (only the subscribed fields present)",
-            &frames,
-        ),
-    );
-    let event = TelemetryMsg::Event(EventMsg {
-        v: SCHEMA_VERSION,
-        seq: 13,
-        session: "3f1c…".into(),
-        event: EventKind::RunEnded,
-        run: Some("9a2b…".into()),
-        state: SessionState::Stopped,
-        reason: Some("e-stop".into()),
-        steps: Some(2000),
-        ns: 1_700_000_000_000_000_000,
-    });
-    let mut e = component("A state change of the session or its run", &event);
-    e["properties"]["state"] = states();
-    e["properties"]["event"] = json!({"type": "string", "enum": ["run_started", "state_changed", "run_ended", "session_closed"]});
-    add("TelemetryEvent", e);
-    add(
-        "TelemetryDropped",
-        component(
-            "Messages this client lost (its queue was full)",
-            &TelemetryMsg::Dropped(DroppedMsg {
-                v: SCHEMA_VERSION,
-                seq: 14,
-                count: 3,
-            }),
-        ),
-    );
-    let commands = [
-        ClientMsg::Subscribe(SubscribeRequest {
-            batch_hz: Some(50.0),
-            decimation: Some(1),
-            fields: Some(pendulab_protocol::telemetry::Fields::all()),
-            queue: Some(64),
-        }),
-        ClientMsg::SetReference { theta1: 2.0 },
-        ClientMsg::Estop {},
-        ClientMsg::Torque { k: 1234, u: 0.5 },
-    ];
-    add(
-        "StreamCommand",
-        json!({
-            "description": "What a client may send on the stream, tagged by `type`",
-            "oneOf": commands.iter().map(|c| component(c.name(), c)).collect::<Vec<_>>(),
-            "discriminator": {"propertyName": "type"},
-        }),
-    );
-    let replies = [
-        ReplyMsg::Subscribed {
-            v: SCHEMA_VERSION,
-            session: "3f1c…".into(),
-            batch_hz: 50.0,
-            decimation: 1,
-            fields: pendulab_protocol::telemetry::Fields::all(),
-            queue: 64,
-        },
-        ReplyMsg::Ack {
-            v: SCHEMA_VERSION,
-            command: "estop".into(),
-        },
-        ReplyMsg::Error {
-            v: SCHEMA_VERSION,
-            message: "malformed command: …".into(),
-        },
-    ];
-    add(
-        "StreamReply",
-        json!({
-            "description": "The server's answers on the stream, tagged by `type`",
-            "oneOf": replies.iter().map(|r| component("reply", r)).collect::<Vec<_>>(),
-            "discriminator": {"propertyName": "type"},
-        }),
-    );
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn refs(v: &Value, out: &mut Vec<String>) {
+        match v {
+            Value::Object(m) => {
+                if let Some(Value::String(r)) = m.get("$ref") {
+                    out.push(r.clone());
+                }
+                m.values().for_each(|x| refs(x, out));
+            }
+            Value::Array(a) => a.iter().for_each(|x| refs(x, out)),
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn every_ref_resolves_under_components() {
+        let doc = document();
+        let mut all = Vec::new();
+        refs(&doc, &mut all);
+        assert!(all.len() > 50, "{}", all.len());
+        for r in all {
+            let name = r.strip_prefix(REF_PREFIX).unwrap_or_else(|| panic!("{r}"));
+            assert!(
+                doc["components"]["schemas"][name].is_object(),
+                "{r} does not resolve"
+            );
+        }
+    }
+
+    #[test]
+    fn schemas_follow_serde() {
+        let c = components();
+        // Optional fields are not required; nullable ones admit null.
+        let params = &c["PendulumParams"];
+        let required: Vec<&str> = params["required"]
+            .as_array()
+            .map(|a| a.iter().filter_map(Value::as_str).collect())
+            .unwrap_or_default();
+        assert!(
+            required.contains(&"m1") && !required.contains(&"i_g2"),
+            "{params}"
+        );
+        assert_eq!(params["additionalProperties"], false);
+        let settling = c["RunSummary"]["properties"]["settling_time_s"].to_string();
+        assert!(settling.contains("null"), "{settling}");
+        // serde renames.
+        assert!(c["RunConfig"]["properties"]["loop"].is_object());
+        assert!(c["Problem"]["properties"]["type"].is_object());
+        // Partial documents: nothing required, down to the parts.
+        assert!(c["PendulumParamsPatch"].get("required").is_none());
+        assert!(c["CreateSessionPatch"]["properties"]["preset"].is_object());
+    }
 }

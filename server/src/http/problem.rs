@@ -67,6 +67,12 @@ pub enum ApiError {
     /// The server is shutting down or a queue is full (503).
     #[error("{0}")]
     Unavailable(String),
+    /// The body's `Content-Type` is not the one the operation takes (415).
+    #[error("{0}")]
+    UnsupportedMediaType(String),
+    /// A WebSocket route was asked without a WebSocket upgrade (426).
+    #[error("{0}")]
+    UpgradeRequired(String),
 }
 
 impl ApiError {
@@ -81,6 +87,8 @@ impl ApiError {
             ApiError::Limit(_) => StatusCode::TOO_MANY_REQUESTS,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::UpgradeRequired(_) => StatusCode::UPGRADE_REQUIRED,
         }
     }
 
@@ -97,6 +105,10 @@ impl ApiError {
             ApiError::Control(_) => ("control", "Controller design failed"),
             ApiError::Internal(_) => ("internal", "Internal error"),
             ApiError::Unavailable(_) => ("unavailable", "Unavailable"),
+            ApiError::UnsupportedMediaType(_) => {
+                ("unsupported-media-type", "Unsupported media type")
+            }
+            ApiError::UpgradeRequired(_) => ("upgrade-required", "WebSocket upgrade required"),
         };
         let errors = match self {
             ApiError::Validation(v) => v.errors.clone(),
@@ -186,6 +198,51 @@ where
     }
 }
 
+/// The raw body of an RFC 7396 merge patch: `Content-Type: application/merge-patch+json`
+/// (415 otherwise), at most the body limit (413). The lab parses and merges it.
+pub struct MergePatch(pub axum::body::Bytes);
+
+/// The media type of an RFC 7396 merge patch.
+pub const MERGE_PATCH: &str = "application/merge-patch+json";
+
+impl<S: Send + Sync> FromRequest<S> for MergePatch {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let media_type = req
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.split(';').next())
+            .map(|v| v.trim().to_ascii_lowercase());
+        if media_type.as_deref() != Some(MERGE_PATCH) {
+            return Err(ApiError::UnsupportedMediaType(format!(
+                "Content-Type must be {MERGE_PATCH} (RFC 7396), not {}",
+                media_type.as_deref().unwrap_or("(none)")
+            )));
+        }
+        let limit = req
+            .extensions()
+            .get::<BodyLimit>()
+            .map(|l| l.0)
+            .unwrap_or(usize::MAX);
+        axum::body::Bytes::from_request(req, state)
+            .await
+            .map(MergePatch)
+            .map_err(|e| {
+                if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                    ApiError::TooLarge { limit }
+                } else {
+                    ApiError::BadBody {
+                        status: e.status(),
+                        detail: e.body_text(),
+                        field: None,
+                    }
+                }
+            })
+    }
+}
+
 /// The configured body limit, put into request extensions so rejections can name it.
 #[derive(Debug, Clone, Copy)]
 pub struct BodyLimit(pub usize);
@@ -230,13 +287,11 @@ mod tests {
 
     #[test]
     fn lab_errors_become_problems_naming_the_field() {
-        let err = parse_body::<RunConfig>(br#"{"params":{"m1":"x"}}"#)
-            .err()
-            .expect("refused");
+        let err = parse_body::<RunConfig>(br#"{"params":{"m1":"x"}}"#).expect_err("refused");
         let p = err.problem();
         assert_eq!(p.status, 422);
         assert_eq!(p.errors[0].field, "params.m1");
-        let err = parse_body::<RunConfig>(br#"{"params":"#).err().expect("refused");
+        let err = parse_body::<RunConfig>(br#"{"params":"#).expect_err("refused");
         assert_eq!(err.status(), StatusCode::BAD_REQUEST);
         let conflict = ApiError::from(LabError::Conflict {
             state: SessionState::Running,

@@ -25,9 +25,9 @@ use pendulab_protocol::telemetry::{ClientMsg, Fields, ReplyMsg, SubscribeRequest
 use pendulab_protocol::SCHEMA_VERSION;
 use serde::{Deserialize, Serialize};
 
-use super::state::AppState;
 use super::auth::Caller;
 use super::problem::ApiError;
+use super::state::AppState;
 use pendulab_lab::telemetry::{SessionHub, SubscribeOpts, Subscriber};
 
 /// Bytes a socket may buffer for a client that does not read (beyond: the client is
@@ -131,10 +131,7 @@ pub async fn stream(
     let ws = match ws {
         Ok(ws) => ws,
         Err(e) => {
-            return (
-                StatusCode::UPGRADE_REQUIRED,
-                format!("a WebSocket upgrade is required: {e}"),
-            )
+            return ApiError::UpgradeRequired(format!("a WebSocket upgrade is required: {e}"))
                 .into_response()
         }
     };

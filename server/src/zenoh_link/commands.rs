@@ -13,10 +13,10 @@ use pendulab_protocol::keys::Cmd;
 use pendulab_protocol::ValidationErrors;
 use serde::Deserialize;
 
-use pendulab_lab::external::ExternalPort;
 use pendulab_lab::body::{decode as parse_body, BodyPrefix};
-use pendulab_lab::LabError;
+use pendulab_lab::external::ExternalPort;
 use pendulab_lab::session::{Part, PutOutcome, Sessions};
+use pendulab_lab::LabError;
 
 /// `cmd/reference`: a new final θ1 for the running controller.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]

@@ -60,13 +60,16 @@ fn openapi_documents_every_served_route() {
         ("get", "/api/v1/openapi.json"),
         ("get", "/api/v1/sessions/{id}/stream"),
         ("get", "/foxglove"),
+        ("patch", "/api/v1/sessions/{id}"),
+        ("get", "/api/v1/presets"),
+        ("get", "/api/v1/presets/{name}"),
     ] {
         assert!(
             doc["paths"][p][m].is_object(),
             "{m} {p} missing from the OpenAPI document"
         );
     }
-    assert_eq!(count, 27);
+    assert_eq!(count, 30);
     for name in [
         "RunConfig",
         "PendulumParams",

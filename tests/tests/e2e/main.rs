@@ -8,6 +8,7 @@
 use std::sync::{Mutex, MutexGuard};
 
 mod api;
+mod contract;
 mod durability;
 mod external;
 mod foxglove;
