@@ -47,7 +47,45 @@ pub fn decode<T: DeserializeOwned + BodyPrefix>(bytes: &[u8]) -> Result<T, LabEr
         }
     }
     let de = &mut serde_json::Deserializer::from_slice(bytes);
-    serde_path_to_error::deserialize::<_, T>(de).map_err(|e| named::<T>(e))
+    match serde_path_to_error::deserialize::<_, T>(de) {
+        Ok(v) => Ok(v),
+        // Only a refused document pays for the second look (`86.0` for an integer).
+        Err(e) => {
+            let first = named::<T>(e);
+            let Ok(mut doc) = serde_json::from_slice::<Value>(bytes) else {
+                return Err(first);
+            };
+            if !integral_floats_as_integers(&mut doc) {
+                return Err(first);
+            }
+            serde_path_to_error::deserialize::<_, T>(doc).map_err(|_| first)
+        }
+    }
+}
+
+/// JSON has one number type, and JSON Schema calls `86.0` an integer: rewrites every
+/// integral float that an `f64` holds exactly (|x| < 2⁵³) as an integer, so an integer
+/// field accepts it (a float field accepts an integer anyway). Whether anything changed.
+fn integral_floats_as_integers(v: &mut Value) -> bool {
+    const EXACT: f64 = 9_007_199_254_740_992.0; // 2^53
+    match v {
+        Value::Number(n) if n.is_f64() => {
+            let Some(x) = n.as_f64() else { return false };
+            if x.fract() != 0.0 || x.abs() >= EXACT {
+                return false;
+            }
+            // Exact by the bound just checked.
+            *v = Value::from(x as i64);
+            true
+        }
+        Value::Array(items) => items
+            .iter_mut()
+            .fold(false, |changed, x| integral_floats_as_integers(x) | changed),
+        Value::Object(members) => members
+            .values_mut()
+            .fold(false, |changed, x| integral_floats_as_integers(x) | changed),
+        _ => false,
+    }
 }
 
 /// Merges a `PATCH` body (RFC 7396) over `current` and decodes the result whole: the
@@ -74,7 +112,15 @@ fn parse_value(bytes: &[u8]) -> Result<Value, LabError> {
 
 /// Decodes a merged document, naming the field of a structural error.
 fn decode_value<T: DeserializeOwned + BodyPrefix>(doc: Value) -> Result<T, LabError> {
-    serde_path_to_error::deserialize::<_, T>(doc).map_err(|e| named::<T>(e))
+    let mut second = doc.clone();
+    serde_path_to_error::deserialize::<_, T>(doc).or_else(|e| {
+        let first = named::<T>(e);
+        if integral_floats_as_integers(&mut second) {
+            serde_path_to_error::deserialize::<_, T>(second).map_err(|_| first)
+        } else {
+            Err(first)
+        }
+    })
 }
 
 fn named<T: BodyPrefix>(err: serde_path_to_error::Error<serde_json::Error>) -> LabError {
@@ -294,6 +340,17 @@ mod tests {
         assert_eq!(field(err), (false, Some("config.loop.ts".into())));
         let err = decode::<CreateSession>(br#"{"params":"#).expect_err("refused");
         assert_eq!(field(err), (true, None));
+    }
+
+    #[test]
+    fn integral_floats_fill_integer_fields() {
+        let s: pendulab_protocol::SensorSpec = decode(br#"{"seed":42.0}"#).expect("seed");
+        assert_eq!(s.seed, 42);
+        let c: CreateSession = decode(br#"{"loop":{"substeps":2.0}}"#).expect("substeps");
+        assert_eq!(c.loop_.expect("loop").substeps, 2);
+        let err =
+            decode::<pendulab_protocol::SensorSpec>(br#"{"seed":42.5}"#).expect_err("refused");
+        assert_eq!(field(err), (false, Some("sensor.seed".into())));
     }
 
     #[test]

@@ -6,7 +6,8 @@
 //! # Layout
 //! Each module imports only from those listed above it.
 //! - [`error`]: [`LabError`], the lab's own errors (not found, conflict, invalid, …).
-//! - [`body`]: transport-neutral JSON decoding that names the field of every error.
+//! - [`body`]: transport-neutral JSON decoding that names the field of every error, and
+//!   the RFC 7396 merge of partial documents over a preset or a session's configuration.
 //! - [`stats`]: the loop's timing histograms and counters.
 //! - [`run`]: a run's one state machine, its [`run::EndReason`], and the [`run::RunHandle`].
 //! - [`store`]: the SQLite run store and its writer thread.
@@ -16,7 +17,8 @@
 //! - [`plant`]: which [`pendulab_control::plant::Plant`] a session drives.
 //! - [`shard`]: the real-time shards; the 1 kHz path, top to bottom, is `Job` in there.
 //! - [`session`]: sessions and their life (idle → running ⇄ paused → ended).
-//! - [`lab`]: the [`Lab`] facade the adapters hold: sessions, batch runs, analysis, runs.
+//! - [`lab`]: the [`Lab`] facade the adapters hold: sessions, batch runs, analysis, runs,
+//!   presets.
 
 pub mod body;
 pub mod error;

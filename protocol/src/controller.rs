@@ -75,9 +75,13 @@ impl ControllerSpec {
 pub struct LqrSpec {
     /// State weight ρ of Q1 = ρHᵀH (eq. 30).
     #[serde(default = "default_rho")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e9))]
     pub rho: f64,
     /// Input weight Q2 = η (eq. 42).
     #[serde(default = "default_eta")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e9))]
     pub eta: f64,
     /// An explicit state weight, replacing ρHᵀH (symmetric, positive semi-definite).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -100,9 +104,13 @@ impl Default for LqrSpec {
 pub struct LqgSpec {
     /// State weight ρ of Q1 = ρHᵀH (eq. 30).
     #[serde(default = "default_rho")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e9))]
     pub rho: f64,
     /// Input weight Q2 = η (eq. 42).
     #[serde(default = "default_eta")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e9))]
     pub eta: f64,
     /// An explicit state weight, replacing ρHᵀH.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -200,6 +208,7 @@ impl Default for PolePlacementSpec {
 pub struct OpenLoopSpec {
     /// Torque at joint O (N·m).
     #[serde(default)]
+    #[schemars(range(min = -1.0e4, max = 1.0e4))]
     pub u: f64,
 }
 
@@ -223,15 +232,20 @@ pub struct ExternalSpec {
     /// How long after the start of a period the server waits for u_k (µs); must leave room
     /// inside the period (< Ts).
     #[serde(default = "default_deadline_us")]
+    #[schemars(range(min = 1, max = 50_000))]
     pub deadline_us: u32,
     /// What a late or missing command is replaced with.
     #[serde(default)]
     pub fallback: Fallback,
     /// LQR state weight of the fallback law (eq. 30).
     #[serde(default = "default_rho")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e9))]
     pub rho: f64,
     /// LQR input weight of the fallback law (eq. 42).
     #[serde(default = "default_eta")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e9))]
     pub eta: f64,
     /// Publish the EKF estimate x̂_k with each measurement, not only y_k.
     #[serde(default = "default_true")]

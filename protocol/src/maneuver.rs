@@ -80,15 +80,23 @@ pub struct ScheduleSpec {
     pub rule: ScheduleRule,
     /// Grid spacing along θ1 (rad), at most π/36 (paper §4).
     #[serde(default = "default_step")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 0.087_266_462_601))]
     pub step_rad: f64,
     /// Stage length of the stair rule; minimum stage length of the settle rule (s).
     #[serde(default = "default_dwell")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 3600.0))]
     pub dwell_s: f64,
     /// Reference speed of the ramp rule (rad/s); default `step_rad / dwell_s`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 100.0))]
     pub rate_rad_s: Option<f64>,
     /// Settle rule tolerance on |θ1 − r1| (rad) and on |ω1| (rad/s); default 1°.
     #[serde(default = "default_settle_tol")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0))]
     pub settle_tol_rad: f64,
 }
 

@@ -103,17 +103,17 @@ pub struct FoxgloveQuery {
 pub const OPENAPI_QUERY: &[(&str, &str, &str)] = &[
     (
         "batch_hz",
-        "number",
+        r#"{"type":"number","minimum":0.1,"maximum":1000}"#,
         "how often the server hands a subscription its samples, 0.1..=1000 per second (default 50); every sample is still its own Message Data frame",
     ),
     (
         "decimation",
-        "integer",
+        r#"{"type":"integer","minimum":1,"maximum":4294967295}"#,
         "send the samples whose k is a multiple of N (default 1: every sample)",
     ),
     (
         "queue",
-        "integer",
+        r#"{"type":"integer","minimum":1,"maximum":4096}"#,
         "batches kept per subscription before the oldest is dropped, 1..=4096 (default 64)",
     ),
 ];

@@ -4,13 +4,15 @@
 //!
 //! # Layout
 //! Each module imports only from those listed above it.
-//! - [`problem`]: RFC 9457 problem responses and the JSON body extractor.
+//! - [`problem`]: RFC 9457 problem responses, the JSON body extractor and the RFC 7396
+//!   merge-patch body extractor (its media type checked, 415 otherwise).
 //! - [`metrics`]: `/metrics` in the Prometheus text format, and the request counter.
 //! - [`state`]: [`AppState`], what every handler sees.
 //! - [`auth`]: the one hook every mutating request passes through.
 //! - [`ws`]: the WebSocket stream of a session (`/api/v1/sessions/{id}/stream`).
 //! - [`foxglove`]: the Foxglove WebSocket protocol at `/foxglove`.
-//! - [`openapi`]: the OpenAPI 3.1 document, generated from the route table and the types.
+//! - [`openapi`]: the OpenAPI 3.1 document, assembled from the route table and the JSON
+//!   Schemas the protocol types derive.
 //! - this module: the route table, the router and the REST handlers.
 
 pub mod auth;
@@ -318,6 +320,9 @@ async fn list_runs(
         return Err(bad_query("limit must satisfy 1 <= limit <= 1000"));
     }
     let offset = q.offset.unwrap_or(0);
+    if offset > i64::MAX as u64 {
+        return Err(bad_query(format!("offset must be <= {}", i64::MAX)));
+    }
     Ok(Json(st.lab.runs(q.session, limit, offset).await?).into_response())
 }
 

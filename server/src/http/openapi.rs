@@ -42,7 +42,8 @@ pub struct Operation {
     pub ok: (u16, Option<&'static str>),
     /// Error statuses that return a Problem.
     pub errors: &'static [u16],
-    /// Query parameters: name, type, description.
+    /// Query parameters: name, type (a JSON type name, or a whole JSON Schema when it
+    /// starts with `{`), description.
     pub query: &'static [(&'static str, &'static str, &'static str)],
     /// Longer description (Markdown), empty for none.
     pub description: &'static str,
@@ -311,8 +312,16 @@ pub const OPERATIONS: &[Operation] = &[
     Operation {
         query: &[
             ("session", "string", "only runs of this session"),
-            ("limit", "integer", "page size (1..=1000, default 50)"),
-            ("offset", "integer", "runs to skip (default 0)"),
+            (
+                "limit",
+                r#"{"type":"integer","minimum":1,"maximum":1000}"#,
+                "page size (1..=1000, default 50)",
+            ),
+            (
+                "offset",
+                r#"{"type":"integer","minimum":0,"maximum":9223372036854775807}"#,
+                "runs to skip (default 0)",
+            ),
         ],
         ..op(
             "GET",
@@ -334,7 +343,11 @@ pub const OPERATIONS: &[Operation] = &[
         &[404],
     ),
     Operation {
-        query: &[("format", "string", "csv (default), json or mcap")],
+        query: &[(
+            "format",
+            r#"{"type":"string","enum":["csv","json","mcap"]}"#,
+            "csv (default), json or mcap",
+        )],
         ..op(
             "GET",
             "/api/v1/runs/{id}/samples",
@@ -378,12 +391,12 @@ pub const OPERATIONS: &[Operation] = &[
 const STREAM_QUERY: &[(&str, &str, &str)] = &[
     (
         "batch_hz",
-        "number",
+        r#"{"type":"number","minimum":0.1,"maximum":1000}"#,
         "messages per second, 0.1..=1000 (default 50), counted in loop periods",
     ),
     (
         "decimation",
-        "integer",
+        r#"{"type":"integer","minimum":1,"maximum":4294967295}"#,
         "send the samples whose k is a multiple of N (default 1: every sample)",
     ),
     (
@@ -393,7 +406,7 @@ const STREAM_QUERY: &[(&str, &str, &str)] = &[
     ),
     (
         "queue",
-        "integer",
+        r#"{"type":"integer","minimum":1,"maximum":4096}"#,
         "messages the server keeps for this client before dropping the oldest, 1..=4096 (default 64)",
     ),
     (
@@ -622,7 +635,12 @@ pub fn document() -> Value {
             );
         }
         for (name, ty, description) in o.query {
-            params.push(json!({"name": name, "in": "query", "required": false, "description": description, "schema": {"type": ty}}));
+            let schema = if ty.starts_with('{') {
+                serde_json::from_str(ty).unwrap_or_else(|_| json!({}))
+            } else {
+                json!({"type": ty})
+            };
+            params.push(json!({"name": name, "in": "query", "required": false, "description": description, "schema": schema}));
         }
         let mut responses = Map::new();
         responses.insert(o.ok.0.to_string(), success(o.ok.1));
@@ -694,6 +712,22 @@ mod tests {
                 doc["components"]["schemas"][name].is_object(),
                 "{r} does not resolve"
             );
+        }
+    }
+
+    #[test]
+    fn every_query_schema_is_a_schema() {
+        let doc = document();
+        for item in doc["paths"]
+            .as_object()
+            .into_iter()
+            .flat_map(|m| m.values())
+        {
+            for op in item.as_object().into_iter().flat_map(|m| m.values()) {
+                for p in op["parameters"].as_array().into_iter().flatten() {
+                    assert!(p["schema"]["type"].is_string(), "{p}");
+                }
+            }
         }
     }
 
