@@ -40,11 +40,15 @@ pub struct PendulumParams {
     #[schemars(range(max = 100.0))]
     #[serde(default = "default_g")]
     pub g: f64,
-    /// Inertia of link 1 about O (kg·m²); `None` means a uniform rod, m1 l1²/3.
+    /// Inertia of link 1 about O (kg·m²), 0 < i_o1 <= 1e6; `None` means a uniform rod, m1 l1²/3.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e6))]
     pub i_o1: Option<f64>,
-    /// Inertia of link 2 about its centre of mass (kg·m²); `None` means a uniform rod, m2 l2²/12.
+    /// Inertia of link 2 about its centre of mass (kg·m²), 0 < i_g2 <= 1e6; `None` means a uniform rod, m2 l2²/12.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e6))]
     pub i_g2: Option<f64>,
 }
 
