@@ -6,7 +6,8 @@
 //! # Layout
 //! Each module imports only from those listed above it.
 //! - [`error`]: [`LabError`], the lab's own errors (not found, conflict, invalid, …).
-//! - [`body`]: transport-neutral JSON decoding that names the field of every error.
+//! - [`body`]: transport-neutral JSON decoding that names the field of every error, and
+//!   the RFC 7396 merge of partial documents over a preset or a session's configuration.
 //! - [`clock`]: the [`clock::Clock`] the loop reads time through (monotonic, or manual in
 //!   tests), and the one Unix-time stamp of frames and observations.
 //! - [`pacer`]: one loop's deadlines: grid, miss rule, catch-up; unit-tested under a
@@ -22,7 +23,8 @@
 //! - [`plant`]: which [`pendulab_control::plant::Plant`] a session drives.
 //! - [`shard`]: the real-time shards; the 1 kHz path, top to bottom, is `Job` in there.
 //! - [`session`]: sessions and their life (idle → running ⇄ paused → ended).
-//! - [`lab`]: the [`Lab`] facade the adapters hold: sessions, batch runs, analysis, runs.
+//! - [`lab`]: the [`Lab`] facade the adapters hold: sessions, batch runs, analysis, runs,
+//!   presets.
 
 pub mod body;
 pub mod clock;

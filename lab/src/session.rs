@@ -12,7 +12,9 @@ use std::time::Duration;
 
 use pendulab_control::closed_loop::LoopCore;
 use pendulab_control::design::LoopDesign;
-use pendulab_protocol::session::{CreateSession, SessionFrame, SessionInfo, SessionStats};
+use pendulab_protocol::session::{
+    CreateSession, SessionConfig, SessionFrame, SessionInfo, SessionStats,
+};
 use pendulab_protocol::{RunConfig, SessionState, Validate, ValidationErrors, SCHEMA_VERSION};
 
 use crate::error::LabError;
@@ -261,12 +263,13 @@ impl Sessions {
             );
             return Err(e.into());
         };
+        let base = crate::body::preset_config(req.preset.as_deref())?;
         let config = RunConfig {
-            params: req.params.unwrap_or_default(),
-            controller: req.controller.unwrap_or_default(),
-            maneuver: req.maneuver.unwrap_or_default(),
-            sensor: req.sensor.unwrap_or_default(),
-            loop_: req.loop_.unwrap_or_default(),
+            params: req.params.unwrap_or(base.params),
+            controller: req.controller.unwrap_or(base.controller),
+            maneuver: req.maneuver.unwrap_or(base.maneuver),
+            sensor: req.sensor.unwrap_or(base.sensor),
+            loop_: req.loop_.unwrap_or(base.loop_),
         };
         let rtf = req.real_time_factor.unwrap_or(1.0);
         let mut errs = ValidationErrors::new();
@@ -412,9 +415,51 @@ impl Sessions {
             Part::Loop(l) => cfg.loop_ = l,
         }
         check_config(&cfg, self.max_run_steps)?;
-        check_rtf(s.real_time_factor, cfg.loop_.ts)?;
+        let rtf = s.real_time_factor;
+        check_rtf(rtf, cfg.loop_.ts)?;
+        self.commit(s, cfg, rtf, what)
+    }
+
+    /// `PATCH /sessions/{id}`: an RFC 7396 merge patch over the session's configuration
+    /// and pacing ([`SessionConfig`]), validated whole; the same state rules as
+    /// [`Sessions::put`] (while running only the final θ1 may change). Nothing changes on
+    /// error.
+    pub fn patch(&self, id: &str, patch: &[u8]) -> Result<PutOutcome, LabError> {
+        let mut t = self.lock()?;
+        let s = t.get_mut(id).ok_or_else(|| LabError::NotFound {
+            what: "session",
+            id: id.into(),
+        })?;
+        let current = SessionConfig::new(s.config.clone(), s.real_time_factor);
+        let next: SessionConfig = crate::body::decode_patch(&current, patch)?;
+        let cfg = next.run_config();
+        let mut errs = ValidationErrors::new();
+        cfg.validate_into("", &mut errs);
+        if let Err(LabError::Invalid(e)) = check_rtf(next.real_time_factor, cfg.loop_.ts) {
+            errs.errors.extend(e.errors);
+        }
+        errs.into_result()?;
+        check_config(&cfg, self.max_run_steps)?;
+        self.commit(s, cfg, next.real_time_factor, "change the configuration")
+    }
+
+    /// Writes a checked configuration and pacing, or hands a running loop its new target.
+    fn commit(
+        &self,
+        s: &mut Session,
+        cfg: RunConfig,
+        rtf: f64,
+        what: &str,
+    ) -> Result<PutOutcome, LabError> {
         let state = s.state();
         if s.starting || !(state == SessionState::Idle || state.is_terminal()) {
+            if rtf != s.real_time_factor {
+                let mut c = s.conflict(what);
+                if let LabError::Conflict { detail, .. } = &mut c {
+                    detail.push_str("; real_time_factor may change only while not running");
+                }
+                return Err(c);
+            }
             if s.starting || cfg == s.config {
                 return if cfg == s.config && !s.starting {
                     Ok(PutOutcome::Done(s.info()))
@@ -444,6 +489,7 @@ impl Sessions {
             return Err(c);
         }
         s.config = cfg;
+        s.real_time_factor = rtf;
         self.persist(s);
         Ok(PutOutcome::Done(s.info()))
     }

@@ -14,15 +14,18 @@
 //! - [`columns`]: the one table of a sample's columns (name, unit, accessor) behind the
 //!   CSV, Foxglove's flat payload and schema, and MCAP exports.
 //! - [`session`]: the server's session, stats and run documents, and its problem body.
-//! - [`presets`]: the paper's Table 1 and Figure 6 configurations.
+//! - [`merge_patch`]: RFC 7396 JSON merge patch, the one way a partial document changes a whole.
+//! - [`presets`]: the paper's Table 1 and Figure 6 configurations, and their wire form.
 //! - [`telemetry`]: live stream messages (frames, events, drop notices) and client commands.
 //! - [`keys`]: the zenoh key expressions under `pendulab/<node>/…`.
 //! - [`external`]: the external controller's observations, torque commands and stats.
 //! - [`device`]: the device wire protocol (COBS frames, CRC-32, messages, a streaming
 //!   decoder) between the lab and a rig or the emulator; `DEVICE.md` is its spec.
 //!
-//! Everything here except [`device`] (a binary codec) is serde data with `deny_unknown_fields`: a misspelt field is an
-//! error, never silently ignored. No async, no I/O.
+//! Everything here except [`device`] (a binary codec) is serde data with
+//! `deny_unknown_fields`: a misspelt field is an error, never silently ignored. The wire
+//! types of the HTTP API derive `schemars::JsonSchema`, so the server's OpenAPI document is
+//! generated from these types (the crate knows no HTTP). No async, no I/O.
 
 pub mod analysis;
 pub mod columns;
@@ -32,6 +35,7 @@ pub mod external;
 pub mod geometry;
 pub mod keys;
 pub mod maneuver;
+pub mod merge_patch;
 pub mod params;
 pub mod presets;
 pub mod run;

@@ -2,6 +2,7 @@
 
 use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::validate::{join, Bound, Validate, ValidationErrors};
@@ -11,7 +12,7 @@ use crate::State;
 pub const MAX_SCHEDULE_STEP: f64 = PI / 36.0;
 
 /// A maneuver: start somewhere, end at an upright equilibrium, via a gain schedule.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Maneuver {
     /// Initial state of the plant `[θ1, ω1, θ2, ω2]`; default Table 1: [π/4, 0, π/2, 0].
@@ -23,7 +24,9 @@ pub struct Maneuver {
     /// How the reference and the active linearization move along the path.
     #[serde(default)]
     pub schedule: ScheduleSpec,
-    /// Length of the run (s).
+    /// Length of the run (s), 0 < duration_s <= 86400.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 86_400.0))]
     #[serde(default = "default_duration")]
     pub duration_s: f64,
 }
@@ -53,7 +56,7 @@ fn default_duration() -> f64 {
 ///
 /// The paper says only that the reference is never more than π/36 from the point the active
 /// model was linearized at; the rule that moves it is ours to choose, so it is explicit here.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ScheduleRule {
     /// Timed stair: during stage j (`dwell_s` long) the model is linearized at p_j and the
@@ -69,7 +72,7 @@ pub enum ScheduleRule {
 }
 
 /// The gain schedule: grid step, rule and its timing.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ScheduleSpec {
     /// Which rule advances the reference.
@@ -77,15 +80,23 @@ pub struct ScheduleSpec {
     pub rule: ScheduleRule,
     /// Grid spacing along θ1 (rad), at most π/36 (paper §4).
     #[serde(default = "default_step")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 0.087_266_462_601))]
     pub step_rad: f64,
     /// Stage length of the stair rule; minimum stage length of the settle rule (s).
     #[serde(default = "default_dwell")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 3600.0))]
     pub dwell_s: f64,
     /// Reference speed of the ramp rule (rad/s); default `step_rad / dwell_s`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 100.0))]
     pub rate_rad_s: Option<f64>,
     /// Settle rule tolerance on |θ1 − r1| (rad) and on |ω1| (rad/s); default 1°.
     #[serde(default = "default_settle_tol")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0))]
     pub settle_tol_rad: f64,
 }
 

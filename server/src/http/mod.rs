@@ -4,13 +4,15 @@
 //!
 //! # Layout
 //! Each module imports only from those listed above it.
-//! - [`problem`]: RFC 9457 problem responses and the JSON body extractor.
+//! - [`problem`]: RFC 9457 problem responses, the JSON body extractor and the RFC 7396
+//!   merge-patch body extractor (its media type checked, 415 otherwise).
 //! - [`metrics`]: `/metrics` in the Prometheus text format, and the request counter.
 //! - [`state`]: [`AppState`], what every handler sees.
 //! - [`auth`]: the one hook every mutating request passes through.
 //! - [`ws`]: the WebSocket stream of a session (`/api/v1/sessions/{id}/stream`).
 //! - [`foxglove`]: the Foxglove WebSocket protocol at `/foxglove`.
-//! - [`openapi`]: the OpenAPI 3.1 document, generated from the route table and the types.
+//! - [`openapi`]: the OpenAPI 3.1 document, assembled from the route table and the JSON
+//!   Schemas the protocol types derive.
 //! - this module: the route table, the router and the REST handlers.
 
 pub mod auth;
@@ -24,14 +26,14 @@ pub mod ws;
 use axum::extract::{DefaultBodyLimit, Path, Query, State};
 use axum::http::{header, Method, StatusCode};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{delete, get, post, put, MethodRouter};
+use axum::routing::{delete, get, patch, post, put, MethodRouter};
 use axum::{Extension, Json, Router};
 use pendulab_lab::session::{Part, PutOutcome};
 use pendulab_protocol::session::{AnalysisRequest, CreateSession, SessionList, SimulateRequest};
 use pendulab_protocol::{ControllerSpec, LoopSpec, Maneuver, PendulumParams, SensorSpec};
 use serde::Deserialize;
 
-use problem::{ApiError, ApiJson, BodyLimit};
+use problem::{ApiError, ApiJson, BodyLimit, MergePatch};
 pub use state::AppState;
 
 /// The router plus the list of (method, path) it registered, for the OpenAPI check.
@@ -62,6 +64,7 @@ fn routes() -> Api {
     .add(Method::GET, "/api/v1/sessions", get(list_sessions))
     .add(Method::GET, s, get(get_session))
     .add(Method::DELETE, s, delete(delete_session))
+    .add(Method::PATCH, s, patch(patch_session))
     .add(Method::PUT, "/api/v1/sessions/{id}/params", put(put_params))
     .add(
         Method::PUT,
@@ -87,6 +90,8 @@ fn routes() -> Api {
         "/api/v1/sessions/{id}/analysis",
         get(session_analysis),
     )
+    .add(Method::GET, "/api/v1/presets", get(list_presets))
+    .add(Method::GET, "/api/v1/presets/{name}", get(get_preset))
     .add(Method::POST, "/api/v1/analysis", post(analysis))
     .add(Method::POST, "/api/v1/runs/simulate", post(simulate_run))
     .add(Method::GET, "/api/v1/runs", get(list_runs))
@@ -176,6 +181,27 @@ async fn put_part(st: AppState, id: String, part: Part) -> ApiResult<Response> {
             Ok(Json(st.lab.sessions.set_target(&id, commands, *config).await?).into_response())
         }
     }
+}
+
+async fn patch_session(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+    MergePatch(body): MergePatch,
+) -> ApiResult<Response> {
+    match st.lab.sessions.patch(&id, &body)? {
+        PutOutcome::Done(info) => Ok(Json(info).into_response()),
+        PutOutcome::Target { commands, config } => {
+            Ok(Json(st.lab.sessions.set_target(&id, commands, *config).await?).into_response())
+        }
+    }
+}
+
+async fn list_presets() -> Json<pendulab_protocol::presets::PresetList> {
+    Json(pendulab_lab::lab::presets())
+}
+
+async fn get_preset(Path(name): Path<String>) -> ApiResult<Response> {
+    Ok(Json(pendulab_lab::lab::preset(&name)?).into_response())
 }
 
 async fn put_params(
@@ -294,6 +320,9 @@ async fn list_runs(
         return Err(bad_query("limit must satisfy 1 <= limit <= 1000"));
     }
     let offset = q.offset.unwrap_or(0);
+    if offset > i64::MAX as u64 {
+        return Err(bad_query(format!("offset must be <= {}", i64::MAX)));
+    }
     Ok(Json(st.lab.runs(q.session, limit, offset).await?).into_response())
 }
 

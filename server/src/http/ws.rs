@@ -132,10 +132,7 @@ pub async fn stream(
     let ws = match ws {
         Ok(ws) => ws,
         Err(e) => {
-            return (
-                StatusCode::UPGRADE_REQUIRED,
-                format!("a WebSocket upgrade is required: {e}"),
-            )
+            return ApiError::UpgradeRequired(format!("a WebSocket upgrade is required: {e}"))
                 .into_response()
         }
     };
