@@ -24,6 +24,12 @@ pub enum PlantError {
     /// The plant refused the command (e.g. its own watchdog or limit tripped).
     #[error("plant refused: {0}")]
     Refused(String),
+    /// The latest measurement is older than the plant allows (the sensors went quiet).
+    #[error("stale measurement: {0}")]
+    Stale(String),
+    /// The link delivers corrupted frames faster than the plant tolerates.
+    #[error("corrupted link: {0}")]
+    Corrupt(String),
 }
 
 /// A pendulum the loop can drive: simulated or hardware. A session never knows which.
@@ -34,6 +40,10 @@ pub trait Plant: Send {
     fn apply(&mut self, u_nm: f64) -> Result<(), PlantError>;
     /// A short name of the plant kind (`simulated`, `device`).
     fn kind(&self) -> &'static str;
+    /// The run is over (after a last `apply(0.0)`): a rig disarms its motor. Never blocks.
+    fn disarm(&mut self) -> Result<(), PlantError> {
+        Ok(())
+    }
 }
 
 /// The nonlinear model integrated by RK4, with seeded Gaussian angle noise.

@@ -13,6 +13,8 @@ use pendulab_protocol::session::{
 use pendulab_protocol::{Analysis, RunConfig, RunSummary, Sample, SessionState, SCHEMA_VERSION};
 use tokio::sync::Semaphore;
 
+use crate::device::LinkOptions;
+use crate::devices::Devices;
 use crate::error::LabError;
 use crate::plant::PlantKind;
 use crate::session::{check_config, Sessions};
@@ -47,6 +49,8 @@ pub struct LabConfig {
 pub struct Lab {
     /// The sessions.
     pub sessions: Arc<Sessions>,
+    /// The hardware rigs sessions may drive.
+    pub devices: Arc<Devices>,
     store: Arc<Store>,
     scheduler: Arc<Scheduler>,
     max_run_steps: u64,
@@ -69,14 +73,17 @@ impl Lab {
             Scheduler::new(cfg.shards, cfg.spin_margin, cfg.rt_priority)
                 .map_err(|e| LabError::Unavailable(e.to_string()))?,
         );
+        let devices = Arc::new(Devices::new(LinkOptions::default()));
         let sessions = Arc::new(Sessions::new(
             store.clone(),
             scheduler.clone(),
+            devices.clone(),
             cfg.max_sessions,
             cfg.max_run_steps,
         ));
         Ok(Lab {
             sessions,
+            devices,
             store,
             scheduler,
             max_run_steps: cfg.max_run_steps,

@@ -19,6 +19,7 @@
 //! - [`external`]: the external controller's port: observations out, torques in.
 //! - [`device`]: the host side of a device link (UDP or serial, its own I/O threads),
 //!   device URLs and the counts → radians calibration.
+//! - [`devices`]: the registry of rigs: add, list, get, delete, connect; one session each.
 //! - [`plant`]: which [`pendulab_control::plant::Plant`] a session drives.
 //! - [`shard`]: the real-time shards; the 1 kHz path, top to bottom, is `Job` in there.
 //! - [`session`]: sessions and their life (idle → running ⇄ paused → ended).
@@ -27,6 +28,7 @@
 pub mod body;
 pub mod clock;
 pub mod device;
+pub mod devices;
 pub mod error;
 pub mod export;
 pub mod external;

@@ -47,8 +47,29 @@ pub enum EndReason {
 pub enum FaultKind {
     /// The loop's own checks: a non-finite number or the safety envelope.
     Loop(&'static str),
-    /// The plant failed (a device link, a refused command).
+    /// The plant failed otherwise (a refused command).
     Plant(String),
+    /// The device link went quiet or down: no frame at all for longer than the device's
+    /// maximum measurement age.
+    LinkLost(String),
+    /// Frames still arrive but no fresh measurement does.
+    StaleMeasurement(String),
+    /// A burst of corrupted (CRC) frames.
+    CorruptLink(String),
+    /// The device reported a fault (its code's name, e.g. `watchdog`).
+    DeviceFault(String),
+}
+
+impl From<pendulab_control::plant::PlantError> for FaultKind {
+    fn from(e: pendulab_control::plant::PlantError) -> Self {
+        use pendulab_control::plant::PlantError;
+        match e {
+            PlantError::Link(why) => FaultKind::LinkLost(why),
+            PlantError::Stale(why) => FaultKind::StaleMeasurement(why),
+            PlantError::Corrupt(why) => FaultKind::CorruptLink(why),
+            PlantError::Refused(why) => FaultKind::DeviceFault(why),
+        }
+    }
 }
 
 impl EndReason {
@@ -70,6 +91,14 @@ impl EndReason {
             EndReason::Shutdown => Some("server shutting down".into()),
             EndReason::Fault(FaultKind::Loop(why)) => Some((*why).to_string()),
             EndReason::Fault(FaultKind::Plant(why)) => Some(format!("plant: {why}")),
+            EndReason::Fault(FaultKind::LinkLost(why)) => Some(format!("device link lost: {why}")),
+            EndReason::Fault(FaultKind::StaleMeasurement(why)) => {
+                Some(format!("stale measurement: {why}"))
+            }
+            EndReason::Fault(FaultKind::CorruptLink(why)) => {
+                Some(format!("corrupted device link: {why}"))
+            }
+            EndReason::Fault(FaultKind::DeviceFault(code)) => Some(format!("device fault: {code}")),
         }
     }
 }

@@ -15,6 +15,7 @@ use pendulab_control::design::LoopDesign;
 use pendulab_protocol::session::{CreateSession, SessionFrame, SessionInfo, SessionStats};
 use pendulab_protocol::{RunConfig, SessionState, Validate, ValidationErrors, SCHEMA_VERSION};
 
+use crate::devices::Devices;
 use crate::error::LabError;
 use crate::external::{ExternalError, ExternalPort, TorqueOutcome};
 use crate::plant::PlantKind;
@@ -121,6 +122,8 @@ pub struct Sessions {
     table: Mutex<HashMap<String, Session>>,
     store: Arc<Store>,
     scheduler: Arc<Scheduler>,
+    /// The rigs a device session claims and drives.
+    devices: Arc<Devices>,
     max_sessions: usize,
     max_run_steps: u64,
     retired: Retired,
@@ -175,6 +178,7 @@ impl Sessions {
     pub fn new(
         store: Arc<Store>,
         scheduler: Arc<Scheduler>,
+        devices: Arc<Devices>,
         max_sessions: usize,
         max_run_steps: u64,
     ) -> Self {
@@ -211,6 +215,7 @@ impl Sessions {
             table: Mutex::new(table),
             store,
             scheduler,
+            devices,
             max_sessions,
             max_run_steps,
             retired: Retired::default(),
@@ -241,7 +246,7 @@ impl Sessions {
         let msg = StoreMsg::SessionUpsert {
             id: s.id.clone(),
             created_ms: s.created_ms,
-            plant: s.plant.as_str().to_string(),
+            plant: s.plant.stored_name(),
             real_time_factor: s.real_time_factor,
             config: Box::new(s.config.clone()),
         };
@@ -252,15 +257,7 @@ impl Sessions {
 
     /// `POST /sessions`.
     pub fn create(&self, req: CreateSession) -> Result<SessionInfo, LabError> {
-        let plant_name = req.plant.unwrap_or_else(|| "simulated".into());
-        let Some(plant) = PlantKind::parse(&plant_name) else {
-            let mut e = ValidationErrors::new();
-            e.push(
-                "plant",
-                format!("must be one of: {}", PlantKind::NAMES.join(", ")),
-            );
-            return Err(e.into());
-        };
+        let plant = PlantKind::from_spec(req.plant.as_ref())?;
         let config = RunConfig {
             params: req.params.unwrap_or_default(),
             controller: req.controller.unwrap_or_default(),
@@ -276,7 +273,11 @@ impl Sessions {
         }
         errs.into_result()?;
         check_config(&config, self.max_run_steps)?;
+        plant.check(&config, rtf)?;
         let id = uuid::Uuid::new_v4().to_string();
+        if let Some(device) = plant.device() {
+            self.devices.claim(device, &id)?;
+        }
         let session = Session {
             hub: SessionHub::new(&id),
             external: Arc::new(ExternalPort::new(&id)),
@@ -290,6 +291,9 @@ impl Sessions {
         };
         let mut t = self.lock()?;
         if t.len() >= self.max_sessions {
+            if let Some(device) = session.plant.device() {
+                self.devices.release(device, &session.id);
+            }
             return Err(LabError::Limit(format!(
                 "at most {} sessions may exist",
                 self.max_sessions
@@ -359,6 +363,9 @@ impl Sessions {
             });
         };
         self.retire(&s);
+        if let Some(device) = s.plant.device() {
+            self.devices.release(device, id);
+        }
         s.hub.close(); // telemetry: ends the hub's task and its subscribers' streams
         s.external.close(); // external: ends its fan-out task and observation streams
         if let Err(e) = self
@@ -413,6 +420,7 @@ impl Sessions {
         }
         check_config(&cfg, self.max_run_steps)?;
         check_rtf(s.real_time_factor, cfg.loop_.ts)?;
+        s.plant.check(&cfg, s.real_time_factor)?;
         let state = s.state();
         if s.starting || !(state == SessionState::Idle || state.is_terminal()) {
             if s.starting || cfg == s.config {
@@ -493,16 +501,20 @@ impl Sessions {
                 return Err(s.conflict("start"));
             }
             s.starting = true;
-            Ok((s.config.clone(), s.plant, s.real_time_factor))
+            Ok((s.config.clone(), s.plant.clone(), s.real_time_factor))
         })?;
         let built = {
             let cfg = cfg.clone();
             let max = self.max_run_steps;
+            let plant = plant.clone();
+            let devices = self.devices.clone();
+            // Off the shard and the async workers: a rig's link is awaited and enabled here.
             tokio::task::spawn_blocking(move || {
                 check_config(&cfg, max)?;
+                plant.check(&cfg, rtf)?;
                 let design =
                     LoopDesign::try_from(&cfg).map_err(|e| LabError::Control(e.to_string()))?;
-                Ok::<_, LabError>((design, plant.build(&cfg)))
+                Ok::<_, LabError>((design, plant.build(&cfg, &devices)?))
             })
             .await
             .map_err(|e| LabError::Internal(format!("controller design task: {e}")))
@@ -557,6 +569,9 @@ impl Sessions {
         self.scheduler
             .spawn(job)
             .map_err(|e| LabError::Unavailable(e.to_string()))?;
+        if let Some(device) = plant.device() {
+            self.devices.attach_run(device, shared.clone());
+        }
         s.run = Some(RunHandle {
             shared,
             commands: tx,

@@ -371,7 +371,7 @@ impl Job {
                     self.end(EndReason::Finished, clock);
                 }
             }
-            Err(e) => self.end(EndReason::Fault(FaultKind::Plant(e.to_string())), clock),
+            Err(e) => self.end(EndReason::Fault(FaultKind::from(e)), clock),
         }
 
         if !self.pending.is_empty()
@@ -401,6 +401,10 @@ impl Job {
         }
         if let Err(e) = self.plant.apply(0.0) {
             tracing::warn!(run = %self.shared.run_id, error = %e, "zero torque at the end failed");
+        }
+        // A rig disarms (Disable) after the zero torque; a simulation has nothing to do.
+        if let Err(e) = self.plant.disarm() {
+            tracing::warn!(run = %self.shared.run_id, error = %e, "disarming the plant failed");
         }
         self.wall.stop(clock.now());
         let state = reason.state();

@@ -15,6 +15,7 @@
 //!   CSV, Foxglove's flat payload and schema, and MCAP exports.
 //! - [`session`]: the server's session, stats and run documents, and its problem body.
 //! - [`presets`]: the paper's Table 1 and Figure 6 configurations.
+//! - [`rig`]: hardware rigs as a resource (`/api/v1/devices`) and a session's plant choice.
 //! - [`telemetry`]: live stream messages (frames, events, drop notices) and client commands.
 //! - [`keys`]: the zenoh key expressions under `pendulab/<node>/…`.
 //! - [`external`]: the external controller's observations, torque commands and stats.
@@ -34,6 +35,7 @@ pub mod keys;
 pub mod maneuver;
 pub mod params;
 pub mod presets;
+pub mod rig;
 pub mod run;
 pub mod sensor;
 pub mod session;

@@ -77,9 +77,10 @@ impl SessionState {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CreateSession {
-    /// Which plant the session drives: `simulated` (the default; hardware comes later).
+    /// Which plant the session drives: `"simulated"` (the default) or
+    /// `{"kind":"device","device":ID}` (a registered rig).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub plant: Option<String>,
+    pub plant: Option<crate::rig::PlantSpec>,
     /// The pendulum.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub params: Option<PendulumParams>,
@@ -113,7 +114,7 @@ pub struct SessionInfo {
     /// Why the last run ended, when it stopped or faulted.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
-    /// The plant kind (`simulated`).
+    /// The plant kind (`simulated`, `device`).
     pub plant: String,
     /// Wall-clock pacing factor.
     pub real_time_factor: f64,

@@ -484,6 +484,12 @@ impl DeviceLink {
         })
     }
 
+    /// Frames dropped for a bad CRC so far: one relaxed load, for the hot path.
+    #[inline]
+    pub fn crc_errors(&self) -> u64 {
+        self.shared.counters.crc_errors.load(Ordering::Relaxed)
+    }
+
     /// The counters, as of now.
     pub fn stats(&self) -> LinkStats {
         let c = &self.shared.counters;

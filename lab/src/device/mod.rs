@@ -11,9 +11,11 @@
 //!   state, counters, close.
 //! - [`calibration`]: counts ↔ radians per joint, torque sign and limit.
 //! - [`slot`]: the seqlock the hot path reads and writes through.
+//! - [`plant`]: [`DevicePlant`], a link and a calibration as the loop's `Plant`.
 
 pub mod calibration;
 pub mod link;
+pub mod plant;
 pub mod slot;
 pub mod url;
 
@@ -21,6 +23,7 @@ pub use calibration::{Calibration, CalibrationError, JointCalibration};
 pub use link::{
     DeviceError, DeviceLink, LinkOptions, LinkState, LinkStats, LinkStatus, StampedMeasurement,
 };
+pub use plant::{DevicePlant, DevicePlantOptions};
 pub use url::{DeviceUrl, DeviceUrlError};
 
 #[cfg(test)]

@@ -405,3 +405,100 @@ fn a_device_that_is_not_there_leaves_the_link_connecting() {
     );
     assert_eq!(link.close().frames_rx, 0);
 }
+
+mod device_plant {
+    use super::*;
+    use crate::device::{DevicePlant, DevicePlantOptions};
+    use pendulab_control::plant::{Plant, PlantError};
+    use std::f64::consts::TAU;
+    use std::sync::atomic::AtomicU64;
+
+    fn plant(link: &Arc<DeviceLink>, options: DevicePlantOptions) -> DevicePlant {
+        let hello = up(link).hello.unwrap();
+        measurement_after(link, None);
+        DevicePlant::new(
+            link.clone(),
+            Calibration::from_hello(&hello),
+            options,
+            Arc::new(AtomicU64::new(0)),
+        )
+    }
+
+    #[test]
+    fn measures_calibrated_angles_commands_carry_k_and_disarm_disables() {
+        let (dev, url) = udp_device();
+        let link = Arc::new(DeviceLink::open(&url, LinkOptions::default()).unwrap());
+        let mut p = plant(&link, DevicePlantOptions::default());
+        let m = p.measure().unwrap();
+        assert_eq!(m.x_true, None, "a rig has no true state");
+        let seq = link.latest().unwrap().measurement.seq;
+        // Counts [seq, -seq]: θ1 = 2π·seq/4096, θ2 = θ1 − 2π·seq/2048 (relative joint).
+        let t1 = TAU * f64::from(seq) / 4096.0;
+        let t2 = t1 - TAU * f64::from(seq) / 2048.0;
+        // The measurement may have moved on by one between the two reads.
+        assert!((m.y[0] - t1).abs() <= TAU / 4096.0 + 1e-12, "{m:?} vs {t1}");
+        assert!(
+            (m.y[1] - t2).abs() <= 3.0 * TAU / 4096.0 + 1e-12,
+            "{m:?} vs {t2}"
+        );
+        for _ in 0..3 {
+            p.apply(0.25).unwrap();
+            thread::sleep(Duration::from_millis(2));
+        }
+        let last = dev
+            .wait_for(|m| matches!(m, Message::Command(c) if c.k == 2))
+            .expect("the third command, k = 2");
+        let Message::Command(c) = last else {
+            unreachable!()
+        };
+        assert_eq!(c.torque_nm, 0.25);
+        p.disarm().unwrap();
+        assert!(dev.wait_for(|m| *m == Message::Disable).is_some());
+    }
+
+    #[test]
+    fn a_silent_device_is_a_lost_link_within_the_max_age() {
+        let (dev, url) = udp_device();
+        let link = Arc::new(DeviceLink::open(&url, LinkOptions::default()).unwrap());
+        let mut p = plant(&link, DevicePlantOptions::default());
+        p.measure().unwrap();
+        dev.shared.silent.store(true, Ordering::Release);
+        let t0 = Instant::now();
+        let e = loop {
+            match p.measure() {
+                Ok(_) => {}
+                Err(e) => break e,
+            }
+            assert!(t0.elapsed() < WAIT, "never faulted");
+            thread::sleep(Duration::from_millis(1));
+        };
+        assert!(matches!(e, PlantError::Link(_)), "{e}");
+        assert!(e.to_string().contains("no frame for"), "{e}");
+        // 20 ms of age plus the scheduling noise of a shared host.
+        assert!(
+            t0.elapsed() < Duration::from_millis(500),
+            "{:?}",
+            t0.elapsed()
+        );
+    }
+
+    #[test]
+    fn a_crc_burst_ends_the_run() {
+        let (dev, url) = udp_device();
+        let link = Arc::new(DeviceLink::open(&url, LinkOptions::default()).unwrap());
+        let options = DevicePlantOptions {
+            crc_burst: 1,
+            ..DevicePlantOptions::default()
+        };
+        let mut p = plant(&link, options);
+        p.measure().unwrap();
+        dev.shared.corrupt_next.store(true, Ordering::Release);
+        let t0 = Instant::now();
+        while link.crc_errors() == 0 {
+            assert!(t0.elapsed() < WAIT, "no CRC error");
+            thread::sleep(Duration::from_millis(1));
+        }
+        let e = p.measure().unwrap_err();
+        assert!(matches!(e, PlantError::Corrupt(_)), "{e}");
+    }
+}

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use pendulab_control::closed_loop::LoopCore;
-use pendulab_lab::plant::PlantKind;
+use pendulab_control::plant::SimPlant;
 use pendulab_lab::run::RunShared;
 use pendulab_lab::shard::{self as rt, Job, JobParts, Scheduler};
 use pendulab_lab::stats::Timing;
@@ -85,7 +85,7 @@ fn main() -> anyhow::Result<()> {
                 shared: shared.clone(),
                 commands: rx,
                 core,
-                plant: PlantKind::Simulated.build(&c),
+                plant: Box::new(SimPlant::new(&c)),
                 real_time_factor: 1.0,
                 store: store.handle()?,
                 catch_up: true,

@@ -10,10 +10,12 @@
 //! - [`auth`]: the one hook every mutating request passes through.
 //! - [`ws`]: the WebSocket stream of a session (`/api/v1/sessions/{id}/stream`).
 //! - [`foxglove`]: the Foxglove WebSocket protocol at `/foxglove`.
+//! - [`devices`]: the rigs' handlers (`/api/v1/devices`) and the session e-stop.
 //! - [`openapi`]: the OpenAPI 3.1 document, generated from the route table and the types.
 //! - this module: the route table, the router and the REST handlers.
 
 pub mod auth;
+pub mod devices;
 pub mod foxglove;
 pub mod metrics;
 pub mod openapi;
@@ -46,6 +48,10 @@ impl Api {
         self.routes.push((method.to_string(), path.to_string()));
         self.router = self.router.route(path, handler);
         self
+    }
+
+    fn with(self, more: impl FnOnce(Api) -> Api) -> Self {
+        more(self)
     }
 }
 
@@ -96,6 +102,7 @@ fn routes() -> Api {
     .add(Method::GET, "/api/v1/sessions/{id}/stream", get(ws::stream))
     // foxglove: the Foxglove WebSocket protocol.
     .add(Method::GET, "/foxglove", get(foxglove::serve))
+    .with(devices::routes)
 }
 
 /// Every (method, path) the router serves.
@@ -367,7 +374,7 @@ mod tests {
                 "{m} {p} is served but not in the OpenAPI document"
             );
         }
-        for o in openapi::OPERATIONS {
+        for o in openapi::operations() {
             assert!(
                 served.iter().any(|(m, p)| m == o.method && p == o.path),
                 "{} {} is documented but not served",

@@ -42,7 +42,7 @@ pub struct Operation {
     pub description: &'static str,
 }
 
-const fn op(
+pub(super) const fn op(
     method: &'static str,
     path: &'static str,
     id: &'static str,
@@ -399,7 +399,7 @@ fn shape(v: &Value) -> Value {
     }
 }
 
-fn component<T: Serialize>(description: &str, example: &T) -> Value {
+pub(super) fn component<T: Serialize>(description: &str, example: &T) -> Value {
     let ex = serde_json::to_value(example).unwrap_or(Value::Null);
     let mut s = shape(&ex);
     if let Value::Object(m) = &mut s {
@@ -725,6 +725,7 @@ fn components() -> Map<String, Value> {
         "OpenApi",
         json!({"type": "object", "description": "An OpenAPI 3.1 document"}),
     );
+    super::devices::components(&mut c); // devices: their documents, the plant's forms
     c
 }
 
@@ -755,7 +756,7 @@ fn success(ok: Option<&str>) -> Value {
 fn error_text(status: u16) -> &'static str {
     match status {
         400 => "malformed body or query",
-        404 => "no such session or run",
+        404 => "no such session, run or device",
         409 => "invalid in the current state (the body names it)",
         413 => "body over the size limit",
         426 => "not a WebSocket upgrade request",
@@ -766,10 +767,15 @@ fn error_text(status: u16) -> &'static str {
     }
 }
 
+/// Every documented operation: [`OPERATIONS`] and the devices' (`super::devices`).
+pub fn operations() -> impl Iterator<Item = &'static Operation> {
+    OPERATIONS.iter().chain(super::devices::OPERATIONS)
+}
+
 /// The whole document.
 pub fn document() -> Value {
     let mut paths = Map::new();
-    for o in OPERATIONS {
+    for o in operations() {
         let mut params: Vec<Value> = Vec::new();
         if o.path.contains("{id}") {
             params.push(
