@@ -6,6 +6,7 @@
 //! - [`cli_binary`]: the `pendulab` CLI, likewise (for tests that drive real clients).
 //! - [`Server`]: one running server process with its own data directory, and HTTP helpers.
 //! - [`TempDir`]: a scratch directory removed on drop.
+//! - [`emulator`]: `pendulab emulate-device` on a loopback UDP port, killable.
 //! - [`zenoh_peer`]: zenoh sessions for tests (loopback, scouting off), free ports, `zsub`.
 //!
 //! The tests themselves live in `tests/e2e/` (one test binary, modules inside).
@@ -17,6 +18,7 @@ use std::sync::mpsc;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+pub mod emulator;
 pub mod zenoh_peer;
 
 pub use reqwest::blocking::Response;

@@ -12,6 +12,7 @@ mod durability;
 mod external;
 mod foxglove;
 mod layers;
+mod rig;
 mod runs;
 mod sessions;
 mod telemetry;

@@ -1,0 +1,365 @@
+//! A hardware rig as a session's plant: the real server driving `pendulab emulate-device`
+//! over loopback UDP. Every wait is bounded.
+
+use std::f64::consts::FRAC_PI_4;
+use std::net::UdpSocket;
+use std::time::{Duration, Instant};
+
+use pendulab_tests::emulator::Emulator;
+use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+
+use crate::serial;
+
+/// The shortened Table 1 maneuver: the whole π/4 → 3π/4 stair (18 stages of π/36) at
+/// 0.3 s a stage instead of 1 s, then 1.6 s to settle: 7 s instead of 25 s of CI time.
+fn maneuver() -> Value {
+    json!({"duration_s": 7.0, "schedule": {"dwell_s": 0.3}})
+}
+
+fn add_device(srv: &Server, body: Value) -> String {
+    let (st, v) = json_of(srv.post("/api/v1/devices", &body).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    v["id"].as_str().unwrap().to_string()
+}
+
+fn device(srv: &Server, id: &str) -> Value {
+    let (st, v) = json_of(srv.get(&format!("/api/v1/devices/{id}")).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::OK, "{v}");
+    v
+}
+
+fn wait_up(srv: &Server, id: &str) {
+    wait_for(Duration::from_secs(10), || {
+        Ok((device(srv, id)["link"] == "up").then_some(()))
+    })
+    .unwrap_or_else(|e| panic!("device not up: {e}: {}", device(srv, id)));
+}
+
+fn create(srv: &Server, body: Value) -> (StatusCode, Value) {
+    json_of(srv.post("/api/v1/sessions", &body).unwrap()).unwrap()
+}
+
+fn device_session(srv: &Server, dev: &str, maneuver: Value) -> String {
+    let (st, v) = create(
+        srv,
+        json!({"plant": {"kind": "device", "device": dev}, "maneuver": maneuver}),
+    );
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    assert_eq!(v["plant"], "device");
+    v["id"].as_str().unwrap().to_string()
+}
+
+fn action(srv: &Server, id: &str, what: &str) -> (StatusCode, Value) {
+    json_of(
+        srv.post(&format!("/api/v1/sessions/{id}/{what}"), &json!({}))
+            .unwrap(),
+    )
+    .unwrap()
+}
+
+fn start(srv: &Server, id: &str) {
+    let (st, v) = action(srv, id, "start");
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "running", "{v}");
+}
+
+/// Waits (bounded) for the session's run to end; the session document then.
+fn ended(srv: &Server, id: &str, timeout: Duration) -> Value {
+    wait_for(timeout, || {
+        let (_, v) = json_of(srv.get(&format!("/api/v1/sessions/{id}")).unwrap())?;
+        let state = v["state"].as_str().unwrap_or("").to_string();
+        Ok(matches!(state.as_str(), "finished" | "stopped" | "faulted").then_some(v))
+    })
+    .unwrap()
+}
+
+/// The recorded run (its summary and times), once the store has it.
+fn run(srv: &Server, run_id: &str) -> Value {
+    wait_for(Duration::from_secs(10), || {
+        let (st, v) = json_of(srv.get(&format!("/api/v1/runs/{run_id}")).unwrap())?;
+        Ok((st == StatusCode::OK && v["summary"].is_object()).then_some(v))
+    })
+    .unwrap()
+}
+
+#[test]
+fn lqg_maneuver_over_udp_tracks_the_reference_and_matches_simulation() {
+    let _s = serial();
+    let dir = TempDir::new("rig-lqg").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let emu = Emulator::start(&[]).unwrap();
+    // 50 ms instead of the default 20: a debug server and a debug emulator share two
+    // cores here; a stall of either must not pass for a stale rig in a timing-free check.
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    wait_up(&srv, &dev);
+    let id = device_session(&srv, &dev, maneuver());
+    let (_, info) = json_of(srv.get(&format!("/api/v1/devices/{dev}")).unwrap()).unwrap();
+    assert_eq!(info["session"], id.as_str(), "{info}");
+    start(&srv, &id);
+    let v = ended(&srv, &id, Duration::from_secs(30));
+    assert_eq!(v["state"], "finished", "{v}");
+    assert!(v.get("reason").is_none(), "{v}");
+    let rig = run(&srv, v["run_id"].as_str().unwrap());
+    assert_eq!(rig["plant"], "device");
+    let summary = &rig["summary"];
+    // Tracking: the estimate ends near the final reference (still settling after the
+    // shortened stair: 0.037 rad short, like the simulation), upright all the way.
+    let fin = summary["final_state"].as_array().unwrap();
+    let theta1 = fin[0].as_f64().unwrap();
+    assert!(
+        (theta1 - 3.0 * FRAC_PI_4).abs() < 0.1,
+        "θ1 ended at {theta1}: {summary}"
+    );
+    let dev2 = summary["max_theta2_dev"].as_f64().unwrap();
+    assert!(dev2 < 0.2, "θ2 strayed {dev2} rad: {summary}");
+    assert!(!summary["diverged"].as_bool().unwrap(), "{summary}");
+
+    let (st, sim) = json_of(
+        srv.post("/api/v1/runs/simulate", &json!({"session": id}))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::CREATED, "{sim}");
+    let u_rig = summary["max_abs_u"].as_f64().unwrap();
+    let u_sim = sim["summary"]["max_abs_u"].as_f64().unwrap();
+    let rel = (u_rig - u_sim).abs() / u_sim;
+    let theta1_sim = sim["summary"]["final_state"][0].as_f64().unwrap();
+    assert!(
+        (theta1 - theta1_sim).abs() < 0.03,
+        "final θ1 rig {theta1} vs sim {theta1_sim}"
+    );
+    let stats = device(&srv, &dev)["stats"].clone();
+    let (_, loop_stats) =
+        json_of(srv.get(&format!("/api/v1/sessions/{id}/stats")).unwrap()).unwrap();
+    eprintln!(
+        "rig: peak torque {u_rig:.4} N·m vs simulated {u_sim:.4} N·m ({:.1} %), final θ1 \
+         {theta1:.4} rad (simulated {theta1_sim:.4}), max θ2 deviation {dev2:.4} rad; misses {}, link {stats}",
+        rel * 100.0,
+        loop_stats["deadline_misses"]
+    );
+    // The rig's angles are quantized (4096 counts a turn: 1.5 mrad) and arrive with the
+    // link's jitter against the loop's grid (a measurement held or one period old), where
+    // the simulation's are the true angles plus Gaussian noise, sampled exactly at k·Ts:
+    // the EKF's estimates differ, and so does the torque. The peak is set by the first
+    // stair step of the reference, which both see alike.
+    assert!(rel < 0.15, "peak torque rig {u_rig} vs sim {u_sim}");
+    assert!(
+        stats["measurements_rx"].as_u64().unwrap() > 5_000,
+        "{stats}"
+    );
+    assert!(stats["commands_tx"].as_u64().unwrap() > 5_000, "{stats}");
+}
+
+#[test]
+fn killing_the_emulator_mid_run_faults_the_session_at_once() {
+    let _s = serial();
+    let dir = TempDir::new("rig-kill").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let emu = Emulator::start(&[]).unwrap();
+    let dev = add_device(&srv, json!({"url": emu.url}));
+    wait_up(&srv, &dev);
+    let id = device_session(&srv, &dev, json!({"duration_s": 20.0}));
+    start(&srv, &id);
+    std::thread::sleep(Duration::from_millis(1000));
+    let (_, v) = json_of(srv.get(&format!("/api/v1/sessions/{id}")).unwrap()).unwrap();
+    assert_eq!(v["state"], "running", "{v}");
+    let killed_ms = emu.kill().unwrap();
+    let t0 = Instant::now();
+    let v = ended(&srv, &id, Duration::from_secs(5));
+    let seen = t0.elapsed();
+    assert_eq!(v["state"], "faulted", "{v}");
+    let reason = v["reason"].as_str().unwrap();
+    assert!(
+        reason.starts_with("device link lost: no frame for"),
+        "{reason}"
+    );
+    let rig = run(&srv, v["run_id"].as_str().unwrap());
+    assert_eq!(rig["state"], "faulted");
+    assert_eq!(rig["reason"], reason);
+    let fault_ms = rig["ended_at_ms"].as_f64().unwrap() - killed_ms;
+    eprintln!(
+        "rig: faulted {fault_ms:.0} ms after the kill (seen by polling after {} ms): {reason}",
+        seen.as_millis()
+    );
+    // 20 ms of maximum measurement age plus the loop's next period; a loop that waited
+    // for the link's own loss (200 ms) or hung would break this.
+    assert!(fault_ms < 1000.0, "{fault_ms} ms");
+}
+
+#[test]
+fn device_sessions_refuse_true_state_controllers_and_silent_links() {
+    let _s = serial();
+    let dir = TempDir::new("rig-refuse").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    // A port that never answers.
+    let silent = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let url = format!("udp://{}", silent.local_addr().unwrap());
+    let (st, v) = json_of(
+        srv.post(
+            "/api/v1/devices",
+            &json!({"url": "tcp://x", "crc_burst": 0}),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(v["errors"][0]["field"], "url", "{v}");
+    assert_eq!(v["errors"][1]["field"], "crc_burst", "{v}");
+    let dev = add_device(&srv, json!({"url": url}));
+    assert_eq!(device(&srv, &dev)["link"], "connecting");
+
+    for controller in [
+        json!({"kind": "lqr"}),
+        json!({"kind": "lqg", "use_true_state": true}),
+    ] {
+        let (st, v) = create(
+            &srv,
+            json!({"plant": {"kind": "device", "device": dev}, "controller": controller}),
+        );
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+        assert_eq!(v["errors"][0]["field"], "controller", "{v}");
+        let why = v["errors"][0]["message"].as_str().unwrap();
+        assert!(why.contains("no true state"), "{why}");
+    }
+    let (st, v) = create(&srv, json!({"plant": {"kind": "device", "device": "nope"}}));
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(v["errors"][0]["field"], "plant.device", "{v}");
+    // The string form stays, and the object form of a simulation.
+    for plant in [json!("simulated"), json!({"kind": "simulated"})] {
+        let (st, v) = create(&srv, json!({"plant": plant}));
+        assert_eq!(st, StatusCode::CREATED, "{v}");
+        assert_eq!(v["plant"], "simulated");
+    }
+    let (st, v) = create(&srv, json!({"plant": "hardware"}));
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+
+    let id = device_session(&srv, &dev, json!({"duration_s": 2.0}));
+    // One session at a time; not deleted under its session.
+    let (st, v) = create(&srv, json!({"plant": {"kind": "device", "device": dev}}));
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    let (st, v) = json_of(srv.delete(&format!("/api/v1/devices/{dev}")).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    // The controller cannot become a true-state one either.
+    let resp = srv
+        .put_raw(
+            &format!("/api/v1/sessions/{id}/controller"),
+            r#"{"kind":"lqr"}"#,
+        )
+        .unwrap();
+    let (st, v) = json_of(resp).unwrap();
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(v["errors"][0]["field"], "controller", "{v}");
+    // Starting on a link that is not up fails cleanly, in bounded time.
+    let t0 = Instant::now();
+    let (st, v) = action(&srv, &id, "start");
+    assert_eq!(st, StatusCode::SERVICE_UNAVAILABLE, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("not up"), "{v}");
+    assert!(t0.elapsed() < Duration::from_secs(10));
+    let (_, v) = json_of(srv.get(&format!("/api/v1/sessions/{id}")).unwrap()).unwrap();
+    assert_eq!(v["state"], "idle", "{v}");
+    let (st, v) = json_of(
+        srv.post(&format!("/api/v1/devices/{dev}/connect"), &json!({}))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::SERVICE_UNAVAILABLE, "{v}");
+
+    let resp = srv.delete(&format!("/api/v1/sessions/{id}")).unwrap();
+    assert_eq!(resp.status(), StatusCode::NO_CONTENT);
+    let resp = srv.delete(&format!("/api/v1/devices/{dev}")).unwrap();
+    assert_eq!(resp.status(), StatusCode::NO_CONTENT);
+    let resp = srv.get(&format!("/api/v1/devices/{dev}")).unwrap();
+    assert_eq!(resp.status(), StatusCode::NOT_FOUND);
+    let (_, list) = json_of(srv.get("/api/v1/devices").unwrap()).unwrap();
+    assert_eq!(list["devices"], json!([]));
+}
+
+#[test]
+fn estop_ends_a_device_session_stopped_and_disables_the_rig() {
+    let _s = serial();
+    let dir = TempDir::new("rig-estop").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let emu = Emulator::start(&[]).unwrap();
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    wait_up(&srv, &dev);
+    let id = device_session(&srv, &dev, json!({"duration_s": 20.0}));
+    start(&srv, &id);
+    std::thread::sleep(Duration::from_millis(500));
+    let beats = device(&srv, &dev)["stats"]["heartbeats_tx"]
+        .as_u64()
+        .unwrap();
+    let (st, v) = action(&srv, &id, "estop");
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "stopped", "{v}");
+    assert_eq!(v["reason"], "e-stop", "{v}");
+    // Disabled: the link feeds the device's watchdog with heartbeats again (while a loop
+    // commands an enabled device, only its commands do).
+    wait_for(Duration::from_secs(5), || {
+        let now = device(&srv, &dev)["stats"]["heartbeats_tx"]
+            .as_u64()
+            .unwrap();
+        Ok((now > beats + 5).then_some(()))
+    })
+    .unwrap();
+    let (st, v) = action(&srv, &id, "estop");
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    // A second run on the same rig after a reset.
+    let (st, v) = action(&srv, &id, "reset");
+    assert_eq!(st, StatusCode::OK, "{v}");
+    start(&srv, &id);
+    let (st, v) = action(&srv, &id, "stop");
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "stopped", "{v}");
+}
+
+#[test]
+fn corrupted_frames_are_counted_at_one_percent_and_fault_the_run_at_thirty() {
+    let _s = serial();
+    let dir = TempDir::new("rig-corrupt").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+
+    let emu = Emulator::start(&["--corrupt-pct", "1"]).unwrap();
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    wait_up(&srv, &dev);
+    let id = device_session(&srv, &dev, json!({"duration_s": 3.0}));
+    start(&srv, &id);
+    let v = ended(&srv, &id, Duration::from_secs(20));
+    assert_eq!(v["state"], "finished", "{v}");
+    let stats = device(&srv, &dev)["stats"].clone();
+    let errors = stats["crc_errors"].as_u64().unwrap() + stats["decode_errors"].as_u64().unwrap();
+    eprintln!("rig: 1 % corrupted: {errors} frames dropped, run finished; {stats}");
+    assert!(errors > 0, "{stats}");
+    srv.delete(&format!("/api/v1/sessions/{id}")).unwrap();
+    srv.delete(&format!("/api/v1/devices/{dev}")).unwrap();
+    drop(emu);
+
+    let emu = Emulator::start(&["--corrupt-pct", "30"]).unwrap();
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    wait_up(&srv, &dev);
+    let id = device_session(&srv, &dev, json!({"duration_s": 10.0}));
+    start(&srv, &id);
+    let v = ended(&srv, &id, Duration::from_secs(20));
+    assert_eq!(v["state"], "faulted", "{v}");
+    let reason = v["reason"].as_str().unwrap();
+    eprintln!("rig: 30 % corrupted: {reason}");
+    assert!(reason.starts_with("corrupted device link:"), "{reason}");
+}
+
+#[test]
+fn a_device_fault_ends_the_run_naming_its_code() {
+    let _s = serial();
+    let dir = TempDir::new("rig-fault").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let emu = Emulator::start(&["--fault-after-s", "3", "--fault-code", "overcurrent"]).unwrap();
+    let t0 = Instant::now();
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    wait_up(&srv, &dev);
+    let id = device_session(&srv, &dev, json!({"duration_s": 20.0}));
+    start(&srv, &id);
+    // The fault is injected 3 s after the emulator started: the run must be on by then.
+    assert!(t0.elapsed() < Duration::from_secs(2), "too slow to start");
+    let v = ended(&srv, &id, Duration::from_secs(10));
+    assert_eq!(v["state"], "faulted", "{v}");
+    assert_eq!(v["reason"], "device fault: overcurrent", "{v}");
+    assert_eq!(device(&srv, &dev)["fault"], "overcurrent");
+}
