@@ -42,7 +42,7 @@ pub struct Operation {
     pub description: &'static str,
 }
 
-pub(super) const fn op(
+const fn op(
     method: &'static str,
     path: &'static str,
     id: &'static str,
@@ -399,7 +399,7 @@ fn shape(v: &Value) -> Value {
     }
 }
 
-pub(super) fn component<T: Serialize>(description: &str, example: &T) -> Value {
+fn component<T: Serialize>(description: &str, example: &T) -> Value {
     let ex = serde_json::to_value(example).unwrap_or(Value::Null);
     let mut s = shape(&ex);
     if let Value::Object(m) = &mut s {
@@ -725,7 +725,7 @@ fn components() -> Map<String, Value> {
         "OpenApi",
         json!({"type": "object", "description": "An OpenAPI 3.1 document"}),
     );
-    super::devices::components(&mut c); // devices: their documents, the plant's forms
+    device_components(&mut c); // devices
     c
 }
 
@@ -767,9 +767,9 @@ fn error_text(status: u16) -> &'static str {
     }
 }
 
-/// Every documented operation: [`OPERATIONS`] and the devices' (`super::devices`).
+/// Every documented operation: [`OPERATIONS`] and [`DEVICE_OPERATIONS`].
 pub fn operations() -> impl Iterator<Item = &'static Operation> {
-    OPERATIONS.iter().chain(super::devices::OPERATIONS)
+    OPERATIONS.iter().chain(DEVICE_OPERATIONS)
 }
 
 /// The whole document.
@@ -923,4 +923,124 @@ fn telemetry_components(add: &mut impl FnMut(&str, Value), sample: &Sample) {
             "discriminator": {"propertyName": "type"},
         }),
     );
+}
+
+/// devices: the operations of `super::devices` (and the session e-stop).
+const DEVICE_OPERATIONS: &[Operation] = &[
+        op(
+            "POST",
+            "/api/v1/devices",
+            "create_device",
+            "Register a rig (transport URL, calibration overrides, limits) and open its link",
+            Some("CreateDevice"),
+            (201, Some("DeviceInfo")),
+            &[400, 413, 422, 503],
+        ),
+        op(
+            "GET",
+            "/api/v1/devices",
+            "list_devices",
+            "List rigs",
+            None,
+            (200, Some("DeviceList")),
+            &[],
+        ),
+        op(
+            "GET",
+            "/api/v1/devices/{id}",
+            "get_device",
+            "A rig: link state, rates, last-seen age, error counts, its Hello",
+            None,
+            (200, Some("DeviceInfo")),
+            &[404],
+        ),
+        op(
+            "DELETE",
+            "/api/v1/devices/{id}",
+            "delete_device",
+            "Remove a rig (refused while a session uses it)",
+            None,
+            (204, None),
+            &[404, 409],
+        ),
+        op(
+            "POST",
+            "/api/v1/devices/{id}/connect",
+            "connect_device",
+            "Reopen a rig's link and wait for its Hello",
+            None,
+            (200, Some("DeviceInfo")),
+            &[404, 409, 503],
+        ),
+        op(
+            "POST",
+            "/api/v1/sessions/{id}/estop",
+            "estop_session",
+            "Emergency stop: zero torque at the next period (then Disable to a rig); ends as stopped, reason e-stop",
+            None,
+            (200, Some("SessionInfo")),
+            &[404, 409, 503],
+        ),
+];
+
+/// devices: the device documents' schemas, and `CreateSession.plant`'s two forms.
+fn device_components(c: &mut Map<String, Value>) {
+    use pendulab_protocol::rig::{
+        CreateDevice, DeviceHello, DeviceInfo, DeviceLinkStats, DeviceList,
+    };
+    let create = CreateDevice {
+        url: "udp://127.0.0.1:9000".into(),
+        name: Some("rig 1".into()),
+        offset_rad: Some([0.0, 0.0]),
+        sign: Some([1.0, 1.0]),
+        torque_sign: Some(1.0),
+        torque_limit_nm: Some(2.0),
+        max_measurement_age_ms: Some(20.0),
+        crc_burst: Some(10),
+    };
+    let info = DeviceInfo {
+        v: pendulab_protocol::SCHEMA_VERSION,
+        id: "5d0e…".into(),
+        name: create.name.clone(),
+        url: create.url.clone(),
+        link: "up".into(),
+        link_detail: Some("why it is lost or down".into()),
+        session: Some("3f1c…".into()),
+        hello: Some(DeviceHello {
+            firmware_version: 0x0001_0000,
+            device_id: 1,
+            counts_per_rev: [4096, 4096],
+            torque_limit_nm: 5.0,
+            max_rate_hz: 1000,
+        }),
+        fault: Some("watchdog".into()),
+        last_seen_ms: Some(0.4),
+        stats: DeviceLinkStats {
+            measurement_rate_hz: 1000.0,
+            heartbeat_rtt_us: Some(150),
+            ..DeviceLinkStats::default()
+        },
+        config: create.clone(),
+    };
+    let mut info_schema = component("A rig and its link", &info);
+    info_schema["properties"]["link"] =
+        json!({"type": "string", "enum": ["connecting", "up", "lost", "down", "closed"]});
+    let list = DeviceList {
+        devices: vec![info.clone()],
+    };
+    c.insert(
+        "CreateDevice".into(),
+        component("A rig to register; only url is required", &create),
+    );
+    c.insert("DeviceInfo".into(), info_schema);
+    c.insert("DeviceList".into(), component("Rigs, oldest first", &list));
+    if let Some(p) = c.get_mut("CreateSession") {
+        p["properties"]["plant"] = json!({"oneOf": [
+            {"type": "string", "enum": ["simulated"]},
+            {"type": "object", "additionalProperties": false, "required": ["kind"], "properties": {
+                "kind": {"type": "string", "enum": ["simulated", "device"]},
+                "device": {"type": "string", "description": "a registered device's id"},
+            }},
+        ]});
+    }
 }

@@ -60,13 +60,19 @@ fn openapi_documents_every_served_route() {
         ("get", "/api/v1/openapi.json"),
         ("get", "/api/v1/sessions/{id}/stream"),
         ("get", "/foxglove"),
+        ("post", "/api/v1/devices"),
+        ("get", "/api/v1/devices"),
+        ("get", "/api/v1/devices/{id}"),
+        ("delete", "/api/v1/devices/{id}"),
+        ("post", "/api/v1/devices/{id}/connect"),
+        ("post", "/api/v1/sessions/{id}/estop"),
     ] {
         assert!(
             doc["paths"][p][m].is_object(),
             "{m} {p} missing from the OpenAPI document"
         );
     }
-    assert_eq!(count, 27);
+    assert_eq!(count, 33);
     for name in [
         "RunConfig",
         "PendulumParams",
