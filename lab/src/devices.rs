@@ -412,7 +412,7 @@ impl Devices {
         let enabled_at = Instant::now();
         link.enable().map_err(|e| unavailable(e.to_string()))?;
         let deadline = enabled_at + ARM_WAIT;
-        loop {
+        let first = loop {
             if let Some(m) = link.latest() {
                 let st = m.measurement.status;
                 if m.received > enabled_at && st & status::FAULT != 0 {
@@ -424,7 +424,7 @@ impl Devices {
                     )));
                 }
                 if m.received > enabled_at && st & status::ENABLED != 0 {
-                    break;
+                    break m;
                 }
             }
             if Instant::now() >= deadline {
@@ -435,9 +435,9 @@ impl Devices {
                 )));
             }
             std::thread::sleep(Duration::from_millis(1));
-        }
+        };
         tracing::info!(device = %id, "device enabled for a run");
-        Ok(DevicePlant::new(link, cal, options, held))
+        Ok(DevicePlant::new(link, cal, options, first, held))
     }
 }
 

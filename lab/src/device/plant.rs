@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use pendulab_control::plant::{Measurement, Plant, PlantError};
 use pendulab_protocol::device::status;
 
-use super::{Calibration, DeviceLink};
+use super::{Calibration, DeviceLink, StampedMeasurement};
 
 /// The window over which CRC errors count as one burst.
 pub const CRC_WINDOW: Duration = Duration::from_millis(100);
@@ -51,6 +51,8 @@ pub struct DevicePlant {
     last_seq: Option<u32>,
     /// The previous period's angles, held when no new measurement arrived.
     last_y: [f64; 2],
+    /// When the measurement behind `last_y` arrived (its age is checked while it is held).
+    last_received: Instant,
     /// Start of the current CRC window and the link's CRC count then.
     crc_window: (Instant, u64),
     /// Periods that saw no new measurement (the device's 1 kHz drifts against the
@@ -68,22 +70,24 @@ impl std::fmt::Debug for DevicePlant {
 }
 
 impl DevicePlant {
-    /// A plant over an open, enabled link; `held` counts the periods without a new
-    /// measurement.
+    /// A plant over an open, enabled link, starting from `first`, a measurement already
+    /// seen on it; `held` counts the periods without a new measurement.
     pub fn new(
         link: Arc<DeviceLink>,
         cal: Calibration,
         options: DevicePlantOptions,
+        first: StampedMeasurement,
         held: Arc<AtomicU64>,
     ) -> Self {
-        let crc = link.stats().crc_errors;
+        let crc = link.crc_errors();
         Self {
             link,
+            last_seq: Some(first.measurement.seq),
+            last_y: cal.angles_rad(first.measurement.counts),
+            last_received: first.received,
             cal,
             options,
             k: 0,
-            last_seq: None,
-            last_y: [0.0; 2],
             crc_window: (Instant::now(), crc),
             held,
         }
@@ -119,10 +123,11 @@ impl Plant for DevicePlant {
         let now = Instant::now();
         self.check_crc(now)?;
         let max = self.options.max_age;
-        let Some(m) = self.link.latest() else {
-            return Err(PlantError::Link("no measurement received yet".into()));
-        };
-        let age = now.saturating_duration_since(m.received);
+        // `None`: the slot was being rewritten throughout the bounded read (its writer,
+        // the link's reader thread, preempted mid-write): nothing new this period.
+        let latest = self.link.latest();
+        let received = latest.map_or(self.last_received, |m| m.received);
+        let age = now.saturating_duration_since(received);
         if age > max {
             // Nothing at all arrives: the link is gone; heartbeats still echo: the device
             // stopped measuring.
@@ -141,7 +146,13 @@ impl Plant for DevicePlant {
                 ))
             });
         }
-        let meas = m.measurement;
+        let Some(meas) = latest.map(|m| m.measurement) else {
+            self.held.fetch_add(1, Ordering::Relaxed);
+            return Ok(Measurement {
+                y: self.last_y,
+                x_true: None,
+            });
+        };
         if meas.status & status::FAULT != 0 {
             // The status mutex, only now: the run ends with this error.
             let why = self
@@ -157,6 +168,7 @@ impl Plant for DevicePlant {
         } else {
             self.last_seq = Some(meas.seq);
             self.last_y = self.cal.angles_rad(meas.counts);
+            self.last_received = received;
         }
         Ok(Measurement {
             y: self.last_y,

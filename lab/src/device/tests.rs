@@ -415,11 +415,12 @@ mod device_plant {
 
     fn plant(link: &Arc<DeviceLink>, options: DevicePlantOptions) -> DevicePlant {
         let hello = up(link).hello.unwrap();
-        measurement_after(link, None);
+        let first = measurement_after(link, None);
         DevicePlant::new(
             link.clone(),
             Calibration::from_hello(&hello),
             options,
+            first,
             Arc::new(AtomicU64::new(0)),
         )
     }
