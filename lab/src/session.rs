@@ -588,6 +588,15 @@ impl Sessions {
             let Some(run) = s.run.clone() else {
                 return Err(s.conflict(what));
             };
+            if pause && s.plant.device().is_some() {
+                // A held loop sends no commands: the rig's watchdog would trip and the
+                // pendulum fall. A rig stops (or e-stops) instead.
+                return Err(LabError::Conflict {
+                    state: s.state(),
+                    detail: "a device session cannot pause: a rig without commands trips its                              watchdog and drops the pendulum; stop or e-stop it"
+                        .into(),
+                });
+            }
             let (from, to) = if pause {
                 (SessionState::Running, SessionState::Paused)
             } else {

@@ -288,6 +288,13 @@ fn estop_ends_a_device_session_stopped_and_disables_the_rig() {
     let id = device_session(&srv, &dev, json!({"duration_s": 20.0}));
     start(&srv, &id);
     std::thread::sleep(Duration::from_millis(500));
+    // A rig cannot pause (its watchdog would drop the pendulum).
+    let (st, v) = action(&srv, &id, "pause");
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    assert!(
+        v["detail"].as_str().unwrap().contains("cannot pause"),
+        "{v}"
+    );
     let beats = device(&srv, &dev)["stats"]["heartbeats_tx"]
         .as_u64()
         .unwrap();
