@@ -15,6 +15,8 @@ use pendulab_protocol::{Analysis, RunConfig, RunSummary, Sample, SessionState, S
 use tokio::sync::Semaphore;
 
 use crate::body::preset_config;
+use crate::device::LinkOptions;
+use crate::devices::Devices;
 use crate::error::LabError;
 use crate::plant::PlantKind;
 use crate::session::{check_config, Sessions};
@@ -49,6 +51,8 @@ pub struct LabConfig {
 pub struct Lab {
     /// The sessions.
     pub sessions: Arc<Sessions>,
+    /// The hardware rigs sessions may drive.
+    pub devices: Arc<Devices>,
     store: Arc<Store>,
     scheduler: Arc<Scheduler>,
     max_run_steps: u64,
@@ -71,14 +75,17 @@ impl Lab {
             Scheduler::new(cfg.shards, cfg.spin_margin, cfg.rt_priority)
                 .map_err(|e| LabError::Unavailable(e.to_string()))?,
         );
+        let devices = Arc::new(Devices::new(LinkOptions::default()));
         let sessions = Arc::new(Sessions::new(
             store.clone(),
             scheduler.clone(),
+            devices.clone(),
             cfg.max_sessions,
             cfg.max_run_steps,
         ));
         Ok(Lab {
             sessions,
+            devices,
             store,
             scheduler,
             max_run_steps: cfg.max_run_steps,

@@ -17,6 +17,7 @@ use pendulab_protocol::session::{
 };
 use pendulab_protocol::{RunConfig, SessionState, Validate, ValidationErrors, SCHEMA_VERSION};
 
+use crate::devices::Devices;
 use crate::error::LabError;
 use crate::external::{ExternalError, ExternalPort, TorqueOutcome};
 use crate::plant::PlantKind;
@@ -123,6 +124,8 @@ pub struct Sessions {
     table: Mutex<HashMap<String, Session>>,
     store: Arc<Store>,
     scheduler: Arc<Scheduler>,
+    /// The rigs a device session claims and drives.
+    devices: Arc<Devices>,
     max_sessions: usize,
     max_run_steps: u64,
     retired: Retired,
@@ -177,6 +180,7 @@ impl Sessions {
     pub fn new(
         store: Arc<Store>,
         scheduler: Arc<Scheduler>,
+        devices: Arc<Devices>,
         max_sessions: usize,
         max_run_steps: u64,
     ) -> Self {
@@ -213,6 +217,7 @@ impl Sessions {
             table: Mutex::new(table),
             store,
             scheduler,
+            devices,
             max_sessions,
             max_run_steps,
             retired: Retired::default(),
@@ -243,7 +248,7 @@ impl Sessions {
         let msg = StoreMsg::SessionUpsert {
             id: s.id.clone(),
             created_ms: s.created_ms,
-            plant: s.plant.as_str().to_string(),
+            plant: s.plant.stored_name(),
             real_time_factor: s.real_time_factor,
             config: Box::new(s.config.clone()),
         };
@@ -254,15 +259,7 @@ impl Sessions {
 
     /// `POST /sessions`.
     pub fn create(&self, req: CreateSession) -> Result<SessionInfo, LabError> {
-        let plant_name = req.plant.unwrap_or_else(|| "simulated".into());
-        let Some(plant) = PlantKind::parse(&plant_name) else {
-            let mut e = ValidationErrors::new();
-            e.push(
-                "plant",
-                format!("must be one of: {}", PlantKind::NAMES.join(", ")),
-            );
-            return Err(e.into());
-        };
+        let plant = PlantKind::from_spec(req.plant.as_ref())?;
         let base = crate::body::preset_config(req.preset.as_deref())?;
         let config = RunConfig {
             params: req.params.unwrap_or(base.params),
@@ -279,7 +276,11 @@ impl Sessions {
         }
         errs.into_result()?;
         check_config(&config, self.max_run_steps)?;
+        plant.check(&config, rtf)?;
         let id = uuid::Uuid::new_v4().to_string();
+        if let Some(device) = plant.device() {
+            self.devices.claim(device, &id)?;
+        }
         let session = Session {
             hub: SessionHub::new(&id),
             external: Arc::new(ExternalPort::new(&id)),
@@ -293,6 +294,9 @@ impl Sessions {
         };
         let mut t = self.lock()?;
         if t.len() >= self.max_sessions {
+            if let Some(device) = session.plant.device() {
+                self.devices.release(device, &session.id);
+            }
             return Err(LabError::Limit(format!(
                 "at most {} sessions may exist",
                 self.max_sessions
@@ -362,6 +366,9 @@ impl Sessions {
             });
         };
         self.retire(&s);
+        if let Some(device) = s.plant.device() {
+            self.devices.release(device, id);
+        }
         s.hub.close(); // telemetry: ends the hub's task and its subscribers' streams
         s.external.close(); // external: ends its fan-out task and observation streams
         if let Err(e) = self
@@ -417,6 +424,7 @@ impl Sessions {
         check_config(&cfg, self.max_run_steps)?;
         let rtf = s.real_time_factor;
         check_rtf(rtf, cfg.loop_.ts)?;
+        s.plant.check(&cfg, rtf)?;
         self.commit(s, cfg, rtf, what)
     }
 
@@ -440,6 +448,7 @@ impl Sessions {
         }
         errs.into_result()?;
         check_config(&cfg, self.max_run_steps)?;
+        s.plant.check(&cfg, next.real_time_factor)?;
         self.commit(s, cfg, next.real_time_factor, "change the configuration")
     }
 
@@ -539,16 +548,20 @@ impl Sessions {
                 return Err(s.conflict("start"));
             }
             s.starting = true;
-            Ok((s.config.clone(), s.plant, s.real_time_factor))
+            Ok((s.config.clone(), s.plant.clone(), s.real_time_factor))
         })?;
         let built = {
             let cfg = cfg.clone();
             let max = self.max_run_steps;
+            let plant = plant.clone();
+            let devices = self.devices.clone();
+            // Off the shard and the async workers: a rig's link is awaited and enabled here.
             tokio::task::spawn_blocking(move || {
                 check_config(&cfg, max)?;
+                plant.check(&cfg, rtf)?;
                 let design =
                     LoopDesign::try_from(&cfg).map_err(|e| LabError::Control(e.to_string()))?;
-                Ok::<_, LabError>((design, plant.build(&cfg)))
+                Ok::<_, LabError>((design, plant.build(&cfg, &devices)?))
             })
             .await
             .map_err(|e| LabError::Internal(format!("controller design task: {e}")))
@@ -603,6 +616,9 @@ impl Sessions {
         self.scheduler
             .spawn(job)
             .map_err(|e| LabError::Unavailable(e.to_string()))?;
+        if let Some(device) = plant.device() {
+            self.devices.attach_run(device, shared.clone());
+        }
         s.run = Some(RunHandle {
             shared,
             commands: tx,
@@ -619,6 +635,15 @@ impl Sessions {
             let Some(run) = s.run.clone() else {
                 return Err(s.conflict(what));
             };
+            if pause && s.plant.device().is_some() {
+                // A held loop sends no commands: the rig's watchdog would trip and the
+                // pendulum fall. A rig stops (or e-stops) instead.
+                return Err(LabError::Conflict {
+                    state: s.state(),
+                    detail: "a device session cannot pause: a rig without commands trips its                              watchdog and drops the pendulum; stop or e-stop it"
+                        .into(),
+                });
+            }
             let (from, to) = if pause {
                 (SessionState::Running, SessionState::Paused)
             } else {

@@ -16,6 +16,7 @@
 //! - [`session`]: the server's session, stats and run documents, and its problem body.
 //! - [`merge_patch`]: RFC 7396 JSON merge patch, the one way a partial document changes a whole.
 //! - [`presets`]: the paper's Table 1 and Figure 6 configurations, and their wire form.
+//! - [`rig`]: hardware rigs as a resource (`/api/v1/devices`) and a session's plant choice.
 //! - [`telemetry`]: live stream messages (frames, events, drop notices) and client commands.
 //! - [`keys`]: the zenoh key expressions under `pendulab/<node>/…`.
 //! - [`external`]: the external controller's observations, torque commands and stats.
@@ -38,6 +39,7 @@ pub mod maneuver;
 pub mod merge_patch;
 pub mod params;
 pub mod presets;
+pub mod rig;
 pub mod run;
 pub mod sensor;
 pub mod session;

@@ -83,9 +83,10 @@ pub struct CreateSession {
     /// The configuration the body is merged over: `table1` (the default) or `figure6`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preset: Option<String>,
-    /// Which plant the session drives: `simulated` (the default; hardware comes later).
+    /// Which plant the session drives: `"simulated"` (the default) or
+    /// `{"kind":"device","device":ID}` (a registered rig).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub plant: Option<String>,
+    pub plant: Option<crate::rig::PlantSpec>,
     /// The pendulum.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub params: Option<PendulumParams>,
@@ -166,7 +167,7 @@ pub struct SessionInfo {
     /// Why the last run ended, when it stopped or faulted.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
-    /// The plant kind (`simulated`).
+    /// The plant kind (`simulated`, `device`).
     pub plant: String,
     /// Wall-clock pacing factor.
     pub real_time_factor: f64,

@@ -461,6 +461,9 @@ fn components() -> Map<String, Value> {
         g.subschema_for::<Problem>(),
         g.subschema_for::<Preset>(),
         g.subschema_for::<PresetList>(),
+        g.subschema_for::<pendulab_protocol::rig::CreateDevice>(),
+        g.subschema_for::<pendulab_protocol::rig::DeviceInfo>(),
+        g.subschema_for::<pendulab_protocol::rig::DeviceList>(),
     );
     let _ = (
         g.subschema_for::<TelemetryMsg>(),
@@ -597,7 +600,7 @@ fn success(ok: Option<&str>) -> Value {
 fn error_text(status: u16) -> &'static str {
     match status {
         400 => "malformed body or query",
-        404 => "no such session, run or preset",
+        404 => "no such session, run, preset or device",
         409 => "invalid in the current state (the body names it)",
         413 => "body over the size limit",
         415 => "wrong Content-Type (PATCH takes application/merge-patch+json)",
@@ -624,10 +627,15 @@ fn body_media_type(method: &str) -> &'static str {
     }
 }
 
+/// Every documented operation: [`OPERATIONS`] and [`DEVICE_OPERATIONS`].
+pub fn operations() -> impl Iterator<Item = &'static Operation> {
+    OPERATIONS.iter().chain(DEVICE_OPERATIONS)
+}
+
 /// The whole document.
 pub fn document() -> Value {
     let mut paths = Map::new();
-    for o in OPERATIONS {
+    for o in operations() {
         let mut params: Vec<Value> = Vec::new();
         for name in path_params(o.path) {
             params.push(
@@ -682,6 +690,64 @@ pub fn document() -> Value {
         "components": {"schemas": components()},
     })
 }
+
+/// devices: the operations of `super::devices` (and the session e-stop).
+const DEVICE_OPERATIONS: &[Operation] = &[
+        op(
+            "POST",
+            "/api/v1/devices",
+            "create_device",
+            "Register a rig (transport URL, calibration overrides, limits) and open its link",
+            Some("CreateDevice"),
+            (201, Some("DeviceInfo")),
+            &[400, 413, 422, 503],
+        ),
+        op(
+            "GET",
+            "/api/v1/devices",
+            "list_devices",
+            "List rigs",
+            None,
+            (200, Some("DeviceList")),
+            &[],
+        ),
+        op(
+            "GET",
+            "/api/v1/devices/{id}",
+            "get_device",
+            "A rig: link state, rates, last-seen age, error counts, its Hello",
+            None,
+            (200, Some("DeviceInfo")),
+            &[404],
+        ),
+        op(
+            "DELETE",
+            "/api/v1/devices/{id}",
+            "delete_device",
+            "Remove a rig (refused while a session uses it)",
+            None,
+            (204, None),
+            &[404, 409],
+        ),
+        op(
+            "POST",
+            "/api/v1/devices/{id}/connect",
+            "connect_device",
+            "Reopen a rig's link and wait for its Hello",
+            None,
+            (200, Some("DeviceInfo")),
+            &[404, 409, 503],
+        ),
+        op(
+            "POST",
+            "/api/v1/sessions/{id}/estop",
+            "estop_session",
+            "Emergency stop: zero torque at the next period (then Disable to a rig); ends as stopped, reason e-stop",
+            None,
+            (200, Some("SessionInfo")),
+            &[404, 409, 503],
+        ),
+];
 
 #[cfg(test)]
 mod tests {

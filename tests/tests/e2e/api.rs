@@ -63,13 +63,19 @@ fn openapi_documents_every_served_route() {
         ("patch", "/api/v1/sessions/{id}"),
         ("get", "/api/v1/presets"),
         ("get", "/api/v1/presets/{name}"),
+        ("post", "/api/v1/devices"),
+        ("get", "/api/v1/devices"),
+        ("get", "/api/v1/devices/{id}"),
+        ("delete", "/api/v1/devices/{id}"),
+        ("post", "/api/v1/devices/{id}/connect"),
+        ("post", "/api/v1/sessions/{id}/estop"),
     ] {
         assert!(
             doc["paths"][p][m].is_object(),
             "{m} {p} missing from the OpenAPI document"
         );
     }
-    assert_eq!(count, 30);
+    assert_eq!(count, 36);
     for name in [
         "RunConfig",
         "PendulumParams",

@@ -494,6 +494,65 @@ fn every_operation_answers_as_documented() {
         StatusCode::BAD_REQUEST
     );
 
+    // Rigs: an emulated device registered, listed, connected, deleted; and the REST e-stop
+    // of a running session.
+    let emu = pendulab_tests::emulator::Emulator::start(&[]).unwrap();
+    let devices = "/api/v1/devices";
+    let device = "/api/v1/devices/{id}";
+    let (st, d) = c.post(&srv, devices, devices, json!({"url": emu.url}));
+    assert_eq!(st, StatusCode::CREATED, "{d}");
+    let dev = format!("{devices}/{}", d["id"].as_str().unwrap());
+    let (st, _) = c.post(&srv, devices, devices, json!({"url": "tcp://nowhere"}));
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(c.get(&srv, devices, devices).0, StatusCode::OK);
+    assert_eq!(
+        c.get(&srv, device, "/api/v1/devices/no-such-device").0,
+        StatusCode::NOT_FOUND
+    );
+    pendulab_tests::wait_for(std::time::Duration::from_secs(10), || {
+        Ok((c.get(&srv, device, &dev).1["link"] == "up").then_some(()))
+    })
+    .unwrap();
+    let connect = "/api/v1/devices/{id}/connect";
+    let (st, v) = c.post(&srv, connect, &format!("{dev}/connect"), json!({}));
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let (st, run) = c.post(
+        &srv,
+        sessions,
+        sessions,
+        json!({"maneuver": {"duration_s": 60.0}}),
+    );
+    assert_eq!(st, StatusCode::CREATED, "{run}");
+    let run = format!("{sessions}/{}", run["id"].as_str().unwrap());
+    let estop = "/api/v1/sessions/{id}/estop";
+    assert_eq!(
+        c.post(&srv, estop, &format!("{run}/estop"), json!({})).0,
+        StatusCode::CONFLICT,
+        "nothing to stop while idle"
+    );
+    assert_eq!(
+        c.post(
+            &srv,
+            "/api/v1/sessions/{id}/start",
+            &format!("{run}/start"),
+            json!({})
+        )
+        .0,
+        StatusCode::OK
+    );
+    let (st, v) = c.post(&srv, estop, &format!("{run}/estop"), json!({}));
+    assert_eq!(
+        (st, v["reason"].as_str()),
+        (StatusCode::OK, Some("e-stop")),
+        "{v}"
+    );
+    let r = srv.delete(&run).unwrap();
+    assert_eq!(c.check("DELETE", s, r).0, StatusCode::NO_CONTENT);
+    let r = srv.delete(&dev).unwrap();
+    assert_eq!(c.check("DELETE", device, r).0, StatusCode::NO_CONTENT);
+    let r = srv.delete(&dev).unwrap();
+    assert_eq!(c.check("DELETE", device, r).0, StatusCode::NOT_FOUND);
+
     // The session limit, then deletion.
     assert_eq!(
         c.post(&srv, sessions, sessions, json!({})).0,

@@ -1,0 +1,61 @@
+//! The rigs' REST handlers (`/api/v1/devices`) and the REST e-stop of a session. Each only
+//! translates to [`pendulab_lab::devices::Devices`] or [`pendulab_lab::session::Sessions`];
+//! errors are the lab's, as problem documents naming the field.
+
+use axum::extract::{Path, State};
+use axum::http::{Method, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{delete, get, post};
+use axum::Json;
+use pendulab_protocol::rig::{CreateDevice, DeviceList};
+
+use super::problem::{ApiError, ApiJson};
+use super::{Api, AppState};
+
+type ApiResult<T> = Result<T, ApiError>;
+
+/// Registers the device routes and the session e-stop on `api`.
+pub(super) fn routes(api: Api) -> Api {
+    let d = "/api/v1/devices/{id}";
+    api.add(Method::POST, "/api/v1/devices", post(create))
+        .add(Method::GET, "/api/v1/devices", get(list))
+        .add(Method::GET, d, get(get_one))
+        .add(Method::DELETE, d, delete(remove))
+        .add(Method::POST, "/api/v1/devices/{id}/connect", post(connect))
+        .add(Method::POST, "/api/v1/sessions/{id}/estop", post(estop))
+}
+
+async fn create(
+    State(st): State<AppState>,
+    ApiJson(req): ApiJson<CreateDevice>,
+) -> ApiResult<Response> {
+    let lab = st.lab.clone();
+    // Opening a link binds a socket or opens a serial port: a blocking call.
+    let info = tokio::task::spawn_blocking(move || lab.devices.add(req))
+        .await
+        .map_err(|e| ApiError::Internal(format!("device task: {e}")))??;
+    Ok((StatusCode::CREATED, Json(info)).into_response())
+}
+
+async fn list(State(st): State<AppState>) -> ApiResult<Json<DeviceList>> {
+    Ok(Json(DeviceList {
+        devices: st.lab.devices.list()?,
+    }))
+}
+
+async fn get_one(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+    Ok(Json(st.lab.devices.get(&id)?).into_response())
+}
+
+async fn remove(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<StatusCode> {
+    st.lab.devices.delete(&id).await?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+async fn connect(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+    Ok(Json(st.lab.devices.connect(&id).await?).into_response())
+}
+
+async fn estop(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+    Ok(Json(st.lab.sessions.estop(&id).await?).into_response())
+}
