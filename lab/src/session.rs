@@ -692,18 +692,7 @@ impl Sessions {
         if s.starting || !(state == SessionState::Idle || state.is_terminal()) {
             return Err(s.conflict("reset"));
         }
-        if let Some(run) = &s.run {
-            let st = &run.shared.stats;
-            self.retired
-                .steps
-                .fetch_add(st.steps.load(Ordering::Relaxed), Ordering::Relaxed);
-            self.retired
-                .misses
-                .fetch_add(st.misses.load(Ordering::Relaxed), Ordering::Relaxed);
-            self.retired
-                .drops
-                .fetch_add(st.drops.load(Ordering::Relaxed), Ordering::Relaxed);
-        }
+        self.retire(s);
         s.run = None;
         s.external.end_run();
         Ok(s.info())
