@@ -60,7 +60,10 @@ use tokio::sync::mpsc;
 
 use super::problem::ApiError;
 use super::state::AppState;
-use super::ws::{MAX_WRITE_BUFFER, PING_EVERY, PONG_TIMEOUT, SEND_TIMEOUT};
+use super::ws::{
+    close_too_big, MAX_CLIENT_MESSAGE, MAX_READ_MESSAGE, MAX_WRITE_BUFFER, PING_EVERY,
+    PONG_TIMEOUT, SEND_TIMEOUT,
+};
 use pendulab_lab::telemetry::{unix_ns, Fields, SubscribeOpts};
 
 /// The WebSocket subprotocol a client must offer.
@@ -80,8 +83,6 @@ pub const ERROR: u8 = 2;
 /// Hub messages (batches of samples) that may wait between a connection's subscriptions
 /// and its socket; beyond, each subscription's own hub queue drops its oldest.
 pub const FORWARD_QUEUE: usize = 8;
-/// Largest message a client may send.
-const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
 
 /// The channel topic of a session.
 pub fn topic(session: &str) -> String {
@@ -287,7 +288,7 @@ pub async fn serve(
     ws.set_selected_protocol(HeaderValue::from_static(SUBPROTOCOL));
     ws.write_buffer_size(0)
         .max_write_buffer_size(MAX_WRITE_BUFFER)
-        .max_message_size(MAX_CLIENT_MESSAGE)
+        .max_message_size(MAX_READ_MESSAGE)
         .on_upgrade(move |socket| async move {
             tracing::debug!("foxglove client connected");
             let (tx, rx) = mpsc::channel(FORWARD_QUEUE);
@@ -400,6 +401,14 @@ impl Conn {
                     heard = Instant::now();
                     match incoming {
                         None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return Ok(()),
+                        Some(Ok(Message::Text(t))) if t.len() > MAX_CLIENT_MESSAGE => {
+                            close_too_big(&mut self.socket, t.len()).await;
+                            return Ok(());
+                        }
+                        Some(Ok(Message::Binary(b))) if b.len() > MAX_CLIENT_MESSAGE => {
+                            close_too_big(&mut self.socket, b.len()).await;
+                            return Ok(());
+                        }
                         Some(Ok(Message::Text(t))) => self.command(t.as_str()).await?,
                         Some(Ok(Message::Binary(_))) => {
                             self.status(

@@ -45,7 +45,22 @@ pub const PONG_TIMEOUT: Duration = Duration::from_secs(20);
 /// for a slow client before drop-oldest can act.
 pub const SOCKET_SEND_BUFFER: usize = 64 * 1024;
 /// Largest message a client may send.
-const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
+pub const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
+/// Largest message the socket reads at all: above [`MAX_CLIENT_MESSAGE`] and up to this, the
+/// client is told why with close code 1009 before the socket closes; beyond it the read
+/// itself fails (memory stays bounded either way).
+pub const MAX_READ_MESSAGE: usize = 1024 * 1024;
+
+/// Closes a socket whose client sent a message over [`MAX_CLIENT_MESSAGE`]: close code 1009
+/// ("message too big") with the limit in the reason, as RFC 6455 asks.
+pub async fn close_too_big(socket: &mut WebSocket, len: usize) {
+    let frame = axum::extract::ws::CloseFrame {
+        code: 1009,
+        reason: format!("message of {len} bytes; at most {MAX_CLIENT_MESSAGE}").into(),
+    };
+    // The client may already be gone; the socket closes either way.
+    let _ = tokio::time::timeout(SEND_TIMEOUT, socket.send(Message::Close(Some(frame)))).await;
+}
 
 /// The query string of the stream route.
 #[derive(Debug, Default, Deserialize, Serialize)]
@@ -153,7 +168,7 @@ pub async fn stream(
     };
     ws.write_buffer_size(0)
         .max_write_buffer_size(MAX_WRITE_BUFFER)
-        .max_message_size(MAX_CLIENT_MESSAGE)
+        .max_message_size(MAX_READ_MESSAGE)
         .on_upgrade(move |socket| async move {
             let sub = hub.subscribe(opts);
             tracing::debug!(session = %id, "stream client connected");
@@ -253,6 +268,14 @@ impl Conn {
                     heard = Instant::now();
                     match incoming {
                         None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return Ok(()),
+                        Some(Ok(Message::Text(t))) if t.len() > MAX_CLIENT_MESSAGE => {
+                            close_too_big(&mut self.socket, t.len()).await;
+                            return Ok(());
+                        }
+                        Some(Ok(Message::Binary(b))) if b.len() > MAX_CLIENT_MESSAGE => {
+                            close_too_big(&mut self.socket, b.len()).await;
+                            return Ok(());
+                        }
                         Some(Ok(Message::Text(t))) => self.command(t.as_str()).await?,
                         Some(Ok(Message::Binary(_))) => {
                             self.error("binary messages are not understood; send JSON text".into()).await?

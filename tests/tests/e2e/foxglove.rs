@@ -288,3 +288,25 @@ fn foxglove_advertises_sessions_and_streams_message_data() {
     }
     ws.close(None).unwrap();
 }
+
+#[test]
+fn an_oversized_subscribe_is_answered_with_close_code_1009() {
+    let _s = serial();
+    let dir = TempDir::new("fox-big").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let mut ws = connect(&srv);
+    let subscriptions: Vec<Value> = (0..6_000)
+        .map(|i| json!({"id": i, "channelId": 1}))
+        .collect();
+    let big = json!({"op": "subscribe", "subscriptions": subscriptions}).to_string();
+    assert!(big.len() > 150_000, "{}", big.len());
+    ws.send(tungstenite::Message::text(big)).unwrap();
+    let code = loop {
+        match ws.read() {
+            Ok(tungstenite::Message::Close(frame)) => break frame.map(|f| u16::from(f.code)),
+            Ok(_) => {}
+            Err(e) => panic!("no close frame before the socket ended: {e}"),
+        }
+    };
+    assert_eq!(code, Some(1009), "message too big");
+}

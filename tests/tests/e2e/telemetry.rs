@@ -325,3 +325,29 @@ fn malformed_commands_get_errors_and_the_socket_stays_open() {
         }
     }
 }
+
+#[test]
+fn an_oversized_message_is_answered_with_close_code_1009() {
+    let _s = serial();
+    let dir = TempDir::new("ws-big").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let id = create(&srv, json!({"maneuver": short(60.0)}));
+    let mut ws = connect(&srv, &id, "");
+    assert_eq!(next(&mut ws)["type"], "subscribed");
+    let big = format!(
+        r#"{{"type":"subscribe","fields":"{}"}}"#,
+        "x,".repeat(50_000)
+    );
+    send(&mut ws, &big);
+    let code = loop {
+        match ws.read() {
+            Ok(Message::Close(frame)) => break frame.map(|f| u16::from(f.code)),
+            Ok(_) => {}
+            Err(e) => panic!("no close frame before the socket ended: {e}"),
+        }
+    };
+    assert_eq!(code, Some(1009), "message too big");
+    // The server is fine, and so is a new client.
+    let mut again = connect(&srv, &id, "");
+    assert_eq!(next(&mut again)["type"], "subscribed");
+}
