@@ -187,7 +187,14 @@ impl Sessions {
         let mut table = HashMap::new();
         match store.reader().and_then(|r| r.sessions()) {
             Ok(stored) => {
+                let mut held_back = 0usize;
+                // Oldest first; the limit holds at start too. Sessions beyond it stay in the
+                // store, untouched, and come back under a larger --max-sessions.
                 for s in stored {
+                    if table.len() >= max_sessions {
+                        held_back += 1;
+                        continue;
+                    }
                     let Some(plant) = PlantKind::parse(&s.plant) else {
                         continue;
                     };
@@ -209,6 +216,13 @@ impl Sessions {
                 }
                 if !table.is_empty() {
                     tracing::info!(sessions = table.len(), "sessions restored (idle)");
+                }
+                if held_back > 0 {
+                    tracing::warn!(
+                        held_back,
+                        max_sessions,
+                        "stored sessions beyond --max-sessions not restored (kept in the store)"
+                    );
                 }
             }
             Err(e) => tracing::error!(error = %e, "cannot restore sessions"),

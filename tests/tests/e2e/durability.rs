@@ -162,3 +162,38 @@ fn a_second_server_on_the_same_data_directory_refuses_to_start() {
     let (st, _) = json_of(first.get(&format!("/api/v1/sessions/{id}")).unwrap()).unwrap();
     assert_eq!(st, StatusCode::OK);
 }
+
+#[test]
+fn the_session_limit_holds_for_restored_sessions() {
+    let _s = serial();
+    let dir = TempDir::new("restore-limit").unwrap();
+    let srv = Server::start_with(dir.path(), &["--max-sessions", "3"]).unwrap();
+    let mut ids = Vec::new();
+    for _ in 0..3 {
+        let (st, s) = json_of(srv.post("/api/v1/sessions", &json!({})).unwrap()).unwrap();
+        assert_eq!(st, StatusCode::CREATED);
+        ids.push(s["id"].as_str().unwrap().to_string());
+        std::thread::sleep(Duration::from_millis(5)); // distinct creation times
+    }
+    assert!(srv.terminate().unwrap());
+    let srv = Server::start_with(dir.path(), &["--max-sessions", "2"]).unwrap();
+    let (_, list) = json_of(srv.get("/api/v1/sessions").unwrap()).unwrap();
+    let restored: Vec<&str> = list["sessions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        restored,
+        [ids[0].as_str(), ids[1].as_str()],
+        "the oldest two"
+    );
+    let (st, _) = json_of(srv.post("/api/v1/sessions", &json!({})).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::TOO_MANY_REQUESTS);
+    assert!(srv.terminate().unwrap());
+    // Nothing was lost: a larger limit brings the third back.
+    let srv = Server::start_with(dir.path(), &["--max-sessions", "3"]).unwrap();
+    let (_, list) = json_of(srv.get("/api/v1/sessions").unwrap()).unwrap();
+    assert_eq!(list["sessions"].as_array().unwrap().len(), 3);
+}
