@@ -61,8 +61,7 @@ use tokio::sync::mpsc;
 use super::problem::ApiError;
 use super::state::AppState;
 use super::ws::{
-    close_too_big, MAX_CLIENT_MESSAGE, MAX_READ_MESSAGE, MAX_WRITE_BUFFER, PING_EVERY,
-    PONG_TIMEOUT, SEND_TIMEOUT,
+    refuse_oversized, MAX_READ_MESSAGE, MAX_WRITE_BUFFER, PING_EVERY, PONG_TIMEOUT, SEND_TIMEOUT,
 };
 use pendulab_lab::telemetry::{unix_ns, Fields, SubscribeOpts};
 
@@ -399,16 +398,13 @@ impl Conn {
                 Some((key, msg)) = self.rx.recv() => self.forward(key, msg).await?,
                 incoming = self.socket.recv() => {
                     heard = Instant::now();
+                    if let Some(Ok(m)) = &incoming {
+                        if refuse_oversized(&mut self.socket, m).await {
+                            return Ok(());
+                        }
+                    }
                     match incoming {
                         None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return Ok(()),
-                        Some(Ok(Message::Text(t))) if t.len() > MAX_CLIENT_MESSAGE => {
-                            close_too_big(&mut self.socket, t.len()).await;
-                            return Ok(());
-                        }
-                        Some(Ok(Message::Binary(b))) if b.len() > MAX_CLIENT_MESSAGE => {
-                            close_too_big(&mut self.socket, b.len()).await;
-                            return Ok(());
-                        }
                         Some(Ok(Message::Text(t))) => self.command(t.as_str()).await?,
                         Some(Ok(Message::Binary(_))) => {
                             self.status(

@@ -51,15 +51,25 @@ pub const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
 /// itself fails (memory stays bounded either way).
 pub const MAX_READ_MESSAGE: usize = 1024 * 1024;
 
-/// Closes a socket whose client sent a message over [`MAX_CLIENT_MESSAGE`]: close code 1009
-/// ("message too big") with the limit in the reason, as RFC 6455 asks.
-pub async fn close_too_big(socket: &mut WebSocket, len: usize) {
+/// Closes the socket if its client sent a data message over [`MAX_CLIENT_MESSAGE`]: close
+/// code 1009 ("message too big") with the limit in the reason, as RFC 6455 asks. Returns
+/// whether it did (the connection is over then).
+pub async fn refuse_oversized(socket: &mut WebSocket, msg: &Message) -> bool {
+    let len = match msg {
+        Message::Text(t) => t.len(),
+        Message::Binary(b) => b.len(),
+        _ => 0,
+    };
+    if len <= MAX_CLIENT_MESSAGE {
+        return false;
+    }
     let frame = axum::extract::ws::CloseFrame {
         code: 1009,
         reason: format!("message of {len} bytes; at most {MAX_CLIENT_MESSAGE}").into(),
     };
     // The client may already be gone; the socket closes either way.
     let _ = tokio::time::timeout(SEND_TIMEOUT, socket.send(Message::Close(Some(frame)))).await;
+    true
 }
 
 /// The query string of the stream route.
@@ -266,16 +276,13 @@ impl Conn {
                 }
                 incoming = self.socket.recv() => {
                     heard = Instant::now();
+                    if let Some(Ok(m)) = &incoming {
+                        if refuse_oversized(&mut self.socket, m).await {
+                            return Ok(());
+                        }
+                    }
                     match incoming {
                         None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return Ok(()),
-                        Some(Ok(Message::Text(t))) if t.len() > MAX_CLIENT_MESSAGE => {
-                            close_too_big(&mut self.socket, t.len()).await;
-                            return Ok(());
-                        }
-                        Some(Ok(Message::Binary(b))) if b.len() > MAX_CLIENT_MESSAGE => {
-                            close_too_big(&mut self.socket, b.len()).await;
-                            return Ok(());
-                        }
                         Some(Ok(Message::Text(t))) => self.command(t.as_str()).await?,
                         Some(Ok(Message::Binary(_))) => {
                             self.error("binary messages are not understood; send JSON text".into()).await?
