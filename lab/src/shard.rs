@@ -668,3 +668,83 @@ fn shard_loop(
 pub fn command_channel() -> (SyncSender<Command>, Receiver<Command>) {
     mpsc::sync_channel(COMMAND_QUEUE)
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+    use crate::clock::ManualClock;
+    use crate::run::RunHandle;
+    use crate::store::{RunKind, Store};
+    use pendulab_control::plant::SimPlant;
+
+    /// The whole real-time path (shard, job, sinks, recorder) under a manual clock: the run
+    /// keeps k·Ts exactly, misses nothing, records every sample, and is the batch run.
+    #[tokio::test(flavor = "multi_thread")]
+    async fn a_run_under_a_manual_clock_is_exact() {
+        let dir = std::env::temp_dir().join(format!("pendulab-shard-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, 64).unwrap();
+        let clock = Arc::new(ManualClock::new());
+        let scheduler =
+            Scheduler::with_clock(1, Duration::from_micros(150), 0, clock.clone()).unwrap();
+        let mut cfg = pendulab_protocol::presets::table1();
+        cfg.maneuver.duration_s = 0.5;
+        let run_id = "manual-clock-run".to_string();
+        store
+            .send_blocking(StoreMsg::RunStart {
+                id: run_id.clone(),
+                session_id: None,
+                kind: RunKind::RealTime,
+                plant: "simulated".into(),
+                started_ms: now_ms(),
+                config: Box::new(cfg.clone()),
+            })
+            .unwrap();
+        let shared = Arc::new(RunShared::new(run_id.clone(), wall_period(&cfg, 1.0)));
+        let (commands, rx) = command_channel();
+        let parts = JobParts {
+            shared: shared.clone(),
+            commands: rx,
+            core: LoopCore::new(&cfg).unwrap(),
+            plant: Box::new(SimPlant::new(&cfg)),
+            real_time_factor: 1.0,
+            store: store.handle().unwrap(),
+            catch_up: true,
+        };
+        let started = clock.elapsed();
+        scheduler
+            .spawn(Job::new(parts, &cfg, scheduler.clock().now()))
+            .unwrap();
+        let handle = RunHandle { shared, commands };
+        let status = handle
+            .ended(Duration::from_secs(30))
+            .await
+            .expect("the run ends");
+        assert_eq!(status.state, SessionState::Finished);
+        let stats = handle.shared.stats.snapshot();
+        assert_eq!(stats.steps, 500);
+        assert_eq!(stats.deadline_misses, 0, "a manual clock has no stalls");
+        assert_eq!(stats.skipped_periods, 0);
+        let simulated = clock.elapsed() - started;
+        assert!(
+            simulated >= Duration::from_millis(499) && simulated <= Duration::from_millis(502),
+            "the loop waited exactly its 500 periods of clock time: {simulated:?}"
+        );
+        scheduler.shutdown();
+        store.close(); // the writer commits everything queued
+        drop(store); // and the data directory's lock goes with it
+        let reader = Store::open(&dir, 4).unwrap();
+        let samples = reader.reader().unwrap().samples(&run_id).unwrap();
+        let mut batch = Vec::new();
+        pendulab_control::closed_loop::simulate(&cfg, |s| batch.push(*s)).unwrap();
+        assert_eq!(samples.len(), batch.len());
+        assert!(
+            samples.iter().zip(&batch).all(|(a, b)| a == b),
+            "the real-time run is the batch run, sample for sample"
+        );
+        reader.close();
+        drop(reader);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
