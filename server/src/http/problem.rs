@@ -164,6 +164,32 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// The request's body within the configured limit: an oversized body is 413 naming the
+/// limit, any other read failure a problem with the extractor's status.
+async fn body_bytes<S: Send + Sync>(
+    req: Request,
+    state: &S,
+) -> Result<axum::body::Bytes, ApiError> {
+    let limit = req
+        .extensions()
+        .get::<BodyLimit>()
+        .map(|l| l.0)
+        .unwrap_or(usize::MAX);
+    axum::body::Bytes::from_request(req, state)
+        .await
+        .map_err(|e| {
+            if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::TooLarge { limit }
+            } else {
+                ApiError::BadBody {
+                    status: e.status(),
+                    detail: e.body_text(),
+                    field: None,
+                }
+            }
+        })
+}
+
 /// A JSON body of `T`: syntax errors are 400, structural ones (unknown field, wrong type)
 /// 422 naming the field under `T`'s prefix, an oversized body 413.
 pub struct ApiJson<T>(pub T);
@@ -176,24 +202,7 @@ where
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        let limit = req
-            .extensions()
-            .get::<BodyLimit>()
-            .map(|l| l.0)
-            .unwrap_or(usize::MAX);
-        let bytes = axum::body::Bytes::from_request(req, state)
-            .await
-            .map_err(|e| {
-                if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
-                    ApiError::TooLarge { limit }
-                } else {
-                    ApiError::BadBody {
-                        status: e.status(),
-                        detail: e.body_text(),
-                        field: None,
-                    }
-                }
-            })?;
+        let bytes = body_bytes(req, state).await?;
         parse_body::<T>(&bytes).map(ApiJson)
     }
 }
@@ -221,25 +230,7 @@ impl<S: Send + Sync> FromRequest<S> for MergePatch {
                 media_type.as_deref().unwrap_or("(none)")
             )));
         }
-        let limit = req
-            .extensions()
-            .get::<BodyLimit>()
-            .map(|l| l.0)
-            .unwrap_or(usize::MAX);
-        axum::body::Bytes::from_request(req, state)
-            .await
-            .map(MergePatch)
-            .map_err(|e| {
-                if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
-                    ApiError::TooLarge { limit }
-                } else {
-                    ApiError::BadBody {
-                        status: e.status(),
-                        detail: e.body_text(),
-                        field: None,
-                    }
-                }
-            })
+        body_bytes(req, state).await.map(MergePatch)
     }
 }
 
