@@ -132,6 +132,9 @@ pub struct Server {
     /// `http://127.0.0.1:PORT`.
     pub base: String,
     client: reqwest::blocking::Client,
+    /// The bearer token every request carries: `<data dir>/admin.token` when the server
+    /// wrote one (auth on), else none.
+    token: Option<String>,
 }
 
 impl Server {
@@ -181,29 +184,47 @@ impl Server {
             .no_proxy()
             .build()
             .map_err(|e| format!("http client: {e}"))?;
+        // The server writes its admin token before it prints its address.
+        let token = std::fs::read_to_string(data_dir.join("admin.token"))
+            .ok()
+            .map(|t| t.trim().to_string())
+            .filter(|t| !t.is_empty());
         Ok(Server {
             child: Some(child),
             base,
             client,
+            token,
         })
+    }
+
+    /// The admin token requests carry (for CLI runs: `PENDULAB_TOKEN`), if auth is on.
+    pub fn token(&self) -> Option<&str> {
+        self.token.as_deref()
     }
 
     fn url(&self, path: &str) -> String {
         format!("{}{path}", self.base)
     }
 
+    /// A request builder for `method` on `path`, carrying the token.
+    fn builder(&self, method: reqwest::Method, path: &str) -> reqwest::blocking::RequestBuilder {
+        let rb = self.client.request(method, self.url(path));
+        match &self.token {
+            Some(t) => rb.bearer_auth(t),
+            None => rb,
+        }
+    }
+
     /// GET.
     pub fn get(&self, path: &str) -> HarnessResult<Response> {
-        self.client
-            .get(self.url(path))
+        self.builder(reqwest::Method::GET, path)
             .send()
             .map_err(|e| format!("GET {path}: {e}"))
     }
 
     /// POST with a JSON body.
     pub fn post(&self, path: &str, body: &Value) -> HarnessResult<Response> {
-        self.client
-            .post(self.url(path))
+        self.builder(reqwest::Method::POST, path)
             .json(body)
             .send()
             .map_err(|e| format!("POST {path}: {e}"))
@@ -211,8 +232,7 @@ impl Server {
 
     /// POST with a raw body.
     pub fn post_raw(&self, path: &str, body: Vec<u8>) -> HarnessResult<Response> {
-        self.client
-            .post(self.url(path))
+        self.builder(reqwest::Method::POST, path)
             .header("content-type", "application/json")
             .body(body)
             .send()
@@ -221,8 +241,7 @@ impl Server {
 
     /// PUT with a JSON body (raw text, so NaN and misspellings can be sent).
     pub fn put_raw(&self, path: &str, body: &str) -> HarnessResult<Response> {
-        self.client
-            .put(self.url(path))
+        self.builder(reqwest::Method::PUT, path)
             .header("content-type", "application/json")
             .body(body.to_string())
             .send()
@@ -238,8 +257,7 @@ impl Server {
         body: &str,
     ) -> HarnessResult<Response> {
         let m = reqwest::Method::from_bytes(method.as_bytes()).map_err(|e| e.to_string())?;
-        self.client
-            .request(m, self.url(path))
+        self.builder(m, path)
             .header("content-type", content_type)
             .body(body.to_string())
             .send()
@@ -258,8 +276,7 @@ impl Server {
 
     /// DELETE.
     pub fn delete(&self, path: &str) -> HarnessResult<Response> {
-        self.client
-            .delete(self.url(path))
+        self.builder(reqwest::Method::DELETE, path)
             .send()
             .map_err(|e| format!("DELETE {path}: {e}"))
     }
@@ -267,8 +284,7 @@ impl Server {
     /// Any method.
     pub fn request(&self, method: &str, path: &str) -> HarnessResult<Response> {
         let m = reqwest::Method::from_bytes(method.as_bytes()).map_err(|e| e.to_string())?;
-        self.client
-            .request(m, self.url(path))
+        self.builder(m, path)
             .send()
             .map_err(|e| format!("{method} {path}: {e}"))
     }
