@@ -268,6 +268,7 @@ body_prefix! {
     pendulab_protocol::session::SessionConfig => "",
     pendulab_protocol::session::AnalysisRequest => "",
     pendulab_protocol::external::TorqueCmd => "",
+    pendulab_protocol::access::CreateToken => "",
 }
 
 #[cfg(test)]
@@ -356,7 +357,7 @@ mod tests {
     #[test]
     fn a_patch_changes_one_field_and_keeps_the_rest() {
         use pendulab_protocol::session::SessionConfig;
-        let current = SessionConfig::new(presets::figure6(), 2.0);
+        let current = SessionConfig::new(presets::figure6(), 2.0, Default::default());
         let next: SessionConfig =
             decode_patch(&current, br#"{"params":{"m2":0.1}}"#).expect("patched");
         assert_eq!(next.params.m2, 0.1);

@@ -45,6 +45,12 @@ pub enum LabError {
     /// The lab is shutting down, or a part of it (the store, a loop) cannot answer now.
     #[error("{0}")]
     Unavailable(String),
+    /// The caller is not identified: no token, or a bad, expired or revoked one.
+    #[error("{0}")]
+    Unauthorized(String),
+    /// The caller is identified but may not do this (role, or another's session).
+    #[error("{0}")]
+    Forbidden(String),
     /// A fault on the lab's side; the detail is for the log, not the client.
     #[error("internal error: {0}")]
     Internal(String),

@@ -291,6 +291,9 @@ pub struct ExternalPort {
     current: Mutex<Option<Arc<ExternalLink>>>,
     /// Observation subscribers; closed ones are removed at the next observation.
     subscribers: Arc<Mutex<Vec<mpsc::Sender<ObservationFrame>>>>,
+    /// Whether the session's owner lets zenoh puts command it (read on every zenoh torque,
+    /// so it is an atomic rather than a look into the session table).
+    zenoh_commands: std::sync::atomic::AtomicBool,
 }
 
 impl ExternalPort {
@@ -300,7 +303,20 @@ impl ExternalPort {
             session: session.into(),
             current: Mutex::new(None),
             subscribers: Arc::new(Mutex::new(Vec::new())),
+            zenoh_commands: std::sync::atomic::AtomicBool::new(false),
         }
+    }
+
+    /// Lets zenoh puts command the session, or not (its `commands.zenoh`).
+    pub fn set_zenoh_commands(&self, on: bool) {
+        self.zenoh_commands
+            .store(on, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Whether zenoh puts may command the session.
+    pub fn zenoh_commands(&self) -> bool {
+        self.zenoh_commands
+            .load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// A new run of `spec` (the old run's link is dropped): the loop's end of it, with

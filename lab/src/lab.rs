@@ -22,6 +22,7 @@ use crate::plant::PlantKind;
 use crate::session::{check_config, Sessions};
 use crate::shard::Scheduler;
 use crate::store::{now_ms, Reader, RunKind, Store, StoreError, StoreMsg};
+use crate::tokens::Tokens;
 
 /// Samples per recorder batch of a batch run.
 const BATCH_SAMPLES: usize = 2_000;
@@ -43,6 +44,8 @@ pub struct LabConfig {
     pub rt_priority: u8,
     /// Sessions that may exist at once.
     pub max_sessions: usize,
+    /// Sessions one owner below admin may hold at once.
+    pub max_sessions_per_owner: usize,
     /// Longest run, in periods.
     pub max_run_steps: u64,
 }
@@ -53,6 +56,8 @@ pub struct Lab {
     pub sessions: Arc<Sessions>,
     /// The hardware rigs sessions may drive.
     pub devices: Arc<Devices>,
+    /// The API tokens.
+    pub tokens: Arc<Tokens>,
     store: Arc<Store>,
     scheduler: Arc<Scheduler>,
     max_run_steps: u64,
@@ -81,11 +86,14 @@ impl Lab {
             scheduler.clone(),
             devices.clone(),
             cfg.max_sessions,
+            cfg.max_sessions_per_owner,
             cfg.max_run_steps,
         ));
+        let tokens = Arc::new(Tokens::open(store.path())?);
         Ok(Lab {
             sessions,
             devices,
+            tokens,
             store,
             scheduler,
             max_run_steps: cfg.max_run_steps,

@@ -6,6 +6,8 @@
 //! # Layout
 //! Each module imports only from those listed above it.
 //! - [`error`]: [`LabError`], the lab's own errors (not found, conflict, invalid, …).
+//! - [`access`]: the [`access::Principal`] a transport identified, and the one rule of
+//!   who may read or drive a session.
 //! - [`body`]: transport-neutral JSON decoding that names the field of every error, and
 //!   the RFC 7396 merge of partial documents over a preset or a session's configuration.
 //! - [`clock`]: the [`clock::Clock`] the loop reads time through (monotonic, or manual in
@@ -15,6 +17,8 @@
 //! - [`stats`]: the loop's timing histograms and counters.
 //! - [`run`]: a run's one state machine, its [`run::EndReason`], and the [`run::RunHandle`].
 //! - [`store`]: the SQLite run store and its writer thread.
+//! - [`tokens`]: API tokens (hashed in the store, verified in constant time, revocable)
+//!   and the first start's admin token file.
 //! - [`export`]: a run's samples as CSV or MCAP.
 //! - [`telemetry`]: per-session fan-out of the loop's samples and events to subscribers.
 //! - [`external`]: the external controller's port: observations out, torques in.
@@ -27,6 +31,7 @@
 //! - [`lab`]: the [`Lab`] facade the adapters hold: sessions, batch runs, analysis, runs,
 //!   presets.
 
+pub mod access;
 pub mod body;
 pub mod clock;
 pub mod device;
@@ -43,6 +48,7 @@ pub mod shard;
 pub mod stats;
 pub mod store;
 pub mod telemetry;
+pub mod tokens;
 
 pub use error::LabError;
 pub use lab::Lab;

@@ -12,11 +12,13 @@ use std::time::Duration;
 
 use pendulab_control::closed_loop::LoopCore;
 use pendulab_control::design::LoopDesign;
+use pendulab_protocol::access::Role;
 use pendulab_protocol::session::{
-    CreateSession, SessionConfig, SessionFrame, SessionInfo, SessionStats,
+    CreateSession, SessionCommands, SessionConfig, SessionFrame, SessionInfo, SessionStats,
 };
 use pendulab_protocol::{RunConfig, SessionState, Validate, ValidationErrors, SCHEMA_VERSION};
 
+use crate::access::{may, Act, Principal};
 use crate::devices::Devices;
 use crate::error::LabError;
 use crate::external::{ExternalError, ExternalPort, TorqueOutcome};
@@ -43,6 +45,10 @@ struct Session {
     hub: Arc<SessionHub>,
     /// external: the session's external-controller channel (observations out, torques in).
     external: Arc<ExternalPort>,
+    /// Who may drive it besides admins (a token name).
+    owner: String,
+    /// Which transports besides HTTP may command it.
+    commands: SessionCommands,
 }
 
 impl Session {
@@ -64,6 +70,8 @@ impl Session {
             config: self.config.clone(),
             run_id: self.run.as_ref().map(|r| r.shared.run_id.clone()),
             created_at_ms: self.created_ms,
+            owner: self.owner.clone(),
+            commands: self.commands,
         }
     }
 
@@ -127,6 +135,8 @@ pub struct Sessions {
     /// The rigs a device session claims and drives.
     devices: Arc<Devices>,
     max_sessions: usize,
+    /// Sessions one owner (below admin) may hold at once.
+    max_sessions_per_owner: usize,
     max_run_steps: u64,
     retired: Retired,
     /// Bumped when a session is created or deleted (the zenoh link follows it).
@@ -182,6 +192,7 @@ impl Sessions {
         scheduler: Arc<Scheduler>,
         devices: Arc<Devices>,
         max_sessions: usize,
+        max_sessions_per_owner: usize,
         max_run_steps: u64,
     ) -> Self {
         let mut table = HashMap::new();
@@ -199,11 +210,13 @@ impl Sessions {
                         continue;
                     };
                     let hub = SessionHub::new(&s.id);
+                    let external = Arc::new(ExternalPort::new(&s.id));
+                    external.set_zenoh_commands(s.commands.zenoh);
                     table.insert(
                         s.id.clone(),
                         Session {
                             hub,
-                            external: Arc::new(ExternalPort::new(&s.id)),
+                            external,
                             id: s.id,
                             created_ms: s.created_ms,
                             plant,
@@ -211,6 +224,8 @@ impl Sessions {
                             config: s.config,
                             run: None,
                             starting: false,
+                            owner: s.owner,
+                            commands: s.commands,
                         },
                     );
                 }
@@ -233,6 +248,7 @@ impl Sessions {
             scheduler,
             devices,
             max_sessions,
+            max_sessions_per_owner,
             max_run_steps,
             retired: Retired::default(),
             changes: tokio::sync::watch::Sender::new(0),
@@ -265,14 +281,28 @@ impl Sessions {
             plant: s.plant.stored_name(),
             real_time_factor: s.real_time_factor,
             config: Box::new(s.config.clone()),
+            owner: s.owner.clone(),
+            commands: s.commands,
         };
         if let Err(e) = self.store.try_send(msg) {
             tracing::warn!(session = %s.id, error = %e, "session not persisted");
         }
     }
 
-    /// `POST /sessions`.
-    pub fn create(&self, req: CreateSession) -> Result<SessionInfo, LabError> {
+    /// Whether `who` may `act` on session `id` (not found when there is none): the one
+    /// check every adapter makes before it reads, changes or commands a session.
+    pub fn authorize(&self, who: &Principal, id: &str, act: Act) -> Result<(), LabError> {
+        self.with(id, |s| may(who, &s.owner, act))
+    }
+
+    /// Whether zenoh puts may command session `id` (its owner turned them on).
+    pub fn zenoh_commands(&self, id: &str) -> Result<bool, LabError> {
+        self.with(id, |s| Ok(s.commands.zenoh))
+    }
+
+    /// `POST /sessions`, owned by `who` (an operator or above).
+    pub fn create(&self, req: CreateSession, who: &Principal) -> Result<SessionInfo, LabError> {
+        who.require(Role::Operator)?;
         let plant = PlantKind::from_spec(req.plant.as_ref())?;
         let base = crate::body::preset_config(req.preset.as_deref())?;
         let config = RunConfig {
@@ -295,9 +325,12 @@ impl Sessions {
         if let Some(device) = plant.device() {
             self.devices.claim(device, &id)?;
         }
+        let commands = req.commands.unwrap_or_default();
+        let external = Arc::new(ExternalPort::new(&id));
+        external.set_zenoh_commands(commands.zenoh);
         let session = Session {
             hub: SessionHub::new(&id),
-            external: Arc::new(ExternalPort::new(&id)),
+            external,
             id,
             created_ms: now_ms(),
             plant,
@@ -305,16 +338,26 @@ impl Sessions {
             config,
             run: None,
             starting: false,
+            owner: who.name.clone(),
+            commands,
         };
         let mut t = self.lock()?;
-        if t.len() >= self.max_sessions {
+        let held = t.values().filter(|s| s.owner == who.name).count();
+        let refusal = if t.len() >= self.max_sessions {
+            Some(format!("at most {} sessions may exist", self.max_sessions))
+        } else if who.role < Role::Admin && held >= self.max_sessions_per_owner {
+            Some(format!(
+                "{} already holds {held} sessions; at most {} per owner",
+                who.name, self.max_sessions_per_owner
+            ))
+        } else {
+            None
+        };
+        if let Some(why) = refusal {
             if let Some(device) = session.plant.device() {
                 self.devices.release(device, &session.id);
             }
-            return Err(LabError::Limit(format!(
-                "at most {} sessions may exist",
-                self.max_sessions
-            )));
+            return Err(LabError::Limit(why));
         }
         let info = session.info();
         self.persist(&session);
@@ -452,7 +495,7 @@ impl Sessions {
             what: "session",
             id: id.into(),
         })?;
-        let current = SessionConfig::new(s.config.clone(), s.real_time_factor);
+        let current = SessionConfig::new(s.config.clone(), s.real_time_factor, s.commands);
         let next: SessionConfig = crate::body::decode_patch(&current, patch)?;
         let cfg = next.run_config();
         let mut errs = ValidationErrors::new();
@@ -463,7 +506,18 @@ impl Sessions {
         errs.into_result()?;
         check_config(&cfg, self.max_run_steps)?;
         s.plant.check(&cfg, next.real_time_factor)?;
-        self.commit(s, cfg, next.real_time_factor, "change the configuration")
+        // Command transports are a permission, not loop configuration: they may change in
+        // any state, and are put back if the rest of the patch is refused.
+        let before = s.commands;
+        s.commands = next.commands;
+        let out = self.commit(s, cfg, next.real_time_factor, "change the configuration");
+        match &out {
+            Err(_) => s.commands = before,
+            Ok(PutOutcome::Done(_)) if before != s.commands => self.persist(s),
+            Ok(_) => {}
+        }
+        s.external.set_zenoh_commands(s.commands.zenoh);
+        out
     }
 
     /// Writes a checked configuration and pacing, or hands a running loop its new target.

@@ -14,7 +14,7 @@ use std::sync::Mutex;
 use std::thread::JoinHandle;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use pendulab_protocol::session::{RunInfo, RunList};
+use pendulab_protocol::session::{RunInfo, RunList, SessionCommands, ANONYMOUS};
 use pendulab_protocol::{RunConfig, RunSummary, Sample, SessionState, SCHEMA_VERSION};
 use rusqlite::{params, Connection, OptionalExtension};
 
@@ -89,6 +89,10 @@ pub enum StoreMsg {
         real_time_factor: f64,
         /// The session's configuration.
         config: Box<RunConfig>,
+        /// Who owns it (a token name).
+        owner: String,
+        /// Its command transports.
+        commands: SessionCommands,
     },
     /// A session was deleted (its runs stay).
     SessionDelete {
@@ -199,13 +203,25 @@ pub fn now_ms() -> i64 {
         .unwrap_or(0)
 }
 
-const SCHEMA: &str = "
+/// The tables (created when missing; [`migrate`] adds columns later versions need).
+pub(crate) const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS sessions (
     id TEXT PRIMARY KEY,
     created_ms INTEGER NOT NULL,
     plant TEXT NOT NULL,
     real_time_factor REAL NOT NULL,
-    config TEXT NOT NULL
+    config TEXT NOT NULL,
+    owner TEXT,
+    commands TEXT
+);
+CREATE TABLE IF NOT EXISTS tokens (
+    id TEXT PRIMARY KEY,
+    name TEXT NOT NULL,
+    role TEXT NOT NULL,
+    hash BLOB NOT NULL UNIQUE,
+    created_ms INTEGER NOT NULL,
+    expires_ms INTEGER,
+    revoked_ms INTEGER
 );
 CREATE TABLE IF NOT EXISTS runs (
     seq INTEGER PRIMARY KEY,
@@ -235,7 +251,23 @@ CREATE TABLE IF NOT EXISTS samples (
 ) WITHOUT ROWID;
 ";
 
-fn open_conn(path: &Path) -> Result<Connection, StoreError> {
+/// Adds the columns a store made by an earlier version lacks (sessions' owner and
+/// command transports); their rows read as owned by `anonymous`, zenoh commands off.
+fn migrate(conn: &Connection) -> Result<(), StoreError> {
+    let mut stmt = conn.prepare("SELECT name FROM pragma_table_info('sessions')")?;
+    let cols: Vec<String> = stmt
+        .query_map([], |r| r.get::<_, String>(0))?
+        .collect::<Result<_, _>>()?;
+    for col in ["owner", "commands"] {
+        if !cols.iter().any(|c| c == col) {
+            conn.execute_batch(&format!("ALTER TABLE sessions ADD COLUMN {col} TEXT"))?;
+        }
+    }
+    Ok(())
+}
+
+/// A connection with the store's settings (WAL, a busy timeout).
+pub(crate) fn open_conn(path: &Path) -> Result<Connection, StoreError> {
     let conn = Connection::open(path)?;
     conn.busy_timeout(Duration::from_secs(5))?;
     conn.pragma_update(None, "journal_mode", "WAL")?;
@@ -255,6 +287,7 @@ impl Store {
         let path = data_dir.join(DB_FILE);
         let conn = open_conn(&path)?;
         conn.execute_batch(SCHEMA)?;
+        migrate(&conn)?;
         let recovered = conn.execute(
             "UPDATE runs SET state = 'stopped', reason = 'server exited',
                  ended_ms = COALESCE(ended_ms, ?1),
@@ -411,18 +444,24 @@ fn commit(
                 plant,
                 real_time_factor,
                 config,
+                owner,
+                commands,
             } => {
                 tx.prepare_cached(
-                    "INSERT INTO sessions (id, created_ms, plant, real_time_factor, config)
-                     VALUES (?1, ?2, ?3, ?4, ?5)
-                     ON CONFLICT(id) DO UPDATE SET plant = ?3, real_time_factor = ?4, config = ?5",
+                    "INSERT INTO sessions (id, created_ms, plant, real_time_factor, config,
+                                           owner, commands)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)
+                     ON CONFLICT(id) DO UPDATE SET plant = ?3, real_time_factor = ?4,
+                                                   config = ?5, owner = ?6, commands = ?7",
                 )?
                 .execute(params![
                     id,
                     created_ms,
                     plant,
                     real_time_factor,
-                    serde_json::to_string(config)?
+                    serde_json::to_string(config)?,
+                    owner,
+                    serde_json::to_string(commands)?
                 ])?;
             }
             StoreMsg::SessionDelete { id } => {
@@ -514,6 +553,10 @@ pub struct StoredSession {
     pub real_time_factor: f64,
     /// Its configuration.
     pub config: RunConfig,
+    /// Who owns it (`anonymous` for sessions stored before auth).
+    pub owner: String,
+    /// Its command transports.
+    pub commands: SessionCommands,
 }
 
 /// A read-only connection.
@@ -618,7 +661,8 @@ impl Reader {
     /// Sessions stored by an earlier process.
     pub fn sessions(&self) -> Result<Vec<StoredSession>, StoreError> {
         let mut stmt = self.conn.prepare(
-            "SELECT id, created_ms, plant, real_time_factor, config FROM sessions ORDER BY created_ms",
+            "SELECT id, created_ms, plant, real_time_factor, config, owner, commands
+             FROM sessions ORDER BY created_ms",
         )?;
         let rows = stmt.query_map([], |r| {
             Ok((
@@ -627,17 +671,24 @@ impl Reader {
                 r.get(2)?,
                 r.get(3)?,
                 r.get::<_, String>(4)?,
+                r.get::<_, Option<String>>(5)?,
+                r.get::<_, Option<String>>(6)?,
             ))
         })?;
         let mut out = Vec::new();
         for row in rows {
-            let (id, created_ms, plant, real_time_factor, config) = row?;
+            let (id, created_ms, plant, real_time_factor, config, owner, commands) = row?;
             out.push(StoredSession {
                 id,
                 created_ms,
                 plant,
                 real_time_factor,
                 config: serde_json::from_str(&config)?,
+                owner: owner.unwrap_or_else(|| ANONYMOUS.to_string()),
+                commands: match commands {
+                    Some(c) => serde_json::from_str(&c)?,
+                    None => SessionCommands::default(),
+                },
             });
         }
         Ok(out)

@@ -2,6 +2,7 @@
 //!
 //! # Layout
 //! - [`validate`]: field errors that name the field and the rule broken.
+//! - [`access`]: roles, API tokens, the caller's identity, log-safe client text.
 //! - [`params`]: the pendulum's physical parameters (masses, lengths, damping, inertias).
 //! - [`geometry`]: a rig by materials and sections (links, joint and tip masses), resolved
 //!   to parameters by `pendulab_control::inertia`.
@@ -28,6 +29,7 @@
 //! types of the HTTP API derive `schemars::JsonSchema`, so the server's OpenAPI document is
 //! generated from these types (the crate knows no HTTP). No async, no I/O.
 
+pub mod access;
 pub mod analysis;
 pub mod columns;
 pub mod controller;

@@ -106,6 +106,20 @@ pub struct CreateSession {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schemars(range(min = 0.01, max = 100.0))]
     pub real_time_factor: Option<f64>,
+    /// Which transports may command the session besides HTTP and the WebSocket.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub commands: Option<SessionCommands>,
+}
+
+/// Which transports may send a session commands (e-stop, torque, reference) besides its
+/// owner's HTTP requests and WebSocket: zenoh puts carry no token, so they are off until
+/// the owner turns them on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SessionCommands {
+    /// Accept `pendulab/<node>/sessions/<id>/cmd/*` puts over zenoh (default false).
+    #[serde(default)]
+    pub zenoh: bool,
 }
 
 /// What `PATCH /api/v1/sessions/{id}` (RFC 7396 merge patch) changes: a session's whole
@@ -127,6 +141,9 @@ pub struct SessionConfig {
     /// Wall-clock pacing, 0.01..=100.
     #[schemars(range(min = 0.01, max = 100.0))]
     pub real_time_factor: f64,
+    /// Which transports besides HTTP may command the session (may change at any time).
+    #[serde(default)]
+    pub commands: SessionCommands,
 }
 
 impl SessionConfig {
@@ -141,8 +158,8 @@ impl SessionConfig {
         }
     }
 
-    /// A configuration and its pacing.
-    pub fn new(config: RunConfig, real_time_factor: f64) -> Self {
+    /// A configuration, its pacing and its command transports.
+    pub fn new(config: RunConfig, real_time_factor: f64, commands: SessionCommands) -> Self {
         SessionConfig {
             params: config.params,
             controller: config.controller,
@@ -150,6 +167,7 @@ impl SessionConfig {
             sensor: config.sensor,
             loop_: config.loop_,
             real_time_factor,
+            commands,
         }
     }
 }
@@ -178,7 +196,20 @@ pub struct SessionInfo {
     pub run_id: Option<String>,
     /// Creation time (ms since the Unix epoch).
     pub created_at_ms: i64,
+    /// Who owns it: the name of the token that created it (`anonymous` without auth).
+    #[serde(default = "anonymous")]
+    pub owner: String,
+    /// Which transports besides HTTP may command it.
+    #[serde(default)]
+    pub commands: SessionCommands,
 }
+
+fn anonymous() -> String {
+    ANONYMOUS.to_string()
+}
+
+/// The owner of sessions made without auth (`--no-auth`, or before auth existed).
+pub const ANONYMOUS: &str = "anonymous";
 
 /// `GET /api/v1/sessions`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]

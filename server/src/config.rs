@@ -36,6 +36,20 @@ pub struct Config {
     pub recorder_queue_batches: usize,
     /// zenoh: the `[zenoh]` table (see [`crate::zenoh_link::conf`]).
     pub zenoh: crate::zenoh_link::ZenohOptions,
+    /// Turn token checks off (one user on a laptop); the server says so loudly at start.
+    pub no_auth: bool,
+    /// Let reads and streams through without a token, as the `public` observer.
+    pub public_read: bool,
+    /// Origins besides the server's own whose pages may act on it (`scheme://host[:port]`).
+    pub allowed_origins: Vec<String>,
+    /// Requests per second per token below admin.
+    pub rate_limit_per_s: u32,
+    /// Requests at once per token below admin, before the rate applies.
+    pub rate_limit_burst: u32,
+    /// Open WebSockets per token below admin.
+    pub max_streams_per_token: usize,
+    /// Sessions one owner below admin may hold at once.
+    pub max_sessions_per_owner: usize,
 }
 
 impl Default for Config {
@@ -52,6 +66,13 @@ impl Default for Config {
             rt_priority: 0,
             recorder_queue_batches: 16_384,
             zenoh: crate::zenoh_link::ZenohOptions::default(),
+            no_auth: false,
+            public_read: false,
+            allowed_origins: Vec::new(),
+            rate_limit_per_s: 100,
+            rate_limit_burst: 200,
+            max_streams_per_token: 32,
+            max_sessions_per_owner: 16,
         }
     }
 }
@@ -123,6 +144,29 @@ impl Config {
             return bad(
                 "node",
                 "must be usable as a zenoh key chunk: no '/', '*', '$', '#', '?' or spaces",
+            );
+        }
+        if self.rate_limit_per_s == 0 || self.rate_limit_burst == 0 {
+            return bad(
+                "rate_limit_per_s",
+                "rate_limit_per_s and rate_limit_burst must be at least 1",
+            );
+        }
+        if self.max_streams_per_token == 0 {
+            return bad("max_streams_per_token", "must be at least 1");
+        }
+        if self.max_sessions_per_owner == 0 {
+            return bad("max_sessions_per_owner", "must be at least 1");
+        }
+        if let Some(o) = self
+            .allowed_origins
+            .iter()
+            .find(|o| !(o.starts_with("http://") || o.starts_with("https://")) || o.ends_with('/'))
+        {
+            let _ = o;
+            return bad(
+                "allowed_origins",
+                "each must be scheme://host[:port] with http or https and no path",
             );
         }
         if let Err(message) = self.zenoh.check() {
@@ -226,6 +270,33 @@ pub struct Args {
     /// Telemetry batches per second per session on zenoh, 1..=1000 [default: 1000].
     #[arg(long, env = "PENDULAB_ZENOH_BATCH_HZ", value_name = "HZ")]
     pub zenoh_batch_hz: Option<f64>,
+    /// No tokens: anyone who reaches the port may do anything. For one user on a laptop.
+    #[arg(long, env = "PENDULAB_NO_AUTH")]
+    pub no_auth: bool,
+    /// Reads and streams need no token (as the `public` observer); acting still does.
+    #[arg(long, env = "PENDULAB_PUBLIC_READ")]
+    pub public_read: bool,
+    /// Origins besides the server's own whose pages may act on it, comma-separated
+    /// (e.g. http://dash.lab:3000).
+    #[arg(
+        long,
+        env = "PENDULAB_ALLOWED_ORIGINS",
+        value_name = "ORIGIN",
+        value_delimiter = ','
+    )]
+    pub allowed_origins: Vec<String>,
+    /// Requests per second per token below admin [default: 100].
+    #[arg(long, env = "PENDULAB_RATE_LIMIT_PER_S", value_name = "N")]
+    pub rate_limit_per_s: Option<u32>,
+    /// Requests at once per token below admin before the rate applies [default: 200].
+    #[arg(long, env = "PENDULAB_RATE_LIMIT_BURST", value_name = "N")]
+    pub rate_limit_burst: Option<u32>,
+    /// Open WebSockets per token below admin [default: 32].
+    #[arg(long, env = "PENDULAB_MAX_STREAMS_PER_TOKEN", value_name = "N")]
+    pub max_streams_per_token: Option<usize>,
+    /// Sessions one owner below admin may hold at once [default: 16].
+    #[arg(long, env = "PENDULAB_MAX_SESSIONS_PER_OWNER", value_name = "N")]
+    pub max_sessions_per_owner: Option<usize>,
 }
 
 impl Args {
@@ -285,6 +356,27 @@ impl Args {
         }
         if let Some(v) = self.zenoh_batch_hz {
             c.zenoh.batch_hz = v;
+        }
+        if self.no_auth {
+            c.no_auth = true;
+        }
+        if self.public_read {
+            c.public_read = true;
+        }
+        if !self.allowed_origins.is_empty() {
+            c.allowed_origins = self.allowed_origins.clone();
+        }
+        if let Some(v) = self.rate_limit_per_s {
+            c.rate_limit_per_s = v;
+        }
+        if let Some(v) = self.rate_limit_burst {
+            c.rate_limit_burst = v;
+        }
+        if let Some(v) = self.max_streams_per_token {
+            c.max_streams_per_token = v;
+        }
+        if let Some(v) = self.max_sessions_per_owner {
+            c.max_sessions_per_owner = v;
         }
         c.check()?;
         Ok(c)

@@ -46,6 +46,17 @@ pub async fn run(
     config: Config,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
+    serve(listener, config, shutdown, |_| {}).await
+}
+
+/// [`run`], calling `ready` with the address once the lab is open and the admin token
+/// file written, just before the first request is accepted.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    config: Config,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+    ready: impl FnOnce(std::net::SocketAddr),
+) -> Result<(), ServerError> {
     let lab_config = pendulab_lab::lab::LabConfig {
         data_dir: config.data_dir.clone(),
         recorder_queue_batches: config.recorder_queue_batches,
@@ -53,11 +64,36 @@ pub async fn run(
         spin_margin: Duration::from_micros(config.spin_margin_us),
         rt_priority: config.rt_priority,
         max_sessions: config.max_sessions,
+        max_sessions_per_owner: config.max_sessions_per_owner,
         max_run_steps: config.max_run_steps,
     };
     let lab =
         Arc::new(tokio::task::spawn_blocking(move || pendulab_lab::Lab::open(&lab_config)).await??);
+    if config.no_auth {
+        tracing::warn!(
+            "AUTH IS OFF (--no-auth): anyone who reaches {} may create, drive, e-stop and \
+             delete every session. Use this only for one user on a laptop.",
+            config.listen
+        );
+    } else {
+        let (tokens, dir) = (lab.tokens.clone(), config.data_dir.clone());
+        match tokio::task::spawn_blocking(move || tokens.bootstrap_admin(&dir)).await?? {
+            Some(path) => {
+                tracing::info!(path = %path.display(), "first start: the admin token was written to this file (mode 0600); the CLI reads it from there")
+            }
+            None => tracing::debug!("an admin token exists"),
+        }
+    }
+    let auth = http::auth::Auth::new(http::auth::AuthOptions {
+        enabled: !config.no_auth,
+        public_read: config.public_read,
+        allowed_origins: config.allowed_origins.clone(),
+        rate_per_s: config.rate_limit_per_s,
+        rate_burst: config.rate_limit_burst,
+        max_streams: config.max_streams_per_token,
+    });
     let state = http::AppState {
+        auth: Arc::new(auth),
         lab: lab.clone(),
         metrics: Arc::new(http::metrics::Metrics::default()),
         node: config.node.clone().into(),
@@ -71,6 +107,7 @@ pub async fn run(
     // telemetry: TCP_NODELAY and a bounded kernel send buffer on every connection.
     use axum::serve::ListenerExt as _;
     let listener = listener.tap_io(http::ws::tune_socket);
+    ready(addr);
     let served = axum::serve(listener, app)
         .with_graceful_shutdown(shutdown)
         .await;

@@ -27,10 +27,11 @@ fn main() -> anyhow::Result<()> {
         let listener = tokio::net::TcpListener::bind(config.listen)
             .await
             .with_context(|| format!("binding {}", config.listen))?;
-        let addr = listener.local_addr()?;
-        // On stdout, one line, for scripts and tests that started us with port 0.
-        println!("listening on http://{addr}");
-        pendulab_server::run(listener, config, pendulab_server::shutdown::signal()).await?;
+        // On stdout, one line, for scripts and tests that started us with port 0: printed
+        // once the admin token file exists, so whoever reads the line can read the token.
+        let ready = |addr| println!("listening on http://{addr}");
+        pendulab_server::serve(listener, config, pendulab_server::shutdown::signal(), ready)
+            .await?;
         Ok(())
     })
 }

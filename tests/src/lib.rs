@@ -145,7 +145,23 @@ impl Server {
 
     /// Same, with extra flags.
     pub fn start_with(data_dir: &Path, extra: &[&str]) -> HarnessResult<Server> {
+        Self::spawn(data_dir, extra, None)
+    }
+
+    /// Same, with the server's log (at `info`) written to `log` instead of the test's stderr.
+    pub fn start_logged(data_dir: &Path, extra: &[&str], log: &Path) -> HarnessResult<Server> {
+        Self::spawn(data_dir, extra, Some(log))
+    }
+
+    fn spawn(data_dir: &Path, extra: &[&str], log: Option<&Path>) -> HarnessResult<Server> {
         let bin = server_binary()?;
+        let (stderr, level) = match log {
+            Some(path) => (
+                Stdio::from(std::fs::File::create(path).map_err(|e| format!("log file: {e}"))?),
+                "info",
+            ),
+            None => (Stdio::inherit(), "warn"),
+        };
         // zenoh: never the default port in tests; an OS-chosen one unless the test picks.
         let zenoh_default: &[&str] = if extra.iter().any(|a| a.contains("zenoh")) {
             &[]
@@ -157,9 +173,9 @@ impl Server {
             .arg(data_dir)
             .args(zenoh_default)
             .args(extra)
-            .env("PENDULAB_LOG", "warn")
+            .env("PENDULAB_LOG", level)
             .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
+            .stderr(stderr)
             .spawn()
             .map_err(|e| format!("spawning the server: {e}"))?;
         let stdout = child.stdout.take().ok_or("no stdout")?;
@@ -200,6 +216,33 @@ impl Server {
     /// The admin token requests carry (for CLI runs: `PENDULAB_TOKEN`), if auth is on.
     pub fn token(&self) -> Option<&str> {
         self.token.as_deref()
+    }
+
+    /// The same server seen through another token (`None`: no token at all), for tests of
+    /// who may do what.
+    pub fn as_token(&self, token: Option<&str>) -> Server {
+        Server {
+            child: None,
+            base: self.base.clone(),
+            client: self.client.clone(),
+            token: token.map(str::to_string),
+        }
+    }
+
+    /// Any method with extra headers (an `Origin`, a content type) and a raw body.
+    pub fn send_with(
+        &self,
+        method: &str,
+        path: &str,
+        headers: &[(&str, &str)],
+        body: &str,
+    ) -> HarnessResult<Response> {
+        let m = reqwest::Method::from_bytes(method.as_bytes()).map_err(|e| e.to_string())?;
+        let mut rb = self.builder(m, path).body(body.to_string());
+        for (k, v) in headers {
+            rb = rb.header(*k, *v);
+        }
+        rb.send().map_err(|e| format!("{method} {path}: {e}"))
     }
 
     fn url(&self, path: &str) -> String {

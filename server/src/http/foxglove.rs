@@ -51,12 +51,16 @@ use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
 use axum::http::{HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
+use axum::Extension;
+use pendulab_lab::access::Principal;
 use pendulab_protocol::columns;
 use pendulab_protocol::telemetry::{EventKind, EventMsg, FrameSample, TelemetryMsg};
 use pendulab_protocol::{Sample, SCHEMA_VERSION};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use tokio::sync::mpsc;
+
+use super::auth::{Caller, StreamPlace};
 
 use super::problem::ApiError;
 use super::state::AppState;
@@ -252,6 +256,7 @@ fn bad_request(detail: impl std::fmt::Display) -> Response {
 /// The route's handler.
 pub async fn serve(
     State(st): State<AppState>,
+    Extension(caller): Extension<Caller>,
     q: Result<Query<FoxgloveQuery>, QueryRejection>,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Response {
@@ -284,6 +289,21 @@ pub async fn serve(
              (Sec-WebSocket-Protocol); this client did not offer it"
         ));
     }
+    // Foxglove clients cannot send a login message first: a token header (or
+    // --public-read) is how they get in.
+    let Some(who) = caller.0 else {
+        return ApiError::Denied {
+            status: StatusCode::UNAUTHORIZED,
+            detail: "the Foxglove endpoint needs 'Authorization: Bearer <token>' on the upgrade \
+                     (or a server started with --public-read)"
+                .into(),
+        }
+        .into_response();
+    };
+    let place = match st.auth.open_stream(&who) {
+        Ok(p) => p,
+        Err(e) => return ApiError::from(e).into_response(),
+    };
     ws.set_selected_protocol(HeaderValue::from_static(SUBPROTOCOL));
     ws.write_buffer_size(0)
         .max_write_buffer_size(MAX_WRITE_BUFFER)
@@ -293,6 +313,8 @@ pub async fn serve(
             let (tx, rx) = mpsc::channel(FORWARD_QUEUE);
             let mut conn = Conn {
                 st,
+                who,
+                _place: place,
                 socket,
                 opts,
                 channels: BTreeMap::new(),
@@ -322,6 +344,10 @@ struct Sub {
 
 struct Conn {
     st: AppState,
+    /// Who is on the socket (closed when their token stops working).
+    who: Principal,
+    /// Held while the socket is open: one of the token's stream places.
+    _place: StreamPlace,
     socket: WebSocket,
     opts: SubscribeOpts,
     /// Advertised sessions and their channel ids.
@@ -388,8 +414,15 @@ impl Conn {
         ping.tick().await;
         let mut heard = Instant::now();
         let mut follow = true;
+        let (lab, who) = (self.st.lab.clone(), self.who.clone());
+        let gone = super::auth::token_gone(&lab, &who);
+        tokio::pin!(gone);
         loop {
             tokio::select! {
+                () = &mut gone => {
+                    super::auth::close_policy(&mut self.socket, "unauthorized: the token was revoked or expired").await;
+                    return Err("token revoked");
+                }
                 changed = changes.changed(), if follow => match changed {
                     Ok(()) => self.sync_sessions(false).await?,
                     // The sessions are gone (the server is stopping).

@@ -7,10 +7,12 @@
 //! - [`problem`]: RFC 9457 problem responses, the JSON body extractor and the RFC 7396
 //!   merge-patch body extractor (its media type checked, 415 otherwise).
 //! - [`metrics`]: `/metrics` in the Prometheus text format, and the request counter.
+//! - [`auth`]: the one check every request passes through: origin, token, the route's
+//!   rule, session ownership, rate; and the WebSocket first-message login.
 //! - [`state`]: [`AppState`], what every handler sees.
-//! - [`auth`]: the one hook every mutating request passes through.
 //! - [`ws`]: the WebSocket stream of a session (`/api/v1/sessions/{id}/stream`).
 //! - [`foxglove`]: the Foxglove WebSocket protocol at `/foxglove`.
+//! - [`tokens`]: token management (`/api/v1/tokens`) and `/api/v1/whoami`.
 //! - [`devices`]: the rigs' handlers (`/api/v1/devices`) and the session e-stop.
 //! - [`openapi`]: the OpenAPI 3.1 document, assembled from the route table and the JSON
 //!   Schemas the protocol types derive.
@@ -23,6 +25,7 @@ pub mod metrics;
 pub mod openapi;
 pub mod problem;
 pub mod state;
+pub mod tokens;
 pub mod ws;
 
 use axum::extract::{DefaultBodyLimit, Path, Query, State};
@@ -108,6 +111,7 @@ fn routes() -> Api {
     // foxglove: the Foxglove WebSocket protocol.
     .add(Method::GET, "/foxglove", get(foxglove::serve))
     .with(devices::routes)
+    .with(tokens::routes)
 }
 
 /// Every (method, path) the router serves.
@@ -125,7 +129,7 @@ pub fn router(state: AppState, max_body_bytes: usize) -> Router {
                 id: "(no such route)".into(),
             }
         })
-        .layer(axum::middleware::from_fn(auth::layer))
+        .layer(axum::middleware::from_fn_with_state(state.clone(), guard))
         .layer(DefaultBodyLimit::max(max_body_bytes))
         .layer(Extension(BodyLimit(max_body_bytes)))
         .layer(axum::middleware::from_fn_with_state(
@@ -136,6 +140,14 @@ pub fn router(state: AppState, max_body_bytes: usize) -> Router {
 }
 
 type ApiResult<T> = Result<T, ApiError>;
+
+async fn guard(
+    State(st): State<AppState>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    auth::guard(&st.auth, &st.lab, req, next).await
+}
 
 async fn healthz(State(st): State<AppState>) -> Json<serde_json::Value> {
     Json(serde_json::json!({"status": "ok", "node": &*st.node}))
@@ -158,9 +170,14 @@ async fn openapi(State(st): State<AppState>) -> Json<serde_json::Value> {
 
 async fn create_session(
     State(st): State<AppState>,
+    Extension(caller): Extension<auth::Caller>,
     ApiJson(req): ApiJson<CreateSession>,
 ) -> ApiResult<(StatusCode, Json<pendulab_protocol::session::SessionInfo>)> {
-    Ok((StatusCode::CREATED, Json(st.lab.sessions.create(req)?)))
+    let who = tokens::principal(&caller)?;
+    Ok((
+        StatusCode::CREATED,
+        Json(st.lab.sessions.create(req, &who)?),
+    ))
 }
 
 async fn list_sessions(State(st): State<AppState>) -> ApiResult<Json<SessionList>> {

@@ -466,6 +466,12 @@ fn components() -> Map<String, Value> {
         g.subschema_for::<pendulab_protocol::rig::DeviceList>(),
     );
     let _ = (
+        g.subschema_for::<pendulab_protocol::access::CreateToken>(),
+        g.subschema_for::<pendulab_protocol::access::CreatedToken>(),
+        g.subschema_for::<pendulab_protocol::access::TokenList>(),
+        g.subschema_for::<pendulab_protocol::access::WhoAmI>(),
+    );
+    let _ = (
         g.subschema_for::<TelemetryMsg>(),
         g.subschema_for::<ClientMsg>(),
         g.subschema_for::<ReplyMsg>(),
@@ -606,7 +612,9 @@ fn error_text(status: u16) -> &'static str {
         415 => "wrong Content-Type (PATCH takes application/merge-patch+json)",
         422 => "validation failed; `errors` names each field",
         426 => "not a WebSocket upgrade request",
-        429 => "a limit was reached",
+        401 => "no token, or a bad, expired or revoked one (`WWW-Authenticate: Bearer`)",
+        403 => "the token's role may not do this, it is another owner's session, or the request came from a foreign page (Origin)",
+        429 => "a limit was reached (a rate limit says when to retry in `Retry-After`)",
         503 => "busy or shutting down",
         _ => "error",
     }
@@ -627,10 +635,66 @@ fn body_media_type(method: &str) -> &'static str {
     }
 }
 
-/// Every documented operation: [`OPERATIONS`] and [`DEVICE_OPERATIONS`].
+/// Every documented operation: [`OPERATIONS`], [`DEVICE_OPERATIONS`] and
+/// [`ACCESS_OPERATIONS`].
 pub fn operations() -> impl Iterator<Item = &'static Operation> {
-    OPERATIONS.iter().chain(DEVICE_OPERATIONS)
+    OPERATIONS
+        .iter()
+        .chain(DEVICE_OPERATIONS)
+        .chain(ACCESS_OPERATIONS)
 }
+
+/// Operations that need no token (the rest need `Authorization: Bearer`).
+fn is_public(o: &Operation) -> bool {
+    let method = axum::http::Method::from_bytes(o.method.as_bytes()).unwrap_or_default();
+    super::auth::need(&method, o.path) == super::auth::Need::Public
+}
+
+/// access: the token and identity operations of `super::tokens`.
+const ACCESS_OPERATIONS: &[Operation] = &[
+    Operation {
+        description: "Admin only. The response carries the secret (`plb_…`) this once; the server keeps only its SHA-256. The name must be unique among live tokens: it names the sessions the holder owns.",
+        ..op(
+            "POST",
+            "/api/v1/tokens",
+            "create_token",
+            "Mint a token with a name, a role (observer, operator, admin) and an optional lifetime",
+            Some("CreateToken"),
+            (201, Some("CreatedToken")),
+            &[400, 413, 415, 422],
+        )
+    },
+    op(
+        "GET",
+        "/api/v1/tokens",
+        "list_tokens",
+        "List live tokens (never their secrets); admin only",
+        None,
+        (200, Some("TokenList")),
+        &[],
+    ),
+    Operation {
+        description: "Admin only. The token is refused from the next request on; its open WebSockets are closed with code 1008.",
+        ..op(
+            "DELETE",
+            "/api/v1/tokens/{id}",
+            "revoke_token",
+            "Revoke a token",
+            None,
+            (204, None),
+            &[404],
+        )
+    },
+    op(
+        "GET",
+        "/api/v1/whoami",
+        "whoami",
+        "The caller as the server sees them: name, role, and whether auth is on",
+        None,
+        (200, Some("WhoAmI")),
+        &[],
+    ),
+];
 
 /// The whole document.
 pub fn document() -> Value {
@@ -652,7 +716,9 @@ pub fn document() -> Value {
         }
         let mut responses = Map::new();
         responses.insert(o.ok.0.to_string(), success(o.ok.1));
-        for e in o.errors {
+        let public = is_public(o);
+        let access: &[u16] = if public { &[] } else { &[401, 403, 429] };
+        for e in o.errors.iter().chain(access) {
             responses.insert(
                 e.to_string(),
                 json!({"description": error_text(*e), "content": {"application/problem+json": {"schema": reference("Problem")}}}),
@@ -666,6 +732,9 @@ pub fn document() -> Value {
         });
         if !o.description.is_empty() {
             operation["description"] = json!(o.description);
+        }
+        if public {
+            operation["security"] = json!([]);
         }
         if let Some(body) = o.body {
             let mut content = Map::new();
@@ -687,7 +756,15 @@ pub fn document() -> Value {
             "description": "Remote lab for rotary inverted pendulums: sessions, the 1 kHz loop, recorded runs.",
         },
         "paths": paths,
-        "components": {"schemas": components()},
+        "security": [{"bearer": []}],
+        "components": {
+            "schemas": components(),
+            "securitySchemes": {"bearer": {
+                "type": "http",
+                "scheme": "bearer",
+                "description": "A token `plb_…` from POST /api/v1/tokens, or the first start's `<data dir>/admin.token`. Roles: observer reads and streams; operator creates and drives their own sessions; admin does everything. WebSockets take it in the Authorization header, or as the first message `{\"type\":\"auth\",\"token\":…}`.",
+            }},
+        },
     })
 }
 

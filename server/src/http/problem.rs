@@ -50,6 +50,14 @@ pub enum ApiError {
     /// A resource limit (429).
     #[error("{0}")]
     Limit(String),
+    /// A caller over their request rate (429 with `Retry-After`).
+    #[error("{detail}; retry after {retry_after_s} s")]
+    RateLimited {
+        /// Seconds until a request would pass.
+        retry_after_s: u64,
+        /// Who is over which rate.
+        detail: String,
+    },
     /// The caller may not do this (401/403), from the auth hook.
     #[error("{detail}")]
     Denied {
@@ -84,7 +92,7 @@ impl ApiError {
             ApiError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::Conflict { .. } => StatusCode::CONFLICT,
-            ApiError::Limit(_) => StatusCode::TOO_MANY_REQUESTS,
+            ApiError::Limit(_) | ApiError::RateLimited { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -101,6 +109,7 @@ impl ApiError {
             ApiError::NotFound { .. } => ("not-found", "Not found"),
             ApiError::Conflict { .. } => ("conflict", "Invalid in the current state"),
             ApiError::Limit(_) => ("limit", "Limit reached"),
+            ApiError::RateLimited { .. } => ("rate-limited", "Too many requests"),
             ApiError::Denied { .. } => ("denied", "Not allowed"),
             ApiError::Control(_) => ("control", "Controller design failed"),
             ApiError::Internal(_) => ("internal", "Internal error"),
@@ -155,12 +164,26 @@ impl IntoResponse for ApiError {
         }
         let status = self.status();
         let body = serde_json::to_vec(&self.problem()).unwrap_or_default();
-        (
+        let mut resp = (
             status,
             [(header::CONTENT_TYPE, "application/problem+json")],
             body,
         )
-            .into_response()
+            .into_response();
+        let h = resp.headers_mut();
+        match &self {
+            ApiError::RateLimited { retry_after_s, .. } => {
+                h.insert(header::RETRY_AFTER, (*retry_after_s).into());
+            }
+            ApiError::Denied { status, .. } if *status == StatusCode::UNAUTHORIZED => {
+                h.insert(
+                    header::WWW_AUTHENTICATE,
+                    header::HeaderValue::from_static("Bearer realm=\"pendulab\""),
+                );
+            }
+            _ => {}
+        }
+        resp
     }
 }
 
@@ -202,6 +225,15 @@ where
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        // Only JSON: a page on another site can send text/plain or a form without a CORS
+        // preflight; it can never send application/json that way.
+        let media_type = media_type(&req);
+        if media_type.as_deref() != Some(JSON) {
+            return Err(ApiError::UnsupportedMediaType(format!(
+                "Content-Type must be {JSON}, not {}",
+                media_type.as_deref().unwrap_or("(none)")
+            )));
+        }
         let bytes = body_bytes(req, state).await?;
         parse_body::<T>(&bytes).map(ApiJson)
     }
@@ -218,12 +250,7 @@ impl<S: Send + Sync> FromRequest<S> for MergePatch {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        let media_type = req
-            .headers()
-            .get(header::CONTENT_TYPE)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.split(';').next())
-            .map(|v| v.trim().to_ascii_lowercase());
+        let media_type = media_type(&req);
         if media_type.as_deref() != Some(MERGE_PATCH) {
             return Err(ApiError::UnsupportedMediaType(format!(
                 "Content-Type must be {MERGE_PATCH} (RFC 7396), not {}",
@@ -232,6 +259,18 @@ impl<S: Send + Sync> FromRequest<S> for MergePatch {
         }
         body_bytes(req, state).await.map(MergePatch)
     }
+}
+
+/// The media type of JSON bodies.
+pub const JSON: &str = "application/json";
+
+/// The request's media type, lower-cased, without parameters.
+fn media_type(req: &Request) -> Option<String> {
+    req.headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .map(|v| v.trim().to_ascii_lowercase())
 }
 
 /// The configured body limit, put into request extensions so rejections can name it.
@@ -264,6 +303,14 @@ impl From<LabError> for ApiError {
             LabError::NotFound { what, id } => ApiError::NotFound { what, id },
             LabError::Conflict { state, detail } => ApiError::Conflict { state, detail },
             LabError::Limit(m) => ApiError::Limit(m),
+            LabError::Unauthorized(detail) => ApiError::Denied {
+                status: StatusCode::UNAUTHORIZED,
+                detail,
+            },
+            LabError::Forbidden(detail) => ApiError::Denied {
+                status: StatusCode::FORBIDDEN,
+                detail,
+            },
             LabError::Control(m) => ApiError::Control(m),
             LabError::Unavailable(m) => ApiError::Unavailable(m),
             LabError::Internal(m) => ApiError::Internal(m),

@@ -1,9 +1,11 @@
-//! What every handler sees: the lab, the HTTP counters, the node name, the OpenAPI document.
+//! What every handler sees: the lab, the HTTP counters, the node name, the OpenAPI
+//! document, the access state.
 
 use std::sync::Arc;
 
 use pendulab_lab::Lab;
 
+use super::auth::Auth;
 use super::metrics::Metrics;
 
 /// The router's state, cheap to clone.
@@ -17,4 +19,6 @@ pub struct AppState {
     pub node: Arc<str>,
     /// The OpenAPI document, built once.
     pub openapi: Arc<serde_json::Value>,
+    /// Access: options, rate limiter, open streams per token.
+    pub auth: Arc<Auth>,
 }

@@ -25,9 +25,10 @@ use pendulab_protocol::telemetry::{ClientMsg, Fields, ReplyMsg, SubscribeRequest
 use pendulab_protocol::SCHEMA_VERSION;
 use serde::{Deserialize, Serialize};
 
-use super::auth::Caller;
+use super::auth::{self, Caller, StreamPlace};
 use super::problem::ApiError;
 use super::state::AppState;
+use pendulab_lab::access::Principal;
 use pendulab_lab::external::ObservationFrame;
 use pendulab_lab::telemetry::{SessionHub, SubscribeOpts, Subscriber};
 
@@ -125,7 +126,7 @@ pub fn tune_socket(tcp: &mut tokio::net::TcpStream) {
 pub async fn stream(
     State(st): State<AppState>,
     Path(id): Path<String>,
-    caller: Option<Extension<Caller>>,
+    Extension(caller): Extension<Caller>,
     q: Result<Query<StreamQuery>, QueryRejection>,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Response {
@@ -161,9 +162,14 @@ pub async fn stream(
                 .into_response()
         }
     };
-    let caller = caller
-        .map(|Extension(c)| c)
-        .unwrap_or_else(Caller::anonymous);
+    // A caller known now takes a stream place before the upgrade (429 when over).
+    let known = match caller.0 {
+        Some(who) => match st.auth.open_stream(&who) {
+            Ok(place) => Some((who, place)),
+            Err(e) => return ApiError::from(e).into_response(),
+        },
+        None => None,
+    };
     // external: subscribed before the upgrade, so no observation after it is missed.
     let obs = match q.observations {
         Some(true) => match st
@@ -179,14 +185,18 @@ pub async fn stream(
     ws.write_buffer_size(0)
         .max_write_buffer_size(MAX_WRITE_BUFFER)
         .max_message_size(MAX_READ_MESSAGE)
-        .on_upgrade(move |socket| async move {
+        .on_upgrade(move |mut socket| async move {
+            let Some((who, place)) = login(&st, &mut socket, known).await else {
+                return;
+            };
             let sub = hub.subscribe(opts);
-            tracing::debug!(session = %id, "stream client connected");
+            tracing::debug!(session = %id, who = %who.name, "stream client connected");
             let mut conn = Conn {
                 st,
                 hub,
                 id,
-                caller,
+                who,
+                _place: place,
                 socket,
                 sub,
                 obs,
@@ -197,11 +207,34 @@ pub async fn stream(
         })
 }
 
+/// The caller of a socket and their stream place: known from the upgrade, or from the
+/// socket's first message (closed with 1008 when that fails or the place is refused).
+pub async fn login(
+    st: &AppState,
+    socket: &mut WebSocket,
+    known: Option<(Principal, StreamPlace)>,
+) -> Option<(Principal, StreamPlace)> {
+    if let Some(k) = known {
+        return Some(k);
+    }
+    let who = auth::authenticate_first(&st.lab, socket).await?;
+    match st.auth.open_stream(&who) {
+        Ok(place) => Some((who, place)),
+        Err(e) => {
+            auth::close_policy(socket, &e.to_string()).await;
+            None
+        }
+    }
+}
+
 struct Conn {
     st: AppState,
     hub: std::sync::Arc<SessionHub>,
     id: String,
-    caller: Caller,
+    /// Who is on the socket (every command is checked against them).
+    who: Principal,
+    /// Held while the socket is open: one of the token's stream places.
+    _place: StreamPlace,
     socket: WebSocket,
     sub: Subscriber,
     /// external: the session's observations, when the client asked for them.
@@ -255,8 +288,15 @@ impl Conn {
         ping.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         ping.tick().await;
         let mut heard = Instant::now();
+        let (lab, who) = (self.st.lab.clone(), self.who.clone());
+        let gone = auth::token_gone(&lab, &who);
+        tokio::pin!(gone);
         loop {
             tokio::select! {
+                () = &mut gone => {
+                    auth::close_policy(&mut self.socket, "unauthorized: the token was revoked or expired").await;
+                    return Err("token revoked");
+                }
                 msg = self.sub.recv() => match msg {
                     Some(m) => self.send_json(&m).await?,
                     None => {
@@ -305,11 +345,27 @@ impl Conn {
     }
 
     async fn command(&mut self, text: &str) -> Result<(), &'static str> {
+        // A reader let in by --public-read may log in later to drive.
+        if let Some(token) = auth::auth_message(text) {
+            return match self.st.lab.tokens.verify(&token) {
+                Ok(who) => {
+                    self.who = who;
+                    self.send_json(&ReplyMsg::Ack {
+                        v: SCHEMA_VERSION,
+                        command: "auth".into(),
+                    })
+                    .await
+                }
+                Err(e) => self.error(e.to_string()).await,
+            };
+        }
         let cmd: ClientMsg = match serde_json::from_str(text) {
             Ok(c) => c,
             Err(e) => return self.error(format!("malformed command: {e}")).await,
         };
-        if let Err(e) = super::auth::authorize_command(&self.caller, &self.id, cmd.name()) {
+        if let Err(e) =
+            auth::authorize_command(&self.st.auth, &self.st.lab, &self.who, &self.id, cmd.name())
+        {
             return self.error(e.to_string()).await;
         }
         let name = cmd.name();

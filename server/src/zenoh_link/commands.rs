@@ -8,6 +8,7 @@
 
 use std::time::{Duration, Instant};
 
+use pendulab_protocol::access::log_safe;
 use pendulab_protocol::external::TorqueCmd;
 use pendulab_protocol::keys::Cmd;
 use pendulab_protocol::ValidationErrors;
@@ -59,6 +60,10 @@ pub(super) async fn apply(
     cmd: Cmd,
     payload: &[u8],
 ) -> Result<String, LabError> {
+    // zenoh puts carry no token: only sessions whose owner opted in take them.
+    if !sessions.zenoh_commands(id)? {
+        return Err(zenoh_off());
+    }
     match cmd {
         Cmd::Reference => {
             let r: ReferenceCmd = parse_body(payload)?;
@@ -82,9 +87,10 @@ pub(super) async fn apply(
                 parse_body(payload)?
             };
             sessions.estop(id).await?;
+            // The reason is the sender's text: cut and escaped before it reaches the log.
             Ok(format!(
                 "e-stop ({})",
-                e.reason.as_deref().unwrap_or("no reason given")
+                log_safe(e.reason.as_deref().unwrap_or("no reason given"))
             ))
         }
         Cmd::Torque => {
@@ -110,10 +116,22 @@ fn external_torque(sessions: &Sessions, id: &str, t: TorqueCmd) -> Result<String
 /// like the REST bodies; never waits for the loop. Says what became of it, or why it was
 /// refused (not parseable, not finite, no external run in progress).
 pub(super) fn torque(port: &ExternalPort, payload: &[u8]) -> Result<String, String> {
+    if !port.zenoh_commands() {
+        return Err(zenoh_off().to_string());
+    }
     let t: TorqueCmd = parse_body(payload).map_err(|e| e.to_string())?;
     port.torque(t.k, t.u)
         .map(|outcome| outcome.to_string())
         .map_err(|e| e.to_string())
+}
+
+/// The refusal of a zenoh command to a session whose owner did not turn them on.
+fn zenoh_off() -> LabError {
+    LabError::Forbidden(
+        "zenoh commands are off for this session; its owner turns them on with \
+         PATCH {\"commands\":{\"zenoh\":true}}"
+            .into(),
+    )
 }
 
 /// A warning that is logged at most once per interval, with a count of those suppressed.

@@ -23,6 +23,7 @@ use zenoh::sample::{Sample, SampleKind};
 
 use super::commands::{self, Incoming, RateLimited};
 use super::{zerr, NodeCtx, ZenohError};
+use pendulab_protocol::access::log_safe;
 
 /// Queued state queries per session before new ones are dropped.
 const QUERY_QUEUE: usize = 16;
@@ -287,7 +288,7 @@ impl TorqueSink {
         let key = sample.key_expr().as_str();
         if key != self.exact {
             if let Some(n) = self.warn.lock().ok().and_then(|mut w| w.0.allow()) {
-                tracing::warn!(session = %self.id, key, suppressed = n, "ignored a command on a wildcard key; put on {}", self.exact);
+                tracing::warn!(session = %self.id, key = %log_safe(key), suppressed = n, "ignored a command on a wildcard key; put on {}", self.exact);
             }
             return;
         }
@@ -300,7 +301,7 @@ impl TorqueSink {
             Ok(what) => tracing::trace!(session = %self.id, "zenoh torque: {what}"),
             Err(e) => {
                 if let Some(n) = self.warn.lock().ok().and_then(|mut w| w.1.allow()) {
-                    tracing::warn!(session = %self.id, cmd = "torque", error = %e, suppressed = n, "zenoh command refused");
+                    tracing::warn!(session = %self.id, cmd = "torque", error = %log_safe(&e), suppressed = n, "zenoh command refused");
                 }
             }
         }
@@ -316,7 +317,7 @@ async fn command_loop(ctx: Arc<NodeCtx>, id: String, mut incoming: mpsc::Receive
         let exact = keys::cmd(node, &id, c.cmd);
         if c.key != exact {
             if let Some(n) = wildcard_warn.allow() {
-                tracing::warn!(session = %id, key = %c.key, suppressed = n, "ignored a command on a wildcard key; put on {exact}");
+                tracing::warn!(session = %id, key = %log_safe(&c.key), suppressed = n, "ignored a command on a wildcard key; put on {exact}");
             }
             continue;
         }
@@ -326,7 +327,7 @@ async fn command_loop(ctx: Arc<NodeCtx>, id: String, mut incoming: mpsc::Receive
             }
             Err(e) => {
                 if let Some(n) = refused_warn.allow() {
-                    tracing::warn!(session = %id, cmd = c.cmd.as_str(), error = %e, suppressed = n, "zenoh command refused");
+                    tracing::warn!(session = %id, cmd = c.cmd.as_str(), error = %log_safe(&e.to_string()), suppressed = n, "zenoh command refused");
                 }
             }
         }

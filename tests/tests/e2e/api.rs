@@ -69,13 +69,17 @@ fn openapi_documents_every_served_route() {
         ("delete", "/api/v1/devices/{id}"),
         ("post", "/api/v1/devices/{id}/connect"),
         ("post", "/api/v1/sessions/{id}/estop"),
+        ("post", "/api/v1/tokens"),
+        ("get", "/api/v1/tokens"),
+        ("delete", "/api/v1/tokens/{id}"),
+        ("get", "/api/v1/whoami"),
     ] {
         assert!(
             doc["paths"][p][m].is_object(),
             "{m} {p} missing from the OpenAPI document"
         );
     }
-    assert_eq!(count, 36);
+    assert_eq!(count, 40);
     for name in [
         "RunConfig",
         "PendulumParams",

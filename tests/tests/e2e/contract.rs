@@ -574,6 +574,40 @@ fn every_operation_answers_as_documented() {
     assert_eq!(del(&mut c, &one), StatusCode::NO_CONTENT);
     assert_eq!(del(&mut c, &one), StatusCode::NOT_FOUND);
 
+    // access: tokens and whoami, and the refusals every protected operation documents.
+    let tokens = "/api/v1/tokens";
+    let token = "/api/v1/tokens/{id}";
+    let (st, made) = c.post(
+        &srv,
+        tokens,
+        tokens,
+        json!({"name": "obs", "role": "observer", "expires_in_s": 3600}),
+    );
+    assert_eq!(st, StatusCode::CREATED, "{made}");
+    let (st, p) = c.post(
+        &srv,
+        tokens,
+        tokens,
+        json!({"name": "", "role": "observer"}),
+    );
+    assert_eq!(
+        (st, field_of(&p)),
+        (StatusCode::UNPROCESSABLE_ENTITY, "name")
+    );
+    assert_eq!(c.get(&srv, tokens, tokens).0, StatusCode::OK);
+    let (st, me) = c.get(&srv, "/api/v1/whoami", "/api/v1/whoami");
+    assert_eq!((st, me["role"].as_str()), (StatusCode::OK, Some("admin")));
+    let observer = srv.as_token(made["token"].as_str());
+    let r = observer.post(sessions, &json!({})).unwrap();
+    assert_eq!(c.check("POST", sessions, r).0, StatusCode::FORBIDDEN);
+    let r = srv.as_token(None).get(sessions).unwrap();
+    assert_eq!(c.check("GET", sessions, r).0, StatusCode::UNAUTHORIZED);
+    let gone = format!("{tokens}/{}", made["id"].as_str().unwrap());
+    let r = srv.delete(&gone).unwrap();
+    assert_eq!(c.check("DELETE", token, r).0, StatusCode::NO_CONTENT);
+    let r = srv.delete(&gone).unwrap();
+    assert_eq!(c.check("DELETE", token, r).0, StatusCode::NOT_FOUND);
+
     c.assert_complete();
 }
 

@@ -24,6 +24,7 @@ impl Client {
     /// The same with more arguments (`--transport zenoh …`).
     fn spawn_with(srv: &Server, id: &str, extra: &[&str]) -> Client {
         let child = Command::new(cli_binary().unwrap())
+            .envs(srv.token().map(|t| ("PENDULAB_TOKEN", t.to_string())))
             .args(["control", id, "--lqr", "--start", "--server", &srv.base])
             .args(extra)
             .stdout(Stdio::piped())
@@ -73,6 +74,9 @@ impl Drop for Client {
     }
 }
 
+/// The flags of the servers these tests start: the `pendulab` CLI sends no token yet.
+const CLI_AUTH: &[&str] = &["--no-auth"];
+
 /// The deadline the tests give the client inside the 1 ms period: generous, because
 /// this machine's two cores are shared with debug servers and compilers.
 const DEADLINE_US: u32 = 800;
@@ -81,6 +85,7 @@ fn create_external(srv: &Server, fallback: &str, duration_s: f64) -> String {
     let body = json!({
         "controller": {"kind": "external", "fallback": fallback, "deadline_us": DEADLINE_US},
         "maneuver": {"duration_s": duration_s},
+        "commands": {"zenoh": true},
     });
     let (st, v) = json_of(srv.post("/api/v1/sessions", &body).unwrap()).unwrap();
     assert_eq!(st, StatusCode::CREATED, "{v}");
@@ -127,7 +132,7 @@ fn ext(v: &Value, field: &str) -> u64 {
 fn the_cli_client_balances_an_external_session_over_websocket() {
     let _s = serial();
     let dir = TempDir::new("ext-ws").unwrap();
-    let srv = Server::start(dir.path()).unwrap();
+    let srv = Server::start_with(dir.path(), CLI_AUTH).unwrap();
     let id = create_external(&srv, "zero", 3.0);
     let mut client = Client::spawn(&srv, &id);
     let info = ended(&srv, &id, Duration::from_secs(60));
@@ -171,7 +176,7 @@ fn the_cli_client_balances_an_external_session_over_websocket() {
 /// end, stats at the kill, stats at the end, samples).
 fn kill_mid_run(fallback: &str, duration_s: f64) -> (Value, Value, Value, Vec<Value>) {
     let dir = TempDir::new(&format!("ext-kill-{fallback}")).unwrap();
-    let srv = Server::start(dir.path()).unwrap();
+    let srv = Server::start_with(dir.path(), CLI_AUTH).unwrap();
     let id = create_external(&srv, fallback, duration_s);
     let mut client = Client::spawn(&srv, &id);
     wait_for(Duration::from_secs(60), || {
@@ -267,7 +272,11 @@ fn a_client_side_lqr_drives_an_external_session_over_zenoh() {
     let _s = serial();
     let dir = TempDir::new("ext-zenoh").unwrap();
     let zep = endpoint(free_port().unwrap());
-    let srv = Server::start_with(dir.path(), &["--node", "rig-x", "--zenoh-listen", &zep]).unwrap();
+    let srv = Server::start_with(
+        dir.path(),
+        &["--node", "rig-x", "--zenoh-listen", &zep, CLI_AUTH[0]],
+    )
+    .unwrap();
     let id = create_external(&srv, "lqr", 3.0);
     let info = get(&srv, &format!("/api/v1/sessions/{id}"));
     let mut cfg: RunConfig = serde_json::from_value(info["config"].clone()).unwrap();
@@ -351,7 +360,11 @@ fn the_cli_client_balances_an_external_session_over_zenoh() {
     let dir = TempDir::new("ext-zenoh-cli").unwrap();
     let zep =
         pendulab_tests::zenoh_peer::endpoint(pendulab_tests::zenoh_peer::free_port().unwrap());
-    let srv = Server::start_with(dir.path(), &["--node", "rig-z", "--zenoh-listen", &zep]).unwrap();
+    let srv = Server::start_with(
+        dir.path(),
+        &["--node", "rig-z", "--zenoh-listen", &zep, CLI_AUTH[0]],
+    )
+    .unwrap();
     // Fallback `hold` repeats the last torque in a late period: the pendulum still falls
     // without the client (see the control crate's fallback tests), but a zenoh round trip
     // that overruns the deadline now and then (debug build, p99 ~1.05 ms) costs one period
@@ -397,7 +410,11 @@ fn watch_over_zenoh_prints_frames_of_a_running_session() {
     let dir = TempDir::new("watch-zenoh").unwrap();
     let zep =
         pendulab_tests::zenoh_peer::endpoint(pendulab_tests::zenoh_peer::free_port().unwrap());
-    let srv = Server::start_with(dir.path(), &["--node", "rig-w", "--zenoh-listen", &zep]).unwrap();
+    let srv = Server::start_with(
+        dir.path(),
+        &["--node", "rig-w", "--zenoh-listen", &zep, CLI_AUTH[0]],
+    )
+    .unwrap();
     let body = json!({"maneuver": {"duration_s": 30.0}});
     let (st, v) = json_of(srv.post("/api/v1/sessions", &body).unwrap()).unwrap();
     assert_eq!(st, StatusCode::CREATED, "{v}");
@@ -409,6 +426,7 @@ fn watch_over_zenoh_prints_frames_of_a_running_session() {
     .unwrap();
     assert_eq!(st, StatusCode::OK, "{v}");
     let child = Command::new(cli_binary().unwrap())
+        .envs(srv.token().map(|t| ("PENDULAB_TOKEN", t.to_string())))
         .args(["watch", &id, "--server", &srv.base, "--transport", "zenoh"])
         .args(["--zenoh-connect", &zep, "--count", "5", "--batch-hz", "50"])
         .stdout(Stdio::piped())

@@ -31,7 +31,10 @@ fn tcp(srv: &Server) -> (TcpStream, String) {
 fn connect(srv: &Server) -> Ws {
     let (tcp, hostport) = tcp(srv);
     let uri = format!("ws://{hostport}/foxglove").parse().unwrap();
-    let req = ClientRequestBuilder::new(uri).with_sub_protocol(SUBPROTOCOL);
+    let mut req = ClientRequestBuilder::new(uri).with_sub_protocol(SUBPROTOCOL);
+    if let Some(t) = srv.token() {
+        req = req.with_header("Authorization", format!("Bearer {t}"));
+    }
     let (ws, resp) = tungstenite::client::client(req, tcp).unwrap();
     assert_eq!(resp.status().as_u16(), 101);
     assert_eq!(

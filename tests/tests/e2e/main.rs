@@ -15,6 +15,7 @@ mod foxglove;
 mod layers;
 mod rig;
 mod runs;
+mod security;
 mod sessions;
 mod telemetry;
 mod zenoh;

@@ -22,8 +22,14 @@ fn connect(srv: &Server, id: &str, query: &str) -> Ws {
     let tcp = TcpStream::connect(hostport).unwrap();
     tcp.set_read_timeout(Some(READ_TIMEOUT)).unwrap();
     tcp.set_write_timeout(Some(READ_TIMEOUT)).unwrap();
-    let url = format!("ws://{hostport}/api/v1/sessions/{id}/stream?{query}");
-    let (ws, resp) = tungstenite::client::client(url.as_str(), tcp).unwrap();
+    let uri = format!("ws://{hostport}/api/v1/sessions/{id}/stream?{query}")
+        .parse()
+        .unwrap();
+    let mut req = tungstenite::client::ClientRequestBuilder::new(uri);
+    if let Some(t) = srv.token() {
+        req = req.with_header("Authorization", format!("Bearer {t}"));
+    }
+    let (ws, resp) = tungstenite::client::client(req, tcp).unwrap();
     assert_eq!(resp.status().as_u16(), 101);
     ws
 }

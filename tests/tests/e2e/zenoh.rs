@@ -266,6 +266,24 @@ fn estop_on_the_exact_key_stops_a_run_and_a_wildcard_put_does_not() {
     let (st, v) = post(&srv, &format!("/api/v1/sessions/{id}/start"));
     assert_eq!(st, StatusCode::OK, "{v}");
 
+    // zenoh puts carry no token: until the owner turns zenoh commands on, even a valid
+    // e-stop on the exact key is refused.
+    z.put(keys::cmd("rig-e", &id, keys::Cmd::Estop), "")
+        .wait()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(700));
+    assert_eq!(session_state(&srv, &id)["state"], "running");
+    let (st, v) = json_of(
+        srv.patch(
+            &format!("/api/v1/sessions/{id}"),
+            &json!({"commands": {"zenoh": true}}),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["commands"]["zenoh"], true, "{v}");
+
     // A wildcard put, and invalid payloads on the exact keys: nothing happens.
     z.put("pendulab/*/sessions/*/cmd/estop", "{}")
         .wait()
