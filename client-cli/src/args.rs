@@ -4,13 +4,31 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-/// pendulab: a remote lab for rotary inverted pendulums (offline commands).
+/// What `pendulab --help` ends with: the exit codes and the environment.
+const AFTER_HELP: &str = "\
+Exit codes:
+  0  success
+  1  anything else failed (I/O, network, a server error 5xx or 429)
+  2  bad input: a flag, a --set path, or the server's 400, 413, 415, 422
+  3  not found (the server's 404: no such session, run or route)
+  4  conflict (409: the session's state does not allow it, e.g. start while running)
+  5  not allowed (401, 403: no token, a bad one, or a role too low)
+On an error the server's problem detail (title, detail, each field error) goes to stderr.
+
+Environment: PENDULAB_SERVER (--server), PENDULAB_TOKEN (--token), PENDULAB_DATA_DIR (where
+admin.token is looked for when no token is given; default ./pendulab-data).";
+
+/// pendulab: a remote lab for rotary inverted pendulums. Offline: analyze, simulate,
+/// emulate-device. Against a lab server: session, run, runs, watch, control.
 #[derive(Debug, Parser)]
-#[command(name = "pendulab", version, about)]
+#[command(name = "pendulab", version, about, after_help = AFTER_HELP)]
 pub struct Cli {
     /// What to do.
     #[command(subcommand)]
     pub command: Command,
+    /// The server and the token (global flags).
+    #[command(flatten)]
+    pub server: crate::remote::args::ServerArgs,
 }
 
 /// The subcommands.
@@ -30,9 +48,16 @@ pub enum Command {
     /// Be a pendulum rig: speak the device protocol (protocol/DEVICE.md) over UDP or a
     /// pseudo-terminal, with the nonlinear model at 1 kHz behind it, and misbehave on demand.
     EmulateDevice(EmulateArgs),
+    /// A lab server's sessions: create, list, show, set, start, pause, resume, stop,
+    /// estop, reset, delete.
+    Session(crate::remote::args::SessionArgs),
+    /// One experiment on a lab server, end to end: configure, run, wait, summary, files.
+    Run(crate::remote::args::RunArgs),
+    /// A lab server's recorded runs: list, show, export (CSV, JSON, MCAP), plot.
+    Runs(crate::remote::args::RunsArgs),
 }
 
-/// What both subcommands use to build a configuration.
+/// What `analyze` and `simulate` use to build a configuration offline.
 #[derive(Debug, Clone, Args)]
 pub struct ConfigArgs {
     /// Starting configuration: `table1` (the paper's Table 1, ρ = 1, η = 10) or `figure6`
@@ -119,9 +144,6 @@ pub struct ControlArgs {
     /// The control law: the LQR gain schedule of the session's maneuver, designed here.
     #[arg(long)]
     pub lqr: bool,
-    /// The lab server.
-    #[arg(long, default_value = "http://127.0.0.1:8080", value_name = "URL")]
-    pub server: String,
     /// LQR state weight ρ (default: the session's external spec's).
     #[arg(long, value_name = "R")]
     pub rho: Option<f64>,
@@ -167,9 +189,6 @@ pub enum Transport {
 pub struct WatchArgs {
     /// The session id.
     pub session: String,
-    /// The lab server.
-    #[arg(long, default_value = "http://127.0.0.1:8080", value_name = "URL")]
-    pub server: String,
     /// Every Nth sample.
     #[arg(long, default_value_t = 1, value_name = "N")]
     pub decimation: u32,

@@ -33,6 +33,8 @@ use pendulab_protocol::{ControllerSpec, LqgSpec, RunConfig, SessionState};
 use tungstenite::Message;
 
 use crate::args::{ControlArgs, Transport};
+use crate::remote::args::ServerArgs;
+use crate::remote::client::Remote;
 use crate::CliError;
 
 /// How long the client waits for the server to say anything before it gives up.
@@ -105,7 +107,7 @@ fn weights(cfg: &RunConfig, a: &ControlArgs) -> (f64, f64) {
 }
 
 /// Runs `pendulab control`.
-pub fn run(a: &ControlArgs, out: &mut impl Write) -> Result<(), CliError> {
+pub fn run(a: &ControlArgs, server: &ServerArgs, out: &mut impl Write) -> Result<(), CliError> {
     if !a.lqr {
         return Err(CliError::usage(
             "choose the client's control law: --lqr (the only one so far)",
@@ -116,22 +118,10 @@ pub fn run(a: &ControlArgs, out: &mut impl Write) -> Result<(), CliError> {
             "--transport zenoh needs --zenoh-connect ENDPOINT (the server's --zenoh-listen)",
         ));
     }
-    let base = a.server.trim_end_matches('/');
-    let http = reqwest::blocking::Client::builder()
-        .timeout(Duration::from_secs(10))
-        .build()
-        .context("HTTP client")?;
-    let url = format!("{base}/api/v1/sessions/{}", a.session);
-    let resp = http
-        .get(&url)
-        .send()
-        .with_context(|| format!("GET {url}"))?;
-    if !resp.status().is_success() {
-        let status = resp.status();
-        let body = resp.text().unwrap_or_default();
-        return Err(anyhow!("GET {url}: {status}: {body}").into());
-    }
-    let info: SessionInfo = resp.json().context("the session document")?;
+    let remote = Remote::new(server)?;
+    let info: SessionInfo = remote
+        .get(&format!("/api/v1/sessions/{}", a.session))?
+        .parse("session")?;
     let ControllerSpec::External(spec) = &info.config.controller else {
         return Err(CliError::usage(format!(
             "session {} runs the {} controller, not external",
@@ -147,8 +137,8 @@ pub fn run(a: &ControlArgs, out: &mut impl Write) -> Result<(), CliError> {
     let (rho, eta) = weights(&info.config, a);
     let mut law = ClientLqr::new(&info.config, rho, eta)?;
     let mut report = match a.transport {
-        Transport::Ws => serve_ws(base, &a.session, &mut law, a.start)?,
-        Transport::Zenoh => serve_zenoh(a, &http, base, law)?,
+        Transport::Ws => serve_ws(&remote, &a.session, &mut law, a.start)?,
+        Transport::Zenoh => serve_zenoh(a, &remote, law)?,
     };
     report.one_way_us.sort_by(f64::total_cmp);
     report.answer_us.sort_by(f64::total_cmp);
@@ -170,28 +160,19 @@ pub fn run(a: &ControlArgs, out: &mut impl Write) -> Result<(), CliError> {
 
 /// Connects to the stream and answers observations until the run ends.
 fn serve_ws(
-    base: &str,
+    remote: &Remote,
     session: &str,
     law: &mut ClientLqr,
     start: bool,
 ) -> Result<ControlReport, CliError> {
-    let Some(host) = base.strip_prefix("http://") else {
-        return Err(CliError::usage(
-            "--server must be an http:// URL (TLS is not supported)",
-        ));
-    };
-    let host = host.split('/').next().unwrap_or(host);
-    let tcp = TcpStream::connect(host).with_context(|| format!("connecting to {host}"))?;
-    tcp.set_nodelay(true).context("TCP_NODELAY")?;
-    tcp.set_read_timeout(Some(SILENCE))
-        .context("read timeout")?;
-    let url = format!(
-        "ws://{host}/api/v1/sessions/{session}/stream?observations=true&batch_hz=1&decimation=1000&fields=k"
-    );
-    let (mut ws, _) = tungstenite::client(url.as_str(), tcp)
-        .map_err(|e| anyhow!("WebSocket handshake with {url}: {e}"))?;
+    let mut ws = remote.websocket(
+        &format!(
+            "/api/v1/sessions/{session}/stream?observations=true&batch_hz=1&decimation=1000&fields=k"
+        ),
+        SILENCE,
+    )?;
     if start {
-        post_start(base, session)?;
+        remote.post_empty(&format!("/api/v1/sessions/{session}/start"))?;
     }
     let mut report = ControlReport::default();
     let mut last_k: Option<u64> = None;
@@ -258,21 +239,6 @@ fn serve_ws(
     }
 }
 
-/// `POST …/start`.
-fn post_start(base: &str, session: &str) -> Result<(), CliError> {
-    let url = format!("{base}/api/v1/sessions/{session}/start");
-    let resp = reqwest::blocking::Client::new()
-        .post(&url)
-        .timeout(Duration::from_secs(10))
-        .send()
-        .with_context(|| format!("POST {url}"))?;
-    if !resp.status().is_success() {
-        let status = resp.status();
-        return Err(anyhow!("POST {url}: {status}: {}", resp.text().unwrap_or_default()).into());
-    }
-    Ok(())
-}
-
 /// What the zenoh callbacks tell the main thread.
 enum Heard {
     /// An observation was answered (or could not be: `Some(why)`).
@@ -293,8 +259,7 @@ struct ZenohAnswerer {
 /// thread hop on the round trip.
 fn serve_zenoh(
     a: &ControlArgs,
-    http: &reqwest::blocking::Client,
-    base: &str,
+    remote: &Remote,
     law: ClientLqr,
 ) -> Result<ControlReport, CliError> {
     use std::sync::mpsc::{sync_channel, RecvTimeoutError};
@@ -306,7 +271,7 @@ fn serve_zenoh(
     use zenoh::Wait as _;
 
     let id = a.session.as_str();
-    let node = crate::zlink::node(&a.zenoh, http, base)?;
+    let node = crate::zlink::node(&a.zenoh, remote)?;
     let z = crate::zlink::open(&a.zenoh)?;
     let zerr = |what: &'static str| move |e: zenoh::Error| anyhow!("zenoh: {what}: {e}");
     let publisher = z
@@ -378,7 +343,7 @@ fn serve_zenoh(
         .map_err(zerr("subscribing to the events"))?;
     crate::zlink::wait_ready(&z, &node, id)?;
     if a.start {
-        post_start(base, id)?;
+        remote.post_empty(&format!("/api/v1/sessions/{id}/start"))?;
     }
     let outcome: Result<(), CliError> = loop {
         match heard.recv_timeout(SILENCE) {

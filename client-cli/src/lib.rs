@@ -1,7 +1,9 @@
-//! pendulab's command line, offline: the paper's analyses and simulations without a server.
+//! pendulab's command line: the paper's analyses and simulations without a server, and
+//! experiments against a running lab server.
 //!
 //! # Layout
-//! - [`args`]: the clap command line (`analyze`, `simulate`).
+//! - [`args`]: the clap command line (every subcommand; the server ones' types are in
+//!   [`remote::args`]).
 //! - [`config`]: preset + `--controller` + `--set NAME=VALUE` → a validated [`RunConfig`].
 //! - [`analyze`]: `pendulab analyze`: the linear analysis at an equilibrium, as JSON or a table.
 //! - [`control`]: `pendulab control SESSION --lqr`: a client-side LQR as a session's
@@ -15,10 +17,13 @@
 //! - [`csv`]: the per-step CSV format (header and rows).
 //! - [`plot`]: the three-panel PNG of θ1 with its reference, θ2 and u (the paper's Figs. 5, 6).
 //! - [`output`]: files that appear only when complete (temporary file, then rename).
+//! - [`remote`]: the commands against a server (`session`, `run`, `runs`): the HTTP client
+//!   with its token, `--set PATH=VALUE` checked against the wire types' JSON Schema, tables,
+//!   the progress bar of a real-time run, exports.
 //!
-//! `main.rs` only parses the command line and maps a [`CliError`] to an exit code: 2 for
-//! usage and validation errors, 1 for everything else. Every check that can fail on the input
-//! runs before any file is created.
+//! `main.rs` only parses the command line and maps a [`CliError`] to an exit code (one
+//! table: [`CliError::exit_code`]). Every check that can fail on the input runs before any
+//! file is created or any request is sent.
 //!
 //! [`RunConfig`]: pendulab_protocol::RunConfig
 
@@ -30,13 +35,26 @@ pub mod csv;
 pub mod emulate;
 pub mod output;
 pub mod plot;
+pub mod remote;
 pub mod simulate;
 pub mod watch;
 pub mod zlink;
 
 use std::fmt;
 
-/// Why a command failed, split by who has to act: the user (usage) or the environment.
+/// Exit code: something failed that is not the input's fault (I/O, network, a 5xx).
+pub const EXIT_FAILED: u8 = 1;
+/// Exit code: bad input, found here or by the server (400, 413, 415, 422).
+pub const EXIT_USAGE: u8 = 2;
+/// Exit code: the server has no such session, run or route (404).
+pub const EXIT_NOT_FOUND: u8 = 3;
+/// Exit code: the session's state does not allow the request (409).
+pub const EXIT_CONFLICT: u8 = 4;
+/// Exit code: no token, a bad one, or a role too low (401, 403).
+pub const EXIT_DENIED: u8 = 5;
+
+/// Why a command failed, split by who has to act: the user (usage), the environment, or
+/// what the server said.
 #[derive(Debug)]
 pub enum CliError {
     /// Bad input: an unknown preset or `--set` name, a non-number, a configuration that breaks
@@ -44,6 +62,8 @@ pub enum CliError {
     Usage(Vec<String>),
     /// The input was fine but the work failed (an output file, a controller design). Exit 1.
     Failed(anyhow::Error),
+    /// The server refused a request: its status picks the exit code.
+    Server(remote::problem::ServerError),
 }
 
 impl CliError {
@@ -55,8 +75,9 @@ impl CliError {
     /// The process exit code for this error.
     pub fn exit_code(&self) -> u8 {
         match self {
-            CliError::Usage(_) => 2,
-            CliError::Failed(_) => 1,
+            CliError::Usage(_) => EXIT_USAGE,
+            CliError::Failed(_) => EXIT_FAILED,
+            CliError::Server(e) => e.exit_code(),
         }
     }
 }
@@ -66,6 +87,7 @@ impl fmt::Display for CliError {
         match self {
             CliError::Usage(lines) => write!(f, "{}", lines.join("\n")),
             CliError::Failed(e) => write!(f, "{e:#}"),
+            CliError::Server(e) => write!(f, "{e}"),
         }
     }
 }
@@ -103,11 +125,15 @@ impl From<pendulab_control::ControlError> for CliError {
 pub fn run(cli: args::Cli) -> Result<(), CliError> {
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
+    let server = &cli.server;
     match cli.command {
         args::Command::Analyze(a) => analyze::run(&a, &mut out),
         args::Command::Simulate(s) => simulate::run(&s, &mut out),
-        args::Command::Watch(w) => watch::run(&w, &mut out),
-        args::Command::Control(c) => control::run(&c, &mut out),
+        args::Command::Watch(w) => watch::run(&w, server, &mut out),
+        args::Command::Control(c) => control::run(&c, server, &mut out),
         args::Command::EmulateDevice(e) => emulate::run(&e, &mut out),
+        args::Command::Session(s) => remote::session::run(&s, server, &mut out),
+        args::Command::Run(r) => remote::run::run(&r, server, &mut out),
+        args::Command::Runs(r) => remote::runs::run(&r, server, &mut out),
     }
 }

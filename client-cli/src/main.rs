@@ -1,4 +1,4 @@
-//! `pendulab`: the command line of the pendulab remote lab (offline subcommands for now).
+//! `pendulab`: the command line of the pendulab remote lab (offline, and against a server).
 
 use std::process::ExitCode;
 

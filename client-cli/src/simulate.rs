@@ -80,7 +80,7 @@ pub fn run(args: &SimulateArgs, out: &mut impl Write) -> Result<(), CliError> {
     };
     if let (Some(pending), Some(d)) = (&png, decimator) {
         let labels = PlotLabels {
-            title: title(&args.config.preset, &cfg, &summary),
+            title: plot_title(&args.config.preset, &cfg, summary.diverged),
             u_max_nm: cfg.loop_.u_max,
         };
         plot::render(pending.tmp_path(), &d.finish(), &labels)?;
@@ -95,7 +95,12 @@ pub fn run(args: &SimulateArgs, out: &mut impl Write) -> Result<(), CliError> {
         serde_json::to_writer(&mut *out, &summary).context("writing JSON")?;
         writeln!(out).context("writing JSON")?;
     } else {
-        write_summary(out, &args.config.preset, &cfg, &summary).context("writing the summary")?;
+        let heading = format!(
+            "pendulab simulate — preset {}, {}",
+            args.config.preset,
+            describe_controller(&cfg.controller)
+        );
+        write_summary(out, &heading, &cfg, &summary).context("writing the summary")?;
     }
     Ok(())
 }
@@ -119,35 +124,32 @@ pub fn describe_controller(c: &ControllerSpec) -> String {
     }
 }
 
-fn title(preset: &str, cfg: &RunConfig, summary: &RunSummary) -> String {
+/// The plot's title: `label`, the controller and the rig, and DIVERGED when it did.
+pub fn plot_title(label: &str, cfg: &RunConfig, diverged: bool) -> String {
     let p = &cfg.params;
     let mut t = format!(
-        "{preset}: {} — l1 = {} m, l2 = {} m, m1 = {} kg, m2 = {} kg",
+        "{label}: {} — l1 = {} m, l2 = {} m, m1 = {} kg, m2 = {} kg",
         describe_controller(&cfg.controller),
         p.l1,
         p.l2,
         p.m1,
         p.m2
     );
-    if summary.diverged {
+    if diverged {
         t.push_str(" — DIVERGED");
     }
     t
 }
 
-/// The readable form of a [`RunSummary`].
+/// The readable form of a [`RunSummary`]: `heading`, then one aligned line per figure.
 pub fn write_summary(
     w: &mut impl Write,
-    preset: &str,
+    heading: &str,
     cfg: &RunConfig,
     s: &RunSummary,
 ) -> std::io::Result<()> {
     let p = &cfg.params;
-    writeln!(
-        w,
-        "pendulab simulate — preset {preset}, {}",
-        describe_controller(&cfg.controller)
-    )?;
+    writeln!(w, "{heading}")?;
     writeln!(
         w,
         "  pendulum      l1 = {} m, l2 = {} m, m1 = {} kg, m2 = {} kg, Ts = {} s, seed {}",

@@ -8,7 +8,6 @@
 //! and `…/events` instead, as a zenoh client of `--zenoh-connect`.
 
 use std::io::{IsTerminal as _, Write};
-use std::net::TcpStream;
 use std::time::Duration;
 
 use anyhow::Context as _;
@@ -16,24 +15,15 @@ use pendulab_protocol::telemetry::{EventKind, ReplyMsg, StreamMsg, TelemetryMsg}
 use tungstenite::Message;
 
 use crate::args::{Transport, WatchArgs};
+use crate::remote::args::ServerArgs;
+use crate::remote::client::Remote;
 use crate::CliError;
 
 /// A silent server for this long is an error.
 const READ_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// `ws://host:port` from `http://host:port` (plain HTTP only: no TLS in this client).
-fn ws_base(server: &str) -> Result<String, CliError> {
-    let rest = server
-        .strip_prefix("http://")
-        .or_else(|| server.strip_prefix("ws://"))
-        .ok_or_else(|| {
-            CliError::usage(format!("--server must be http://HOST:PORT, not {server}"))
-        })?;
-    Ok(rest.trim_end_matches('/').to_string())
-}
-
 /// Runs the view until the run ends, the count is reached, or the stream closes.
-pub fn run(a: &WatchArgs, out: &mut impl Write) -> Result<(), CliError> {
+pub fn run(a: &WatchArgs, server: &ServerArgs, out: &mut impl Write) -> Result<(), CliError> {
     if a.decimation == 0 {
         return Err(CliError::usage("--decimation must be >= 1"));
     }
@@ -42,34 +32,17 @@ pub fn run(a: &WatchArgs, out: &mut impl Write) -> Result<(), CliError> {
             "--batch-hz must satisfy 0.1 <= value <= 1000",
         ));
     }
+    let remote = Remote::new(server)?;
     if a.transport == Transport::Zenoh {
-        return run_zenoh(a, out);
+        return run_zenoh(a, &remote, out);
     }
-    let host = ws_base(&a.server)?;
-    let tcp = TcpStream::connect(&host).with_context(|| format!("connecting to {host}"))?;
-    tcp.set_read_timeout(Some(READ_TIMEOUT)).context("socket")?;
-    tcp.set_write_timeout(Some(READ_TIMEOUT))
-        .context("socket")?;
-    let url = format!(
-        "ws://{host}/api/v1/sessions/{}/stream?decimation={}&batch_hz={}&fields=k,x,u",
-        a.session, a.decimation, a.batch_hz
-    );
-    let (mut ws, _) = match tungstenite::client::client(url.as_str(), tcp) {
-        Ok(x) => x,
-        Err(tungstenite::HandshakeError::Failure(tungstenite::Error::Http(r))) => {
-            let body = r
-                .body()
-                .as_ref()
-                .map(|b| String::from_utf8_lossy(b).into_owned());
-            return Err(anyhow::anyhow!(
-                "the server refused the stream ({}): {}",
-                r.status(),
-                body.unwrap_or_default()
-            )
-            .into());
-        }
-        Err(e) => return Err(anyhow::anyhow!("WebSocket handshake: {e}").into()),
-    };
+    let mut ws = remote.websocket(
+        &format!(
+            "/api/v1/sessions/{}/stream?decimation={}&batch_hz={}&fields=k,x,u",
+            a.session, a.decimation, a.batch_hz
+        ),
+        READ_TIMEOUT,
+    )?;
     let mut view = View::new(a);
     loop {
         let msg = match ws.read() {
@@ -164,7 +137,7 @@ impl View {
 
 /// `--transport zenoh`: the session's `…/telemetry` and `…/events` (the server's zenoh
 /// batch rate, every sample field); a frames line at most every 1/`--batch-hz` s.
-fn run_zenoh(a: &WatchArgs, out: &mut impl Write) -> Result<(), CliError> {
+fn run_zenoh(a: &WatchArgs, remote: &Remote, out: &mut impl Write) -> Result<(), CliError> {
     use std::sync::atomic::{AtomicU64, Ordering};
     use std::sync::mpsc::{sync_channel, RecvTimeoutError};
     use std::sync::Arc;
@@ -178,12 +151,7 @@ fn run_zenoh(a: &WatchArgs, out: &mut impl Write) -> Result<(), CliError> {
             "--transport zenoh needs --zenoh-connect ENDPOINT (the server's --zenoh-listen)",
         ));
     }
-    let http = reqwest::blocking::Client::builder()
-        .timeout(Duration::from_secs(10))
-        .build()
-        .context("HTTP client")?;
-    let base = a.server.trim_end_matches('/');
-    let node = crate::zlink::node(&a.zenoh, &http, base)?;
+    let node = crate::zlink::node(&a.zenoh, remote)?;
     let z = crate::zlink::open(&a.zenoh)?;
     // The callbacks never block zenoh: a full queue loses the message (counted, shown
     // with the server's drops).

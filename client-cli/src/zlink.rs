@@ -7,11 +7,12 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, Context as _};
+use anyhow::anyhow;
 use pendulab_protocol::keys;
 use zenoh::Wait as _;
 
 use crate::args::ZenohArgs;
+use crate::remote::client::Remote;
 use crate::CliError;
 
 /// How long the CLI waits for the server's zenoh side to answer before giving up.
@@ -41,25 +42,15 @@ pub fn open(a: &ZenohArgs) -> Result<zenoh::Session, CliError> {
         .map_err(|e| anyhow!("zenoh: connecting to {}: {e}", a.connect.join(", ")).into())
 }
 
-/// The server's node name: `--node`, or `GET /healthz` of `base`.
-pub fn node(
-    a: &ZenohArgs,
-    http: &reqwest::blocking::Client,
-    base: &str,
-) -> Result<String, CliError> {
+/// The server's node name: `--node`, or the server's `GET /healthz`.
+pub fn node(a: &ZenohArgs, remote: &Remote) -> Result<String, CliError> {
     let node = match &a.node {
         Some(n) => n.clone(),
         None => {
-            let url = format!("{base}/healthz");
-            let v: serde_json::Value = http
-                .get(&url)
-                .send()
-                .and_then(|r| r.error_for_status())
-                .and_then(|r| r.json())
-                .with_context(|| format!("GET {url} (or pass --node)"))?;
+            let v = remote.get("/healthz")?.value;
             v["node"]
                 .as_str()
-                .ok_or_else(|| anyhow!("GET {url}: no node name in {v} (pass --node)"))?
+                .ok_or_else(|| anyhow!("GET /healthz: no node name in {v} (pass --node)"))?
                 .to_string()
         }
     };

@@ -1,0 +1,30 @@
+//! The commands against a running lab server: `session`, `run`, `runs` (and the client
+//! `watch` and `control` share).
+//!
+//! # Layout
+//! Each module imports only from those listed above it.
+//! - [`problem`]: a refused request (status, problem detail) and the exit code it means.
+//! - [`args`]: the clap types of these commands and the global `--server` / `--token`.
+//! - [`client`]: [`client::Remote`]: requests with the bearer token, the WebSocket upgrade.
+//! - [`assign`]: `--set PATH=VALUE`, checked against the wire types' JSON Schema.
+//! - [`table`]: aligned tables, key/value blocks, ages and UTC times.
+//! - [`progress`]: following a real-time run's stream with an `indicatif` bar.
+//! - [`session`]: `pendulab session …`.
+//! - [`runs`]: `pendulab runs …`, and the output files (exports, plot) a run is written to.
+//! - [`run`]: `pendulab run`: one experiment end to end, batch or real time.
+
+pub mod problem;
+
+pub mod args;
+pub mod client;
+
+pub mod assign;
+pub mod table;
+
+pub mod progress;
+
+pub mod session;
+
+pub mod runs;
+
+pub mod run;
