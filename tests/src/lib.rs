@@ -202,6 +202,18 @@ impl Server {
         self.token.as_deref()
     }
 
+    /// A `pendulab` CLI command aimed at this server: `PENDULAB_SERVER` is its URL and
+    /// `PENDULAB_TOKEN` its token when it has one (none inherited otherwise).
+    pub fn cli(&self) -> HarnessResult<Command> {
+        let mut c = Command::new(cli_binary()?);
+        c.env("PENDULAB_SERVER", &self.base);
+        match &self.token {
+            Some(t) => c.env("PENDULAB_TOKEN", t),
+            None => c.env_remove("PENDULAB_TOKEN"),
+        };
+        Ok(c)
+    }
+
     fn url(&self, path: &str) -> String {
         format!("{}{path}", self.base)
     }

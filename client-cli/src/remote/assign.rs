@@ -189,7 +189,7 @@ fn resolve<'a>(root: &'a Value, s: &'a Value) -> &'a Value {
 }
 
 /// The branches of a combinator schema.
-fn branches<'a>(s: &'a Value) -> impl Iterator<Item = &'a Value> {
+fn branches(s: &Value) -> impl Iterator<Item = &Value> {
     ["oneOf", "anyOf", "allOf"]
         .into_iter()
         .filter_map(|k| s.get(k).and_then(Value::as_array))

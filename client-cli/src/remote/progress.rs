@@ -158,7 +158,7 @@ pub fn follow(
                 EventKind::SessionClosed => {
                     break Err(anyhow!("session {id} was deleted before its run ended").into())
                 }
-                EventKind::StateChanged => bar.set_message(format!("{}", e.state.as_str())),
+                EventKind::StateChanged => bar.set_message(e.state.as_str()),
                 _ => {}
             },
         }

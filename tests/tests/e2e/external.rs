@@ -5,10 +5,10 @@
 //! shows a running session.
 
 use std::f64::consts::FRAC_PI_2;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-use pendulab_tests::{cli_binary, json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 
 use crate::serial;
 
@@ -23,7 +23,9 @@ impl Client {
 
     /// The same with more arguments (`--transport zenoh …`).
     fn spawn_with(srv: &Server, id: &str, extra: &[&str]) -> Client {
-        let child = Command::new(cli_binary().unwrap())
+        let child = srv
+            .cli()
+            .unwrap()
             .args(["control", id, "--lqr", "--start", "--server", &srv.base])
             .args(extra)
             .stdout(Stdio::piped())
@@ -408,7 +410,9 @@ fn watch_over_zenoh_prints_frames_of_a_running_session() {
     )
     .unwrap();
     assert_eq!(st, StatusCode::OK, "{v}");
-    let child = Command::new(cli_binary().unwrap())
+    let child = srv
+        .cli()
+        .unwrap()
         .args(["watch", &id, "--server", &srv.base, "--transport", "zenoh"])
         .args(["--zenoh-connect", &zep, "--count", "5", "--batch-hz", "50"])
         .stdout(Stdio::piped())
