@@ -378,6 +378,15 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(text.contains("add --real-time"), "{text}");
+        let text = build(Document::SessionPatch, &sets(&["controller.bogus=1"]))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            text.contains("'controller' has no member 'bogus'")
+                && text.contains("deadline_us")
+                && text.contains("rho"),
+            "the members of every controller kind are offered: {text}"
+        );
         assert!(build(Document::SessionPatch, &sets(&["plant=simulated"])).is_err());
         assert!(build(Document::CreateSession, &sets(&["plant=simulated"])).is_ok());
     }

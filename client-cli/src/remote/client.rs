@@ -25,8 +25,8 @@ use crate::CliError;
 
 /// Most requests answer at once; `stop` and `DELETE` wait for the loop's end (seconds).
 const REQUEST_TIMEOUT: Duration = Duration::from_secs(60);
-/// A batch run is computed while the request waits: long maneuvers take minutes.
-pub const LONG_REQUEST_TIMEOUT: Duration = Duration::from_secs(30 * 60);
+/// A batch run is computed while its request waits, and an export of a long run is large.
+const LONG_REQUEST_TIMEOUT: Duration = Duration::from_secs(30 * 60);
 /// Connecting to the server's port.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
 /// The token file's name in the server's data directory.
@@ -99,11 +99,6 @@ impl Remote {
     /// The server's base URL, e.g. `http://127.0.0.1:8080`.
     pub fn base(&self) -> &str {
         &self.base
-    }
-
-    /// The raw HTTP client (for the zenoh helpers that ask `/healthz`).
-    pub fn http(&self) -> &reqwest::blocking::Client {
-        &self.http
     }
 
     fn request(&self, method: Method, path: &str) -> RequestBuilder {
