@@ -269,6 +269,7 @@ body_prefix! {
     pendulab_protocol::session::AnalysisRequest => "",
     pendulab_protocol::external::TorqueCmd => "",
     pendulab_protocol::access::CreateToken => "",
+    pendulab_protocol::rig::LeaseRequest => "",
 }
 
 #[cfg(test)]

@@ -18,15 +18,20 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use pendulab_protocol::access::Role;
 use pendulab_protocol::device::{status, Hello};
-use pendulab_protocol::rig::{CreateDevice, DeviceHello, DeviceInfo, DeviceLinkStats};
+use pendulab_protocol::rig::{
+    CreateDevice, DeviceHello, DeviceInfo, DeviceLinkStats, LeaseInfo, LeaseRequest,
+};
 use pendulab_protocol::validate::Bound;
 use pendulab_protocol::{SessionState, ValidationErrors, SCHEMA_VERSION};
 
+use crate::access::Principal;
 use crate::device::{
     Calibration, DeviceLink, DevicePlant, DevicePlantOptions, DeviceUrl, LinkOptions, LinkState,
 };
 use crate::error::LabError;
+use crate::lease::{Grant, Lease, DEFAULT_MINUTES, MAX_MINUTES};
 use crate::run::RunShared;
 use crate::store::now_ms;
 
@@ -44,8 +49,13 @@ struct Device {
     config: CreateDevice,
     /// The open link; replaced by `connect`.
     link: Arc<DeviceLink>,
-    /// The session it serves (claimed at the session's creation).
+    /// The session it serves (claimed at the session's creation, or taken over at a start
+    /// by the lease holder's session when the claimant's owner no longer holds the lease).
     session: Option<String>,
+    /// The owner of that session.
+    claim_owner: Option<String>,
+    /// Who holds the rig, and who waits.
+    lease: Lease,
     /// The run on it now or last, to refuse a reconnect under a running loop.
     run: Option<Arc<RunShared>>,
     /// Periods the loops on this device held a measurement (no new one had arrived).
@@ -53,6 +63,18 @@ struct Device {
 }
 
 impl Device {
+    /// Stops (zero torque, reason "lease expired") the run on this rig if `name`'s session
+    /// drives it.
+    fn stop_run_of(&self, name: &str) {
+        if self.claim_owner.as_deref() != Some(name) {
+            return;
+        }
+        if let Some(run) = self.run.as_ref().filter(|r| !r.state().is_terminal()) {
+            tracing::warn!(device = %self.id, holder = %name, "the lease ended under a running session: stopping it");
+            run.request_lease_stop();
+        }
+    }
+
     fn running(&self) -> Option<SessionState> {
         self.run
             .as_ref()
@@ -78,6 +100,7 @@ impl Device {
             link: link.into(),
             link_detail,
             session: self.session.clone(),
+            lease: self.lease.info(&self.id, "", now_ms()),
             hello: st.hello.map(|h| DeviceHello {
                 firmware_version: h.firmware_version,
                 device_id: h.device_id,
@@ -239,6 +262,8 @@ impl Devices {
             config: req,
             link,
             session: None,
+            claim_owner: None,
+            lease: Lease::new(),
             run: None,
             held: Arc::new(AtomicU64::new(0)),
         };
@@ -322,8 +347,12 @@ impl Devices {
         Ok(info)
     }
 
-    /// A new session `session` claims device `id`: errors name `plant.device`.
-    pub fn claim(&self, id: &str, session: &str) -> Result<(), LabError> {
+    /// Session `session` of `who` claims device `id` (at its creation, and again at each
+    /// start): errors name `plant.device`. Below admin, `who` must hold the rig's lease. A
+    /// claim held by another session passes to this one only when that session is not
+    /// running and its owner no longer holds the lease (their lease ended).
+    pub fn claim(&self, id: &str, session: &str, who: &Principal) -> Result<(), LabError> {
+        let now = now_ms();
         let mut t = self.lock()?;
         let Some(dev) = t.get_mut(id) else {
             return Err(LabError::invalid(
@@ -331,16 +360,113 @@ impl Devices {
                 format!("no device {id} is registered (POST /api/v1/devices)"),
             ));
         };
-        if let Some(other) = &dev.session {
+        if who.role < Role::Admin && !dev.lease.holds(&who.name, now) {
+            let detail = match dev.lease.holder(now) {
+                Some(h) => format!(
+                    "device {id} is leased to {h}; POST /api/v1/devices/{id}/lease to queue for it"
+                ),
+                None => format!(
+                    "device {id} is not leased to {}; POST /api/v1/devices/{id}/lease first",
+                    who.name
+                ),
+            };
             return Err(LabError::Conflict {
                 state: dev.running().unwrap_or(SessionState::Idle),
-                detail: format!(
-                    "device {id} serves session {other}; a device serves one session at a time"
-                ),
+                detail,
             });
         }
+        if let Some(other) = dev.session.clone().filter(|o| o != session) {
+            let claimant_holds = dev
+                .claim_owner
+                .as_deref()
+                .is_some_and(|o| dev.lease.holds(o, now));
+            if dev.running().is_some() || claimant_holds || who.role == Role::Admin {
+                return Err(LabError::Conflict {
+                    state: dev.running().unwrap_or(SessionState::Idle),
+                    detail: format!(
+                        "device {id} serves session {other}; a device serves one session at a time"
+                    ),
+                });
+            }
+            tracing::info!(device = %id, from = %other, to = %session, "the lease holder's session takes the device over");
+        }
         dev.session = Some(session.to_string());
+        dev.claim_owner = Some(who.name.clone());
         Ok(())
+    }
+
+    /// `POST /devices/{id}/lease` by `who`: holds (or renews) the rig, or queues for it.
+    /// Returns whether it is held now, and the booking as `who` sees it.
+    pub fn lease(
+        &self,
+        id: &str,
+        who: &Principal,
+        req: LeaseRequest,
+    ) -> Result<(bool, LeaseInfo), LabError> {
+        who.require(Role::Operator)?;
+        let minutes = req.minutes.unwrap_or(DEFAULT_MINUTES);
+        if !(1..=MAX_MINUTES).contains(&minutes) {
+            return Err(LabError::invalid(
+                "minutes",
+                format!("must satisfy 1 <= minutes <= {MAX_MINUTES}"),
+            ));
+        }
+        let now = now_ms();
+        let mut t = self.lock()?;
+        let dev = t.get_mut(id).ok_or_else(|| Self::not_found(id))?;
+        let held = matches!(
+            dev.lease.request(&who.name, minutes, now),
+            Grant::Held { .. }
+        );
+        Ok((held, dev.lease.info(id, &who.name, now)))
+    }
+
+    /// `GET /devices/{id}/lease`, as `who` sees it.
+    pub fn lease_info(&self, id: &str, who: &Principal) -> Result<LeaseInfo, LabError> {
+        let t = self.lock()?;
+        let dev = t.get(id).ok_or_else(|| Self::not_found(id))?;
+        Ok(dev.lease.info(id, &who.name, now_ms()))
+    }
+
+    /// `DELETE /devices/{id}/lease`: `who` gives the rig back or leaves the queue; an admin
+    /// ends whoever's lease it is. A run on the rig by the one who loses it is stopped with
+    /// zero torque (reason "lease expired").
+    pub fn release_lease(&self, id: &str, who: &Principal) -> Result<LeaseInfo, LabError> {
+        let now = now_ms();
+        let mut t = self.lock()?;
+        let dev = t.get_mut(id).ok_or_else(|| Self::not_found(id))?;
+        let holder = dev.lease.holder(now).map(str::to_string);
+        let lost = if dev.lease.release(&who.name, now) {
+            (holder.as_deref() == Some(who.name.as_str())).then(|| who.name.clone())
+        } else if who.role == Role::Admin && holder.is_some() {
+            dev.lease.revoke(now)
+        } else {
+            return Err(LabError::NotFound {
+                what: "lease",
+                id: format!("{id} (held or awaited by {})", who.name),
+            });
+        };
+        if let Some(name) = lost {
+            dev.stop_run_of(&name);
+        }
+        Ok(dev.lease.info(id, &who.name, now))
+    }
+
+    /// Ends every lease whose time is up at `now` and stops the runs they covered; returns
+    /// how many ended. The lab's lease thread calls it several times a second.
+    pub fn expire_leases(&self, now: i64) -> usize {
+        let Ok(mut t) = self.lock() else {
+            return 0;
+        };
+        let mut ended = 0;
+        for dev in t.values_mut() {
+            if let Some(name) = dev.lease.expire(now) {
+                ended += 1;
+                tracing::info!(device = %dev.id, holder = %name, "lease expired");
+                dev.stop_run_of(&name);
+            }
+        }
+        ended
     }
 
     /// A deleted session gives its device back.
@@ -349,6 +475,7 @@ impl Devices {
             if let Some(dev) = t.get_mut(id) {
                 if dev.session.as_deref() == Some(session) {
                     dev.session = None;
+                    dev.claim_owner = None;
                     dev.run = None;
                 }
             }
@@ -489,9 +616,10 @@ mod tests {
             })
             .unwrap();
         assert_eq!(info.link, "connecting");
-        devices.claim(&info.id, "s1").unwrap();
+        let admin = Principal::anonymous();
+        devices.claim(&info.id, "s1", &admin).unwrap();
         assert!(matches!(
-            devices.claim(&info.id, "s2"),
+            devices.claim(&info.id, "s2", &admin),
             Err(LabError::Conflict { .. })
         ));
         assert!(matches!(
@@ -499,13 +627,76 @@ mod tests {
             Err(LabError::Conflict { .. })
         ));
         assert!(matches!(
-            devices.claim("nope", "s2"),
+            devices.claim("nope", "s2", &admin),
             Err(LabError::Invalid(_))
         ));
         devices.release(&info.id, "s1");
         devices.delete(&info.id).await.unwrap();
         assert!(matches!(
             devices.get(&info.id),
+            Err(LabError::NotFound { .. })
+        ));
+    }
+
+    fn operator(name: &str) -> Principal {
+        Principal {
+            token_id: Some(format!("t-{name}")),
+            name: name.into(),
+            role: Role::Operator,
+        }
+    }
+
+    #[test]
+    fn operators_drive_a_rig_only_while_they_hold_its_lease() {
+        let devices = Devices::new(LinkOptions::default());
+        let id = devices
+            .add(CreateDevice {
+                url: "udp://127.0.0.1:9".into(),
+                ..CreateDevice::default()
+            })
+            .unwrap()
+            .id;
+        let (alice, bob) = (operator("alice"), operator("bob"));
+        // No lease: no session.
+        let e = devices.claim(&id, "s-a", &alice).unwrap_err();
+        assert!(
+            matches!(&e, LabError::Conflict { detail, .. } if detail.contains("lease")),
+            "{e}"
+        );
+        let (held, info) = devices.lease(&id, &alice, LeaseRequest::default()).unwrap();
+        assert!(held && info.position == Some(0) && info.holder.as_deref() == Some("alice"));
+        devices.claim(&id, "s-a", &alice).unwrap();
+        // bob queues, and may not claim the rig while alice holds it.
+        let (held, info) = devices
+            .lease(&id, &bob, LeaseRequest { minutes: Some(5) })
+            .unwrap();
+        assert!(!held && info.position == Some(1), "{info:?}");
+        assert!(info.estimate_at_ms.unwrap() >= info.expires_at_ms.unwrap());
+        assert!(matches!(
+            devices.claim(&id, "s-b", &bob),
+            Err(LabError::Conflict { detail, .. }) if detail.contains("leased to alice")
+        ));
+        // A bad length names the field; an observer may not lease.
+        assert!(matches!(
+            devices.lease(&id, &bob, LeaseRequest { minutes: Some(0) }),
+            Err(LabError::Invalid(e)) if e.errors[0].field == "minutes"
+        ));
+        let mut eve = operator("eve");
+        eve.role = Role::Observer;
+        assert!(matches!(
+            devices.lease(&id, &eve, LeaseRequest::default()),
+            Err(LabError::Forbidden(_))
+        ));
+        // alice gives it back: bob holds it, and his session takes the idle claim over.
+        let info = devices.release_lease(&id, &alice).unwrap();
+        assert_eq!(info.holder.as_deref(), Some("bob"));
+        devices.claim(&id, "s-b", &bob).unwrap();
+        assert_eq!(devices.get(&id).unwrap().session.as_deref(), Some("s-b"));
+        // Expiry: bob's five minutes end, and nobody holds the rig.
+        assert_eq!(devices.expire_leases(now_ms() + 6 * 60_000), 1);
+        assert_eq!(devices.get(&id).unwrap().lease.holder, None);
+        assert!(matches!(
+            devices.release_lease(&id, &alice),
             Err(LabError::NotFound { .. })
         ));
     }

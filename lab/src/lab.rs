@@ -66,6 +66,59 @@ pub struct Lab {
     /// Batch runs and their steps since start (for `/metrics`).
     batch_runs: std::sync::atomic::AtomicU64,
     batch_steps: std::sync::atomic::AtomicU64,
+    /// Ends rig leases whose time is up; stopped by [`Lab::shutdown`] or drop.
+    leases: LeaseWatch,
+}
+
+/// How often leases are checked: a run outlives its lease by at most this.
+pub const LEASE_CHECK: Duration = Duration::from_millis(200);
+
+/// The thread that ends leases on time (and stops the runs they covered).
+struct LeaseWatch {
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    thread: Mutex<Option<std::thread::JoinHandle<()>>>,
+}
+
+impl LeaseWatch {
+    fn start(devices: Arc<Devices>) -> Result<LeaseWatch, LabError> {
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::Builder::new()
+            .name("pendulab-leases".into())
+            .spawn(move || {
+                while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+                    devices.expire_leases(now_ms());
+                    std::thread::park_timeout(LEASE_CHECK);
+                }
+            })
+            .map_err(|e| LabError::Unavailable(format!("lease thread: {e}")))?;
+        Ok(LeaseWatch {
+            stop,
+            thread: Mutex::new(Some(thread)),
+        })
+    }
+
+    /// Tells the thread to end (without waiting for it: drop joins).
+    fn signal(&self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Ok(t) = self.thread.lock() {
+            if let Some(h) = t.as_ref() {
+                h.thread().unpark();
+            }
+        }
+    }
+}
+
+impl Drop for LeaseWatch {
+    fn drop(&mut self) {
+        self.signal();
+        let handle = self.thread.lock().ok().and_then(|mut t| t.take());
+        if let Some(h) = handle {
+            if h.join().is_err() {
+                tracing::error!("the lease thread panicked");
+            }
+        }
+    }
 }
 
 impl Lab {
@@ -90,7 +143,9 @@ impl Lab {
             cfg.max_run_steps,
         ));
         let tokens = Arc::new(Tokens::open(store.path())?);
+        let leases = LeaseWatch::start(devices.clone())?;
         Ok(Lab {
+            leases,
             sessions,
             devices,
             tokens,
@@ -125,6 +180,7 @@ impl Lab {
     /// Stops every running session with zero torque (runs finalized as stopped), lets the
     /// recorder commit, closes the store, then ends every telemetry hub.
     pub async fn shutdown(&self) {
+        self.leases.signal();
         let (scheduler, store) = (self.scheduler.clone(), self.store.clone());
         if let Err(e) = tokio::task::spawn_blocking(move || {
             scheduler.shutdown();

@@ -24,6 +24,7 @@
 //! - [`external`]: the external controller's port: observations out, torques in.
 //! - [`device`]: the host side of a device link (UDP or serial, its own I/O threads),
 //!   device URLs and the counts → radians calibration.
+//! - [`lease`]: a rig's booking: one holder for a fixed length, a queue behind.
 //! - [`devices`]: the registry of rigs: add, list, get, delete, connect; one session each.
 //! - [`plant`]: which [`pendulab_control::plant::Plant`] a session drives.
 //! - [`shard`]: the real-time shards; the 1 kHz path, top to bottom, is `Job` in there.
@@ -40,6 +41,7 @@ pub mod error;
 pub mod export;
 pub mod external;
 pub mod lab;
+pub mod lease;
 pub mod pacer;
 pub mod plant;
 pub mod run;

@@ -40,6 +40,8 @@ pub enum EndReason {
     Fault(FaultKind),
     /// The server shut down while the run was in progress.
     Shutdown,
+    /// The rig's lease ended (its time ran out, or an admin ended it) while the run drove it.
+    LeaseExpired,
 }
 
 /// What faulted a run.
@@ -77,7 +79,10 @@ impl EndReason {
     pub fn state(&self) -> SessionState {
         match self {
             EndReason::Finished => SessionState::Finished,
-            EndReason::Stopped | EndReason::EStop | EndReason::Shutdown => SessionState::Stopped,
+            EndReason::Stopped
+            | EndReason::EStop
+            | EndReason::Shutdown
+            | EndReason::LeaseExpired => SessionState::Stopped,
             EndReason::Fault(_) => SessionState::Faulted,
         }
     }
@@ -89,6 +94,7 @@ impl EndReason {
             EndReason::Stopped => Some("stopped by request".into()),
             EndReason::EStop => Some("e-stop".into()),
             EndReason::Shutdown => Some("server shutting down".into()),
+            EndReason::LeaseExpired => Some("lease expired".into()),
             EndReason::Fault(FaultKind::Loop(why)) => Some((*why).to_string()),
             EndReason::Fault(FaultKind::Plant(why)) => Some(format!("plant: {why}")),
             EndReason::Fault(FaultKind::LinkLost(why)) => Some(format!("device link lost: {why}")),
@@ -116,8 +122,10 @@ pub struct RunStatus {
 const STOP_NONE: u8 = 0;
 /// Stop asked for.
 const STOP_STOP: u8 = 1;
-/// Emergency stop asked for (wins over a plain stop).
-const STOP_ESTOP: u8 = 2;
+/// The rig's lease ended (wins over a plain stop).
+const STOP_LEASE: u8 = 2;
+/// Emergency stop asked for (wins over every other stop).
+const STOP_ESTOP: u8 = 3;
 
 /// What a run shares between its loop and everyone else.
 pub struct RunShared {
@@ -175,11 +183,17 @@ impl RunShared {
         self.stop.fetch_max(want, Ordering::AcqRel);
     }
 
+    /// Asks the loop to stop at its next period because the rig's lease ended.
+    pub fn request_lease_stop(&self) {
+        self.stop.fetch_max(STOP_LEASE, Ordering::AcqRel);
+    }
+
     /// The stop the loop has been asked for, if any.
     pub(crate) fn stop_requested(&self) -> Option<EndReason> {
         match self.stop.load(Ordering::Acquire) {
             STOP_NONE => None,
             STOP_STOP => Some(EndReason::Stopped),
+            STOP_LEASE => Some(EndReason::LeaseExpired),
             _ => Some(EndReason::EStop),
         }
     }
@@ -298,6 +312,12 @@ mod tests {
         run.request_stop(true);
         run.request_stop(false);
         assert_eq!(run.stop_requested(), Some(EndReason::EStop), "e-stop wins");
+        run.request_lease_stop();
+        assert_eq!(
+            run.stop_requested(),
+            Some(EndReason::EStop),
+            "over a lease's end too"
+        );
         run.end(EndReason::EStop);
         run.end(EndReason::Finished);
         assert_eq!(run.state(), SessionState::Stopped);

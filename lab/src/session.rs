@@ -323,7 +323,7 @@ impl Sessions {
         plant.check(&config, rtf)?;
         let id = uuid::Uuid::new_v4().to_string();
         if let Some(device) = plant.device() {
-            self.devices.claim(device, &id)?;
+            self.devices.claim(device, &id, who)?;
         }
         let commands = req.commands.unwrap_or_default();
         let external = Arc::new(ExternalPort::new(&id));
@@ -610,10 +610,15 @@ impl Sessions {
     }
 
     /// `POST .../start`: idle → running. Designs the controller on a blocking thread.
-    pub async fn start(&self, id: &str) -> Result<SessionInfo, LabError> {
+    pub async fn start(&self, id: &str, who: &Principal) -> Result<SessionInfo, LabError> {
         let (cfg, plant, rtf) = self.with(id, |s| {
             if s.starting || s.state() != SessionState::Idle {
                 return Err(s.conflict("start"));
+            }
+            // A rig drives only for whoever holds its lease now (checked again here: it
+            // may have ended since the session was made).
+            if let Some(device) = s.plant.device() {
+                self.devices.claim(device, id, who)?;
             }
             s.starting = true;
             Ok((s.config.clone(), s.plant.clone(), s.real_time_factor))

@@ -146,6 +146,8 @@ pub struct DeviceInfo {
     pub stats: DeviceLinkStats,
     /// The calibration overrides and limits it was registered with.
     pub config: CreateDevice,
+    /// Who holds the rig and who waits for it.
+    pub lease: LeaseInfo,
 }
 
 /// `GET /api/v1/devices`.
@@ -180,4 +182,39 @@ mod tests {
             r#"{"kind":"device","device":"d1"}"#
         );
     }
+}
+
+/// `POST /api/v1/devices/{id}/lease`: how long to hold the rig (the holder renews with the
+/// same request).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LeaseRequest {
+    /// Minutes, 1..=240 [default: 15].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 1, max = 240))]
+    pub minutes: Option<u32>,
+}
+
+/// A rig's booking as one caller sees it (`/api/v1/devices/{id}/lease`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LeaseInfo {
+    /// The device.
+    pub device: String,
+    /// Who holds it now, if anyone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub holder: Option<String>,
+    /// When the holder's lease ends (ms since the Unix epoch); a run still going then is
+    /// stopped with zero torque, reason "lease expired".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expires_at_ms: Option<i64>,
+    /// Who waits, first first.
+    pub queue: Vec<String>,
+    /// The caller's place: 0 while holding it, 1 when next, none when neither.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position: Option<usize>,
+    /// When the rig should come to the caller if everyone ahead uses their whole lease
+    /// (ms since the Unix epoch).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimate_at_ms: Option<i64>,
 }

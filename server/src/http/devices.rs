@@ -1,4 +1,5 @@
-//! The rigs' REST handlers (`/api/v1/devices`) and the REST e-stop of a session. Each only
+//! The rigs' REST handlers (`/api/v1/devices`, their leases) and the REST e-stop of a
+//! session. Each only
 //! translates to [`pendulab_lab::devices::Devices`] or [`pendulab_lab::session::Sessions`];
 //! errors are the lab's, as problem documents naming the field.
 
@@ -6,10 +7,13 @@ use axum::extract::{Path, State};
 use axum::http::{Method, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{delete, get, post};
+use axum::Extension;
 use axum::Json;
-use pendulab_protocol::rig::{CreateDevice, DeviceList};
+use pendulab_protocol::rig::{CreateDevice, DeviceList, LeaseInfo, LeaseRequest};
 
-use super::problem::{ApiError, ApiJson};
+use super::auth::Caller;
+use super::problem::{ApiError, ApiJson, OptionalJson};
+use super::tokens::principal;
 use super::{Api, AppState};
 
 type ApiResult<T> = Result<T, ApiError>;
@@ -23,6 +27,49 @@ pub(super) fn routes(api: Api) -> Api {
         .add(Method::DELETE, d, delete(remove))
         .add(Method::POST, "/api/v1/devices/{id}/connect", post(connect))
         .add(Method::POST, "/api/v1/sessions/{id}/estop", post(estop))
+        .add(Method::POST, "/api/v1/devices/{id}/lease", post(lease))
+        .add(Method::GET, "/api/v1/devices/{id}/lease", get(lease_info))
+        .add(
+            Method::DELETE,
+            "/api/v1/devices/{id}/lease",
+            delete(release),
+        )
+}
+
+/// The lease request: an empty body asks for the default length.
+async fn lease(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+    Extension(caller): Extension<Caller>,
+    OptionalJson(req): OptionalJson<LeaseRequest>,
+) -> ApiResult<Response> {
+    let who = principal(&caller)?;
+    let (held, info) = st.lab.devices.lease(&id, &who, req.unwrap_or_default())?;
+    // 200: the caller holds the rig; 202: they are queued (their place and estimate inside).
+    let status = if held {
+        StatusCode::OK
+    } else {
+        StatusCode::ACCEPTED
+    };
+    Ok((status, Json(info)).into_response())
+}
+
+async fn lease_info(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+    Extension(caller): Extension<Caller>,
+) -> ApiResult<Json<LeaseInfo>> {
+    let who = principal(&caller)?;
+    Ok(Json(st.lab.devices.lease_info(&id, &who)?))
+}
+
+async fn release(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+    Extension(caller): Extension<Caller>,
+) -> ApiResult<Json<LeaseInfo>> {
+    let who = principal(&caller)?;
+    Ok(Json(st.lab.devices.release_lease(&id, &who)?))
 }
 
 async fn create(

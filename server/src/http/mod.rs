@@ -268,8 +268,13 @@ async fn put_loop(
     put_part(st, id, Part::Loop(l)).await
 }
 
-async fn start(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
-    Ok(Json(st.lab.sessions.start(&id).await?).into_response())
+async fn start(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+    Extension(caller): Extension<auth::Caller>,
+) -> ApiResult<Response> {
+    let who = tokens::principal(&caller)?;
+    Ok(Json(st.lab.sessions.start(&id, &who).await?).into_response())
 }
 
 async fn stop(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {

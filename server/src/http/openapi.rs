@@ -47,6 +47,10 @@ pub struct Operation {
     pub query: &'static [(&'static str, &'static str, &'static str)],
     /// Longer description (Markdown), empty for none.
     pub description: &'static str,
+    /// Other success statuses and their components (`202` of a queued lease).
+    pub also_ok: &'static [(u16, &'static str)],
+    /// Whether the body may be left out (empty).
+    pub body_optional: bool,
 }
 
 const fn op(
@@ -68,6 +72,8 @@ const fn op(
         errors,
         query: &[],
         description: "",
+        also_ok: &[],
+        body_optional: false,
     }
 }
 
@@ -470,6 +476,8 @@ fn components() -> Map<String, Value> {
         g.subschema_for::<pendulab_protocol::access::CreatedToken>(),
         g.subschema_for::<pendulab_protocol::access::TokenList>(),
         g.subschema_for::<pendulab_protocol::access::WhoAmI>(),
+        g.subschema_for::<pendulab_protocol::rig::LeaseRequest>(),
+        g.subschema_for::<pendulab_protocol::rig::LeaseInfo>(),
     );
     let _ = (
         g.subschema_for::<TelemetryMsg>(),
@@ -716,6 +724,9 @@ pub fn document() -> Value {
         }
         let mut responses = Map::new();
         responses.insert(o.ok.0.to_string(), success(o.ok.1));
+        for (status, component) in o.also_ok {
+            responses.insert(status.to_string(), success(Some(component)));
+        }
         let public = is_public(o);
         let access: &[u16] = if public { &[] } else { &[401, 403, 429] };
         for e in o.errors.iter().chain(access) {
@@ -742,7 +753,7 @@ pub fn document() -> Value {
                 body_media_type(o.method).into(),
                 json!({"schema": reference(body)}),
             );
-            operation["requestBody"] = json!({"required": true, "content": content});
+            operation["requestBody"] = json!({"required": !o.body_optional, "content": content});
         }
         let item = paths.entry(o.path.to_string()).or_insert_with(|| json!({}));
         item[o.method.to_ascii_lowercase()] = operation;
@@ -823,6 +834,38 @@ const DEVICE_OPERATIONS: &[Operation] = &[
             None,
             (200, Some("SessionInfo")),
             &[404, 409, 503],
+        ),
+        Operation {
+            also_ok: &[(202, "LeaseInfo")],
+            body_optional: true,
+            description: "Operator or above. 200: the caller holds the rig (new, or renewed from now) until `expires_at_ms`. 202: someone else holds it; the caller is queued (`position`, from 1) with `estimate_at_ms`. The next in the queue gets the rig when the lease ends or is released. Only the holder (below admin) may create or start a session on the rig; a run still going when the lease ends is stopped with zero torque, reason `lease expired`. The body may be empty (15 minutes).",
+            ..op(
+                "POST",
+                "/api/v1/devices/{id}/lease",
+                "lease_device",
+                "Hold a rig for some minutes (1..=240, default 15), renew it, or queue for it",
+                Some("LeaseRequest"),
+                (200, Some("LeaseInfo")),
+                &[400, 404, 413, 415, 422],
+            )
+        },
+        op(
+            "GET",
+            "/api/v1/devices/{id}/lease",
+            "get_device_lease",
+            "A rig's booking: holder, expiry, queue, and the caller's place",
+            None,
+            (200, Some("LeaseInfo")),
+            &[404],
+        ),
+        op(
+            "DELETE",
+            "/api/v1/devices/{id}/lease",
+            "release_device_lease",
+            "Give the rig back or leave its queue (an admin ends whoever's lease it is); a run under it stops",
+            None,
+            (200, Some("LeaseInfo")),
+            &[404],
         ),
 ];
 

@@ -239,6 +239,33 @@ where
     }
 }
 
+/// An optional JSON body of `T`: an empty body is `None` (whatever its content type, so a
+/// body-less POST works), anything else is checked as [`ApiJson`] checks it.
+pub struct OptionalJson<T>(pub Option<T>);
+
+impl<S, T> FromRequest<S> for OptionalJson<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned + BodyPrefix,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let media_type = media_type(&req);
+        let bytes = body_bytes(req, state).await?;
+        if bytes.iter().all(u8::is_ascii_whitespace) {
+            return Ok(OptionalJson(None));
+        }
+        if media_type.as_deref() != Some(JSON) {
+            return Err(ApiError::UnsupportedMediaType(format!(
+                "Content-Type must be {JSON}, not {}",
+                media_type.as_deref().unwrap_or("(none)")
+            )));
+        }
+        parse_body::<T>(&bytes).map(|t| OptionalJson(Some(t)))
+    }
+}
+
 /// The raw body of an RFC 7396 merge patch: `Content-Type: application/merge-patch+json`
 /// (415 otherwise), at most the body limit (413). The lab parses and merges it.
 pub struct MergePatch(pub axum::body::Bytes);

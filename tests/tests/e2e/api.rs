@@ -73,13 +73,16 @@ fn openapi_documents_every_served_route() {
         ("get", "/api/v1/tokens"),
         ("delete", "/api/v1/tokens/{id}"),
         ("get", "/api/v1/whoami"),
+        ("post", "/api/v1/devices/{id}/lease"),
+        ("get", "/api/v1/devices/{id}/lease"),
+        ("delete", "/api/v1/devices/{id}/lease"),
     ] {
         assert!(
             doc["paths"][p][m].is_object(),
             "{m} {p} missing from the OpenAPI document"
         );
     }
-    assert_eq!(count, 40);
+    assert_eq!(count, 43);
     for name in [
         "RunConfig",
         "PendulumParams",

@@ -524,6 +524,30 @@ fn every_operation_answers_as_documented() {
     );
     assert_eq!(st, StatusCode::CREATED, "{run}");
     let run = format!("{sessions}/{}", run["id"].as_str().unwrap());
+    // devices: a lease (an empty body asks for 15 minutes), its booking, its release.
+    let lease = "/api/v1/devices/{id}/lease";
+    let r = srv.post_raw(&format!("{dev}/lease"), Vec::new()).unwrap();
+    let (st, l) = c.check("POST", lease, r);
+    assert_eq!(
+        (st, l["position"].as_u64()),
+        (StatusCode::OK, Some(0)),
+        "{l}"
+    );
+    let (st, _) = c.post(
+        &srv,
+        lease,
+        &format!("{dev}/lease"),
+        json!({"minutes": 999}),
+    );
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(
+        c.get(&srv, lease, &format!("{dev}/lease")).0,
+        StatusCode::OK
+    );
+    let r = srv.delete(&format!("{dev}/lease")).unwrap();
+    assert_eq!(c.check("DELETE", lease, r).0, StatusCode::OK);
+    let r = srv.delete(&format!("{dev}/lease")).unwrap();
+    assert_eq!(c.check("DELETE", lease, r).0, StatusCode::NOT_FOUND);
     let estop = "/api/v1/sessions/{id}/estop";
     assert_eq!(
         c.post(&srv, estop, &format!("{run}/estop"), json!({})).0,

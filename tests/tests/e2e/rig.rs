@@ -373,3 +373,107 @@ fn a_device_fault_ends_the_run_naming_its_code() {
     assert_eq!(v["reason"], "device fault: overcurrent", "{v}");
     assert_eq!(device(&srv, &dev)["fault"], "overcurrent");
 }
+
+/// Mints an operator token named `name` with the admin token.
+fn operator(srv: &Server, name: &str) -> Server {
+    let (st, v) = json_of(
+        srv.post("/api/v1/tokens", &json!({"name": name, "role": "operator"}))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    srv.as_token(v["token"].as_str())
+}
+
+#[test]
+fn a_rig_is_leased_to_one_operator_at_a_time_and_its_end_stops_the_run() {
+    let _s = serial();
+    let dir = TempDir::new("rig-lease").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let emu = Emulator::start(&[]).unwrap();
+    let dev = add_device(&srv, json!({"url": emu.url}));
+    wait_up(&srv, &dev);
+    let (alice, bob) = (operator(&srv, "alice"), operator(&srv, "bob"));
+    let lease = format!("/api/v1/devices/{dev}/lease");
+    let body =
+        json!({"plant": {"kind": "device", "device": dev}, "maneuver": {"duration_s": 30.0}});
+
+    // Nobody may make a session on a rig they have not leased.
+    let (st, v) = create(&alice, body.clone());
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    // alice holds it (an empty body: 15 minutes); bob queues behind her with an estimate.
+    let r = alice.post_raw(&lease, Vec::new()).unwrap();
+    let (st, v) = json_of(r).unwrap();
+    assert_eq!(
+        (st, v["position"].as_u64()),
+        (StatusCode::OK, Some(0)),
+        "{v}"
+    );
+    let expires = v["expires_at_ms"].as_i64().unwrap();
+    let (st, v) = json_of(bob.post(&lease, &json!({"minutes": 5})).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::ACCEPTED, "{v}");
+    assert_eq!(
+        (v["position"].as_u64(), v["holder"].as_str()),
+        (Some(1), Some("alice"))
+    );
+    assert_eq!(v["estimate_at_ms"].as_i64(), Some(expires));
+    let (st, v) = json_of(bob.post(&lease, &json!({"minutes": 0})).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    // The lease held by another: bob's session is refused (409), alice's is made and runs.
+    let (st, v) = create(&bob, body.clone());
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    assert!(
+        v["detail"].as_str().unwrap().contains("leased to alice"),
+        "{v}"
+    );
+    let (st, v) = create(&alice, body.clone());
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    let id = v["id"].as_str().unwrap().to_string();
+    start(&alice, &id);
+    std::thread::sleep(Duration::from_millis(300));
+    let (_, d) = json_of(srv.get(&format!("/api/v1/devices/{dev}")).unwrap()).unwrap();
+    assert_eq!(d["lease"]["holder"], "alice", "{d}");
+    assert_eq!(d["lease"]["queue"], json!(["bob"]), "{d}");
+
+    // An admin ends alice's lease: her run stops with zero torque, reason "lease expired",
+    // and the rig passes to bob.
+    let (st, v) = json_of(srv.delete(&lease).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["holder"], "bob", "{v}");
+    let s = wait_for(Duration::from_secs(10), || {
+        let (_, s) = json_of(alice.get(&format!("/api/v1/sessions/{id}")).unwrap()).unwrap();
+        Ok((s["state"] != "running").then_some(s))
+    })
+    .unwrap();
+    assert_eq!(
+        (s["state"].as_str(), s["reason"].as_str()),
+        (Some("stopped"), Some("lease expired")),
+        "{s}"
+    );
+    // Zero torque, then disabled: the link feeds the rig's watchdog with heartbeats again
+    // (while a loop commands an enabled rig, only its commands do).
+    let beats = device(&srv, &dev)["stats"]["heartbeats_tx"]
+        .as_u64()
+        .unwrap();
+    wait_for(Duration::from_secs(5), || {
+        let now = device(&srv, &dev)["stats"]["heartbeats_tx"]
+            .as_u64()
+            .unwrap();
+        Ok((now > beats + 5).then_some(()))
+    })
+    .unwrap();
+    // alice may not start again; bob's session takes the idle rig over and starts.
+    let (st, v) = action(&alice, &id, "reset");
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let (st, v) = action(&alice, &id, "start");
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    let (st, v) = create(&bob, body);
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    let bob_id = v["id"].as_str().unwrap().to_string();
+    start(&bob, &bob_id);
+    let (st, v) = action(&bob, &bob_id, "stop");
+    assert_eq!(st, StatusCode::OK, "{v}");
+    // bob gives the rig back; the booking is empty.
+    let (st, v) = json_of(bob.delete(&lease).unwrap()).unwrap();
+    assert_eq!((st, v["holder"].as_str()), (StatusCode::OK, None), "{v}");
+}
