@@ -50,6 +50,10 @@ pub struct Config {
     pub max_streams_per_token: usize,
     /// Sessions one owner below admin may hold at once.
     pub max_sessions_per_owner: usize,
+    /// Connections open at once; 0 picks the descriptor limit less 128.
+    pub max_connections: usize,
+    /// Longest wait for a request head (and between requests on a kept-alive connection), s.
+    pub header_timeout_s: f64,
 }
 
 impl Default for Config {
@@ -73,6 +77,8 @@ impl Default for Config {
             rate_limit_burst: 200,
             max_streams_per_token: 32,
             max_sessions_per_owner: 16,
+            max_connections: 0,
+            header_timeout_s: 10.0,
         }
     }
 }
@@ -154,6 +160,9 @@ impl Config {
         }
         if self.max_streams_per_token == 0 {
             return bad("max_streams_per_token", "must be at least 1");
+        }
+        if !(self.header_timeout_s.is_finite() && (0.1..=3600.0).contains(&self.header_timeout_s)) {
+            return bad("header_timeout_s", "must be within 0.1..=3600");
         }
         if self.max_sessions_per_owner == 0 {
             return bad("max_sessions_per_owner", "must be at least 1");
@@ -297,6 +306,14 @@ pub struct Args {
     /// Sessions one owner below admin may hold at once [default: 16].
     #[arg(long, env = "PENDULAB_MAX_SESSIONS_PER_OWNER", value_name = "N")]
     pub max_sessions_per_owner: Option<usize>,
+    /// Connections open at once; more are refused with 503 [default: 0 = the
+    /// open-file limit less 128].
+    #[arg(long, env = "PENDULAB_MAX_CONNECTIONS", value_name = "N")]
+    pub max_connections: Option<usize>,
+    /// Seconds a client has to send a whole request head, and may idle between requests on
+    /// a kept-alive connection [default: 10].
+    #[arg(long, env = "PENDULAB_HEADER_TIMEOUT_S", value_name = "S")]
+    pub header_timeout_s: Option<f64>,
 }
 
 impl Args {
@@ -377,6 +394,12 @@ impl Args {
         }
         if let Some(v) = self.max_sessions_per_owner {
             c.max_sessions_per_owner = v;
+        }
+        if let Some(v) = self.max_connections {
+            c.max_connections = v;
+        }
+        if let Some(v) = self.header_timeout_s {
+            c.header_timeout_s = v;
         }
         c.check()?;
         Ok(c)

@@ -92,7 +92,9 @@ pub async fn serve(
         rate_burst: config.rate_limit_burst,
         max_streams: config.max_streams_per_token,
     });
+    let conns = Arc::new(http::listen::ConnStats::default());
     let state = http::AppState {
+        conns: conns.clone(),
         auth: Arc::new(auth),
         lab: lab.clone(),
         metrics: Arc::new(http::metrics::Metrics::default()),
@@ -104,13 +106,29 @@ pub async fn serve(
     let app = http::router(state, config.max_body_bytes);
     let addr = listener.local_addr()?;
     tracing::info!(%addr, node = %config.node, db = %lab.db_path().display(), shards = config.shard_count(), "pendulab-server listening on http://{addr}");
-    // telemetry: TCP_NODELAY and a bounded kernel send buffer on every connection.
-    use axum::serve::ListenerExt as _;
-    let listener = listener.tap_io(http::ws::tune_socket);
+    let listen = http::listen::ListenOptions {
+        max_connections: match config.max_connections {
+            0 => http::listen::default_max_connections(),
+            n => n,
+        },
+        header_timeout: Duration::from_secs_f64(config.header_timeout_s),
+    };
+    tracing::info!(
+        max_connections = listen.max_connections,
+        header_timeout_s = config.header_timeout_s,
+        "accepting"
+    );
     ready(addr);
-    let served = axum::serve(listener, app)
-        .with_graceful_shutdown(shutdown)
-        .await;
+    // telemetry: TCP_NODELAY and a bounded kernel send buffer on every connection.
+    let served = http::listen::serve(
+        listener,
+        app,
+        listen,
+        conns,
+        http::ws::tune_socket,
+        shutdown,
+    )
+    .await;
     tracing::info!("stopping sessions and closing the run store");
     lab.shutdown().await; // loops stop with zero torque, the store commits, hubs close
     if let Some(z) = zenoh {

@@ -9,6 +9,8 @@
 //! - [`metrics`]: `/metrics` in the Prometheus text format, and the request counter.
 //! - [`auth`]: the one check every request passes through: origin, token, the route's
 //!   rule, session ownership, rate; and the WebSocket first-message login.
+//! - [`listen`]: the accept loop: a connection cap, a header-read (and idle) deadline,
+//!   back-off on `EMFILE`.
 //! - [`state`]: [`AppState`], what every handler sees.
 //! - [`ws`]: the WebSocket stream of a session (`/api/v1/sessions/{id}/stream`).
 //! - [`foxglove`]: the Foxglove WebSocket protocol at `/foxglove`.
@@ -21,6 +23,7 @@
 pub mod auth;
 pub mod devices;
 pub mod foxglove;
+pub mod listen;
 pub mod metrics;
 pub mod openapi;
 pub mod problem;
@@ -154,12 +157,38 @@ async fn healthz(State(st): State<AppState>) -> Json<serde_json::Value> {
 }
 
 async fn metrics(State(st): State<AppState>) -> Response {
+    use std::fmt::Write as _;
+    use std::sync::atomic::Ordering::Relaxed;
+    let mut text = metrics::render(&st.lab, &st.metrics, &st.node);
+    let c = &st.conns;
+    for (name, help, v) in [
+        (
+            "pendulab_connections_accepted_total",
+            "Connections accepted.",
+            c.accepted.load(Relaxed),
+        ),
+        (
+            "pendulab_connections_refused_total",
+            "Connections refused at the connection cap (503).",
+            c.refused.load(Relaxed),
+        ),
+        (
+            "pendulab_accept_errors_total",
+            "Accept errors (e.g. out of file descriptors), each followed by a back-off.",
+            c.accept_errors.load(Relaxed),
+        ),
+    ] {
+        let _ = write!(
+            text,
+            "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}\n"
+        );
+    }
     (
         [(
             header::CONTENT_TYPE,
             "text/plain; version=0.0.4; charset=utf-8",
         )],
-        metrics::render(&st.lab, &st.metrics, &st.node),
+        text,
     )
         .into_response()
 }

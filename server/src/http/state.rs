@@ -6,6 +6,7 @@ use std::sync::Arc;
 use pendulab_lab::Lab;
 
 use super::auth::Auth;
+use super::listen::ConnStats;
 use super::metrics::Metrics;
 
 /// The router's state, cheap to clone.
@@ -21,4 +22,6 @@ pub struct AppState {
     pub openapi: Arc<serde_json::Value>,
     /// Access: options, rate limiter, open streams per token.
     pub auth: Arc<Auth>,
+    /// The accept loop's counters.
+    pub conns: Arc<ConnStats>,
 }

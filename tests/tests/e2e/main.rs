@@ -14,6 +14,7 @@ mod durability;
 mod external;
 mod foxglove;
 mod layers;
+mod limits;
 mod rig;
 mod runs;
 mod security;

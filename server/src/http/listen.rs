@@ -1,0 +1,240 @@
+//! The accept loop: every connection is counted against a cap, has its request headers
+//! read within a deadline, and is served by hyper with upgrades (WebSockets); accept errors
+//! such as `EMFILE` back off and the loop keeps serving.
+//!
+//! `axum::serve` has none of the first two: a client that opens connections and never
+//! finishes a request head (slowloris), or thousands of idle keep-alive sockets, would hold
+//! file descriptors until `/healthz` itself could not be accepted.
+//!
+//! - Over the cap, a connection is answered at once with a `503` problem document
+//!   (`Retry-After: 1`, `Connection: close`) and closed, never left hanging.
+//! - hyper's `header_read_timeout` runs whenever the server waits for a request head: on a
+//!   new connection, and between requests on a kept-alive one, so it is the idle timeout
+//!   too. A WebSocket, once upgraded, is out of hyper's hands and keeps its own ping/pong
+//!   deadline (`ws::PONG_TIMEOUT`); it still holds its place under the cap until it closes.
+
+use std::future::Future;
+use std::io;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::task::{Context, Poll};
+use std::time::Duration;
+
+use axum::body::Body;
+use axum::Router;
+use hyper::body::Incoming;
+use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
+use hyper_util::server::conn::auto::Builder;
+use hyper_util::service::TowerToHyperService;
+use tokio::io::{AsyncRead, AsyncWrite, AsyncWriteExt as _, ReadBuf};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{watch, OwnedSemaphorePermit, Semaphore};
+use tower::ServiceExt as _;
+
+/// How the accept loop treats connections.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ListenOptions {
+    /// Connections open at once (the rest are refused with 503).
+    pub max_connections: usize,
+    /// Longest wait for a whole request head, and between requests on a kept-alive
+    /// connection.
+    pub header_timeout: Duration,
+}
+
+/// The accept loop's counters (for `/metrics`).
+#[derive(Debug, Default)]
+pub struct ConnStats {
+    /// Connections accepted and served.
+    pub accepted: AtomicU64,
+    /// Connections refused because the cap was reached.
+    pub refused: AtomicU64,
+    /// Accept errors (out of file descriptors, …), each followed by a back-off.
+    pub accept_errors: AtomicU64,
+}
+
+/// How long the loop waits after an accept error before accepting again.
+const ACCEPT_BACKOFF: Duration = Duration::from_millis(100);
+/// How long connections get to finish after shutdown begins.
+const DRAIN: Duration = Duration::from_secs(5);
+
+/// The answer to a connection over the cap.
+fn refusal(max: usize) -> Vec<u8> {
+    let body = format!(
+        "{{\"type\":\"https://pendulab.invalid/problems/limit\",\"title\":\"Limit reached\",\
+         \"status\":503,\"detail\":\"the server holds {max} connections, its limit; retry\"}}"
+    );
+    format!(
+        "HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/problem+json\r\n\
+         retry-after: 1\r\nconnection: close\r\ncontent-length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .into_bytes()
+}
+
+/// A connection that holds its place under the cap until it is dropped (after an upgrade,
+/// the WebSocket owns it).
+struct Counted {
+    io: TcpStream,
+    _place: OwnedSemaphorePermit,
+}
+
+impl AsyncRead for Counted {
+    fn poll_read(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.io).poll_read(cx, buf)
+    }
+}
+
+impl AsyncWrite for Counted {
+    fn poll_write(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &[u8],
+    ) -> Poll<io::Result<usize>> {
+        Pin::new(&mut self.io).poll_write(cx, buf)
+    }
+
+    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.io).poll_flush(cx)
+    }
+
+    fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.io).poll_shutdown(cx)
+    }
+
+    fn poll_write_vectored(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[io::IoSlice<'_>],
+    ) -> Poll<io::Result<usize>> {
+        Pin::new(&mut self.io).poll_write_vectored(cx, bufs)
+    }
+
+    fn is_write_vectored(&self) -> bool {
+        self.io.is_write_vectored()
+    }
+}
+
+/// Whether an accept error is the process or system running out of something (back off
+/// and retry) rather than one connection failing (just go on).
+fn is_resource_error(e: &io::Error) -> bool {
+    // EMFILE 24, ENFILE 23, ENOBUFS 105, ENOMEM 12 on Linux.
+    matches!(e.raw_os_error(), Some(24 | 23 | 105 | 12))
+}
+
+/// Serves `app` on `listener` until `shutdown` resolves, then lets open connections finish
+/// (bounded by a drain time). `tune` sets each accepted socket's options.
+pub async fn serve(
+    listener: TcpListener,
+    app: Router,
+    opts: ListenOptions,
+    stats: Arc<ConnStats>,
+    tune: fn(&mut TcpStream),
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> io::Result<()> {
+    let places = Arc::new(Semaphore::new(opts.max_connections.max(1)));
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let mut shutdown = std::pin::pin!(shutdown);
+    let mut tasks = tokio::task::JoinSet::new();
+    let mut last_warn: Option<tokio::time::Instant> = None;
+    loop {
+        let accepted = tokio::select! {
+            () = &mut shutdown => break,
+            a = listener.accept() => a,
+            // Reap finished connection tasks as they end, so the set stays small.
+            Some(_) = tasks.join_next(), if !tasks.is_empty() => continue,
+        };
+        let (mut tcp, _peer) = match accepted {
+            Ok(c) => c,
+            Err(e) if is_resource_error(&e) => {
+                stats.accept_errors.fetch_add(1, Ordering::Relaxed);
+                let now = tokio::time::Instant::now();
+                if last_warn.is_none_or(|t| now.duration_since(t) > Duration::from_secs(5)) {
+                    tracing::warn!(error = %e, "accept failed (out of descriptors?); backing off and serving on");
+                    last_warn = Some(now);
+                }
+                tokio::time::sleep(ACCEPT_BACKOFF).await;
+                continue;
+            }
+            Err(e) => {
+                tracing::debug!(error = %e, "accept failed");
+                continue;
+            }
+        };
+        let Ok(place) = places.clone().try_acquire_owned() else {
+            stats.refused.fetch_add(1, Ordering::Relaxed);
+            let answer = refusal(opts.max_connections);
+            tasks.spawn(async move {
+                let _ = tokio::time::timeout(Duration::from_secs(1), tcp.write_all(&answer)).await;
+                let _ = tcp.shutdown().await;
+            });
+            continue;
+        };
+        stats.accepted.fetch_add(1, Ordering::Relaxed);
+        tune(&mut tcp);
+        let io = TokioIo::new(Counted {
+            io: tcp,
+            _place: place,
+        });
+        let service = TowerToHyperService::new(
+            app.clone()
+                .map_request(|req: hyper::Request<Incoming>| req.map(Body::new)),
+        );
+        let mut stop = stop_rx.clone();
+        let header_timeout = opts.header_timeout;
+        tasks.spawn(async move {
+            let mut builder = Builder::new(TokioExecutor::new());
+            builder
+                .http1()
+                .timer(TokioTimer::new())
+                .header_read_timeout(header_timeout);
+            let conn = builder.serve_connection_with_upgrades(io, service);
+            let mut conn = std::pin::pin!(conn);
+            tokio::select! {
+                r = conn.as_mut() => {
+                    if let Err(e) = r {
+                        tracing::trace!(error = %e, "connection ended with an error");
+                    }
+                    return;
+                }
+                _ = stop.wait_for(|s| *s) => conn.as_mut().graceful_shutdown(),
+            }
+            if let Err(e) = conn.await {
+                tracing::trace!(error = %e, "connection ended with an error");
+            }
+        });
+    }
+    drop(listener);
+    let _ = stop_tx.send(true);
+    let drained =
+        tokio::time::timeout(DRAIN, async { while tasks.join_next().await.is_some() {} }).await;
+    if drained.is_err() {
+        tracing::warn!(
+            open = tasks.len(),
+            "connections still open after the drain time; closing them"
+        );
+        tasks.abort_all();
+    }
+    Ok(())
+}
+
+/// The soft limit on open file descriptors, from `/proc/self/limits` (none when unreadable).
+pub fn fd_limit() -> Option<usize> {
+    let text = std::fs::read_to_string("/proc/self/limits").ok()?;
+    let line = text.lines().find(|l| l.starts_with("Max open files"))?;
+    line.split_whitespace().nth(3)?.parse().ok()
+}
+
+/// The default connection cap: the descriptor limit less room for the store, zenoh and
+/// device links (128), so accepting can never starve the rest of the server; at least 16,
+/// at most 16384.
+pub fn default_max_connections() -> usize {
+    fd_limit()
+        .map(|n| n.saturating_sub(128))
+        .unwrap_or(1024)
+        .clamp(16, 16_384)
+}
