@@ -56,6 +56,11 @@ def test_a_session_runs_end_to_end(lab: pendulab.Lab) -> None:
     assert run.id in {r.id for r in lab.runs.list()}
     st = s.stats()
     assert st["steps"] == 2000 and st["target_period_us"] == pytest.approx(250.0)
+    frame = s.frame()
+    assert frame["state"] == "finished" and frame.get("k") == 1999 and len(frame.get("x") or []) == 4
+    last_run = s.run()
+    assert last_run is not None and last_run.id == run.id
+    assert [r.id for r in s.runs()] == [run.id]
 
     x = run.samples()
     assert isinstance(x, np.ndarray) and x.dtype.names == tuple(c.name for c in pendulab.COLUMNS)

@@ -132,10 +132,13 @@ class Stream:
         sock = self._ws.socket
         if sock.family in (socket.AF_INET, socket.AF_INET6):
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        first = self.recv(timeout=open_timeout)
-        if first["type"] != "subscribed":
+        try:
+            first = self.recv(timeout=open_timeout)
+            if first["type"] != "subscribed":
+                raise errors.StreamError(f"{self.url}: expected 'subscribed' first, got {first['type']!r}")
+        except BaseException:
             self.close()
-            raise errors.StreamError(f"{self.url}: expected 'subscribed' first, got {first['type']!r}")
+            raise
         #: Messages the server said this subscription lost (``dropped`` notices).
         self.dropped = 0
         #: The subscription in force, as the server confirmed it.
