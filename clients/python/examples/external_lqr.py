@@ -119,9 +119,14 @@ class ClientLqr:
         return float(self._u0_scale * math.cos(r[0]) - fb)
 
 
-def serve_ws(session: pendulab.Session, law: ClientLqr, start: bool, idle_timeout: float) -> dict[str, int]:
-    """Answers observations on the session's WebSocket until its run ends."""
-    answered = gaps = 0
+def serve_ws(session: pendulab.Session, law: ClientLqr, start: bool, idle_timeout: float) -> dict[str, Any]:
+    """Answers observations on the session's WebSocket until its run ends.
+
+    A torque the server refuses is answered with an ``error`` message and counted: the
+    answer to the run's last observation can arrive after the run has closed its inbox.
+    """
+    answered = gaps = refused = 0
+    first_refusal: str | None = None
     last_k: int | None = None
     # Telemetry is not needed here: one batch a second of the step index only.
     with session.stream(observations=True, batch_hz=1, decimation=1000, fields="k", queue=16) as s:
@@ -144,13 +149,14 @@ def serve_ws(session: pendulab.Session, law: ClientLqr, start: bool, idle_timeou
                 elif msg["event"] == "run_ended" and msg.get("run") == run_id:
                     break
             elif msg["type"] == "error":
-                raise pendulab.StreamError(f"the server refused a message: {msg['message']}")
-    return {"answered": answered, "gaps": gaps}
+                refused += 1
+                first_refusal = first_refusal or msg["message"]
+    return {"answered": answered, "gaps": gaps, "refused": refused, "first_refusal": first_refusal}
 
 
 def serve_zenoh(
     session: pendulab.Session, law: ClientLqr, start: bool, connect: str, node: str | None, timeout: float
-) -> dict[str, int]:
+) -> dict[str, Any]:
     """Answers observations over zenoh until the session's run ends."""
     from pendulab.zenoh_link import ZenohController
 
@@ -161,7 +167,8 @@ def serve_zenoh(
         session.wait(timeout=timeout)
         if z.error is not None:
             raise z.error
-        return {"answered": z.answered, "gaps": z.gaps}
+        # zenoh puts are not answered: a refused torque shows only in the server's log.
+        return {"answered": z.answered, "gaps": z.gaps, "refused": 0, "first_refusal": None}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -231,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
             "final_theta1_rad": (summary.get("final_state") or [None])[0],
             "client_answered": client["answered"],
             "client_gaps": client["gaps"],
+            "client_refused": client["refused"],
+            "client_first_refusal": client["first_refusal"],
             "rho": law.rho,
             "eta": law.eta,
             "gain_points": len(law.points),

@@ -15,6 +15,8 @@ import math
 import os
 import subprocess
 import sys
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -44,9 +46,23 @@ def run_example(server: ServerProc, *args: str) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("transport", ["ws", "zenoh"])
+def the_law(session: pendulab.Session) -> Callable[[dict[str, Any]], float]:
+    """The example's own control law for this session (imported from the example)."""
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        from external_lqr import ClientLqr
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    return ClientLqr(session).torque  # type: ignore[return-value]
+
+
+# ws with the `hold` fallback: upright proves the Python law held the pendulum. zenoh with
+# the `lqr` fallback: its Python callback thread is the more sensitive to a loaded machine
+# (47 % fallbacks and a fall seen at a load of 5 on 2 cores), and the server's LQR equals
+# the client's law, so the exact torque check below still tells a wrong law apart.
+@pytest.mark.parametrize(("transport", "fallback"), [("ws", "hold"), ("zenoh", "lqr")])
 def test_the_external_lqr_example_balances_a_session_for_3_s(
-    server: ServerProc, lab: pendulab.Lab, transport: str
+    server: ServerProc, lab: pendulab.Lab, transport: str, fallback: str
 ) -> None:
     report = run_example(
         server,
@@ -55,7 +71,7 @@ def test_the_external_lqr_example_balances_a_session_for_3_s(
         "--duration",
         "3",
         "--fallback",
-        "hold",
+        fallback,
         "--transport",
         transport,
         "--zenoh-connect",
@@ -63,7 +79,7 @@ def test_the_external_lqr_example_balances_a_session_for_3_s(
     )
     print(f"external over {transport}: {report}")
     s = lab.sessions.get(report["session"])
-    assert s.config["controller"]["kind"] == "external" and s.config["controller"]["fallback"] == "hold"
+    assert s.config["controller"]["kind"] == "external" and s.config["controller"]["fallback"] == fallback
     run = lab.runs.get(report["run"])
     assert run.state == "finished", f"{run.state}: {run.reason}; {report}"
     ext = s.stats()["external"]
@@ -78,6 +94,24 @@ def test_the_external_lqr_example_balances_a_session_for_3_s(
     x = run.samples()
     worst = float(np.abs(x["theta2"] - math.pi / 2).max())
     assert worst < 0.2, f"θ2 strayed {worst:.3f} rad from upright"
+    # Every applied torque is the law's on the recorded x̂ and r (to the 2e-11 the client's
+    # K differs from the server's), or the hold fallback's repeat of the one before; and
+    # at least as many are the law's as the server counted from the client.
+    law = the_law(s)
+    x_hat = np.column_stack([x[n] for n in ("theta1_hat", "omega1_hat", "theta2_hat", "omega2_hat")])
+    ref = np.column_stack([x[n] for n in ("r_theta1", "r_omega1", "r_theta2", "r_omega2")])
+    want = np.array([law({"x_hat": list(a), "r": list(b)}) for a, b in zip(x_hat, ref, strict=True)])
+    is_law = np.abs(x["u"] - want) < 1e-8
+    # (Before any torque was applied, `hold` holds 0.)
+    is_hold = np.concatenate([[x["u"][0] == 0.0], x["u"][1:] == x["u"][:-1]])
+    assert (is_law | is_hold).all(), (
+        f"torques neither the law's nor held at k = {np.flatnonzero(~(is_law | is_hold))[:10]}"
+    )
+    assert int(is_law.sum()) >= commands
+    if fallback == "lqr":
+        assert is_law.all(), "the server's LQR and the client's law agree"
+    # Only the answer to the last observation may come after the run closed its inbox.
+    assert report["client_refused"] <= 2, report["client_first_refusal"]
     # The client's K₀ (python-control dlqr on the server's Φ, Γ) is the server's own.
     assert report["k0_rel_error_vs_server"] < 1e-6
     assert report["client_answered"] >= commands
