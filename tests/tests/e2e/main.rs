@@ -8,6 +8,7 @@
 use std::sync::{Mutex, MutexGuard};
 
 mod api;
+mod cli;
 mod contract;
 mod durability;
 mod external;
@@ -15,6 +16,7 @@ mod foxglove;
 mod layers;
 mod rig;
 mod runs;
+mod security;
 mod sessions;
 mod telemetry;
 mod zenoh;
