@@ -19,7 +19,9 @@ linearization:
 
 Over the WebSocket (default) it reads observations on ``…/stream?observations=true``
 and answers on the same socket; with ``--transport zenoh`` it subscribes to
-``…/observation`` and puts on ``…/cmd/torque`` from zenoh's callback.
+``…/observation`` and puts on ``…/cmd/torque`` from zenoh's callback (zenoh puts carry no
+token, so the session must take zenoh commands: ``"commands": {"zenoh": true}``, which
+``--create`` sets and which it turns on for an existing session of this token's).
 
     python external_lqr.py --server http://127.0.0.1:8080 --create --duration 3 --start
     python external_lqr.py --server … --session ID --transport zenoh --zenoh-connect tcp/127.0.0.1:7447
@@ -207,9 +209,14 @@ def main(argv: list[str] | None = None) -> int:
             session = lab.sessions.create(
                 controller={"kind": "external", "deadline_us": a.deadline_us, "fallback": a.fallback},
                 maneuver={"duration_s": a.duration},
+                # zenoh puts carry no token: a session takes them only when its owner says so.
+                commands={"zenoh": a.transport == "zenoh"},
             )
         else:
             session = lab.sessions.get(a.session)
+            if a.transport == "zenoh" and not session.zenoh_commands:
+                print(f"session {session.id}: turning on zenoh commands (its owner may)", file=sys.stderr)
+                session.patch(commands={"zenoh": True})
         t0 = time.monotonic()
         law = ClientLqr(session, a.rho, a.eta)
         design_s = time.monotonic() - t0

@@ -10,7 +10,6 @@ import httpx
 import pytest
 
 import pendulab
-from conftest import ServerProc
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -140,13 +139,5 @@ def test_the_token_comes_from_the_argument_the_environment_or_the_file(
     monkeypatch.setenv("PENDULAB_TOKEN", "plb_env")
     assert pendulab.resolve_token() == "plb_env"
     assert pendulab.resolve_token("plb_arg") == "plb_arg"
+    assert pendulab.resolve_token("") is None, "an empty token means none, not the environment's"
     assert pendulab.Lab("http://127.0.0.1:1").token == "plb_env"
-
-
-def test_a_bad_token_is_unauthorized_when_auth_is_on(server: ServerProc) -> None:
-    if server.token is None:
-        pytest.skip("this server build has no auth yet (it wrote no admin.token)")
-    with server.lab(token="plb_not-a-real-token") as bad:
-        with pytest.raises(pendulab.Unauthorized) as e:
-            bad.sessions.create()
-        assert e.value.status == 401

@@ -17,7 +17,7 @@ telemetry), :mod:`pendulab.zenoh_link` (zenoh telemetry and external control; ne
 ``zenoh`` extra).
 """
 
-from .client import Analysis, Lab, Run, Runs, Session, Sessions, resolve_token
+from .client import Analysis, Lab, Run, Runs, Session, Sessions, Tokens, resolve_token
 from .columns import COLUMNS, Column
 from .errors import (
     Conflict,
@@ -54,6 +54,7 @@ __all__ = [
     "Stream",
     "StreamError",
     "Timeout",
+    "Tokens",
     "Unauthorized",
     "resolve_token",
 ]

@@ -42,6 +42,10 @@ JSON = "application/json"
 OPERATIONS: dict[str, Op] = {
     "healthz": Op("GET", "/healthz", 200, t.Health),
     "openapi": Op("GET", "/api/v1/openapi.json", 200, None),
+    "whoami": Op("GET", "/api/v1/whoami", 200, t.WhoAmI),
+    "create_token": Op("POST", "/api/v1/tokens", 201, t.CreatedToken, body=JSON),
+    "list_tokens": Op("GET", "/api/v1/tokens", 200, t.TokenList),
+    "revoke_token": Op("DELETE", "/api/v1/tokens/{id}", 204, None, media=()),
     "list_presets": Op("GET", "/api/v1/presets", 200, t.PresetList),
     "get_preset": Op("GET", "/api/v1/presets/{name}", 200, t.Preset),
     "create_session": Op("POST", "/api/v1/sessions", 201, t.SessionInfo, body=JSON),

@@ -27,17 +27,23 @@ from .columns import samples_array
 from .types import (
     TERMINAL_STATES,
     Config,
+    CreatedToken,
     Health,
     Preset,
     PresetList,
+    Role,
     RunInfo,
     RunList,
     RunSummary,
+    SessionCommands,
     SessionFrame,
     SessionInfo,
     SessionList,
     SessionStats,
     SimulateResponse,
+    TokenInfo,
+    TokenList,
+    WhoAmI,
 )
 
 if TYPE_CHECKING:
@@ -46,7 +52,7 @@ if TYPE_CHECKING:
     from .stream import Stream
     from .zenoh_link import ZenohFeed
 
-__all__ = ["Lab", "Session", "Sessions", "Run", "Runs", "Analysis", "resolve_token"]
+__all__ = ["Lab", "Session", "Sessions", "Run", "Runs", "Tokens", "Analysis", "resolve_token"]
 
 #: Where the server writes its first admin token, relative to its data directory.
 TOKEN_FILE = "admin.token"
@@ -59,11 +65,11 @@ _RECORD_GRACE_S = 10.0
 
 
 def resolve_token(token: str | None = None) -> str | None:
-    """The token to send: ``token`` if given, else ``PENDULAB_TOKEN``, else the first line
-    of ``<PENDULAB_DATA_DIR or ./pendulab-data>/admin.token`` if that file exists, else
-    ``None`` (no ``Authorization`` header) — the same order as the CLI's."""
-    if token:
-        return token.strip()
+    """The token to send: ``token`` if given (``""``: none), else ``PENDULAB_TOKEN``, else
+    the first line of ``<PENDULAB_DATA_DIR or ./pendulab-data>/admin.token`` if that file
+    exists, else ``None`` (no ``Authorization`` header) — the same order as the CLI's."""
+    if token is not None:
+        return token.strip() or None
     env = os.environ.get("PENDULAB_TOKEN", "").strip()
     if env:
         return env
@@ -183,7 +189,8 @@ class Lab:
     """A pendulab lab server.
 
     ``Lab("http://127.0.0.1:8080")`` takes its token from ``token``, else
-    ``PENDULAB_TOKEN``, else ``./pendulab-data/admin.token`` (see :func:`resolve_token`),
+    ``PENDULAB_TOKEN``, else ``./pendulab-data/admin.token`` (see :func:`resolve_token`;
+    ``token=""`` sends none),
     and sends it as ``Authorization: Bearer …`` on every request and stream. Use it as a
     context manager, or call :meth:`close`.
     """
@@ -205,6 +212,7 @@ class Lab:
         self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout, transport=transport)
         self.sessions = Sessions(self)
         self.runs = Runs(self)
+        self.tokens = Tokens(self)
 
     def close(self) -> None:
         """Closes the HTTP connections."""
@@ -270,6 +278,10 @@ class Lab:
     def health(self) -> Health:
         """``GET /healthz``: status and node name (the zenoh key prefix)."""
         return cast(Health, self._json("healthz"))
+
+    def whoami(self) -> WhoAmI:
+        """``GET /api/v1/whoami``: this client's name and role, and whether auth is on."""
+        return cast(WhoAmI, self._json("whoami"))
 
     def openapi(self) -> dict[str, Any]:
         """The served OpenAPI 3.1 document."""
@@ -344,10 +356,13 @@ class Sessions:
         loop: Config | None = None,
         real_time_factor: float | None = None,
         plant: Config | str | None = None,
+        commands: SessionCommands | None = None,
     ) -> Session:
         """``POST /api/v1/sessions``: the parts given are merged (RFC 7396) over ``preset``
         (default ``table1``), so ``params={"m2": 0.1}`` changes one field. A controller of
-        another ``kind`` replaces the preset's; ``controller="lqr"`` is ``{"kind": "lqr"}``."""
+        another ``kind`` replaces the preset's; ``controller="lqr"`` is ``{"kind": "lqr"}``.
+        ``commands={"zenoh": True}`` lets zenoh ``cmd/*`` puts (which carry no token)
+        command it; the session belongs to this client's token."""
         body = _parts(
             preset=preset,
             params=params,
@@ -357,6 +372,7 @@ class Sessions:
             loop=loop,
             real_time_factor=real_time_factor,
             plant=plant,
+            commands=commands,
         )
         return Session(self._lab, cast(SessionInfo, self._lab._json("create_session", body=body)))
 
@@ -412,6 +428,16 @@ class Session:
         return self.info["config"]
 
     @property
+    def owner(self) -> str | None:
+        """The name of the token that created it (``None`` from a server without auth)."""
+        return self.info.get("owner")
+
+    @property
+    def zenoh_commands(self) -> bool:
+        """Whether zenoh ``cmd/*`` puts (torques, e-stop, reference) reach this session."""
+        return bool(self.info.get("commands", {}).get("zenoh", False))
+
+    @property
     def lab(self) -> Lab:
         """The lab it lives on."""
         return self._lab
@@ -427,7 +453,7 @@ class Session:
     def patch(self, patch: dict[str, Any] | None = None, /, **parts: Any) -> Session:
         """``PATCH`` (RFC 7396 merge patch) of the configuration: ``patch`` and the parts
         given (``params=``, ``controller=``, ``maneuver=``, ``sensor=``, ``loop=``,
-        ``real_time_factor=``) are merged over the current ones; ``None`` inside a part
+        ``real_time_factor=``, ``commands=``) are merged over the current ones; ``None`` inside a part
         removes that member (back to its default). All or nothing; while running only
         ``maneuver.final`` may change."""
         body = dict(patch or {})
@@ -533,6 +559,29 @@ class Session:
                 elif msg["event"] == "session_closed":
                     self.refresh()
         return self._lab.runs.wait_recorded(run_id, deadline)
+
+
+class Tokens:
+    """``lab.tokens``: API tokens (admin only)."""
+
+    def __init__(self, lab: Lab) -> None:
+        self._lab = lab
+
+    def create(self, name: str, role: Role, expires_in_s: int | None = None) -> CreatedToken:
+        """A new token for ``name`` (its sessions' owner) with ``role``; the secret
+        (``token``) is in this answer only."""
+        body: dict[str, Any] = {"name": name, "role": role}
+        if expires_in_s is not None:
+            body["expires_in_s"] = expires_in_s
+        return cast(CreatedToken, self._lab._json("create_token", body=body))
+
+    def list(self) -> list[TokenInfo]:
+        """Live tokens, oldest first (no secrets)."""
+        return cast(TokenList, self._lab._json("list_tokens"))["tokens"]
+
+    def revoke(self, token_id: str) -> None:
+        """Revokes a token: its next request is refused, its open streams close."""
+        self._lab._call("revoke_token", {"id": token_id})
 
 
 class Runs:

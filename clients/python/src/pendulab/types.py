@@ -46,6 +46,13 @@ class PresetList(TypedDict):
     presets: list[Preset]
 
 
+class SessionCommands(TypedDict):
+    """Which transports besides HTTP and the WebSocket may command a session."""
+
+    #: Accept ``…/cmd/*`` puts over zenoh (they carry no token: off unless the owner says).
+    zenoh: NotRequired[bool]
+
+
 class SessionInfo(TypedDict):
     """A session as the API shows it."""
 
@@ -58,6 +65,9 @@ class SessionInfo(TypedDict):
     created_at_ms: int
     reason: NotRequired[str | None]
     run_id: NotRequired[str | None]
+    #: The name of the token that created it (``anonymous`` without auth).
+    owner: NotRequired[str]
+    commands: NotRequired[SessionCommands]
 
 
 class SessionList(TypedDict):
@@ -78,6 +88,46 @@ class SessionFrame(TypedDict):
     y: NotRequired[list[float] | None]
     r: NotRequired[list[float] | None]
     u: NotRequired[float | None]
+
+
+#: A token's role; each includes the ones before it.
+Role = Literal["observer", "operator", "admin"]
+
+
+class WhoAmI(TypedDict):
+    """``GET /api/v1/whoami``: the caller as the server sees it."""
+
+    name: str
+    role: Role
+    #: Whether the server checks tokens at all (false under ``--no-auth``).
+    auth: bool
+
+
+class TokenInfo(TypedDict):
+    """A token as listed (never its secret)."""
+
+    id: str
+    name: str
+    role: Role
+    created_at_ms: int
+    expires_at_ms: NotRequired[int | None]
+
+
+class CreatedToken(TypedDict):
+    """``POST /api/v1/tokens``: the token with its secret, shown this once."""
+
+    id: str
+    name: str
+    role: Role
+    created_at_ms: int
+    token: str
+    expires_at_ms: NotRequired[int | None]
+
+
+class TokenList(TypedDict):
+    """``GET /api/v1/tokens``: live tokens, oldest first."""
+
+    tokens: list[TokenInfo]
 
 
 class Percentiles(TypedDict):
