@@ -139,7 +139,30 @@ pub fn router(state: AppState, max_body_bytes: usize) -> Router {
             state.metrics.clone(),
             metrics::layer,
         ))
+        .layer(cors(&state.auth.options().allowed_origins))
         .with_state(state)
+}
+
+/// CORS: off (no headers at all, so other sites' pages cannot read answers) unless
+/// `--allowed-origins` names pages that may; those get the methods and the two headers
+/// the API uses.
+fn cors(origins: &[String]) -> tower_http::cors::CorsLayer {
+    use tower_http::cors::{AllowOrigin, CorsLayer};
+    let list: Vec<header::HeaderValue> = origins.iter().filter_map(|o| o.parse().ok()).collect();
+    if list.is_empty() {
+        return CorsLayer::new();
+    }
+    CorsLayer::new()
+        .allow_origin(AllowOrigin::list(list))
+        .allow_methods([
+            Method::GET,
+            Method::POST,
+            Method::PUT,
+            Method::PATCH,
+            Method::DELETE,
+        ])
+        .allow_headers([header::AUTHORIZATION, header::CONTENT_TYPE])
+        .max_age(std::time::Duration::from_secs(600))
 }
 
 type ApiResult<T> = Result<T, ApiError>;

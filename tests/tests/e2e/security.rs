@@ -590,3 +590,67 @@ fn client_text_cannot_forge_or_flood_log_lines() {
     assert!(estops[1].len() < 1000, "{} bytes", estops[1].len());
     assert!(estops[1].contains("(100000 bytes in all)"), "{}", estops[1]);
 }
+
+#[test]
+fn cors_is_off_unless_origins_are_allowed() {
+    let _s = serial();
+    let dir = TempDir::new("sec-cors").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let r = srv
+        .send_with(
+            "GET",
+            "/api/v1/sessions",
+            &[("origin", "http://evil.example")],
+            "",
+        )
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK, "a read is answered …");
+    assert!(
+        r.headers().get("access-control-allow-origin").is_none(),
+        "… but no page of another site may read it"
+    );
+    drop(srv);
+    let dir = TempDir::new("sec-cors2").unwrap();
+    let dash = "http://dash.lab:3000";
+    let srv = Server::start_with(dir.path(), &["--allowed-origins", dash]).unwrap();
+    let r = srv
+        .as_token(None)
+        .send_with(
+            "OPTIONS",
+            "/api/v1/sessions",
+            &[
+                ("origin", dash),
+                ("access-control-request-method", "POST"),
+                (
+                    "access-control-request-headers",
+                    "authorization,content-type",
+                ),
+            ],
+            "",
+        )
+        .unwrap();
+    assert!(r.status().is_success(), "{}", r.status());
+    assert_eq!(r.headers()["access-control-allow-origin"], dash);
+    let r = srv
+        .send_with(
+            "POST",
+            "/api/v1/sessions",
+            &[("origin", dash), ("content-type", "application/json")],
+            "{}",
+        )
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::CREATED);
+    assert_eq!(r.headers()["access-control-allow-origin"], dash);
+    let r = srv
+        .send_with(
+            "POST",
+            "/api/v1/sessions",
+            &[
+                ("origin", "http://evil.example"),
+                ("content-type", "application/json"),
+            ],
+            "{}",
+        )
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::FORBIDDEN);
+}
