@@ -215,8 +215,11 @@ pub const ANONYMOUS: &str = "anonymous";
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SessionList {
-    /// The sessions, oldest first.
+    /// The sessions of this page, oldest first.
     pub sessions: Vec<SessionInfo>,
+    /// How many sessions there are in all.
+    #[serde(default)]
+    pub total: usize,
 }
 
 /// `GET .../state`: the latest frame of the loop.

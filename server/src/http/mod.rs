@@ -232,9 +232,28 @@ async fn create_session(
     ))
 }
 
-async fn list_sessions(State(st): State<AppState>) -> ApiResult<Json<SessionList>> {
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PageQuery {
+    limit: Option<u64>,
+    offset: Option<u64>,
+}
+
+async fn list_sessions(
+    State(st): State<AppState>,
+    q: Result<Query<PageQuery>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<Json<SessionList>> {
+    let Query(q) = q.map_err(bad_query)?;
+    let limit = q.limit.unwrap_or(1000);
+    if !(1..=1000).contains(&limit) {
+        return Err(bad_query("limit must satisfy 1 <= limit <= 1000"));
+    }
+    let all = st.lab.sessions.list()?;
+    let total = all.len();
+    let offset = usize::try_from(q.offset.unwrap_or(0)).unwrap_or(usize::MAX);
     Ok(Json(SessionList {
-        sessions: st.lab.sessions.list()?,
+        sessions: all.into_iter().skip(offset).take(limit as usize).collect(),
+        total,
     }))
 }
 

@@ -118,15 +118,29 @@ pub const OPERATIONS: &[Operation] = &[
         (201, Some("SessionInfo")),
         &[400, 413, 422, 429],
     ),
-    op(
-        "GET",
-        "/api/v1/sessions",
-        "list_sessions",
-        "List sessions",
-        None,
-        (200, Some("SessionList")),
-        &[],
-    ),
+    Operation {
+        query: &[
+            (
+                "limit",
+                r#"{"type":"integer","minimum":1,"maximum":1000}"#,
+                "sessions per page, 1..=1000 (default 1000)",
+            ),
+            (
+                "offset",
+                r#"{"type":"integer","minimum":0}"#,
+                "sessions to skip, oldest first (default 0)",
+            ),
+        ],
+        ..op(
+            "GET",
+            "/api/v1/sessions",
+            "list_sessions",
+            "List sessions, oldest first, a page at a time (`total` counts them all)",
+            None,
+            (200, Some("SessionList")),
+            &[400],
+        )
+    },
     op(
         "GET",
         "/api/v1/sessions/{id}",

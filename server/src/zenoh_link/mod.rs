@@ -261,7 +261,10 @@ async fn reconcile(ctx: &Arc<NodeCtx>, links: &mut HashMap<String, SessionLink>)
 
 async fn answer_list(ctx: &NodeCtx, q: Query) {
     let body = match ctx.sessions.list() {
-        Ok(sessions) => serde_json::to_vec(&SessionList { sessions }),
+        Ok(sessions) => serde_json::to_vec(&SessionList {
+            total: sessions.len(),
+            sessions,
+        }),
         Err(e) => {
             tracing::error!(error = %e, "sessions query");
             return;

@@ -127,3 +127,43 @@ fn health_and_metrics() {
         "{text}"
     );
 }
+
+#[test]
+fn sessions_are_listed_a_page_at_a_time() {
+    let _s = serial();
+    let dir = TempDir::new("api-pages").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let mut ids = Vec::new();
+    for _ in 0..3 {
+        let (st, v) = json_of(srv.post("/api/v1/sessions", &json!({})).unwrap()).unwrap();
+        assert_eq!(st, StatusCode::CREATED, "{v}");
+        ids.push(v["id"].as_str().unwrap().to_string());
+    }
+    let page = |q: &str| json_of(srv.get(&format!("/api/v1/sessions{q}")).unwrap()).unwrap();
+    let (st, v) = page("?limit=2");
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(v["total"], 3);
+    let first: Vec<&str> = v["sessions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["id"].as_str().unwrap())
+        .collect();
+    let (_, v) = page("?limit=2&offset=2");
+    let rest: Vec<&str> = v["sessions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["id"].as_str().unwrap())
+        .collect();
+    let mut seen: Vec<String> = first.iter().chain(&rest).map(|s| s.to_string()).collect();
+    seen.sort();
+    ids.sort();
+    assert_eq!(seen, ids, "two pages hold every session once");
+    assert_eq!(page("?offset=99").1["sessions"], json!([]));
+    for bad in ["?limit=0", "?limit=1001", "?offset=-1", "?page=2"] {
+        let (st, p) = page(bad);
+        assert_eq!(st, StatusCode::BAD_REQUEST, "{bad}: {p}");
+        assert_eq!(p["status"], 400);
+    }
+}
