@@ -3,6 +3,9 @@
 use anyhow::Context as _;
 use clap::Parser as _;
 
+/// The zenoh target that would print the session's configuration, capped below debug.
+const SESSION_CONFIG_LOG: &str = "zenoh::api::session=info";
+
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -12,7 +15,11 @@ fn main() -> anyhow::Result<()> {
                 // de-duplicate across region gateways, which pendulab does not use.
                 .unwrap_or_else(|_| {
                     tracing_subscriber::EnvFilter::new("info,zenoh::net::routing::hat::peer=error")
-                }),
+                })
+                // zenoh 1.10 logs its whole Config at debug when a session opens, and a
+                // usrpwd password (--zenoh-config) is a plain string there, not a secret:
+                // that target stays at info whatever PENDULAB_LOG asks.
+                .add_directive(SESSION_CONFIG_LOG.parse().context("log directive")?),
         )
         .with_writer(std::io::stderr)
         .init();
