@@ -165,10 +165,16 @@ pub struct ControlArgs {
 #[derive(Debug, Clone, Args)]
 pub struct ZenohArgs {
     /// The server's zenoh endpoint (its `--zenoh-listen`, or a router it is connected
-    /// to), e.g. tcp/127.0.0.1:7447. Repeatable; needed with `--transport zenoh`. The CLI
-    /// joins as a zenoh client with scouting off.
+    /// to), e.g. tcp/127.0.0.1:7447. Repeatable; needed with `--transport zenoh` unless
+    /// the `--zenoh-config` file names one. The CLI joins as a zenoh client with scouting
+    /// off.
     #[arg(long = "zenoh-connect", value_name = "ENDPOINT")]
     pub connect: Vec<String>,
+    /// A zenoh JSON5 file to start from, e.g. the user and password a router asks for
+    /// (docker/zenoh-operator.json5). Client mode, no listening and no scouting still
+    /// apply; `--zenoh-connect` replaces the file's endpoints.
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub config: Option<PathBuf>,
     /// The server's node name in the zenoh keys (`pendulab/<node>/…`); default: asked
     /// of the server (`GET /healthz`).
     #[arg(long, value_name = "NAME")]

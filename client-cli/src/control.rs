@@ -113,10 +113,9 @@ pub fn run(a: &ControlArgs, server: &ServerArgs, out: &mut impl Write) -> Result
             "choose the client's control law: --lqr (the only one so far)",
         ));
     }
-    if a.transport == Transport::Zenoh && a.zenoh.connect.is_empty() {
-        return Err(CliError::usage(
-            "--transport zenoh needs --zenoh-connect ENDPOINT (the server's --zenoh-listen)",
-        ));
+    if a.transport == Transport::Zenoh {
+        // Endpoints and file checked before anything reaches the server.
+        crate::zlink::config(&a.zenoh)?;
     }
     let remote = Remote::new(server)?;
     let info: SessionInfo = remote

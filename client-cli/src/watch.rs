@@ -146,11 +146,8 @@ fn run_zenoh(a: &WatchArgs, remote: &Remote, out: &mut impl Write) -> Result<(),
     use pendulab_protocol::keys;
     use zenoh::Wait as _;
 
-    if a.zenoh.connect.is_empty() {
-        return Err(CliError::usage(
-            "--transport zenoh needs --zenoh-connect ENDPOINT (the server's --zenoh-listen)",
-        ));
-    }
+    // Endpoints and file checked before the server is asked for its node name.
+    crate::zlink::config(&a.zenoh)?;
     let node = crate::zlink::node(&a.zenoh, remote)?;
     let z = crate::zlink::open(&a.zenoh)?;
     // The callbacks never block zenoh: a full queue loses the message (counted, shown

@@ -18,28 +18,57 @@ use crate::CliError;
 /// How long the CLI waits for the server's zenoh side to answer before giving up.
 pub const READY_TIMEOUT: Duration = Duration::from_secs(20);
 
-/// Opens a client session to `a.connect` (required).
-pub fn open(a: &ZenohArgs) -> Result<zenoh::Session, CliError> {
-    if a.connect.is_empty() {
+/// The client configuration: `--zenoh-config` (or zenoh's defaults), `--zenoh-connect`
+/// (or the file's endpoints: one of them is needed), then client mode, no listen
+/// endpoint and no scouting whatever the file says.
+pub fn config(a: &ZenohArgs) -> Result<zenoh::Config, CliError> {
+    let mut c = match &a.config {
+        Some(path) => zenoh::Config::from_file(path)
+            .map_err(|e| CliError::usage(format!("--zenoh-config {}: {e}", path.display())))?,
+        None => zenoh::Config::default(),
+    };
+    let mut set = |k: &str, v: serde_json::Value| {
+        c.insert_json5(k, &v.to_string())
+            .map_err(|e| CliError::usage(format!("zenoh config {k}: {e}")))
+    };
+    if !a.connect.is_empty() {
+        set("connect/endpoints", serde_json::json!(a.connect))?;
+    }
+    set("mode", serde_json::json!("client"))?;
+    set("listen/endpoints", serde_json::json!([]))?;
+    set("scouting/multicast/enabled", serde_json::json!(false))?;
+    set("scouting/gossip/enabled", serde_json::json!(false))?;
+    if connect_endpoints(&c).is_empty() {
         return Err(CliError::usage(
             "--transport zenoh needs --zenoh-connect ENDPOINT (the server's --zenoh-listen, \
-             e.g. tcp/127.0.0.1:7447, or a router it is connected to)",
+             e.g. tcp/127.0.0.1:7447, or a router it is connected to), or a --zenoh-config \
+             file that names one",
         ));
     }
-    let mut c = zenoh::Config::default();
-    for (k, v) in [
-        ("mode", serde_json::json!("client")),
-        ("connect/endpoints", serde_json::json!(a.connect)),
-        ("listen/endpoints", serde_json::json!([])),
-        ("scouting/multicast/enabled", serde_json::json!(false)),
-        ("scouting/gossip/enabled", serde_json::json!(false)),
-    ] {
-        c.insert_json5(k, &v.to_string())
-            .map_err(|e| CliError::usage(format!("zenoh config {k}: {e}")))?;
-    }
+    Ok(c)
+}
+
+/// The client-mode connect endpoints of `c` (a plain list, or the `client` entry of a
+/// per-mode one).
+fn connect_endpoints(c: &zenoh::Config) -> Vec<String> {
+    let v = c
+        .get_json("connect/endpoints")
+        .ok()
+        .and_then(|j| serde_json::from_str::<serde_json::Value>(&j).ok());
+    let list = match v {
+        Some(serde_json::Value::Object(mut m)) => m.remove("client"),
+        other => other,
+    };
+    serde_json::from_value(list.unwrap_or_default()).unwrap_or_default()
+}
+
+/// Opens a client session ([`config`]).
+pub fn open(a: &ZenohArgs) -> Result<zenoh::Session, CliError> {
+    let c = config(a)?;
+    let to = connect_endpoints(&c).join(", ");
     zenoh::open(c)
         .wait()
-        .map_err(|e| anyhow!("zenoh: connecting to {}: {e}", a.connect.join(", ")).into())
+        .map_err(|e| anyhow!("zenoh: connecting to {to}: {e}").into())
 }
 
 /// The server's node name: `--node`, or the server's `GET /healthz`.
@@ -86,5 +115,57 @@ pub fn wait_ready(z: &zenoh::Session, node: &str, id: &str) -> Result<(), CliErr
             .into());
         }
         std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn args(connect: &[&str], config: Option<std::path::PathBuf>) -> ZenohArgs {
+        ZenohArgs {
+            connect: connect.iter().map(|s| s.to_string()).collect(),
+            node: None,
+            config,
+        }
+    }
+
+    fn get(c: &zenoh::Config, key: &str) -> serde_json::Value {
+        serde_json::from_str(&c.get_json(key).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn a_file_gives_the_user_and_endpoints_and_the_client_rules_stay() {
+        let dir = std::env::temp_dir().join(format!("pendulab-zlink-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("z.json5");
+        std::fs::write(
+            &path,
+            r#"{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:7999"] },
+                 listen: { endpoints: ["tcp/0.0.0.0:7998"] },
+                 scouting: { multicast: { enabled: true } },
+                 transport: { auth: { usrpwd: { user: "u", password: "p" } } } }"#,
+        )
+        .unwrap();
+        let c = config(&args(&[], Some(path.clone()))).unwrap();
+        assert_eq!(get(&c, "mode"), "client");
+        assert_eq!(connect_endpoints(&c), ["tcp/127.0.0.1:7999"]);
+        assert_eq!(get(&c, "listen/endpoints"), serde_json::json!([]));
+        assert_eq!(get(&c, "scouting/multicast/enabled"), false);
+        assert_eq!(get(&c, "transport/auth/usrpwd/user"), "u");
+        let c = config(&args(&["tcp/127.0.0.1:7000"], Some(path))).unwrap();
+        assert_eq!(connect_endpoints(&c), ["tcp/127.0.0.1:7000"]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn no_endpoint_and_a_bad_file_are_usage_errors() {
+        let e = config(&args(&[], None)).unwrap_err();
+        assert!(matches!(e, CliError::Usage(_)), "{e}");
+        assert!(e.to_string().contains("--zenoh-connect"), "{e}");
+        let e = config(&args(&[], Some("/nonexistent/z.json5".into()))).unwrap_err();
+        assert!(matches!(e, CliError::Usage(_)), "{e}");
+        assert!(e.to_string().contains("/nonexistent/z.json5"), "{e}");
     }
 }
