@@ -3,7 +3,11 @@
 #   docker compose -f docker/compose.yaml up --build
 #
 # HTTP: rig-a on http://127.0.0.1:8081, rig-b on http://127.0.0.1:8082.
-# zenoh: the router on tcp/127.0.0.1:7447; a dashboard connected there sees pendulab/**.
+# zenoh: the router on tcp/127.0.0.1:7447, with user/password and access control
+# (zenoh-router.json5, users in zenoh-users.txt): a client joins with a user, e.g.
+# zenoh-viewer.json5 (sees pendulab/**, its puts are dropped) or zenoh-operator.json5
+# (may put on …/cmd/**). Replace every password of zenoh-users.txt and of the
+# zenoh-rig-*.json5 / client files before the lab leaves one machine.
 # Ports are published on the host's loopback only; change the bindings to open the lab
 # to a network.
 name: pendulab
@@ -24,9 +28,13 @@ services:
     image: eclipse/zenoh:1.10.2
     init: true
     restart: unless-stopped
-    # zenohd: listen for the nodes and dashboards; no multicast scouting (Docker
-    # networks do not carry it, and the nodes connect explicitly).
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    # zenohd from the lab's file: listen on 7447, no scouting, user/password, the ACL.
+    # (zenohd starts its REST plugin only with --rest-http-port; keep it off: its HTTP
+    # puts would come from inside the router, where no ACL subject applies.)
+    command: ["-c", "/etc/zenoh/zenoh-router.json5"]
+    volumes:
+      - ./zenoh-router.json5:/etc/zenoh/zenoh-router.json5:ro
+      - ./zenoh-users.txt:/etc/zenoh/zenoh-users.txt:ro
     ports:
       - "127.0.0.1:7447:7447"
 
@@ -35,22 +43,30 @@ services:
     command:
       - --node=rig-a
       - --listen=0.0.0.0:8080
+      - --zenoh-config=/etc/pendulab/zenoh.json5
       - --zenoh-connect=tcp/router:7447
+      # only through the router (the image listens on 0.0.0.0): its ACL is the gate
+      - --zenoh-listen=tcp/127.0.0.1:7447
     ports:
       - "127.0.0.1:8081:8080"
     volumes:
       - rig-a-data:/var/lib/pendulab
+      - ./zenoh-rig-a.json5:/etc/pendulab/zenoh.json5:ro
 
   rig-b:
     <<: *pendulab
     command:
       - --node=rig-b
       - --listen=0.0.0.0:8080
+      - --zenoh-config=/etc/pendulab/zenoh.json5
       - --zenoh-connect=tcp/router:7447
+      # only through the router (the image listens on 0.0.0.0): its ACL is the gate
+      - --zenoh-listen=tcp/127.0.0.1:7447
     ports:
       - "127.0.0.1:8082:8080"
     volumes:
       - rig-b-data:/var/lib/pendulab
+      - ./zenoh-rig-b.json5:/etc/pendulab/zenoh.json5:ro
 
 volumes:
   rig-a-data:
