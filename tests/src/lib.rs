@@ -150,15 +150,26 @@ impl Server {
 
     /// Same, with the server's log (at `info`) written to `log` instead of the test's stderr.
     pub fn start_logged(data_dir: &Path, extra: &[&str], log: &Path) -> HarnessResult<Server> {
-        Self::spawn(data_dir, extra, Some(log))
+        Self::spawn(data_dir, extra, Some((log, "info")))
     }
 
-    fn spawn(data_dir: &Path, extra: &[&str], log: Option<&Path>) -> HarnessResult<Server> {
+    /// Same, with the log at `level` (a `PENDULAB_LOG` filter, e.g. `debug`): for tests
+    /// that grep the log for what must never be in it.
+    pub fn start_logged_at(
+        data_dir: &Path,
+        extra: &[&str],
+        log: &Path,
+        level: &str,
+    ) -> HarnessResult<Server> {
+        Self::spawn(data_dir, extra, Some((log, level)))
+    }
+
+    fn spawn(data_dir: &Path, extra: &[&str], log: Option<(&Path, &str)>) -> HarnessResult<Server> {
         let bin = server_binary()?;
         let (stderr, level) = match log {
-            Some(path) => (
+            Some((path, level)) => (
                 Stdio::from(std::fs::File::create(path).map_err(|e| format!("log file: {e}"))?),
-                "info",
+                level,
             ),
             None => (Stdio::inherit(), "warn"),
         };

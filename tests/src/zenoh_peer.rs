@@ -50,6 +50,50 @@ pub fn open(config: zenoh::Config) -> HarnessResult<zenoh::Session> {
         .map_err(|e| format!("zenoh open: {e}"))
 }
 
+/// Opens a session, failing after `timeout` rather than waiting on zenoh (a refused
+/// handshake or a retrying connect must end a test, not hang it).
+pub fn open_within(config: zenoh::Config, timeout: Duration) -> HarnessResult<zenoh::Session> {
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        // The receiver may have given up; the session is then dropped (closed) here.
+        let _ = tx.send(open(config));
+    });
+    rx.recv_timeout(timeout)
+        .map_err(|_| format!("zenoh open: no answer within {timeout:?}"))?
+}
+
+/// A file of the repository's `docker/` directory (the sample lab configurations).
+pub fn docker_file(name: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("docker")
+        .join(name)
+}
+
+/// A client of `connect` (listening nowhere, scouting off), starting from the zenoh
+/// JSON5 file `file` when given (e.g. a user and password), opened within `timeout`.
+pub fn client_with(
+    file: Option<&Path>,
+    connect: &str,
+    timeout: Duration,
+) -> HarnessResult<zenoh::Session> {
+    let mut c = match file {
+        Some(f) => zenoh::Config::from_file(f).map_err(|e| format!("{}: {e}", f.display()))?,
+        None => zenoh::Config::default(),
+    };
+    for (k, v) in [
+        ("mode", serde_json::json!("client")),
+        ("listen/endpoints", serde_json::json!([])),
+        ("connect/endpoints", serde_json::json!([connect])),
+        ("scouting/multicast/enabled", serde_json::json!(false)),
+        ("scouting/gossip/enabled", serde_json::json!(false)),
+    ] {
+        c.insert_json5(k, &v.to_string())
+            .map_err(|e| format!("zenoh config {k}: {e}"))?;
+    }
+    open_within(c, timeout)
+}
+
 /// A peer that listens nowhere and connects to `connect`.
 pub fn peer_to(connect: &str) -> HarnessResult<zenoh::Session> {
     open(config("peer", &[], &[connect.to_string()])?)

@@ -20,6 +20,7 @@ mod security;
 mod sessions;
 mod telemetry;
 mod zenoh;
+mod zenoh_acl;
 
 /// Runs tests one at a time (a poisoned lock from a failed test still serializes).
 fn serial() -> MutexGuard<'static, ()> {
