@@ -367,7 +367,7 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            text.contains("--set m2: the document has no member 'm2' (known: controller, loop, maneuver, params, real_time_factor, sensor)"),
+            text.contains("--set m2: the document has no member 'm2' (known: commands, controller, loop, maneuver, params, real_time_factor, sensor)"),
             "{text}"
         );
         assert!(
