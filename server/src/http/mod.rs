@@ -4,6 +4,7 @@
 //!
 //! # Layout
 //! Each module imports only from those listed above it.
+//! - [`web`]: the dashboard's page and assets at `/` and `/assets/…`, embedded at build time.
 //! - [`problem`]: RFC 9457 problem responses, the JSON body extractor and the RFC 7396
 //!   merge-patch body extractor (its media type checked, 415 otherwise).
 //! - [`metrics`]: `/metrics` in the Prometheus text format, and the request counter.
@@ -29,6 +30,7 @@ pub mod openapi;
 pub mod problem;
 pub mod state;
 pub mod tokens;
+pub mod web;
 pub mod ws;
 
 use axum::extract::{DefaultBodyLimit, Path, Query, State};
@@ -141,6 +143,7 @@ pub fn router(state: AppState, max_body_bytes: usize) -> Router {
         ))
         .layer(cors(&state.auth.options().allowed_origins))
         .with_state(state)
+        .merge(web::router()) // after the layers: the page loads before any token is given
 }
 
 /// CORS: off (no headers at all, so other sites' pages cannot read answers) unless

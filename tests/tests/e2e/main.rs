@@ -20,6 +20,7 @@ mod runs;
 mod security;
 mod sessions;
 mod telemetry;
+mod web;
 mod zenoh;
 mod zenoh_acl;
 

@@ -1,0 +1,111 @@
+// The REST client: every request carries `Authorization: Bearer` when a token is set, and
+// every error comes back as an ApiError holding the server's RFC 9457 problem (status,
+// detail, and for a 422 the broken rules by field).
+
+const TOKEN_KEY = 'pendulab.token';
+
+/** The token of this tab (sessionStorage: gone when the tab closes, never in a URL). */
+export function token() {
+  return sessionStorage.getItem(TOKEN_KEY) || '';
+}
+
+export function setToken(t) {
+  if (t) sessionStorage.setItem(TOKEN_KEY, t);
+  else sessionStorage.removeItem(TOKEN_KEY);
+}
+
+/** A failed request: `status`, `problem` (the server's document, when it sent one). */
+export class ApiError extends Error {
+  constructor(status, problem, fallback) {
+    super((problem && (problem.detail || problem.title)) || fallback || `HTTP ${status}`);
+    this.status = status;
+    this.problem = problem || null;
+  }
+
+  /** The broken rules `[{field, message}]` of a validation problem. */
+  get fieldErrors() {
+    return (this.problem && Array.isArray(this.problem.errors)) ? this.problem.errors : [];
+  }
+}
+
+function headers(extra) {
+  const h = { Accept: 'application/json, application/problem+json', ...extra };
+  const t = token();
+  if (t) h.Authorization = `Bearer ${t}`;
+  return h;
+}
+
+/** `fetch` with the token; resolves to the Response, throws ApiError on a non-2xx. */
+export async function raw(method, path, { body, contentType, accept } = {}) {
+  const init = { method, headers: headers(accept ? { Accept: accept } : {}), cache: 'no-store' };
+  if (body !== undefined) {
+    init.headers['Content-Type'] = contentType || 'application/json';
+    init.body = typeof body === 'string' ? body : JSON.stringify(body);
+  }
+  let resp;
+  try {
+    resp = await fetch(path, init);
+  } catch (e) {
+    throw new ApiError(0, null, `the server cannot be reached (${e.message})`);
+  }
+  if (!resp.ok) {
+    let problem = null;
+    const ct = resp.headers.get('Content-Type') || '';
+    if (ct.includes('json')) {
+      try { problem = await resp.json(); } catch { /* a body that is not JSON: status only */ }
+    }
+    throw new ApiError(resp.status, problem, `${method} ${path}: HTTP ${resp.status}`);
+  }
+  return resp;
+}
+
+/** A JSON request; resolves to the parsed body (null for 204). */
+export async function json(method, path, body, contentType) {
+  const resp = await raw(method, path, { body, contentType });
+  if (resp.status === 204) return null;
+  return resp.json();
+}
+
+export const get = (path) => json('GET', path);
+export const post = (path, body) => json('POST', path, body === undefined ? {} : body);
+export const del = (path) => json('DELETE', path);
+/** RFC 7396 merge patch. */
+export const patch = (path, body) => json('PATCH', path, body, 'application/merge-patch+json');
+
+/**
+ * Who the caller is: `{name, role, auth}`. A server without the auth routes (404) admits
+ * everyone, so it reads as an admin without auth.
+ */
+export async function whoami() {
+  try {
+    return await get('/api/v1/whoami');
+  } catch (e) {
+    if (e.status === 404) return { name: 'anonymous', role: 'admin', auth: false };
+    throw e;
+  }
+}
+
+const RANK = { observer: 0, operator: 1, admin: 2 };
+
+/** Whether `who` may do what `role` may. */
+export function atLeast(who, role) {
+  return who && (RANK[who.role] ?? -1) >= RANK[role];
+}
+
+/** Saves a response body as a file (downloads need the token, so no plain link). */
+export async function download(path, filename) {
+  const resp = await raw('GET', path, { accept: '*/*' });
+  const blob = await resp.blob();
+  const url = URL.createObjectURL(blob);
+  const a = document.createElement('a');
+  a.href = url;
+  a.download = filename;
+  document.body.append(a);
+  a.click();
+  a.remove();
+  // The click has started the download; the object URL can go after this task.
+  setTimeout(() => URL.revokeObjectURL(url), 10_000);
+}
+
+/** Path segment of an id (ids are server-made, but never trusted into a URL raw). */
+export const seg = encodeURIComponent;

@@ -1,0 +1,223 @@
+// The live view of a session: the three panels fed by the WebSocket stream, the drawing
+// of the links, and the loop's statistics.
+//
+// Bounded by construction: the server decimates to about DISPLAY_HZ samples per simulated
+// second, each sample goes into preallocated rings of WINDOW_S × DISPLAY_HZ rows, and the
+// plots are redrawn at most REDRAW_HZ times a second from the rings — however long the
+// run, the page holds the same arrays.
+
+import * as api from '../api.js';
+import { h, fmt } from '../dom.js';
+import { Ring } from '../ring.js';
+import { Stream } from '../stream.js';
+import { threePanels } from '../plots.js';
+import { PendulumDrawing } from '../drawing.js';
+import { parseNumber } from '../forms.js';
+
+/** Seconds of simulated time the live plots show. */
+export const WINDOW_S = 30;
+/** Samples per simulated second kept for display (the server decimates to this). */
+export const DISPLAY_HZ = 100;
+/** Plot redraws per wall second, at most. */
+const REDRAW_HZ = 20;
+/** Messages per second the server batches the stream into. */
+const BATCH_HZ = 25;
+
+const T = 0;
+const TH1 = 1;
+const R1 = 2;
+const TH2 = 3;
+const U = 4;
+
+export class LivePanel {
+  constructor(ctx, info, { onEvent }) {
+    this.ctx = ctx;
+    this.info = info;
+    this.onEvent = onEvent;
+    this.ring = new Ring(WINDOW_S * DISPLAY_HZ, 5);
+    this.row = new Float64Array(5);
+    this.dirty = false;
+    this.lastDraw = 0;
+    this.raf = 0;
+    this.frames = 0;
+    this.samples = 0;
+    this.lastK = -1;
+    this.redraws = 0;
+    this.el = h('section.live-col', { 'aria-label': 'Live run' });
+    this.plotBox = h('div.plot-box');
+    this.drawing = new PendulumDrawing(250, info.config.params.l1, info.config.params.l2);
+    this.readout = {};
+    const cell = (key, label, unit) => {
+      this.readout[key] = h('dd', { dataset: { live: key } }, '—');
+      return [h('dt', label, unit ? h('span.unit', ` (${unit})`) : null), this.readout[key]];
+    };
+    this.streamState = h('p.stream-state', { role: 'status' }, 'connecting…');
+    this.stats = {};
+    const stat = (key, label, unit) => {
+      this.stats[key] = h('dd', { dataset: { stat: key } }, '—');
+      return [h('dt', label, unit ? h('span.unit', ` (${unit})`) : null), this.stats[key]];
+    };
+    const refControl = ctx.canOperate ? this.referenceControl() : null;
+    this.el.append(
+      this.plotBox,
+      h('div.side',
+        h('figure.drawing', this.drawing.canvas, h('figcaption', 'Links 1 (blue) and 2 (orange); dashed: reference θ₁')),
+        h('div.numbers',
+          h('dl.readout', cell('t', 't', 's'), cell('theta1', 'θ₁', 'rad'), cell('r1', 'r₁', 'rad'), cell('theta2', 'θ₂', 'rad'), cell('u', 'u', 'N·m')),
+          refControl,
+          h('h3', 'Loop'),
+          h('dl.stats',
+            stat('steps', 'steps'), stat('misses', 'deadline misses'), stat('p99', 'period p99', 'µs'),
+            stat('late', 'lateness p99', 'µs'), stat('drops', 'queue drops'), stat('stream', 'stream drops'),
+            stat('backlog', 'recorder backlog')),
+          this.streamState)));
+    this.drawing.draw(info.config.maneuver.initial[0], info.config.maneuver.initial[2], info.config.maneuver.final[0], 0);
+  }
+
+  /** Moves the final reference of the running controller (WebSocket `set_reference`). */
+  referenceControl() {
+    const input = h('input#live-ref', { type: 'text', inputmode: 'decimal', name: 'theta1', 'aria-describedby': 'live-ref-help', autocomplete: 'off' });
+    const help = h('p.help#live-ref-help', 'New final θ₁ (rad) for the running controller');
+    const btn = h('button', { type: 'submit' }, 'Set reference');
+    const f = h('form.ref-form', { 'aria-label': 'Set reference' }, h('label', { for: 'live-ref' }, 'final θ₁ (rad)'), input, btn, help);
+    f.addEventListener('submit', (e) => {
+      e.preventDefault();
+      const v = parseNumber(input.value);
+      if (typeof v !== 'number' || !Number.isFinite(v)) { help.textContent = 'must be a number (pi allowed: 3*pi/4)'; return; }
+      help.textContent = 'New final θ₁ (rad) for the running controller';
+      if (!this.stream || !this.stream.send({ type: 'set_reference', theta1: v })) help.textContent = 'the stream is not connected';
+    });
+    this.refForm = f;
+    return f;
+  }
+
+  configure(info) {
+    this.info = info;
+    this.drawing.setLengths(info.config.params.l1, info.config.params.l2);
+  }
+
+  state(info) {
+    this.info = info;
+    if (this.refForm) this.refForm.hidden = !(info.state === 'running' || info.state === 'paused');
+  }
+
+  start() {
+    this.plots = threePanels(this.plotBox, { windowS: WINDOW_S, height: 165, label: 'Live' });
+    const ts = this.info.config.loop.ts;
+    const decimation = Math.max(1, Math.round(1 / (ts * DISPLAY_HZ)));
+    this.stream = new Stream(this.info.id, { batchHz: BATCH_HZ, decimation, fields: 'k,t,x,r,u' }, {
+      frames: (m) => this.frames_(m),
+      event: (m) => {
+        if (m.event === 'run_started') this.reset();
+        this.onEvent(m);
+      },
+      dropped: (n) => { this.stats.stream.textContent = String(n); },
+      reply: (m) => {
+        if (m.type === 'error') this.streamState.textContent = `stream: ${m.message}`;
+        if (m.type === 'ack' && m.command === 'set_reference' && this.refForm) {
+          this.refForm.querySelector('.help').textContent = 'Reference moved.';
+        }
+      },
+      status: (text, ok) => {
+        this.streamState.textContent = text;
+        this.streamState.classList.toggle('bad', !ok);
+      },
+    });
+    this.empty();
+    this.stream.open();
+    this.state(this.info);
+    const tick = (now) => {
+      this.raf = requestAnimationFrame(tick);
+      if (!this.dirty || now - this.lastDraw < 1000 / REDRAW_HZ) return;
+      this.lastDraw = now;
+      this.dirty = false;
+      this.redraw();
+    };
+    this.raf = requestAnimationFrame(tick);
+    this.statsTimer = setInterval(() => this.pollStats(), 1000);
+    this.pollStats();
+    // The last frame of the previous run, if any, so an ended run still shows where it was.
+    api.get(`/api/v1/sessions/${api.seg(this.info.id)}/state`).then((f) => {
+      if (f.x && this.ring.len === 0) {
+        this.drawing.draw(f.x[0], f.x[2], f.r ? f.r[0] : NaN, f.u || 0);
+        this.drawing.canvas.dataset.draws = String(this.drawing.draws);
+      }
+    }).catch(() => {});
+  }
+
+  /** No samples yet: the axes of the whole window, so the page reads as a plot. */
+  empty() {
+    const t = [0, WINDOW_S];
+    const none = [null, null];
+    this.plots.setData(t, none, none, none, none);
+  }
+
+  reset() {
+    this.ring.clear();
+    this.lastK = -1;
+    this.dirty = true;
+  }
+
+  frames_(m) {
+    this.frames++;
+    const ring = this.ring;
+    const row = this.row;
+    for (const s of m.samples) {
+      // A new run (or a reset) starts k again: the old window goes.
+      if (s.k !== undefined && s.k <= this.lastK) ring.clear();
+      this.lastK = s.k === undefined ? this.lastK : s.k;
+      row[T] = s.t;
+      row[TH1] = s.x[0];
+      row[R1] = s.r ? s.r[0] : NaN;
+      row[TH2] = s.x[2];
+      row[U] = s.u;
+      ring.push(row);
+      this.samples++;
+    }
+    this.dirty = true;
+  }
+
+  redraw() {
+    const ring = this.ring;
+    if (ring.len > 0) {
+      const [t, th1, r1, th2, u] = ring.ordered();
+      this.plots.setData(t, th1, r1, th2, u);
+      const lt = ring.last(T);
+      this.drawing.draw(ring.last(TH1), ring.last(TH2), ring.last(R1), ring.last(U));
+      this.drawing.canvas.dataset.draws = String(this.drawing.draws);
+      this.readout.t.textContent = lt.toFixed(2);
+      // For tests and the curious: how much has streamed in, against what is held.
+      this.plotBox.dataset.received = String(this.samples);
+      this.plotBox.dataset.held = String(ring.len);
+      this.plotBox.dataset.redraws = String(++this.redraws);
+      this.readout.theta1.textContent = ring.last(TH1).toFixed(4);
+      this.readout.r1.textContent = ring.last(R1).toFixed(4);
+      this.readout.theta2.textContent = ring.last(TH2).toFixed(4);
+      this.readout.u.textContent = ring.last(U).toFixed(4);
+    } else {
+      this.empty();
+    }
+  }
+
+  async pollStats() {
+    try {
+      const st = await api.get(`/api/v1/sessions/${api.seg(this.info.id)}/stats`);
+      this.stats.steps.textContent = String(st.steps);
+      this.stats.misses.textContent = String(st.deadline_misses + (st.skipped_periods || 0));
+      this.stats.misses.title = `${st.deadline_misses} late steps, ${st.skipped_periods || 0} skipped periods`;
+      this.stats.p99.textContent = fmt(st.period_us.p99, 4);
+      this.stats.p99.title = `target ${fmt(st.target_period_us, 4)} µs, p50 ${fmt(st.period_us.p50, 4)}, max ${fmt(st.period_us.max, 4)}`;
+      this.stats.late.textContent = fmt(st.lateness_us.p99, 4);
+      this.stats.drops.textContent = String(st.queue_drops);
+      this.stats.backlog.textContent = String(st.recorder_backlog);
+      if (this.stats.stream.textContent === '—') this.stats.stream.textContent = '0';
+    } catch { /* the next poll tries again */ }
+  }
+
+  stop() {
+    cancelAnimationFrame(this.raf);
+    clearInterval(this.statsTimer);
+    if (this.stream) this.stream.close();
+    if (this.plots) this.plots.destroy();
+  }
+}
