@@ -165,6 +165,54 @@ pub fn log_safe(text: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// Text heavy in what forges log lines: newlines, escapes, C1 controls, long runs.
+    fn hostile_text() -> impl Strategy<Value = String> {
+        let c = prop_oneof![
+            4 => any::<char>(),
+            2 => prop::char::range('\u{0}', '\u{1f}'),
+            1 => prop::char::range('\u{7f}', '\u{9f}'),
+            1 => Just('\n'),
+            1 => Just('\\'),
+        ];
+        prop_oneof![
+            4 => prop::collection::vec(c, 0..400).prop_map(|v| v.into_iter().collect()),
+            1 => (1usize..5000, any::<char>()).prop_map(|(n, c)| std::iter::repeat_n(c, n).collect()),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig {
+            cases: 1024,
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
+
+        /// No control character survives, the length is bounded whatever comes in, and the
+        /// text is the client's own: its first characters (controls escaped), then, if it
+        /// was longer, a mark with its full length.
+        #[test]
+        fn logged_text_is_escaped_bounded_and_faithful(text in hostile_text()) {
+            let safe = log_safe(&text);
+            prop_assert!(!safe.chars().any(char::is_control), "{:?}", safe);
+            // A control character escapes to at most 6 (`\u{9f}`), others take at most 4 bytes.
+            prop_assert!(safe.len() <= MAX_LOGGED_TEXT * 6 + 40, "{} bytes", safe.len());
+            let kept: String = text
+                .chars()
+                .take(MAX_LOGGED_TEXT)
+                .flat_map(|c| {
+                    let e: Vec<char> = if c.is_control() { c.escape_default().collect() } else { vec![c] };
+                    e
+                })
+                .collect();
+            if text.chars().count() > MAX_LOGGED_TEXT {
+                prop_assert_eq!(safe, format!("{kept}… ({} bytes in all)", text.len()));
+            } else {
+                prop_assert_eq!(safe, kept);
+            }
+        }
+    }
 
     #[test]
     fn roles_are_ordered_and_round_trip() {

@@ -2,14 +2,14 @@
 //! translates to [`pendulab_lab::devices::Devices`] or [`pendulab_lab::session::Sessions`];
 //! errors are the lab's, as problem documents naming the field.
 
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::{Method, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{delete, get, post};
 use axum::Json;
 use pendulab_protocol::rig::{CreateDevice, DeviceList};
 
-use super::problem::{ApiError, ApiJson};
+use super::problem::{ApiError, ApiJson, PathParam};
 use super::{Api, AppState};
 
 type ApiResult<T> = Result<T, ApiError>;
@@ -43,19 +43,19 @@ async fn list(State(st): State<AppState>) -> ApiResult<Json<DeviceList>> {
     }))
 }
 
-async fn get_one(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn get_one(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.devices.get(&id)?).into_response())
 }
 
-async fn remove(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<StatusCode> {
+async fn remove(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<StatusCode> {
     st.lab.devices.delete(&id).await?;
     Ok(StatusCode::NO_CONTENT)
 }
 
-async fn connect(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn connect(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.devices.connect(&id).await?).into_response())
 }
 
-async fn estop(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn estop(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.estop(&id).await?).into_response())
 }

@@ -579,73 +579,28 @@ impl Conn {
     }
 
     async fn command(&mut self, text: &str) -> ConnResult {
-        let v: Value = match serde_json::from_str(text) {
-            Ok(v) => v,
-            Err(e) => {
-                return self
-                    .status(ERROR, format!("malformed JSON message: {e}"))
-                    .await
+        match parse_op(text) {
+            Ok(ClientOp::Subscribe(subs)) => {
+                for (id, channel) in subs {
+                    if let Err((level, e)) = self.subscribe(id, channel) {
+                        self.status(level, e).await?;
+                    }
+                }
+                Ok(())
             }
-        };
-        let Some(op) = v.get("op").and_then(Value::as_str).map(str::to_string) else {
-            return self
-                .status(ERROR, "a JSON message needs a string field 'op'".into())
-                .await;
-        };
-        match op.as_str() {
-            "subscribe" => match serde_json::from_value::<SubscribeMsg>(v) {
-                Ok(m) => {
-                    for req in m.subscriptions {
-                        if let Err((level, e)) = self.subscribe(req.id, req.channel_id) {
-                            self.status(level, e).await?;
+            Ok(ClientOp::Unsubscribe(ids)) => {
+                for id in ids {
+                    match self.by_client_id.get(&id).copied() {
+                        Some(key) => self.drop_sub(key),
+                        None => {
+                            self.status(WARNING, format!("no subscription {id} to end"))
+                                .await?
                         }
                     }
-                    Ok(())
                 }
-                Err(e) => {
-                    self.status(ERROR, format!("malformed subscribe: {e}"))
-                        .await
-                }
-            },
-            "unsubscribe" => match serde_json::from_value::<UnsubscribeMsg>(v) {
-                Ok(m) => {
-                    for id in m.subscription_ids {
-                        match self.by_client_id.get(&id).copied() {
-                            Some(key) => self.drop_sub(key),
-                            None => {
-                                self.status(WARNING, format!("no subscription {id} to end"))
-                                    .await?
-                            }
-                        }
-                    }
-                    Ok(())
-                }
-                Err(e) => {
-                    self.status(ERROR, format!("malformed unsubscribe: {e}"))
-                        .await
-                }
-            },
-            other => {
-                let capability = match other {
-                    "advertise" | "unadvertise" => Some("clientPublish"),
-                    "getParameters" | "setParameters" => Some("parameters"),
-                    "subscribeParameterUpdates" | "unsubscribeParameterUpdates" => {
-                        Some("parametersSubscribe")
-                    }
-                    "subscribeConnectionGraph" | "unsubscribeConnectionGraph" => {
-                        Some("connectionGraph")
-                    }
-                    "fetchAsset" => Some("assets"),
-                    _ => None,
-                };
-                let message = match capability {
-                    Some(c) => format!(
-                        "op '{other}' needs the '{c}' capability, which this server does not offer"
-                    ),
-                    None => format!("unknown op '{other}'"),
-                };
-                self.status(ERROR, message).await
+                Ok(())
             }
+            Err(message) => self.status(ERROR, message).await,
         }
     }
 
@@ -695,6 +650,70 @@ impl Conn {
     }
 }
 
+/// A client's JSON text message, parsed: what a connection carries out.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) enum ClientOp {
+    /// `subscribe`: (the client's subscription id, channel id) pairs, in order.
+    Subscribe(Vec<(u32, u32)>),
+    /// `unsubscribe`: the client's subscription ids, in order.
+    Unsubscribe(Vec<u32>),
+}
+
+/// Parses one JSON text message of a Foxglove client, or says why not (the text of an
+/// error status): not JSON, no string `op`, an op this server does not offer, or a
+/// malformed `subscribe`/`unsubscribe`, naming the member (`subscriptions[0].channelId`).
+pub(crate) fn parse_op(text: &str) -> Result<ClientOp, String> {
+    let v: Value =
+        serde_json::from_str(text).map_err(|e| format!("malformed JSON message: {e}"))?;
+    let Some(op) = v.get("op").and_then(Value::as_str).map(str::to_string) else {
+        return Err("a JSON message needs a string field 'op'".into());
+    };
+    fn members<T: serde::de::DeserializeOwned>(v: Value, op: &str) -> Result<T, String> {
+        serde_path_to_error::deserialize(v).map_err(|e| match e.path().to_string() {
+            // At the top the message names the member itself (`missing field …`).
+            at if at == "." => format!("malformed {op}: {}", e.into_inner()),
+            at => format!("malformed {op}: {at}: {}", e.into_inner()),
+        })
+    }
+    match op.as_str() {
+        "subscribe" => members::<SubscribeMsg>(v, &op).map(|m| {
+            ClientOp::Subscribe(
+                m.subscriptions
+                    .into_iter()
+                    .map(|r| (r.id, r.channel_id))
+                    .collect(),
+            )
+        }),
+        "unsubscribe" => {
+            members::<UnsubscribeMsg>(v, &op).map(|m| ClientOp::Unsubscribe(m.subscription_ids))
+        }
+        other => {
+            let capability = match other {
+                "advertise" | "unadvertise" => Some("clientPublish"),
+                "getParameters" | "setParameters" => Some("parameters"),
+                "subscribeParameterUpdates" | "unsubscribeParameterUpdates" => {
+                    Some("parametersSubscribe")
+                }
+                "subscribeConnectionGraph" | "unsubscribeConnectionGraph" => {
+                    Some("connectionGraph")
+                }
+                "fetchAsset" => Some("assets"),
+                _ => None,
+            };
+            Err(match capability {
+                Some(c) => format!(
+                    "op '{other}' needs the '{c}' capability, which this server does not offer"
+                ),
+                // The client's own text, cut and escaped: a status may end up in its log.
+                None => format!(
+                    "unknown op '{}'",
+                    pendulab_protocol::access::log_safe(other)
+                ),
+            })
+        }
+    }
+}
+
 fn event_text(e: &EventMsg) -> String {
     let what = match e.event {
         EventKind::RunStarted => "run_started",
@@ -715,6 +734,177 @@ fn event_text(e: &EventMsg) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+    use serde_json::json;
+
+    /// A value of any JSON type, often one an id field could almost take.
+    fn id_value() -> impl Strategy<Value = Value> {
+        prop_oneof![
+            4 => any::<u32>().prop_map(Value::from),
+            1 => any::<i64>().prop_map(Value::from),
+            1 => Just(json!(u64::MAX)),
+            1 => Just(json!(4_294_967_296u64)),
+            1 => Just(json!(-1)),
+            1 => Just(json!(1.5)),
+            1 => Just(json!(1e300)),
+            1 => Just(json!("1")),
+            1 => Just(Value::Null),
+            1 => Just(json!([1])),
+        ]
+    }
+
+    /// Client messages: mostly the two ops this server takes, with members right and wrong,
+    /// and ops it does not offer or does not know.
+    fn message() -> impl Strategy<Value = String> {
+        let op = prop_oneof![
+            4 => Just(json!("subscribe")),
+            3 => Just(json!("unsubscribe")),
+            1 => Just(json!("advertise")),
+            1 => Just(json!("fetchAsset")),
+            1 => ".{0,300}".prop_map(Value::from),
+            1 => Just(json!(1)),
+            1 => Just(Value::Null),
+        ];
+        let sub = prop_oneof![
+            3 => (any::<u32>(), any::<u32>()).prop_map(|(id, ch)| json!({"id": id, "channelId": ch})),
+            1 => prop::collection::btree_map(
+                prop_oneof![Just("id".to_string()), Just("channelId".to_string()), ".{0,6}"],
+                id_value(),
+                0..4,
+            )
+            .prop_map(|m| Value::Object(m.into_iter().collect())),
+        ];
+        let id = prop_oneof![3 => any::<u32>().prop_map(Value::from), 1 => id_value()];
+        let list = prop_oneof![
+            4 => prop::collection::vec(sub, 0..6).prop_map(Value::Array),
+            3 => prop::collection::vec(id, 0..6).prop_map(Value::Array),
+            1 => id_value(),
+        ];
+        let member = prop_oneof![
+            Just("subscriptions".to_string()),
+            Just("subscriptionIds".to_string()),
+            ".{0,8}",
+        ];
+        let doc = (
+            prop::option::weighted(0.9, op),
+            prop::collection::btree_map(member, list, 0..3),
+        )
+            .prop_map(|(op, mut m)| {
+                let mut o: serde_json::Map<String, Value> =
+                    std::mem::take(&mut m).into_iter().collect();
+                if let Some(op) = op {
+                    o.insert("op".into(), op);
+                }
+                Value::Object(o).to_string()
+            });
+        let subscribe = prop::collection::vec((any::<u32>(), any::<u32>()), 0..6).prop_map(|p| {
+            let subs: Vec<Value> = p
+                .iter()
+                .map(|(i, c)| json!({"id": i, "channelId": c}))
+                .collect();
+            json!({"op": "subscribe", "subscriptions": subs}).to_string()
+        });
+        let unsubscribe = prop::collection::vec(any::<u32>(), 0..6)
+            .prop_map(|ids| json!({"op": "unsubscribe", "subscriptionIds": ids}).to_string());
+        prop_oneof![
+            6 => doc,
+            2 => subscribe,
+            1 => unsubscribe,
+            1 => ".{0,64}",
+            1 => prop::collection::vec(any::<u8>(), 0..64)
+                .prop_map(|b| String::from_utf8_lossy(&b).into_owned()),
+            // A message cut anywhere.
+            1 => (Just(r#"{"op":"subscribe","subscriptions":[{"id":1,"channelId":2}]}"#), 0usize..60)
+                .prop_map(|(t, n)| t[..n].to_string()),
+        ]
+    }
+
+    /// The (id, channelId) pairs a document holds, if every entry has u32s for both.
+    fn pairs_of(doc: &Value) -> Option<Vec<(u32, u32)>> {
+        let u32_of = |v: &Value| v.as_u64().and_then(|n| u32::try_from(n).ok());
+        doc.get("subscriptions")?
+            .as_array()?
+            .iter()
+            .map(|s| Some((u32_of(s.get("id")?)?, u32_of(s.get("channelId")?)?)))
+            .collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig {
+            cases: 1024,
+            failure_persistence: None,
+            rng_algorithm: proptest::test_runner::RngAlgorithm::ChaCha,
+            ..ProptestConfig::default()
+        })]
+
+        /// Any text: an op exactly when the document is one, else a status that says what
+        /// is wrong (syntax, the `op`, the member by name), bounded where it echoes the op.
+        #[test]
+        fn client_ops_parse_or_say_why(text in message()) {
+            let doc: Option<Value> = serde_json::from_str(&text).ok();
+            let op = doc.as_ref().and_then(|d| d.get("op")).and_then(Value::as_str);
+            match parse_op(&text) {
+                Ok(ClientOp::Subscribe(p)) => {
+                    prop_assert_eq!(op, Some("subscribe"));
+                    prop_assert_eq!(Some(p), doc.as_ref().and_then(pairs_of));
+                }
+                Ok(ClientOp::Unsubscribe(ids)) => {
+                    prop_assert_eq!(op, Some("unsubscribe"));
+                    let want: Option<Vec<u32>> = doc
+                        .as_ref()
+                        .and_then(|d| d.get("subscriptionIds"))
+                        .and_then(Value::as_array)
+                        .and_then(|a| a.iter().map(|v| v.as_u64().and_then(|n| u32::try_from(n).ok())).collect());
+                    prop_assert_eq!(Some(ids), want);
+                }
+                Err(m) => match (&doc, op) {
+                    (None, _) => prop_assert!(m.starts_with("malformed JSON message: "), "{}", m),
+                    (Some(_), None) => prop_assert_eq!(m, "a JSON message needs a string field 'op'"),
+                    (Some(d), Some(o @ ("subscribe" | "unsubscribe"))) => {
+                        prop_assert!(m.starts_with(&format!("malformed {o}: ")), "{}", m);
+                        // The member, by its path or in serde's own words.
+                        prop_assert!(
+                            m.contains("subscriptions") || m.contains("subscriptionIds") || m.contains('`'),
+                            "{} → {}", d, m
+                        );
+                        if o == "subscribe" {
+                            prop_assert!(pairs_of(d).is_none(), "{} refused: {}", d, m);
+                        }
+                    }
+                    (Some(_), Some(o)) => {
+                        prop_assert!(m.contains("capability") || m.starts_with("unknown op '"), "{}", m);
+                        let limit = pendulab_protocol::access::MAX_LOGGED_TEXT * 6 + 64;
+                        prop_assert!(m.len() <= limit, "{} bytes for op of {}", m.len(), o.len());
+                    }
+                },
+            }
+        }
+    }
+
+    #[test]
+    fn client_ops_name_the_member_that_is_wrong() {
+        assert_eq!(
+            parse_op(
+                r#"{"op":"subscribe","subscriptions":[{"id":1,"channelId":2},{"id":3,"channelId":4}]}"#
+            ),
+            Ok(ClientOp::Subscribe(vec![(1, 2), (3, 4)]))
+        );
+        assert_eq!(
+            parse_op(r#"{"op":"subscribe","subscriptions":[{"id":1,"channelId":"x"}]}"#),
+            Err("malformed subscribe: subscriptions[0].channelId: invalid type: string \"x\", expected u32".into())
+        );
+        assert_eq!(
+            parse_op(r#"{"op":"subscribe"}"#),
+            Err("malformed subscribe: missing field `subscriptions`".into())
+        );
+        assert_eq!(
+            parse_op(r#"{"op":"unsubscribe","subscriptionIds":[-1]}"#),
+            Err("malformed unsubscribe: subscriptionIds[0]: invalid value: integer `-1`, expected u32".into())
+        );
+        let long = format!(r#"{{"op":"{}\n"}}"#, "x".repeat(10_000));
+        let m = parse_op(&long).expect_err("unknown");
+        assert!(m.len() < 300 && !m.contains('\n'), "{m}");
+    }
 
     #[test]
     fn schema_describes_the_payload_exactly() {

@@ -28,7 +28,7 @@ pub mod state;
 pub mod tokens;
 pub mod ws;
 
-use axum::extract::{DefaultBodyLimit, Path, Query, State};
+use axum::extract::{DefaultBodyLimit, Query, State};
 use axum::http::{header, Method, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{delete, get, patch, post, put, MethodRouter};
@@ -38,7 +38,7 @@ use pendulab_protocol::session::{AnalysisRequest, CreateSession, SessionList, Si
 use pendulab_protocol::{ControllerSpec, LoopSpec, Maneuver, PendulumParams, SensorSpec};
 use serde::Deserialize;
 
-use problem::{ApiError, ApiJson, BodyLimit, MergePatch};
+use problem::{ApiError, ApiJson, BodyLimit, MergePatch, PathParam};
 pub use state::AppState;
 
 /// The router plus the list of (method, path) it registered, for the OpenAPI check.
@@ -119,7 +119,8 @@ pub fn served_routes() -> Vec<(String, String)> {
     routes().routes
 }
 
-/// The application: routes, auth hook, metrics, body limit, a problem for unknown routes.
+/// The application: routes, auth hook, metrics, body limit, a problem for unknown routes
+/// and for known paths asked with a method they do not take.
 pub fn router(state: AppState, max_body_bytes: usize) -> Router {
     routes()
         .router
@@ -128,6 +129,13 @@ pub fn router(state: AppState, max_body_bytes: usize) -> Router {
                 what: "route",
                 id: "(no such route)".into(),
             }
+        })
+        // After every route: axum sets it on the routes registered so far. Its own 405
+        // has an empty body; every refusal here is a problem document (`Allow` is kept).
+        .method_not_allowed_fallback(|method: Method| async move {
+            ApiError::MethodNotAllowed(format!(
+                "this path does not take {method}; the Allow header lists what it takes"
+            ))
         })
         .layer(axum::middleware::from_fn_with_state(state.clone(), guard))
         .layer(DefaultBodyLimit::max(max_body_bytes))
@@ -186,13 +194,13 @@ async fn list_sessions(State(st): State<AppState>) -> ApiResult<Json<SessionList
     }))
 }
 
-async fn get_session(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn get_session(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.get(&id)?).into_response())
 }
 
 async fn delete_session(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
 ) -> ApiResult<StatusCode> {
     st.lab.sessions.delete(&id).await?;
     Ok(StatusCode::NO_CONTENT)
@@ -209,7 +217,7 @@ async fn put_part(st: AppState, id: String, part: Part) -> ApiResult<Response> {
 
 async fn patch_session(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     MergePatch(body): MergePatch,
 ) -> ApiResult<Response> {
     match st.lab.sessions.patch(&id, &body)? {
@@ -224,13 +232,13 @@ async fn list_presets() -> Json<pendulab_protocol::presets::PresetList> {
     Json(pendulab_lab::lab::presets())
 }
 
-async fn get_preset(Path(name): Path<String>) -> ApiResult<Response> {
+async fn get_preset(PathParam(name): PathParam) -> ApiResult<Response> {
     Ok(Json(pendulab_lab::lab::preset(&name)?).into_response())
 }
 
 async fn put_params(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     ApiJson(p): ApiJson<PendulumParams>,
 ) -> ApiResult<Response> {
     put_part(st, id, Part::Params(p)).await
@@ -238,7 +246,7 @@ async fn put_params(
 
 async fn put_controller(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     ApiJson(c): ApiJson<ControllerSpec>,
 ) -> ApiResult<Response> {
     put_part(st, id, Part::Controller(c)).await
@@ -246,7 +254,7 @@ async fn put_controller(
 
 async fn put_maneuver(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     ApiJson(m): ApiJson<Maneuver>,
 ) -> ApiResult<Response> {
     put_part(st, id, Part::Maneuver(m)).await
@@ -254,7 +262,7 @@ async fn put_maneuver(
 
 async fn put_sensor(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     ApiJson(s): ApiJson<SensorSpec>,
 ) -> ApiResult<Response> {
     put_part(st, id, Part::Sensor(s)).await
@@ -262,43 +270,43 @@ async fn put_sensor(
 
 async fn put_loop(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     ApiJson(l): ApiJson<LoopSpec>,
 ) -> ApiResult<Response> {
     put_part(st, id, Part::Loop(l)).await
 }
 
-async fn start(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn start(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.start(&id).await?).into_response())
 }
 
-async fn stop(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn stop(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.stop(&id).await?).into_response())
 }
 
-async fn pause(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn pause(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.pause_resume(&id, true)?).into_response())
 }
 
-async fn resume(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn resume(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.pause_resume(&id, false)?).into_response())
 }
 
-async fn reset(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn reset(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.reset(&id)?).into_response())
 }
 
-async fn frame(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn frame(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.frame(&id)?).into_response())
 }
 
-async fn stats(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn stats(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.stats(&id)?).into_response())
 }
 
 async fn session_analysis(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
 ) -> ApiResult<Response> {
     Ok(Json(st.lab.session_analysis(&id).await?).into_response())
 }
@@ -350,7 +358,7 @@ async fn list_runs(
     Ok(Json(st.lab.runs(q.session, limit, offset).await?).into_response())
 }
 
-async fn get_run(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn get_run(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.run(&id).await?).into_response())
 }
 
@@ -362,7 +370,7 @@ struct SamplesQuery {
 
 async fn run_samples(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     q: Result<Query<SamplesQuery>, axum::extract::rejection::QueryRejection>,
 ) -> ApiResult<Response> {
     let Query(q) = q.map_err(bad_query)?;

@@ -1,7 +1,8 @@
 //! RFC 9457 problem responses, and the JSON body extractor that turns every malformed,
 //! misspelt or oversized body into one.
 
-use axum::extract::{FromRequest, Request};
+use axum::extract::{FromRequest, FromRequestParts, Path, Request};
+use axum::http::request::Parts;
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 pub use pendulab_lab::body::BodyPrefix;
@@ -81,6 +82,12 @@ pub enum ApiError {
     /// A WebSocket route was asked without a WebSocket upgrade (426).
     #[error("{0}")]
     UpgradeRequired(String),
+    /// A path parameter that cannot be read (not UTF-8 once percent-decoded) (400).
+    #[error("{0}")]
+    BadPath(String),
+    /// The path is served, but not with this method (405; the router adds `Allow`).
+    #[error("{0}")]
+    MethodNotAllowed(String),
 }
 
 impl ApiError {
@@ -97,6 +104,8 @@ impl ApiError {
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::UpgradeRequired(_) => StatusCode::UPGRADE_REQUIRED,
+            ApiError::MethodNotAllowed(_) => StatusCode::METHOD_NOT_ALLOWED,
+            ApiError::BadPath(_) => StatusCode::BAD_REQUEST,
         }
     }
 
@@ -118,6 +127,8 @@ impl ApiError {
                 ("unsupported-media-type", "Unsupported media type")
             }
             ApiError::UpgradeRequired(_) => ("upgrade-required", "WebSocket upgrade required"),
+            ApiError::MethodNotAllowed(_) => ("method-not-allowed", "Method not allowed"),
+            ApiError::BadPath(_) => ("bad-path", "Malformed path"),
         };
         let errors = match self {
             ApiError::Validation(v) => v.errors.clone(),
@@ -236,6 +247,21 @@ where
         }
         let bytes = body_bytes(req, state).await?;
         parse_body::<T>(&bytes).map(ApiJson)
+    }
+}
+
+/// The one parameter of a path (`{id}`, `{name}`): percent-decoded, and a problem (400)
+/// when that is not UTF-8, where axum's own extractor answers in plain text.
+pub struct PathParam(pub String);
+
+impl<S: Send + Sync> FromRequestParts<S> for PathParam {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        match Path::<String>::from_request_parts(parts, state).await {
+            Ok(Path(p)) => Ok(PathParam(p)),
+            Err(e) => Err(ApiError::BadPath(e.body_text())),
+        }
     }
 }
 

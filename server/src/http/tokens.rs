@@ -1,7 +1,7 @@
 //! Token management (`/api/v1/tokens`, admin only) and the caller's own identity
 //! (`/api/v1/whoami`). Each handler only translates to [`pendulab_lab::tokens::Tokens`].
 
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::{Method, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{delete, get, post};
@@ -10,7 +10,7 @@ use pendulab_lab::access::Principal;
 use pendulab_protocol::access::{CreateToken, TokenList, WhoAmI};
 
 use super::auth::Caller;
-use super::problem::{ApiError, ApiJson};
+use super::problem::{ApiError, ApiJson, PathParam};
 use super::{Api, AppState};
 
 type ApiResult<T> = Result<T, ApiError>;
@@ -49,7 +49,7 @@ async fn list(State(st): State<AppState>) -> Json<TokenList> {
     })
 }
 
-async fn revoke(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<StatusCode> {
+async fn revoke(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<StatusCode> {
     let lab = st.lab.clone();
     tokio::task::spawn_blocking(move || lab.tokens.revoke(&id))
         .await

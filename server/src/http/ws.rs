@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use axum::extract::rejection::QueryRejection;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
-use axum::extract::{Path, Query, State};
+use axum::extract::{Query, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use axum::Extension;
@@ -26,7 +26,7 @@ use pendulab_protocol::SCHEMA_VERSION;
 use serde::{Deserialize, Serialize};
 
 use super::auth::{self, Caller, StreamPlace};
-use super::problem::ApiError;
+use super::problem::{ApiError, PathParam};
 use super::state::AppState;
 use pendulab_lab::access::Principal;
 use pendulab_lab::external::ObservationFrame;
@@ -125,7 +125,7 @@ pub fn tune_socket(tcp: &mut tokio::net::TcpStream) {
 /// The route's handler.
 pub async fn stream(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     Extension(caller): Extension<Caller>,
     q: Result<Query<StreamQuery>, QueryRejection>,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
