@@ -15,10 +15,11 @@
 //!   byte for byte what it showed before.
 //!
 //! A request that succeeds may change the lab; [`Fixture::settle`] then puts it back to the
-//! known fixture (an idle session of the operator, a paused session of the admin, the four
+//! known fixture (an idle session of the operator, a paused session of the admin, its
 //! tokens, no devices), so the next request meets the same lab and no session runs on its
 //! own between two snapshots. Runs are seeded and bounded ([`CASES`] per property, no
-//! failure file), so CI sees the same requests every time.
+//! failure file), so CI sees the same requests every time; `HOSTILE_SEED`, `HOSTILE_CASES`
+//! and `HOSTILE_TRACE` (each request's status) are for exploring by hand.
 
 // Tests: a failed unwrap is a failed test, with its message.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -195,7 +196,7 @@ impl Fixture {
         f
     }
 
-    /// Whether session `s` is the fixture's `want`-state session, untouched.
+    /// Whether session `s` is a fixture session of `owner` in `state`, untouched.
     fn intact(&self, s: &SessionInfo, state: SessionState, owner: &str) -> bool {
         s.state == state
             && s.config == self.config

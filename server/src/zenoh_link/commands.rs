@@ -180,8 +180,7 @@ mod tests {
     /// Payloads of every shape: the three commands' own, changed (a value retyped or made
     /// extreme, a member unknown, text that only looks like JSON), random JSON, random bytes.
     fn payload() -> impl Strategy<Value = Vec<u8>> {
-        let number =
-            prop_oneof![
+        let number = prop_oneof![
                 any::<f64>().prop_map(
                     |f| serde_json::Number::from_f64(f).map_or("0".into(), |n| n.to_string())
                 ),
