@@ -3,7 +3,7 @@
 //! translates to [`pendulab_lab::devices::Devices`] or [`pendulab_lab::session::Sessions`];
 //! errors are the lab's, as problem documents naming the field.
 
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::{Method, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{delete, get, post};
@@ -12,7 +12,7 @@ use axum::Json;
 use pendulab_protocol::rig::{CreateDevice, DeviceList, LeaseInfo, LeaseRequest};
 
 use super::auth::Caller;
-use super::problem::{ApiError, ApiJson, OptionalJson};
+use super::problem::{ApiError, ApiJson, OptionalJson, PathParam};
 use super::tokens::principal;
 use super::{Api, AppState};
 
@@ -39,7 +39,7 @@ pub(super) fn routes(api: Api) -> Api {
 /// The lease request: an empty body asks for the default length.
 async fn lease(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     Extension(caller): Extension<Caller>,
     OptionalJson(req): OptionalJson<LeaseRequest>,
 ) -> ApiResult<Response> {
@@ -56,7 +56,7 @@ async fn lease(
 
 async fn lease_info(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     Extension(caller): Extension<Caller>,
 ) -> ApiResult<Json<LeaseInfo>> {
     let who = principal(&caller)?;
@@ -65,7 +65,7 @@ async fn lease_info(
 
 async fn release(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     Extension(caller): Extension<Caller>,
 ) -> ApiResult<Json<LeaseInfo>> {
     let who = principal(&caller)?;
@@ -90,19 +90,19 @@ async fn list(State(st): State<AppState>) -> ApiResult<Json<DeviceList>> {
     }))
 }
 
-async fn get_one(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn get_one(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.devices.get(&id)?).into_response())
 }
 
-async fn remove(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<StatusCode> {
+async fn remove(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<StatusCode> {
     st.lab.devices.delete(&id).await?;
     Ok(StatusCode::NO_CONTENT)
 }
 
-async fn connect(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn connect(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.devices.connect(&id).await?).into_response())
 }
 
-async fn estop(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn estop(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.estop(&id).await?).into_response())
 }

@@ -33,7 +33,7 @@ pub mod tokens;
 pub mod web;
 pub mod ws;
 
-use axum::extract::{DefaultBodyLimit, Path, Query, State};
+use axum::extract::{DefaultBodyLimit, Query, State};
 use axum::http::{header, Method, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{delete, get, patch, post, put, MethodRouter};
@@ -43,7 +43,7 @@ use pendulab_protocol::session::{AnalysisRequest, CreateSession, SessionList, Si
 use pendulab_protocol::{ControllerSpec, LoopSpec, Maneuver, PendulumParams, SensorSpec};
 use serde::Deserialize;
 
-use problem::{ApiError, ApiJson, BodyLimit, MergePatch};
+use problem::{ApiError, ApiJson, BodyLimit, MergePatch, PathParam};
 pub use state::AppState;
 
 /// The router plus the list of (method, path) it registered, for the OpenAPI check.
@@ -124,9 +124,11 @@ pub fn served_routes() -> Vec<(String, String)> {
     routes().routes
 }
 
-/// The application: routes, auth hook, metrics, body limit, a problem for unknown routes.
+/// The application: routes, auth hook, metrics, body limit, a problem for unknown routes
+/// and for known paths asked with a method they do not take.
 pub fn router(state: AppState, max_body_bytes: usize) -> Router {
-    routes()
+    let cors = cors(&state.auth.options().allowed_origins);
+    let api = routes()
         .router
         .fallback(|| async {
             ApiError::NotFound {
@@ -134,6 +136,9 @@ pub fn router(state: AppState, max_body_bytes: usize) -> Router {
                 id: "(no such route)".into(),
             }
         })
+        // After every route: axum sets it on the routes registered so far. Its own 405
+        // has an empty body; every refusal here is a problem document (`Allow` is kept).
+        .method_not_allowed_fallback(not_allowed)
         .layer(axum::middleware::from_fn_with_state(state.clone(), guard))
         .layer(DefaultBodyLimit::max(max_body_bytes))
         .layer(Extension(BodyLimit(max_body_bytes)))
@@ -141,21 +146,35 @@ pub fn router(state: AppState, max_body_bytes: usize) -> Router {
             state.metrics.clone(),
             metrics::layer,
         ))
-        .layer(cors(&state.auth.options().allowed_origins))
         .with_state(state)
-        .merge(web::router()) // after the layers: the page loads before any token is given
+        // After the layers: the page loads before any token is given.
+        .merge(web::router())
+        .method_not_allowed_fallback(not_allowed);
+    // No CORS layer at all unless origins are allowed: it would answer every OPTIONS.
+    match cors {
+        Some(layer) => api.layer(layer),
+        None => api,
+    }
+}
+
+/// axum's own 405 has an empty body; every refusal here is a problem document (its
+/// `Allow` header is kept).
+async fn not_allowed(method: Method) -> ApiError {
+    ApiError::MethodNotAllowed(format!(
+        "this path does not take {method}; the Allow header lists what it takes"
+    ))
 }
 
 /// CORS: off (no headers at all, so other sites' pages cannot read answers) unless
 /// `--allowed-origins` names pages that may; those get the methods and the two headers
 /// the API uses.
-fn cors(origins: &[String]) -> tower_http::cors::CorsLayer {
+fn cors(origins: &[String]) -> Option<tower_http::cors::CorsLayer> {
     use tower_http::cors::{AllowOrigin, CorsLayer};
     let list: Vec<header::HeaderValue> = origins.iter().filter_map(|o| o.parse().ok()).collect();
     if list.is_empty() {
-        return CorsLayer::new();
+        return None;
     }
-    CorsLayer::new()
+    let layer = CorsLayer::new()
         .allow_origin(AllowOrigin::list(list))
         .allow_methods([
             Method::GET,
@@ -165,7 +184,8 @@ fn cors(origins: &[String]) -> tower_http::cors::CorsLayer {
             Method::DELETE,
         ])
         .allow_headers([header::AUTHORIZATION, header::CONTENT_TYPE])
-        .max_age(std::time::Duration::from_secs(600))
+        .max_age(std::time::Duration::from_secs(600));
+    Some(layer)
 }
 
 type ApiResult<T> = Result<T, ApiError>;
@@ -260,13 +280,13 @@ async fn list_sessions(
     }))
 }
 
-async fn get_session(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn get_session(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.get(&id)?).into_response())
 }
 
 async fn delete_session(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
 ) -> ApiResult<StatusCode> {
     st.lab.sessions.delete(&id).await?;
     Ok(StatusCode::NO_CONTENT)
@@ -283,7 +303,7 @@ async fn put_part(st: AppState, id: String, part: Part) -> ApiResult<Response> {
 
 async fn patch_session(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     MergePatch(body): MergePatch,
 ) -> ApiResult<Response> {
     match st.lab.sessions.patch(&id, &body)? {
@@ -298,13 +318,13 @@ async fn list_presets() -> Json<pendulab_protocol::presets::PresetList> {
     Json(pendulab_lab::lab::presets())
 }
 
-async fn get_preset(Path(name): Path<String>) -> ApiResult<Response> {
+async fn get_preset(PathParam(name): PathParam) -> ApiResult<Response> {
     Ok(Json(pendulab_lab::lab::preset(&name)?).into_response())
 }
 
 async fn put_params(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     ApiJson(p): ApiJson<PendulumParams>,
 ) -> ApiResult<Response> {
     put_part(st, id, Part::Params(p)).await
@@ -312,7 +332,7 @@ async fn put_params(
 
 async fn put_controller(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     ApiJson(c): ApiJson<ControllerSpec>,
 ) -> ApiResult<Response> {
     put_part(st, id, Part::Controller(c)).await
@@ -320,7 +340,7 @@ async fn put_controller(
 
 async fn put_maneuver(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     ApiJson(m): ApiJson<Maneuver>,
 ) -> ApiResult<Response> {
     put_part(st, id, Part::Maneuver(m)).await
@@ -328,7 +348,7 @@ async fn put_maneuver(
 
 async fn put_sensor(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     ApiJson(s): ApiJson<SensorSpec>,
 ) -> ApiResult<Response> {
     put_part(st, id, Part::Sensor(s)).await
@@ -336,7 +356,7 @@ async fn put_sensor(
 
 async fn put_loop(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     ApiJson(l): ApiJson<LoopSpec>,
 ) -> ApiResult<Response> {
     put_part(st, id, Part::Loop(l)).await
@@ -344,40 +364,40 @@ async fn put_loop(
 
 async fn start(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     Extension(caller): Extension<auth::Caller>,
 ) -> ApiResult<Response> {
     let who = tokens::principal(&caller)?;
     Ok(Json(st.lab.sessions.start(&id, &who).await?).into_response())
 }
 
-async fn stop(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn stop(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.stop(&id).await?).into_response())
 }
 
-async fn pause(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn pause(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.pause_resume(&id, true)?).into_response())
 }
 
-async fn resume(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn resume(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.pause_resume(&id, false)?).into_response())
 }
 
-async fn reset(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn reset(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.reset(&id)?).into_response())
 }
 
-async fn frame(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn frame(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.frame(&id)?).into_response())
 }
 
-async fn stats(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn stats(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.sessions.stats(&id)?).into_response())
 }
 
 async fn session_analysis(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
 ) -> ApiResult<Response> {
     Ok(Json(st.lab.session_analysis(&id).await?).into_response())
 }
@@ -429,7 +449,7 @@ async fn list_runs(
     Ok(Json(st.lab.runs(q.session, limit, offset).await?).into_response())
 }
 
-async fn get_run(State(st): State<AppState>, Path(id): Path<String>) -> ApiResult<Response> {
+async fn get_run(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResult<Response> {
     Ok(Json(st.lab.run(&id).await?).into_response())
 }
 
@@ -441,7 +461,7 @@ struct SamplesQuery {
 
 async fn run_samples(
     State(st): State<AppState>,
-    Path(id): Path<String>,
+    PathParam(id): PathParam,
     q: Result<Query<SamplesQuery>, axum::extract::rejection::QueryRejection>,
 ) -> ApiResult<Response> {
     let Query(q) = q.map_err(bad_query)?;
