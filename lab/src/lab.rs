@@ -68,7 +68,19 @@ pub struct Lab {
     batch_steps: std::sync::atomic::AtomicU64,
     /// Ends rig leases whose time is up; stopped by [`Lab::shutdown`] or drop.
     leases: LeaseWatch,
+    /// Exports streaming at once at most: each holds a page and a channel of chunks.
+    export_permits: Arc<Semaphore>,
 }
+
+/// Samples per page an export reads from the store.
+pub const EXPORT_PAGE: usize = 4096;
+/// Encoded pages an export may have in flight to a slow client.
+pub const EXPORT_QUEUE: usize = 4;
+/// Exports that stream at once; more wait their turn.
+pub const EXPORTS_AT_ONCE: usize = 2;
+
+/// An export's bytes, chunk by chunk; an `Err` ends it (the client sees a cut stream).
+pub type ExportStream = tokio::sync::mpsc::Receiver<Result<Vec<u8>, String>>;
 
 /// How often leases are checked: a run outlives its lease by at most this.
 pub const LEASE_CHECK: Duration = Duration::from_millis(200);
@@ -146,6 +158,7 @@ impl Lab {
         let leases = LeaseWatch::start(devices.clone())?;
         Ok(Lab {
             leases,
+            export_permits: Arc::new(Semaphore::new(EXPORTS_AT_ONCE)),
             sessions,
             devices,
             tokens,
@@ -297,6 +310,73 @@ impl Lab {
             what: "run",
             id: id.into(),
         })
+    }
+
+    /// A recorded run and its samples encoded as `format`, streamed: one page of
+    /// [`EXPORT_PAGE`] samples is read, encoded and queued at a time ([`EXPORT_QUEUE`] in
+    /// flight), so memory does not grow with the run; a client that goes away ends it.
+    pub async fn export(
+        &self,
+        id: &str,
+        format: crate::export::Format,
+    ) -> Result<(RunInfo, ExportStream), LabError> {
+        let run = self.run(id).await?;
+        let permit = self
+            .export_permits
+            .clone()
+            .acquire_owned()
+            .await
+            .map_err(|_| LabError::Unavailable("shutting down".into()))?;
+        let (tx, rx) = tokio::sync::mpsc::channel(EXPORT_QUEUE);
+        let (store, info) = (self.store.clone(), run.clone());
+        tokio::task::spawn_blocking(move || {
+            let _permit = permit;
+            let fail = |e: String| {
+                tracing::warn!(run = %info.id, error = %e, "export failed");
+                // The client may be gone already.
+                let _ = tx.blocking_send(Err(e));
+            };
+            let reader = match store.reader() {
+                Ok(r) => r,
+                Err(e) => return fail(e.to_string()),
+            };
+            let mut enc = crate::export::Encoder::new(&info, format);
+            match enc.begin() {
+                Ok(b) => {
+                    if tx.blocking_send(Ok(b)).is_err() {
+                        return; // the client went away
+                    }
+                }
+                Err(e) => return fail(e.to_string()),
+            }
+            let mut from = 0u64;
+            loop {
+                let page = match reader.samples_from(&info.id, from, EXPORT_PAGE) {
+                    Ok(p) => p,
+                    Err(e) => return fail(e.to_string()),
+                };
+                let Some(last) = page.last() else { break };
+                from = last.k + 1;
+                match enc.page(&page) {
+                    Ok(b) => {
+                        if tx.blocking_send(Ok(b)).is_err() {
+                            return; // the client went away
+                        }
+                    }
+                    Err(e) => return fail(e.to_string()),
+                }
+                if page.len() < EXPORT_PAGE {
+                    break;
+                }
+            }
+            match enc.end() {
+                Ok(b) => {
+                    let _ = tx.blocking_send(Ok(b));
+                }
+                Err(e) => fail(e.to_string()),
+            }
+        });
+        Ok((run, rx))
     }
 
     async fn read<T: Send + 'static>(

@@ -559,6 +559,20 @@ pub struct StoredSession {
     pub commands: SessionCommands,
 }
 
+/// One `samples` row (`k, t, x0..x3, xh0..xh3, y0, y1, r0..r3, u`) as a sample.
+fn sample_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Sample> {
+    let f = |i: usize| r.get::<_, f64>(i);
+    Ok(Sample {
+        k: r.get::<_, i64>(0)?.max(0) as u64,
+        t: f(1)?,
+        x: [f(2)?, f(3)?, f(4)?, f(5)?],
+        x_hat: [f(6)?, f(7)?, f(8)?, f(9)?],
+        y: [f(10)?, f(11)?],
+        r: [f(12)?, f(13)?, f(14)?, f(15)?],
+        u: f(16)?,
+    })
+}
+
 /// A read-only connection.
 pub struct Reader {
     conn: Connection,
@@ -637,24 +651,31 @@ impl Reader {
         row.map(finish_run).transpose()
     }
 
+    /// Up to `limit` samples of a run from step `from_k` on, in step order (one short read
+    /// transaction per page, so a slow export never holds the WAL back for long).
+    pub fn samples_from(
+        &self,
+        id: &str,
+        from_k: u64,
+        limit: usize,
+    ) -> Result<Vec<Sample>, StoreError> {
+        let mut stmt = self.conn.prepare_cached(
+            "SELECT k, t, x0, x1, x2, x3, xh0, xh1, xh2, xh3, y0, y1, r0, r1, r2, r3, u
+             FROM samples WHERE run = (SELECT seq FROM runs WHERE id = ?1) AND k >= ?2
+             ORDER BY k LIMIT ?3",
+        )?;
+        let from = i64::try_from(from_k).unwrap_or(i64::MAX);
+        let rows = stmt.query_map(params![id, from, limit as i64], sample_from_row)?;
+        Ok(rows.collect::<Result<Vec<_>, _>>()?)
+    }
+
     /// Every sample of a run, in step order.
     pub fn samples(&self, id: &str) -> Result<Vec<Sample>, StoreError> {
         let mut stmt = self.conn.prepare(
             "SELECT k, t, x0, x1, x2, x3, xh0, xh1, xh2, xh3, y0, y1, r0, r1, r2, r3, u
              FROM samples WHERE run = (SELECT seq FROM runs WHERE id = ?1) ORDER BY k",
         )?;
-        let rows = stmt.query_map(params![id], |r| {
-            let f = |i: usize| r.get::<_, f64>(i);
-            Ok(Sample {
-                k: r.get::<_, i64>(0)?.max(0) as u64,
-                t: f(1)?,
-                x: [f(2)?, f(3)?, f(4)?, f(5)?],
-                x_hat: [f(6)?, f(7)?, f(8)?, f(9)?],
-                y: [f(10)?, f(11)?],
-                r: [f(12)?, f(13)?, f(14)?, f(15)?],
-                u: f(16)?,
-            })
-        })?;
+        let rows = stmt.query_map(params![id], sample_from_row)?;
         Ok(rows.collect::<Result<Vec<_>, _>>()?)
     }
 

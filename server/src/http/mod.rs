@@ -38,6 +38,7 @@ use axum::http::{header, Method, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{delete, get, patch, post, put, MethodRouter};
 use axum::{Extension, Json, Router};
+use pendulab_lab::export::Format;
 use pendulab_lab::session::{Part, PutOutcome};
 use pendulab_protocol::session::{AnalysisRequest, CreateSession, SessionList, SimulateRequest};
 use pendulab_protocol::{ControllerSpec, LoopSpec, Maneuver, PendulumParams, SensorSpec};
@@ -469,40 +470,33 @@ async fn run_samples(
     if !matches!(format.as_str(), "csv" | "json" | "mcap") {
         return Err(bad_query("format must be one of: csv, json, mcap"));
     }
-    let (run, samples) = st.lab.run_samples(&id).await?;
-    let run_name = run.id.clone();
-    let disposition = |ext: &str| format!("attachment; filename=\"run-{run_name}.{ext}\"");
-    match format.as_str() {
-        "json" => Ok(Json(samples).into_response()),
-        "mcap" => {
-            let bytes =
-                tokio::task::spawn_blocking(move || pendulab_lab::export::mcap(&run, &samples))
-                    .await
-                    .map_err(|e| ApiError::Internal(format!("export task: {e}")))?
-                    .map_err(|e| ApiError::Internal(e.to_string()))?;
-            let d = disposition("mcap");
-            Ok((
-                [
-                    (header::CONTENT_TYPE, "application/x-mcap".to_string()),
-                    (header::CONTENT_DISPOSITION, d),
-                ],
-                bytes,
-            )
-                .into_response())
-        }
-        _ => {
-            let d = disposition("csv");
-            let text = pendulab_lab::export::csv(&samples);
-            Ok((
-                [
-                    (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
-                    (header::CONTENT_DISPOSITION, d),
-                ],
-                text,
-            )
-                .into_response())
-        }
-    }
+    let (fmt, media, ext) = match format.as_str() {
+        "json" => (Format::Json, "application/json", "json"),
+        "mcap" => (Format::Mcap, "application/x-mcap", "mcap"),
+        _ => (Format::Csv, "text/csv; charset=utf-8", "csv"),
+    };
+    // Streamed: the lab reads, encodes and queues a page at a time, so a 5M-sample run
+    // costs a page and a few chunks of memory, not the run.
+    let (run, mut chunks) = st.lab.export(&id, fmt).await?;
+    let body = futures_util::stream::poll_fn(move |cx| {
+        chunks.poll_recv(cx).map(|c| {
+            c.map(|r| {
+                r.map(axum::body::Bytes::from)
+                    .map_err(std::io::Error::other)
+            })
+        })
+    });
+    Ok((
+        [
+            (header::CONTENT_TYPE, media.to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"run-{}.{ext}\"", run.id),
+            ),
+        ],
+        axum::body::Body::from_stream(body),
+    )
+        .into_response())
 }
 
 #[cfg(test)]
