@@ -58,9 +58,14 @@ impl ClientLqr {
             ..LqgSpec::default()
         });
         let core = LoopCore::new(&c)?;
+        // An LQG design always has a schedule; only a swing-up has none.
+        let schedule = core
+            .schedule()
+            .cloned()
+            .ok_or_else(|| anyhow::anyhow!("the LQG design built no gain schedule"))?;
         Ok(Self {
             model: Model::new(&c.params),
-            schedule: core.schedule().clone(),
+            schedule,
         })
     }
 

@@ -121,6 +121,10 @@ pub fn describe_controller(c: &ControllerSpec) -> String {
             "external (offline: fallback {:?} every period), ρ = {}, η = {}",
             s.fallback, s.rho, s.eta
         ),
+        ControllerSpec::SwingUp(s) => format!(
+            "swing-up ({feed}), k_e = {}, catch {} / release {}, u_max = {} N·m",
+            s.k_e, s.catch_level, s.release_level, s.u_max_nm
+        ),
     }
 }
 
@@ -155,11 +159,21 @@ pub fn write_summary(
         "  pendulum      l1 = {} m, l2 = {} m, m1 = {} kg, m2 = {} kg, Ts = {} s, seed {}",
         p.l1, p.l2, p.m1, p.m2, cfg.loop_.ts, cfg.sensor.seed
     )?;
-    writeln!(
-        w,
-        "  maneuver      θ1 from {:.4} rad to {:.4} rad in {} s",
-        cfg.maneuver.initial[0], cfg.maneuver.final_state[0], cfg.maneuver.duration_s
-    )?;
+    let swing_up = matches!(cfg.controller, ControllerSpec::SwingUp(_));
+    if swing_up {
+        let x0 = cfg.initial_state();
+        writeln!(
+            w,
+            "  maneuver      swing-up from θ1 = {:.4} rad, θ2 = {:.4} rad to upright in {} s",
+            x0[0], x0[2], cfg.maneuver.duration_s
+        )?;
+    } else {
+        writeln!(
+            w,
+            "  maneuver      θ1 from {:.4} rad to {:.4} rad in {} s",
+            cfg.maneuver.initial[0], cfg.maneuver.final_state[0], cfg.maneuver.duration_s
+        )?;
+    }
     writeln!(
         w,
         "  steps         {} ({:.3} s simulated)",
@@ -170,12 +184,17 @@ pub fn write_summary(
     if cfg.loop_.u_max.is_some() {
         writeln!(w, "  saturated     {} steps", s.saturated_steps)?;
     }
-    match s.settling_time_s {
-        Some(t) => writeln!(
+    match (swing_up, s.settling_time_s) {
+        (true, Some(t)) => writeln!(
+            w,
+            "  balanced from {t:.3} s (both angles within 1° of upright to the end)"
+        )?,
+        (true, None) => writeln!(w, "  balanced      no (did not end within 1° of upright)")?,
+        (false, Some(t)) => writeln!(
             w,
             "  settling time {t:.3} s (θ1 within 1° of its final value from then on)"
         )?,
-        None => writeln!(
+        (false, None) => writeln!(
             w,
             "  settling time never (θ1 did not stay within 1° of its final value)"
         )?,

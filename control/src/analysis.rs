@@ -44,7 +44,7 @@ pub fn analyze(cfg: &RunConfig, theta1: Option<f64>) -> Result<Analysis, Control
     let poles = eigenvalues(&a_cl);
     let (rank_c, cond_c) = controllability_rank(&controllability(&lin.phi, &lin.gamma));
     let (rank_o, cond_o) = observability_rank(&observability(&lin.phi));
-    let ekf = cfg.controller.ekf().unwrap_or_default();
+    let ekf = cfg.ekf();
     let phi_e = Mat4::identity() + lin.f * ts;
     let (l, _) = steady_state_gain(&phi_e, &mat4_from_rows(&ekf.q), &mat2_from_rows(&ekf.r))
         .map_err(|e| ControlError::Riccati {

@@ -13,11 +13,16 @@ use std::f64::consts::FRAC_PI_2;
 
 use pendulab_protocol::{Fallback, RunConfig, RunSummary, Sample};
 
+use pendulab_protocol::ControllerSpec;
+
 use crate::design::{Law, LoopDesign};
 use crate::ekf::Ekf;
 use crate::plant::{Plant, PlantError, SimPlant};
 use crate::schedule::{Command, Schedule};
-use crate::{ControlError, Model, Vec2, Vec4};
+use crate::swing_up::{
+    upright_error, wrap, Mode, SwingUp, BALANCED_ANGLE_RAD, BALANCED_SPEED_RAD_S,
+};
+use crate::{ControlError, Model, Row4, Vec2, Vec4};
 
 /// The result of one period.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -40,7 +45,8 @@ pub struct LoopCore {
     ts: f64,
     u_max: Option<f64>,
     theta2_limit: f64,
-    schedule: Schedule,
+    /// `None` for a swing-up: its reference is upright, `UPRIGHT_COMMAND`.
+    schedule: Option<Schedule>,
     ekf: Ekf,
     /// Controller reads the true state (when the plant has one) instead of x̂.
     use_true_state: bool,
@@ -50,6 +56,10 @@ pub struct LoopCore {
     pending: Option<Pending>,
     k: u64,
     u_prev: f64,
+    /// A swing-up's balance has converged (within the balanced band of upright) since the
+    /// last catch: from then on the θ2 envelope guards it. Before, a catch that fails is
+    /// left through the release level and pumping resumes, as the module designs it.
+    envelope_armed: bool,
 }
 
 impl LoopCore {
@@ -74,6 +84,7 @@ impl LoopCore {
             pending: None,
             k: 0,
             u_prev: 0.0,
+            envelope_armed: false,
         }
     }
 
@@ -87,9 +98,26 @@ impl LoopCore {
         self.k as f64 * self.ts
     }
 
-    /// The gain schedule.
-    pub fn schedule(&self) -> &Schedule {
-        &self.schedule
+    /// The gain schedule; `None` for a swing-up, which has none.
+    pub fn schedule(&self) -> Option<&Schedule> {
+        self.schedule.as_ref()
+    }
+
+    /// The swing-up controller (its mode and switch count), when that is the law.
+    pub fn swing_up(&self) -> Option<&SwingUp> {
+        match &self.law {
+            Law::SwingUp(c) => Some(c),
+            _ => None,
+        }
+    }
+
+    /// The reference and gain of period `t` for the controlled state `x`.
+    #[inline]
+    fn command(&mut self, t: f64, x: &Vec4) -> Command {
+        match &mut self.schedule {
+            Some(s) => s.command(t, x),
+            None => UPRIGHT_COMMAND,
+        }
     }
 
     /// A new final θ1 for the same controller, from the current reference. On error
@@ -104,8 +132,17 @@ impl LoopCore {
             return Err(e.into());
         }
         let t = self.t();
-        let current = self.schedule.command(t, &self.ekf.x).r[0];
-        self.schedule.retarget(current, theta1_final, t)
+        let x = self.ekf.x;
+        let current = self.command(t, &x).r[0];
+        let Some(schedule) = &mut self.schedule else {
+            let mut e = pendulab_protocol::ValidationErrors::new();
+            e.push(
+                "final[0]",
+                "a swing_up run has no reference path: its target is upright",
+            );
+            return Err(e.into());
+        };
+        schedule.retarget(current, theta1_final, t)
     }
 
     /// One control period against any plant: [`LoopCore::begin_step`] then
@@ -129,7 +166,7 @@ impl LoopCore {
             (true, Some(x)) => x,
             _ => x_hat,
         };
-        let cmd = self.schedule.command(t, &x_ctrl);
+        let cmd = self.command(t, &x_ctrl);
         let obs = Observation {
             k: self.k,
             t,
@@ -167,9 +204,15 @@ impl LoopCore {
         };
         let law = |p: &Pending| p.cmd.u_ss - (p.cmd.k * (p.x_ctrl - p.cmd.r))[(0, 0)];
         let mut fallback = false;
-        let u_raw = match (&self.law, u_external) {
+        let mut mode = None;
+        let u_raw = match (&mut self.law, u_external) {
             (Law::OpenLoop(u), _) => *u,
             (Law::Feedback, _) => law(&p),
+            (Law::SwingUp(c), _) => {
+                let (u, m) = c.control_unsaturated(&p.x_ctrl);
+                mode = Some(m);
+                u
+            }
             (Law::External(_), Some(u)) if u.is_finite() => u,
             (Law::External(timing), _) => {
                 fallback = true;
@@ -188,7 +231,20 @@ impl LoopCore {
         let finite = x_seen.iter().chain(p.x_hat.iter()).all(|v| v.is_finite()) && u.is_finite();
         let fault = if !finite {
             Some("non-finite state or torque")
-        } else if (x_seen[2] - FRAC_PI_2).abs() > self.theta2_limit {
+        } else if match mode {
+            None => (x_seen[2] - FRAC_PI_2).abs() > self.theta2_limit,
+            // A swing-up passes θ2 through every angle: the envelope guards the converged
+            // balance, on θ2 wrapped (a full turn is the same pose); pumping is bounded by
+            // u_max, and a converging catch by the release level.
+            Some(Mode::Balance) => {
+                self.envelope_armed |= is_balanced(&x_seen);
+                self.envelope_armed && wrap(x_seen[2] - FRAC_PI_2).abs() > self.theta2_limit
+            }
+            Some(Mode::SwingUp) => {
+                self.envelope_armed = false;
+                false
+            }
+        } {
             Some("theta2 left the safety envelope")
         } else {
             None
@@ -216,6 +272,25 @@ impl LoopCore {
         })
     }
 }
+
+/// Within 1° of upright on both angles (wrapped) and slower than 0.2 rad/s on both links:
+/// the swing-up's "balanced" ([`crate::swing_up::SwingUpSummary::balanced`]).
+#[inline]
+fn is_balanced(x: &Vec4) -> bool {
+    let e = upright_error(x);
+    e[0].abs() < BALANCED_ANGLE_RAD
+        && e[2].abs() < BALANCED_ANGLE_RAD
+        && e[1].abs() < BALANCED_SPEED_RAD_S
+        && e[3].abs() < BALANCED_SPEED_RAD_S
+}
+
+/// A swing-up's reference: upright at rest (no schedule, no gain from it).
+const UPRIGHT_COMMAND: Command = Command {
+    r: Vec4::new(FRAC_PI_2, 0.0, FRAC_PI_2, 0.0),
+    k: Row4::new(0.0, 0.0, 0.0, 0.0),
+    u_ss: 0.0,
+    lin_theta1: FRAC_PI_2,
+};
 
 /// What the loop knows at the start of a period: sent to an external controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -256,7 +331,16 @@ pub struct SummaryBuilder {
     settled_since: Option<f64>,
     last_x: [f64; 4],
     divergence: Option<String>,
+    /// A swing-up: settling means balanced at upright (wrapped), held for at least
+    /// `SWING_UP_HOLD_S` to the end, and θ2's deviation counts from the first time there.
+    swing_up: bool,
+    /// The swing-up has been within the balanced band at least once.
+    reached_top: bool,
 }
+
+/// How long a swing-up must stay balanced, to the end of the run, to count as settled (s):
+/// the same rule as [`crate::swing_up::SwingUpSummary::balanced`].
+pub const SWING_UP_HOLD_S: f64 = 1.0;
 
 /// Settling band on θ1 around its final value: 1°.
 pub const SETTLING_BAND_RAD: f64 = std::f64::consts::PI / 180.0;
@@ -273,8 +357,10 @@ impl SummaryBuilder {
             saturated: 0,
             max_theta2_dev: 0.0,
             settled_since: None,
-            last_x: cfg.maneuver.initial,
+            last_x: cfg.initial_state(),
             divergence: None,
+            swing_up: matches!(cfg.controller, ControllerSpec::SwingUp(_)),
+            reached_top: false,
         }
     }
 
@@ -291,11 +377,25 @@ impl SummaryBuilder {
         self.max_abs_u = self.max_abs_u.max(s.u.abs());
         self.sum_u2 += s.u * s.u;
         self.saturated += u64::from(saturated);
-        self.max_theta2_dev = self.max_theta2_dev.max((s.x[2] - FRAC_PI_2).abs());
-        if (s.x[0] - self.final_theta1).abs() < SETTLING_BAND_RAD {
-            self.settled_since.get_or_insert(s.t);
+        if self.swing_up {
+            let x = Vec4::from(s.x);
+            let near = is_balanced(&x);
+            self.reached_top |= near;
+            if self.reached_top {
+                self.max_theta2_dev = self.max_theta2_dev.max(upright_error(&x)[2].abs());
+            }
+            if near {
+                self.settled_since.get_or_insert(s.t);
+            } else {
+                self.settled_since = None;
+            }
         } else {
-            self.settled_since = None;
+            self.max_theta2_dev = self.max_theta2_dev.max((s.x[2] - FRAC_PI_2).abs());
+            if (s.x[0] - self.final_theta1).abs() < SETTLING_BAND_RAD {
+                self.settled_since.get_or_insert(s.t);
+            } else {
+                self.settled_since = None;
+            }
         }
         self.last_x = s.x;
     }
@@ -318,7 +418,15 @@ impl SummaryBuilder {
                 0.0
             },
             saturated_steps: self.saturated,
-            settling_time_s: if diverged { None } else { self.settled_since },
+            settling_time_s: if diverged {
+                None
+            } else if self.swing_up {
+                let end = self.steps as f64 * self.ts;
+                self.settled_since
+                    .filter(|t0| end - t0 >= SWING_UP_HOLD_S - 0.5 * self.ts)
+            } else {
+                self.settled_since
+            },
             max_theta2_dev: self.max_theta2_dev,
             final_state: self.last_x,
             diverged,
@@ -509,9 +617,9 @@ mod tests {
             core.step(&mut plant).unwrap();
         }
         assert!(core.set_target(f64::NAN).is_err());
-        assert!((core.schedule().final_theta1() - 3.0 * FRAC_PI_4).abs() < 1e-15);
+        assert!((core.schedule().unwrap().final_theta1() - 3.0 * FRAC_PI_4).abs() < 1e-15);
         core.set_target(0.5).unwrap();
-        assert_eq!(core.schedule().final_theta1(), 0.5);
+        assert_eq!(core.schedule().unwrap().final_theta1(), 0.5);
         let mut last = None;
         for _ in 0..20_000 {
             last = Some(core.step(&mut plant).unwrap());
@@ -551,7 +659,7 @@ mod tests {
         let ext = external(Fallback::Zero);
         let mut core = LoopCore::new(&ext).unwrap();
         let client = LoopCore::new(&presets::table1()).unwrap();
-        let mut client_schedule = client.schedule().clone();
+        let mut client_schedule = client.schedule().unwrap().clone();
         let model = Model::new(&ext.params);
         let mut plant = SimPlant::new(&ext);
         let mut summary = SummaryBuilder::new(&ext);
@@ -583,5 +691,222 @@ mod tests {
         core.begin_step(&mut plant).unwrap();
         let out = core.finish_step(&mut plant, Some(f64::NAN)).unwrap();
         assert!(out.fallback && out.sample.u.is_finite());
+    }
+}
+
+#[cfg(test)]
+mod swing_up_tests {
+    use super::*;
+    use crate::swing_up::{min_torque_limit, run_swing_up, SwingUpSample};
+    use pendulab_protocol::swing_up::SwingUpSpec;
+    use pendulab_protocol::PendulumParams;
+
+    /// Table 1 parameters, a swing-up at `u_max` from hanging, `duration_s` long; `noise`
+    /// false: noise-free sensors and the true state, as `swing_up::run_swing_up(None)`.
+    fn swing(u_max: f64, duration_s: f64, noise: bool) -> RunConfig {
+        let mut cfg = RunConfig::default();
+        cfg.controller = ControllerSpec::SwingUp(SwingUpSpec {
+            u_max_nm: u_max,
+            use_true_state: !noise,
+            ..SwingUpSpec::default()
+        });
+        cfg.maneuver.duration_s = duration_s;
+        if !noise {
+            cfg.sensor.noise_std_rad = [0.0; 2];
+        }
+        cfg
+    }
+
+    /// What a run through `simulate` shows: samples, summary, switches of the law.
+    fn run(cfg: &RunConfig) -> (Vec<Sample>, RunSummary, u32) {
+        let (samples, summary, switches, _) = run_with_catch(cfg);
+        (samples, summary, switches)
+    }
+
+    /// [`run`] and the first catch's time (s).
+    fn run_with_catch(cfg: &RunConfig) -> (Vec<Sample>, RunSummary, u32, Option<f64>) {
+        let mut core = LoopCore::new(cfg).unwrap();
+        let mut plant = SimPlant::new(cfg);
+        let mut summary = SummaryBuilder::new(cfg);
+        let mut samples = Vec::new();
+        let mut catch = None;
+        for _ in 0..step_count(cfg) {
+            let out = core.step(&mut plant).unwrap();
+            if core.swing_up().unwrap().mode() == Mode::Balance {
+                catch.get_or_insert(out.sample.t);
+            }
+            summary.push(&out.sample, out.saturated);
+            samples.push(out.sample);
+            if let Some(reason) = out.fault {
+                summary.diverged(reason);
+                break;
+            }
+        }
+        let switches = core.swing_up().unwrap().switches();
+        let s = summary.finish();
+        // The loop is `simulate`, bit for bit.
+        let mut batch = Vec::new();
+        assert_eq!(simulate(cfg, |smp| batch.push(*smp)).unwrap(), s);
+        assert_eq!(batch, samples);
+        (samples, s, switches, catch)
+    }
+
+    #[test]
+    fn from_hanging_the_loop_swings_up_catches_once_and_stays_upright() {
+        let p = PendulumParams::default();
+        let spec = SwingUpSpec::default();
+        // The module's bisection on its own runner: 1.5 N·m suffices, and its bracket.
+        let b = min_torque_limit(&p, &spec, 1e-3, None, 20.0, 1, (0.1, 1.5), 0.05)
+            .unwrap()
+            .expect("1.5 N·m swings Table 1 up within 20 s");
+        let u_max = spec.u_max_nm;
+        assert!(b.u_ok_nm <= u_max);
+        let cfg = swing(u_max, 20.0, false);
+        let (samples, s, switches) = run(&cfg);
+        // Noise-free and on the true state, the session loop is the module's runner.
+        let mut reference: Vec<SwingUpSample> = Vec::new();
+        let r = run_swing_up(&p, &spec, 1e-3, None, 20.0, 1, |smp| reference.push(*smp)).unwrap();
+        assert_eq!(samples.len(), reference.len());
+        assert!(samples
+            .iter()
+            .zip(&reference)
+            .all(|(a, b)| a.u.to_bits() == b.u.to_bits() && Vec4::from(a.x) == b.x));
+        assert!(!s.diverged, "{s:?}");
+        assert_eq!(s.steps, 20_000);
+        assert_eq!(switches, 1, "one catch, no chatter");
+        let t_bal = s.settling_time_s.expect("ends balanced");
+        assert_eq!(Some(t_bal), r.time_to_balanced_s);
+        let t_catch = r.time_to_catch_s.unwrap();
+        assert!(t_catch > 1.0 && t_catch <= t_bal && t_bal < 10.0, "{r:?}");
+        assert!(s.max_abs_u <= u_max && s.max_abs_u == r.peak_abs_u, "{s:?}");
+        assert!(s.saturated_steps > 0, "the pumping uses the whole limit");
+        // Physics: the energy climbs from E_down to E_top; pumping ends near it.
+        let ctl = SwingUp::new(&p, &spec, 1e-3).unwrap();
+        let e = |smp: &Sample| ctl.energy_error(&Vec4::from(smp.x));
+        let e0 = e(&samples[0]);
+        assert!(e0 < -5.0, "hanging is 5.3 J below upright: {e0}");
+        let k_catch = (t_catch / 1e-3).round() as usize;
+        let before: Vec<f64> = samples[k_catch - 200..k_catch].iter().map(e).collect();
+        assert!(
+            before.iter().all(|x| x.abs() < 0.05 * -e0),
+            "the last 0.2 s of pumping is within 5 % of E_top"
+        );
+        assert!(e(samples.last().unwrap()).abs() < 1e-4);
+        // After the catch it stays near upright: θ2 (wrapped) within the envelope.
+        let x = upright_error(&Vec4::from(s.final_state));
+        assert!(x.norm() < 1e-3, "{x:?}");
+        assert!(s.max_theta2_dev < cfg.loop_.theta2_limit_rad, "{s:?}");
+        let after = samples[k_catch..]
+            .iter()
+            .map(|smp| upright_error(&Vec4::from(smp.x))[2].abs())
+            .fold(0.0, f64::max);
+        assert!(after < cfg.loop_.theta2_limit_rad, "{after}");
+        // The bisection's smallest limit balances through the loop, too.
+        let (_, low, _) = run(&swing(b.u_ok_nm, 20.0, false));
+        assert!(low.settling_time_s.is_some() && !low.diverged, "{low:?}");
+        eprintln!(
+            "swing-up through LoopCore, {u_max} N·m: catch at {t_catch:.3} s, balanced from \
+             {t_bal:.3} s, max |u| {:.4} N·m, {} saturated steps, E0 = {e0:.3} J; \
+             min limit bracket ({:?}, {:.4}] N·m",
+            s.max_abs_u, s.saturated_steps, b.u_fail_nm, b.u_ok_nm
+        );
+    }
+
+    #[test]
+    fn on_the_ekf_estimate_from_noisy_angles_it_balances_too() {
+        let cfg = swing(1.5, 20.0, true);
+        let (_, s, switches, catch) = run_with_catch(&cfg);
+        let catch = catch.expect("catches");
+        assert!(!s.diverged, "{s:?}");
+        assert!(s.settling_time_s.is_some_and(|t| t < 12.0), "{s:?}");
+        assert!(switches <= 3, "{switches}");
+        assert!(s.max_abs_u <= 1.5);
+        assert!(catch < s.settling_time_s.unwrap_or(0.0));
+        eprintln!(
+            "swing-up on the EKF, 1.5 N·m: first catch at {catch:.3} s, {s:?}, {switches} switches"
+        );
+    }
+
+    #[test]
+    fn far_below_the_minimum_torque_it_pumps_without_balancing_and_without_a_fault() {
+        let cfg = swing(0.1, 20.0, false);
+        let (samples, s, switches) = run(&cfg);
+        assert!(!s.diverged, "a weak motor is not a divergence: {s:?}");
+        assert_eq!(s.steps, 20_000, "the run goes to its end");
+        assert_eq!(s.settling_time_s, None, "{s:?}");
+        assert_eq!(switches, 0, "never reaches the catch region");
+        assert!(s.max_abs_u <= 0.1 && s.saturated_steps > 0, "{s:?}");
+        // It did swing (θ2 passes far outside the balance envelope) yet did not fault.
+        assert!(samples
+            .iter()
+            .any(|smp| (smp.x[2] - FRAC_PI_2).abs() > cfg.loop_.theta2_limit_rad));
+    }
+
+    /// The simulated plant with a 2 N·m disturbance torque at O from 0.5 s to 0.6 s.
+    struct Kicked {
+        inner: SimPlant,
+        k: u64,
+    }
+
+    impl Plant for Kicked {
+        fn measure(&mut self) -> Result<crate::plant::Measurement, PlantError> {
+            self.inner.measure()
+        }
+        fn apply(&mut self, u_nm: f64) -> Result<(), PlantError> {
+            self.k += 1;
+            let kick = if (500..600).contains(&self.k) {
+                2.0
+            } else {
+                0.0
+            };
+            self.inner.apply(u_nm + kick)
+        }
+        fn kind(&self) -> &'static str {
+            "kicked"
+        }
+    }
+
+    #[test]
+    fn the_envelope_guards_the_balance_and_a_swing_up_has_no_target_to_move() {
+        // Start upright but with θ2 one full turn around: the same pose, wrapped, so the
+        // catch takes it at once and the envelope does not fire.
+        let mut cfg = swing(1.5, 2.0, false);
+        let ControllerSpec::SwingUp(spec) = &mut cfg.controller else {
+            unreachable!()
+        };
+        spec.start = pendulab_protocol::swing_up::SwingUpStart::Maneuver;
+        cfg.maneuver.initial = [FRAC_PI_2, 0.0, FRAC_PI_2 - std::f64::consts::TAU, 0.0];
+        let (_, s, switches) = run(&cfg);
+        assert!(!s.diverged && switches == 1, "{s:?}");
+        assert!(s.settling_time_s == Some(0.0), "{s:?}");
+        // Balanced, a kick that takes θ2 out of a tight envelope faults the run.
+        let mut tight = cfg.clone();
+        tight.loop_.theta2_limit_rad = 0.05;
+        let mut core = LoopCore::new(&tight).unwrap();
+        let mut plant = Kicked {
+            inner: SimPlant::new(&tight),
+            k: 0,
+        };
+        let mut fault = None;
+        for _ in 0..step_count(&tight) {
+            let out = core.step(&mut plant).unwrap();
+            if out.fault.is_some() {
+                fault = Some((out.sample.t, out.fault));
+                break;
+            }
+        }
+        let (t, why) = fault.expect("the kicked balance faults");
+        assert!(t > 0.5, "not before the kick at 0.5 s: {t}");
+        assert_eq!(why, Some("theta2 left the safety envelope"));
+        // Pumping from hanging passes θ2 through ±π, beyond any envelope: no fault there.
+        let (_, s, _) = run(&{
+            let mut c = swing(1.5, 1.0, false);
+            c.loop_.theta2_limit_rad = 0.05;
+            c
+        });
+        assert!(!s.diverged, "{s:?}");
+        let mut core = LoopCore::new(&cfg).unwrap();
+        assert!(core.schedule().is_none());
+        assert!(core.set_target(1.0).is_err());
     }
 }

@@ -8,10 +8,11 @@ use pendulab_protocol::{ControllerSpec, EkfSpec, Fallback, RunConfig, Validate};
 use crate::closed_loop::step_count;
 use crate::model::Model;
 use crate::schedule::{GainDesign, Schedule};
+use crate::swing_up::SwingUp;
 use crate::{ControlError, Vec4};
 
 /// Where a period's torque comes from.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone)]
 pub enum Law {
     /// The scheduled state feedback u = u_ss − K(x − r) (eq. 24): LQR, LQG, pole placement.
     Feedback,
@@ -19,6 +20,9 @@ pub enum Law {
     OpenLoop(f64),
     /// An external client within each period, with a fallback when it is late.
     External(ExternalTiming),
+    /// Energy pumping from hanging, then the balance LQR at upright, switched by the catch
+    /// levels with hysteresis ([`crate::swing_up`]); its own state lives here.
+    SwingUp(Box<SwingUp>),
 }
 
 /// How an external controller is waited for.
@@ -41,13 +45,15 @@ pub struct LoopDesign {
     pub ts: f64,
     /// The torque limit |u| ≤ u_max (N·m), if any.
     pub u_max: Option<f64>,
-    /// The safety envelope |θ2 − π/2| ≤ limit (rad).
+    /// The safety envelope |θ2 − π/2| ≤ limit (rad); a swing-up checks it only while
+    /// balancing, on θ2 wrapped.
     pub theta2_limit: f64,
-    /// The gain schedule along the reference path, every grid gain designed (eqs. 22–30).
-    pub schedule: Schedule,
+    /// The gain schedule along the reference path, every grid gain designed (eqs. 22–30);
+    /// `None` for a swing-up, which has no path.
+    pub schedule: Option<Schedule>,
     /// The EKF's covariances (eqs. 43–44 unless given); every controller runs it.
     pub ekf: EkfSpec,
-    /// The initial state x_0.
+    /// The initial state x_0 ([`RunConfig::initial_state`]).
     pub initial: Vec4,
     /// Whether the law reads the plant's true state (when it has one) instead of x̂.
     pub use_true_state: bool,
@@ -75,36 +81,49 @@ impl TryFrom<&RunConfig> for LoopDesign {
         cfg.validate()?;
         let model = Model::new(&cfg.params);
         let ts = cfg.loop_.ts;
-        let gains = GainDesign::from_spec(&cfg.controller, ts);
         let m = &cfg.maneuver;
-        let schedule = Schedule::new(
-            &model,
-            &gains,
-            &m.schedule,
-            ts,
-            m.initial[0],
-            m.final_state[0],
-            0.0,
-        )?;
-        let law = match &cfg.controller {
-            ControllerSpec::OpenLoop(s) => Law::OpenLoop(s.u),
-            ControllerSpec::External(s) => Law::External(ExternalTiming {
-                deadline_us: s.deadline_us,
-                fallback: s.fallback,
-                send_estimate: s.send_estimate,
-            }),
-            ControllerSpec::Lqr(_) | ControllerSpec::Lqg(_) | ControllerSpec::PolePlacement(_) => {
-                Law::Feedback
+        let mut u_max = cfg.loop_.u_max;
+        let (law, schedule) = match &cfg.controller {
+            ControllerSpec::SwingUp(s) => {
+                // The motor limit is the tighter of the spec's and the loop's.
+                u_max = Some(u_max.map_or(s.u_max_nm, |l| l.min(s.u_max_nm)));
+                let ctl = SwingUp::new(&cfg.params, s, ts)?;
+                (Law::SwingUp(Box::new(ctl)), None)
+            }
+            spec => {
+                let gains = GainDesign::from_spec(spec, ts);
+                let schedule = Schedule::new(
+                    &model,
+                    &gains,
+                    &m.schedule,
+                    ts,
+                    m.initial[0],
+                    m.final_state[0],
+                    0.0,
+                )?;
+                let law = match spec {
+                    ControllerSpec::OpenLoop(s) => Law::OpenLoop(s.u),
+                    ControllerSpec::External(s) => Law::External(ExternalTiming {
+                        deadline_us: s.deadline_us,
+                        fallback: s.fallback,
+                        send_estimate: s.send_estimate,
+                    }),
+                    ControllerSpec::Lqr(_)
+                    | ControllerSpec::Lqg(_)
+                    | ControllerSpec::PolePlacement(_)
+                    | ControllerSpec::SwingUp(_) => Law::Feedback,
+                };
+                (law, Some(schedule))
             }
         };
         Ok(Self {
             model,
             ts,
-            u_max: cfg.loop_.u_max,
+            u_max,
             theta2_limit: cfg.loop_.theta2_limit_rad,
             schedule,
-            ekf: cfg.controller.ekf().unwrap_or_default(),
-            initial: Vec4::from(m.initial),
+            ekf: cfg.ekf(),
+            initial: Vec4::from(cfg.initial_state()),
             use_true_state: cfg.controller.uses_true_state(),
             law,
             steps: step_count(cfg).max(1),
@@ -115,12 +134,14 @@ impl TryFrom<&RunConfig> for LoopDesign {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use pendulab_protocol::swing_up::{SwingUpSpec, SwingUpStart};
     use pendulab_protocol::{presets, ExternalSpec};
 
     #[test]
     fn the_spec_is_resolved_once() {
         let d = LoopDesign::try_from(&presets::table1()).expect("table 1 designs");
-        assert_eq!(d.law, Law::Feedback);
+        assert!(matches!(d.law, Law::Feedback));
+        assert!(d.schedule.is_some());
         assert!(!d.use_true_state, "LQG steers on x̂");
         assert_eq!(d.steps, step_count(&presets::table1()));
         assert!(d.external().is_none());
@@ -135,6 +156,30 @@ mod tests {
             .external()
             .expect("external");
         assert_eq!((t.deadline_us, t.fallback), (650, Fallback::Zero));
+        let mut swing = presets::table1();
+        swing.loop_.u_max = Some(1.2);
+        swing.controller = ControllerSpec::SwingUp(SwingUpSpec::default());
+        let d = LoopDesign::try_from(&swing).expect("designs");
+        assert!(matches!(d.law, Law::SwingUp(_)) && d.schedule.is_none());
+        assert_eq!(d.initial, crate::swing_up::hanging());
+        assert_eq!(
+            d.u_max,
+            Some(1.2),
+            "the tighter limit of spec (1.5) and loop"
+        );
+        assert_eq!(d.ekf.q, SwingUpSpec::EKF_Q);
+        let v = swing.sensor.noise_std_rad[0].powi(2);
+        assert_eq!(
+            d.ekf.r,
+            [[v, 0.0], [0.0, v]],
+            "R from the configured sensor"
+        );
+        swing.controller = ControllerSpec::SwingUp(SwingUpSpec {
+            start: SwingUpStart::Maneuver,
+            ..SwingUpSpec::default()
+        });
+        let d = LoopDesign::try_from(&swing).expect("designs");
+        assert_eq!(d.initial, Vec4::from(swing.maneuver.initial));
         let mut bad = presets::table1();
         bad.params.m1 = -1.0;
         assert!(matches!(

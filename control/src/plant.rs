@@ -58,11 +58,12 @@ pub struct SimPlant {
 }
 
 impl SimPlant {
-    /// A plant at the maneuver's initial state; the configuration is assumed valid.
+    /// A plant at the run's initial state ([`RunConfig::initial_state`]: the maneuver's,
+    /// or hanging for a swing-up); the configuration is assumed valid.
     pub fn new(cfg: &RunConfig) -> Self {
         Self {
             model: Model::new(&cfg.params),
-            x: Vec4::from(cfg.maneuver.initial),
+            x: Vec4::from(cfg.initial_state()),
             ts: cfg.loop_.ts,
             substeps: cfg.loop_.substeps,
             noise_std: cfg.sensor.noise_std_rad,

@@ -57,6 +57,17 @@ impl GainDesign {
             ControllerSpec::OpenLoop(s) => GainDesign::OpenLoop { u: s.u },
             // The server's own LQR stands in when the external command is late.
             ControllerSpec::External(s) => Self::lqr(s.rho, s.eta, None),
+            ControllerSpec::SwingUp(s) => Self::swing_up_balance(s),
+        }
+    }
+
+    /// The swing-up's balance LQR at upright: Q1 = ρHᵀH + w·diag(0, 1, 0, 1), Q2 = η,
+    /// w = `speed_weight` (so S is a real neighbourhood metric for the catch).
+    pub fn swing_up_balance(s: &pendulab_protocol::swing_up::SwingUpSpec) -> Self {
+        let w = s.speed_weight;
+        GainDesign::Lqr {
+            q1: q1_from_rho(s.rho) + crate::Mat4::from_diagonal(&crate::Vec4::new(0.0, w, 0.0, w)),
+            q2: s.eta,
         }
     }
 

@@ -49,7 +49,6 @@ use pendulab_protocol::{
 use crate::ekf::Ekf;
 use crate::equilibrium::{u0, upright};
 use crate::linear::linearize;
-use crate::lqr::q1_from_rho;
 use crate::plant::{Plant, SimPlant};
 use crate::schedule::GainDesign;
 use crate::{ControlError, Mat4, Model, Row4, Vec2, Vec4};
@@ -107,12 +106,7 @@ impl SwingUp {
         let e_top = model.energy(&upright(FRAC_PI_2));
         let lin = linearize(&model, FRAC_PI_2, ts)?;
         // Q1 = ρHᵀH (eq. 30) plus a weight on the speeds, so S is a real neighbourhood metric.
-        let w = spec.speed_weight;
-        let design = GainDesign::Lqr {
-            q1: q1_from_rho(spec.rho) + Mat4::from_diagonal(&Vec4::new(0.0, w, 0.0, w)),
-            q2: spec.eta,
-        };
-        let (k_gain, lqr) = design.design(&lin)?;
+        let (k_gain, lqr) = GainDesign::swing_up_balance(spec).design(&lin)?;
         let Some(lqr) = lqr else {
             return Err(ControlError::Riccati {
                 theta1: FRAC_PI_2,
@@ -175,6 +169,21 @@ impl SwingUp {
     /// (N·m, |u| ≤ u_max) and the mode it came from. No allocation.
     #[inline]
     pub fn control(&mut self, x_hat: &Vec4) -> (f64, Mode) {
+        let (u, mode) = self.control_unsaturated(x_hat);
+        let lim = self.spec.u_max_nm;
+        let u = if u.is_finite() {
+            u.clamp(-lim, lim)
+        } else {
+            0.0
+        };
+        (u, mode)
+    }
+
+    /// [`SwingUp::control`] before saturation, for a loop that clips and counts it
+    /// itself: the mode switch, then the balance LQR's or the energy law's torque
+    /// (N·m, possibly non-finite on a non-finite state). No allocation.
+    #[inline]
+    pub fn control_unsaturated(&mut self, x_hat: &Vec4) -> (f64, Mode) {
         let v = self.cost_to_go(x_hat);
         let next = match self.mode {
             Mode::SwingUp if v < self.spec.catch_level => Mode::Balance,
@@ -190,19 +199,13 @@ impl SwingUp {
             Mode::Balance => self.u_top - (self.k_gain * upright_error(x_hat))[(0, 0)],
             Mode::SwingUp => self.pumping_torque(x_hat),
         };
-        let lim = self.spec.u_max_nm;
-        let u = if u.is_finite() {
-            u.clamp(-lim, lim)
-        } else {
-            0.0
-        };
         (u, self.mode)
     }
 }
 
 /// The hanging rest state [−π/2, 0, −π/2, 0].
 pub fn hanging() -> Vec4 {
-    Vec4::new(-FRAC_PI_2, 0.0, -FRAC_PI_2, 0.0)
+    Vec4::from(SwingUpSpec::HANGING)
 }
 
 /// How close to upright counts as balanced: 1° on both angles.

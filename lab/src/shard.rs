@@ -682,15 +682,49 @@ mod tests {
     /// keeps k·Ts exactly, misses nothing, records every sample, and is the batch run.
     #[tokio::test(flavor = "multi_thread")]
     async fn a_run_under_a_manual_clock_is_exact() {
-        let dir = std::env::temp_dir().join(format!("pendulab-shard-{}", std::process::id()));
+        let mut cfg = pendulab_protocol::presets::table1();
+        cfg.maneuver.duration_s = 0.5;
+        let samples = run_under_manual_clock(&cfg, "manual-clock-run").await;
+        assert_eq!(samples.len(), 500);
+    }
+
+    /// A swing-up from hanging through the real-time path is the batch run bit for bit,
+    /// through its pumping, its catch and its balance, and ends balanced.
+    #[tokio::test(flavor = "multi_thread")]
+    async fn a_swing_up_under_a_manual_clock_is_the_batch_swing_up() {
+        let mut cfg = pendulab_protocol::presets::table1();
+        cfg.controller = pendulab_protocol::ControllerSpec::SwingUp(Default::default());
+        cfg.maneuver.duration_s = 8.0;
+        let samples = run_under_manual_clock(&cfg, "manual-clock-swing-up").await;
+        assert_eq!(samples.len(), 8000);
+        let first = samples[0].x;
+        assert_eq!(first, pendulab_protocol::swing_up::SwingUpSpec::HANGING);
+        let last = pendulab_control::Vec4::from(samples[7999].x);
+        let e = pendulab_control::swing_up::upright_error(&last);
+        assert!(
+            e[0].abs() < 0.0175 && e[2].abs() < 0.0175,
+            "ends upright: {e:?}"
+        );
+        let summary = pendulab_control::closed_loop::simulate(&cfg, |_| {}).unwrap();
+        assert!(
+            summary.settling_time_s.is_some() && !summary.diverged,
+            "{summary:?}"
+        );
+    }
+
+    /// Runs `cfg` through the shard under a manual clock, checks the run keeps k·Ts exactly,
+    /// misses nothing and records the batch run's samples bit for bit; returns them.
+    async fn run_under_manual_clock(cfg: &RunConfig, run_id: &str) -> Vec<Sample> {
+        let dir =
+            std::env::temp_dir().join(format!("pendulab-shard-{}-{run_id}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let store = Store::open(&dir, 64).unwrap();
         let clock = Arc::new(ManualClock::new());
         let scheduler =
             Scheduler::with_clock(1, Duration::from_micros(150), 0, clock.clone()).unwrap();
-        let mut cfg = pendulab_protocol::presets::table1();
-        cfg.maneuver.duration_s = 0.5;
-        let run_id = "manual-clock-run".to_string();
+        let cfg = cfg.clone();
+        let steps = pendulab_control::closed_loop::step_count(&cfg);
+        let run_id = run_id.to_string();
         store
             .send_blocking(StoreMsg::RunStart {
                 id: run_id.clone(),
@@ -723,13 +757,15 @@ mod tests {
             .expect("the run ends");
         assert_eq!(status.state, SessionState::Finished);
         let stats = handle.shared.stats.snapshot();
-        assert_eq!(stats.steps, 500);
+        assert_eq!(stats.steps, steps);
         assert_eq!(stats.deadline_misses, 0, "a manual clock has no stalls");
         assert_eq!(stats.skipped_periods, 0);
         let simulated = clock.elapsed() - started;
+        let expected = Duration::from_secs_f64(steps as f64 * cfg.loop_.ts);
         assert!(
-            simulated >= Duration::from_millis(499) && simulated <= Duration::from_millis(502),
-            "the loop waited exactly its 500 periods of clock time: {simulated:?}"
+            simulated + Duration::from_millis(1) >= expected
+                && simulated <= expected + Duration::from_millis(2),
+            "the loop waited exactly its {steps} periods of clock time: {simulated:?}"
         );
         scheduler.shutdown();
         store.close(); // the writer commits everything queued
@@ -739,12 +775,22 @@ mod tests {
         let mut batch = Vec::new();
         pendulab_control::closed_loop::simulate(&cfg, |s| batch.push(*s)).unwrap();
         assert_eq!(samples.len(), batch.len());
+        let bits = |s: &Sample| {
+            let f = [
+                s.t, s.u, s.x[0], s.x[1], s.x[2], s.x[3], s.x_hat[0], s.x_hat[1],
+            ];
+            f.map(f64::to_bits)
+        };
         assert!(
-            samples.iter().zip(&batch).all(|(a, b)| a == b),
+            samples
+                .iter()
+                .zip(&batch)
+                .all(|(a, b)| a == b && bits(a) == bits(b)),
             "the real-time run is the batch run, sample for sample"
         );
         reader.close();
         drop(reader);
         let _ = std::fs::remove_dir_all(&dir);
+        samples
     }
 }

@@ -3,6 +3,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::swing_up::SwingUpSpec;
 use crate::validate::{join, Bound, Validate, ValidationErrors};
 use crate::{Mat2, Mat4};
 
@@ -24,6 +25,9 @@ pub enum ControllerSpec {
     /// The operator's own controller, in the loop over the network: each period the server
     /// publishes y_k (and x̂_k) and waits up to `deadline_us` for u_k.
     External(ExternalSpec),
+    /// Energy-based swing-up from hanging, then the LQR catch at upright with hysteresis
+    /// (the paper's future work, §6); no gain schedule, no reference path.
+    SwingUp(SwingUpSpec),
 }
 
 impl Default for ControllerSpec {
@@ -42,6 +46,7 @@ impl ControllerSpec {
             ControllerSpec::PolePlacement(_) => "pole_placement",
             ControllerSpec::OpenLoop(_) => "open_loop",
             ControllerSpec::External(_) => "external",
+            ControllerSpec::SwingUp(_) => "swing_up",
         }
     }
 
@@ -53,6 +58,7 @@ impl ControllerSpec {
             ControllerSpec::PolePlacement(s) => s.use_true_state,
             // The fallback law reads the EKF estimate, like a rig without a true state.
             ControllerSpec::External(_) => false,
+            ControllerSpec::SwingUp(s) => s.use_true_state,
         }
     }
 
@@ -64,6 +70,13 @@ impl ControllerSpec {
                 Some(EkfSpec::resolve(s.p0, s.q, s.r))
             }
             ControllerSpec::External(s) => Some(EkfSpec::resolve(s.p0, s.q, s.r)),
+            // R defaults to the default sensor's variance here; `RunConfig::ekf` takes the
+            // configured sensor's.
+            ControllerSpec::SwingUp(s) if !s.use_true_state => Some(EkfSpec {
+                p0: s.p0.unwrap_or(SwingUpSpec::EKF_P0),
+                q: s.q.unwrap_or(SwingUpSpec::EKF_Q),
+                r: s.ekf_r([PAPER_SENSOR_ERROR; 2]),
+            }),
             _ => None,
         }
     }
@@ -448,6 +461,7 @@ impl Validate for ControllerSpec {
                 Bound::Incl(-1.0e4),
                 Bound::Incl(1.0e4),
             ),
+            ControllerSpec::SwingUp(s) => s.validate_into(prefix, e),
         }
     }
 }
@@ -509,6 +523,31 @@ mod tests {
             err.errors[0].message,
             "must hold exactly 4 poles (one per state)"
         );
+    }
+
+    #[test]
+    fn swing_up_is_tagged_validated_with_field_names_and_runs_an_ekf() {
+        let c: ControllerSpec =
+            serde_json::from_str(r#"{"kind":"swing_up","u_max_nm":2.0}"#).unwrap();
+        let ControllerSpec::SwingUp(s) = &c else {
+            panic!("{c:?}")
+        };
+        assert_eq!(s.u_max_nm, 2.0);
+        assert_eq!(c.kind(), "swing_up");
+        assert!(!c.uses_true_state());
+        assert_eq!(c.ekf().unwrap().q, SwingUpSpec::EKF_Q);
+        let back: ControllerSpec =
+            serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back, c);
+        let bad: ControllerSpec =
+            serde_json::from_str(r#"{"kind":"swing_up","catch_level":100,"release_level":50}"#)
+                .unwrap();
+        let mut e = ValidationErrors::new();
+        bad.validate_into("controller", &mut e);
+        assert_eq!(e.errors[0].field, "controller.release_level");
+        let e =
+            serde_json::from_str::<ControllerSpec>(r#"{"kind":"swing_up","umax":1}"#).unwrap_err();
+        assert!(e.to_string().contains("unknown field `umax`"), "{e}");
     }
 
     #[test]

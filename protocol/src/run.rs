@@ -3,8 +3,9 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::swing_up::{SwingUpSpec, SwingUpStart};
 use crate::validate::{join, Bound, Validate, ValidationErrors};
-use crate::{ControllerSpec, Maneuver, PendulumParams, SensorSpec, State};
+use crate::{ControllerSpec, EkfSpec, Maneuver, PendulumParams, SensorSpec, State};
 
 /// Timing and safety of the control loop.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -118,6 +119,28 @@ impl Validate for RunConfig {
 }
 
 impl RunConfig {
+    /// The plant's initial state: the maneuver's `initial`, except for a swing-up that
+    /// starts hanging ([`crate::swing_up::SwingUpStart::Hanging`]).
+    pub fn initial_state(&self) -> State {
+        match &self.controller {
+            ControllerSpec::SwingUp(s) if s.start == SwingUpStart::Hanging => SwingUpSpec::HANGING,
+            _ => self.maneuver.initial,
+        }
+    }
+
+    /// The EKF's covariances with every default resolved; a swing-up's R defaults to the
+    /// configured sensor's own variance.
+    pub fn ekf(&self) -> EkfSpec {
+        match &self.controller {
+            ControllerSpec::SwingUp(s) => EkfSpec {
+                p0: s.p0.unwrap_or(SwingUpSpec::EKF_P0),
+                q: s.q.unwrap_or(SwingUpSpec::EKF_Q),
+                r: s.ekf_r(self.sensor.noise_std_rad),
+            },
+            c => c.ekf().unwrap_or_default(),
+        }
+    }
+
     /// Sets a named scalar (the CLI's `--set NAME=VALUE`): a parameter, a weight or a loop
     /// setting. Unknown names are an error naming them; nothing is changed then.
     pub fn set(&mut self, name: &str, value: f64) -> Result<(), String> {
@@ -127,9 +150,11 @@ impl RunConfig {
                     ControllerSpec::Lqr(s) => (&mut s.rho, &mut s.eta),
                     ControllerSpec::Lqg(s) => (&mut s.rho, &mut s.eta),
                     ControllerSpec::External(s) => (&mut s.rho, &mut s.eta),
+                    ControllerSpec::SwingUp(s) => (&mut s.rho, &mut s.eta),
                     _ => {
                         return Err(format!(
-                            "'{name}' applies only to the lqr and lqg controllers"
+                            "'{name}' applies only to the lqr, lqg, external and swing_up \
+                             controllers"
                         ))
                     }
                 };
@@ -199,8 +224,11 @@ pub struct RunSummary {
     /// Steps at which the torque limit clipped u.
     pub saturated_steps: u64,
     /// Time after which θ1 stays within 1° of its final value; `None` if it never does.
+    /// For `swing_up`: after which both angles stay within 1° of upright (wrapped) and
+    /// both speeds below 0.2 rad/s, to the end of the run: the run ended balanced.
     pub settling_time_s: Option<f64>,
-    /// Largest |θ2 − π/2| (rad).
+    /// Largest |θ2 − π/2| (rad); for `swing_up`, wrapped to [0, π] and counted from the
+    /// first period both angles are within 1° of upright (the swing itself passes π).
     pub max_theta2_dev: f64,
     /// Plant state at the end.
     pub final_state: State,

@@ -1,10 +1,11 @@
 //! The swing-up controller's tuning: energy pumping from hanging, then the LQR catch
 //! (the paper's future work, §6). Implemented by `pendulab_control::swing_up`.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::validate::{join, Bound, Validate, ValidationErrors};
-use crate::{Mat2, Mat4};
+use crate::{Mat2, Mat4, State};
 
 /// Gains of the energy law, the balance LQR, the catch region and the torque limit.
 ///
@@ -14,41 +15,61 @@ use crate::{Mat2, Mat4};
 /// θ1 = π/2 (eqs. 27–30, weights ρ, η and a speed weight). The catch region is the level
 /// set (x − x*)ᵀS(x − x*) < `catch_level` of the Riccati solution S; the loop swings up
 /// again only when the cost leaves `release_level` (> `catch_level`), so it cannot chatter.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+///
+/// In a session or batch run (`{"controller": {"kind": "swing_up", ...}}`) the safety
+/// envelope `loop.theta2_limit_rad` applies only while balancing; while pumping, the
+/// envelope is the torque limit and finite numbers. The effective torque limit is the
+/// smaller of `u_max_nm` and `loop.u_max`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SwingUpSpec {
     /// k_e: energy gain (N·m per J per rad/s): u = −k_e Ẽ ω1 pumps energy in while E is
     /// below the upright energy and takes it out above.
     #[serde(default = "default_k_e")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e9))]
     pub k_e: f64,
     /// k_p: a weak spring pulling link 1 toward upright (N·m/rad); 0 is pure energy control.
     #[serde(default = "default_k_p")]
+    #[schemars(range(min = 0.0, max = 1.0e9))]
     pub k_p: f64,
     /// k_v: damping on ω1 (N·m·s/rad); 0 by default (it fights the pumping).
     #[serde(default = "default_k_v")]
+    #[schemars(range(min = 0.0, max = 1.0e9))]
     pub k_v: f64,
     /// ρ of the balance LQR's Q1 = ρHᵀH (eq. 30).
     #[serde(default = "default_rho")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e9))]
     pub rho: f64,
     /// η = Q2 of the balance LQR (eq. 42).
     #[serde(default = "default_eta")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e9))]
     pub eta: f64,
     /// Weight on ω1² and ω2² added to the balance LQR's Q1 = ρHᵀH. The paper's Q1 alone
     /// (weight 0) leaves S nearly singular (eigenvalues ~9·10⁴ … 0.1 for Table 1), so its
     /// level sets reach states far from upright; weight 1 makes the catch ellipsoid a true
     /// neighbourhood of x*.
     #[serde(default = "default_speed_weight")]
+    #[schemars(range(min = 0.0, max = 1.0e9))]
     pub speed_weight: f64,
     /// Enter balance when (x − x*)ᵀS(x − x*) < this (S of eq. 27 at θ1 = π/2). The
     /// default 5000 is tuned for Table 1 (see `pendulab_control::swing_up`); S scales with
     /// the pendulum, so other rigs should check it.
     #[serde(default = "default_catch")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e12))]
     pub catch_level: f64,
     /// Leave balance (swing up again) when the cost exceeds this; must be > `catch_level`.
     #[serde(default = "default_release")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e12))]
     pub release_level: f64,
     /// Motor torque limit |u| ≤ u_max (N·m), applied in both modes.
     #[serde(default = "default_u_max")]
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1.0e4))]
     pub u_max_nm: f64,
     /// EKF initial covariance for a run on noisy angles; default [`SwingUpSpec::EKF_P0`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -56,12 +77,47 @@ pub struct SwingUpSpec {
     /// EKF process noise; default [`SwingUpSpec::EKF_Q`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub q: Option<Mat4>,
-    /// EKF measurement noise; default (π/1620)²·I, the sensors' own variance.
+    /// EKF measurement noise; default the sensors' own variance, diag(σ1², σ2²) from
+    /// `sensor.noise_std_rad` (at least 10⁻¹²).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub r: Option<Mat2>,
+    /// Where the run starts: hanging at rest (default) or the maneuver's `initial` state.
+    #[serde(default)]
+    pub start: SwingUpStart,
+    /// Steer on the plant's true state (simulation only) instead of the EKF estimate.
+    #[serde(default)]
+    pub use_true_state: bool,
+}
+
+/// The initial state of a swing-up run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SwingUpStart {
+    /// Hanging at rest, [−π/2, 0, −π/2, 0]: the maneuver's `initial` is ignored.
+    #[default]
+    Hanging,
+    /// The maneuver's `initial` state, as given.
+    Maneuver,
 }
 
 impl SwingUpSpec {
+    /// The hanging rest state [−π/2, 0, −π/2, 0].
+    pub const HANGING: State = [
+        -std::f64::consts::FRAC_PI_2,
+        0.0,
+        -std::f64::consts::FRAC_PI_2,
+        0.0,
+    ];
+
+    /// The EKF's measurement covariance: `r` when given, else the sensors' own variance
+    /// diag(σ1², σ2²), floored at 10⁻¹² so a noise-free sensor keeps the filter defined.
+    pub fn ekf_r(&self, noise_std_rad: [f64; 2]) -> Mat2 {
+        self.r.unwrap_or_else(|| {
+            let v = |s: f64| (s * s).max(1e-12);
+            [[v(noise_std_rad[0]), 0.0], [0.0, v(noise_std_rad[1])]]
+        })
+    }
+
     /// Default EKF P0: confident in the start angles, not in the speeds.
     pub const EKF_P0: Mat4 = [
         [1e-4, 0.0, 0.0, 0.0],
@@ -95,6 +151,8 @@ impl Default for SwingUpSpec {
             p0: None,
             q: None,
             r: None,
+            start: SwingUpStart::Hanging,
+            use_true_state: false,
         }
     }
 }

@@ -276,7 +276,7 @@ fn a_client_side_lqr_drives_an_external_session_over_zenoh() {
     let mut cfg: RunConfig = serde_json::from_value(info["config"].clone()).unwrap();
     cfg.controller = ControllerSpec::Lqg(LqgSpec::default());
     let model = Model::new(&cfg.params);
-    let mut schedule = LoopCore::new(&cfg).unwrap().schedule().clone();
+    let mut schedule = LoopCore::new(&cfg).unwrap().schedule().unwrap().clone();
 
     let z = zenoh_peer::peer_to(&zep).unwrap();
     // Routing is up once the session's state queryable answers.
