@@ -125,6 +125,9 @@ pub enum ControllerChoice {
     Lqr,
     /// Pole placement (Ackermann) with the default poles.
     Place,
+    /// Energy swing-up from hanging, then the LQR catch at upright (default 1.5 N·m;
+    /// `--set u_max=X` sets its limit). The maneuver's path is not used.
+    SwingUp,
 }
 
 /// `--estimator`.

@@ -1,6 +1,7 @@
 //! From the command line to a validated [`RunConfig`]: preset, then controller, then every
 //! `--set` in order, then the explicit flags; validation last, before anything is written.
 
+use pendulab_protocol::swing_up::SwingUpSpec;
 use pendulab_protocol::{
     presets, ControllerSpec, LqgSpec, LqrSpec, PolePlacementSpec, RunConfig, Validate,
 };
@@ -78,6 +79,7 @@ fn controller(
     let choice = choice.unwrap_or(match preset {
         ControllerSpec::Lqr(_) => ControllerChoice::Lqr,
         ControllerSpec::PolePlacement(_) => ControllerChoice::Place,
+        ControllerSpec::SwingUp(_) => ControllerChoice::SwingUp,
         _ => ControllerChoice::Lqg,
     });
     Ok(match choice {
@@ -109,6 +111,16 @@ fn controller(
             use_true_state: estimator != Some(EstimatorChoice::Ekf),
             ..PolePlacementSpec::default()
         }),
+        ControllerChoice::SwingUp => {
+            let mut spec = match preset {
+                ControllerSpec::SwingUp(s) => s.clone(),
+                _ => SwingUpSpec::default(),
+            };
+            if let Some(e) = estimator {
+                spec.use_true_state = e == EstimatorChoice::True;
+            }
+            ControllerSpec::SwingUp(spec)
+        }
     })
 }
 
@@ -177,6 +189,28 @@ mod tests {
         )
         .unwrap_err();
         assert_eq!(err.exit_code(), 2);
+    }
+
+    #[test]
+    fn swing_up_takes_its_torque_limit_from_u_max_and_its_feed_from_the_estimator() {
+        let cfg = build(
+            &args("table1", Some(ControllerChoice::SwingUp), &[("u_max", 2.0)]),
+            Overrides {
+                estimator: Some(EstimatorChoice::True),
+                ..Overrides::default()
+            },
+        )
+        .unwrap();
+        let ControllerSpec::SwingUp(s) = &cfg.controller else {
+            panic!("{:?}", cfg.controller)
+        };
+        assert_eq!((s.u_max_nm, cfg.loop_.u_max), (2.0, Some(2.0)));
+        assert!(s.use_true_state && cfg.controller.uses_true_state());
+        let summary = pendulab_control::closed_loop::simulate(&cfg, |_| {}).unwrap();
+        assert!(
+            summary.max_abs_u <= 2.0 && summary.max_abs_u > 1.5,
+            "{summary:?}"
+        );
     }
 
     #[test]

@@ -704,12 +704,14 @@ mod swing_up_tests {
     /// Table 1 parameters, a swing-up at `u_max` from hanging, `duration_s` long; `noise`
     /// false: noise-free sensors and the true state, as `swing_up::run_swing_up(None)`.
     fn swing(u_max: f64, duration_s: f64, noise: bool) -> RunConfig {
-        let mut cfg = RunConfig::default();
-        cfg.controller = ControllerSpec::SwingUp(SwingUpSpec {
-            u_max_nm: u_max,
-            use_true_state: !noise,
-            ..SwingUpSpec::default()
-        });
+        let mut cfg = RunConfig {
+            controller: ControllerSpec::SwingUp(SwingUpSpec {
+                u_max_nm: u_max,
+                use_true_state: !noise,
+                ..SwingUpSpec::default()
+            }),
+            ..RunConfig::default()
+        };
         cfg.maneuver.duration_s = duration_s;
         if !noise {
             cfg.sensor.noise_std_rad = [0.0; 2];

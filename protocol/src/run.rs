@@ -165,7 +165,13 @@ impl RunConfig {
                 }
             }
             "ts" => self.loop_.ts = value,
-            "u_max" => self.loop_.u_max = Some(value),
+            "u_max" => {
+                // A swing-up's limit is the tighter of its own and the loop's: set both.
+                if let ControllerSpec::SwingUp(s) = &mut self.controller {
+                    s.u_max_nm = value;
+                }
+                self.loop_.u_max = Some(value)
+            }
             "theta2_limit" => self.loop_.theta2_limit_rad = value,
             "duration" => self.maneuver.duration_s = value,
             "seed" => {

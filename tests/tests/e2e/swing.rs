@@ -19,7 +19,7 @@ fn off_upright(a: f64) -> f64 {
 }
 
 /// Table 1 with the swing-up at its default 1.5 N·m: on the EKF estimate from the default
-/// σ = π/1620 encoders it catches at ~4.3 s and is balanced from ~4.6 s (control tests).
+/// σ = π/1620 encoders it catches at 3.415 s and is balanced from 4.615 s (control tests, the same run).
 fn config() -> Value {
     json!({
         "controller": {"kind": "swing_up", "u_max_nm": 1.5},
@@ -83,7 +83,10 @@ fn a_swing_up_session_from_hanging_finishes_upright_like_its_batch_run() {
     assert_eq!(st, StatusCode::CREATED, "{sim}");
     let batch = &sim["summary"];
     assert_eq!(batch["diverged"], false, "{batch}");
-    assert!(batch["settling_time_s"].as_f64().is_some(), "balanced: {batch}");
+    assert!(
+        batch["settling_time_s"].as_f64().is_some(),
+        "balanced: {batch}"
+    );
     assert_eq!(batch, rt, "the real-time run is the batch run");
 }
 

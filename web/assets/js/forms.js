@@ -34,6 +34,14 @@ const CONTROLLER = {
   fallback: { sym: 'fallback', text: 'when the external torque is late' },
   send_estimate: { sym: 'send x̂', text: 'publish the EKF estimate with each measurement' },
   u: { sym: 'u', unit: 'N·m', text: 'constant torque' },
+  k_e: { sym: 'kₑ', text: 'swing-up energy gain, u = −kₑ(E − E_top)ω₁' },
+  k_p: { sym: 'kₚ', unit: 'N·m/rad', text: 'weak spring of link 1 toward upright' },
+  k_v: { sym: 'kᵥ', unit: 'N·m·s/rad', text: 'damping on ω₁ while pumping' },
+  speed_weight: { sym: 'w', text: 'speed weight added to the balance LQR’s Q₁' },
+  catch_level: { sym: 'c_in', text: 'catch when the LQR cost-to-go falls below this' },
+  release_level: { sym: 'c_out', text: 'swing up again above this (> c_in)' },
+  u_max_nm: { sym: 'u_max', unit: 'N·m', text: 'swing-up torque limit' },
+  start: { sym: 'start', text: 'hanging at rest, or the maneuver’s initial state' },
 };
 
 const KIND_LABELS = {
@@ -42,6 +50,7 @@ const KIND_LABELS = {
   pole_placement: 'Pole placement',
   open_loop: 'Open loop',
   external: 'External (your client)',
+  swing_up: 'Swing-up (energy, then LQR catch)',
 };
 
 const MANEUVER = {
