@@ -153,8 +153,8 @@ impl RunConfig {
                     ControllerSpec::SwingUp(s) => (&mut s.rho, &mut s.eta),
                     _ => {
                         return Err(format!(
-                            "'{name}' applies only to the lqr, lqg, external and swing_up \
-                             controllers"
+                            "'{name}' applies only to the lqr and lqg controllers (and to \
+                             the external fallback's and the swing_up balance's LQR)"
                         ))
                     }
                 };
