@@ -181,7 +181,7 @@ pub fn write_summary(
     )?;
     writeln!(w, "  max |u|       {:.4} N·m", s.max_abs_u)?;
     writeln!(w, "  rms u         {:.4} N·m", s.rms_u)?;
-    if cfg.loop_.u_max.is_some() {
+    if cfg.loop_.u_max.is_some() || swing_up {
         writeln!(w, "  saturated     {} steps", s.saturated_steps)?;
     }
     match (swing_up, s.settling_time_s) {
