@@ -8,6 +8,10 @@
 //! envelope check -> fault: u_k = 0
 //! plant.apply(u_k)
 //! ```
+//!
+//! A swing-up (`Law::SwingUp`) has no schedule: r = upright, and u_k comes from
+//! [`crate::swing_up::SwingUp`] (energy law, or the balance LQR after the catch), saturated
+//! here; the θ2 envelope, wrapped, guards only a converged balance.
 
 use std::f64::consts::FRAC_PI_2;
 

@@ -45,8 +45,8 @@ pub struct LoopDesign {
     pub ts: f64,
     /// The torque limit |u| ≤ u_max (N·m), if any.
     pub u_max: Option<f64>,
-    /// The safety envelope |θ2 − π/2| ≤ limit (rad); a swing-up checks it only while
-    /// balancing, on θ2 wrapped.
+    /// The safety envelope |θ2 − π/2| ≤ limit (rad); a swing-up checks it, on θ2 wrapped,
+    /// only while balancing and once the balance has converged.
     pub theta2_limit: f64,
     /// The gain schedule along the reference path, every grid gain designed (eqs. 22–30);
     /// `None` for a swing-up, which has no path.

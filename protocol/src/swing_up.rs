@@ -17,9 +17,10 @@ use crate::{Mat2, Mat4, State};
 /// again only when the cost leaves `release_level` (> `catch_level`), so it cannot chatter.
 ///
 /// In a session or batch run (`{"controller": {"kind": "swing_up", ...}}`) the safety
-/// envelope `loop.theta2_limit_rad` applies only while balancing; while pumping, the
-/// envelope is the torque limit and finite numbers. The effective torque limit is the
-/// smaller of `u_max_nm` and `loop.u_max`.
+/// envelope `loop.theta2_limit_rad` (θ2 wrapped) guards the balance once the catch has
+/// brought the state within 1° and 0.2 rad/s of upright; while pumping, and while a catch
+/// converges, the envelope is the torque limit, finite numbers and the release level. The
+/// effective torque limit is the smaller of `u_max_nm` and `loop.u_max`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SwingUpSpec {

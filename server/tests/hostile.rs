@@ -854,6 +854,7 @@ fn documents() -> Vec<Doc> {
         ),
         d(CONTROLLER, json!({"kind": "open_loop", "u": 0.01})),
         d(CONTROLLER, v(&ControllerSpec::External(Default::default()))),
+        d(CONTROLLER, v(&ControllerSpec::SwingUp(Default::default()))),
         d(MANEUVER, v(&t1.maneuver)),
         d(SENSOR, v(&t1.sensor)),
         d(LOOP, v(&t1.loop_)),
