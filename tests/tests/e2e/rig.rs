@@ -329,7 +329,10 @@ fn corrupted_frames_are_counted_at_one_percent_and_fault_the_run_at_thirty() {
     let srv = Server::start(dir.path()).unwrap();
 
     let emu = Emulator::start(&["--corrupt-pct", "1"]).unwrap();
-    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    // 250 ms, not 50: this part asserts that a run with 1 % dropped frames finishes, and
+    // host stalls of 50–85 ms (seen on this 2-core VM under a full test run) would fault
+    // it as a lost link instead.
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 250}));
     wait_up(&srv, &dev);
     let id = device_session(&srv, &dev, json!({"duration_s": 3.0}));
     start(&srv, &id);
