@@ -35,6 +35,19 @@ fn wait_up(srv: &Server, id: &str) {
     .unwrap_or_else(|e| panic!("device not up: {e}: {}", device(srv, id)));
 }
 
+fn heartbeats(srv: &Server, dev: &str) -> u64 {
+    device(srv, dev)["stats"]["heartbeats_tx"].as_u64().unwrap()
+}
+
+/// Waits until the rig is disabled: the link feeds its watchdog with heartbeats again
+/// (while a loop commands an enabled rig, only its commands do).
+fn wait_disabled(srv: &Server, dev: &str, beats_before: u64) {
+    wait_for(Duration::from_secs(5), || {
+        Ok((heartbeats(srv, dev) > beats_before + 5).then_some(()))
+    })
+    .unwrap();
+}
+
 fn create(srv: &Server, body: Value) -> (StatusCode, Value) {
     json_of(srv.post("/api/v1/sessions", &body).unwrap()).unwrap()
 }
@@ -295,22 +308,12 @@ fn estop_ends_a_device_session_stopped_and_disables_the_rig() {
         v["detail"].as_str().unwrap().contains("cannot pause"),
         "{v}"
     );
-    let beats = device(&srv, &dev)["stats"]["heartbeats_tx"]
-        .as_u64()
-        .unwrap();
+    let beats = heartbeats(&srv, &dev);
     let (st, v) = action(&srv, &id, "estop");
     assert_eq!(st, StatusCode::OK, "{v}");
     assert_eq!(v["state"], "stopped", "{v}");
     assert_eq!(v["reason"], "e-stop", "{v}");
-    // Disabled: the link feeds the device's watchdog with heartbeats again (while a loop
-    // commands an enabled device, only its commands do).
-    wait_for(Duration::from_secs(5), || {
-        let now = device(&srv, &dev)["stats"]["heartbeats_tx"]
-            .as_u64()
-            .unwrap();
-        Ok((now > beats + 5).then_some(()))
-    })
-    .unwrap();
+    wait_disabled(&srv, &dev, beats);
     let (st, v) = action(&srv, &id, "estop");
     assert_eq!(st, StatusCode::CONFLICT, "{v}");
     // A second run on the same rig after a reset.
@@ -453,18 +456,9 @@ fn a_rig_is_leased_to_one_operator_at_a_time_and_its_end_stops_the_run() {
         (Some("stopped"), Some("lease expired")),
         "{s}"
     );
-    // Zero torque, then disabled: the link feeds the rig's watchdog with heartbeats again
-    // (while a loop commands an enabled rig, only its commands do).
-    let beats = device(&srv, &dev)["stats"]["heartbeats_tx"]
-        .as_u64()
-        .unwrap();
-    wait_for(Duration::from_secs(5), || {
-        let now = device(&srv, &dev)["stats"]["heartbeats_tx"]
-            .as_u64()
-            .unwrap();
-        Ok((now > beats + 5).then_some(()))
-    })
-    .unwrap();
+    // Zero torque, then disabled.
+    let beats = heartbeats(&srv, &dev);
+    wait_disabled(&srv, &dev, beats);
     // alice may not start again; bob's session takes the idle rig over and starts.
     let (st, v) = action(&alice, &id, "reset");
     assert_eq!(st, StatusCode::OK, "{v}");
