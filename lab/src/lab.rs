@@ -48,6 +48,31 @@ pub struct LabConfig {
     pub max_sessions_per_owner: usize,
     /// Longest run, in periods.
     pub max_run_steps: u64,
+    /// Ceiling of samples owed to the recorder, in bytes (see [`crate::store::Backlog`]).
+    pub recorder_backlog_bytes: u64,
+    /// Bytes one stream subscriber may have queued.
+    pub stream_buffer_bytes: usize,
+    /// Bytes all stream subscribers may have queued together.
+    pub stream_budget_bytes: usize,
+}
+
+impl Default for LabConfig {
+    /// The server's defaults, in `./pendulab-data`.
+    fn default() -> Self {
+        LabConfig {
+            data_dir: PathBuf::from("./pendulab-data"),
+            recorder_queue_batches: 16_384,
+            shards: 1,
+            spin_margin: Duration::from_micros(150),
+            rt_priority: 0,
+            max_sessions: 256,
+            max_sessions_per_owner: 16,
+            max_run_steps: 5_000_000,
+            recorder_backlog_bytes: crate::store::DEFAULT_BACKLOG_BYTES,
+            stream_buffer_bytes: 1 << 20,
+            stream_budget_bytes: 64 << 20,
+        }
+    }
 }
 
 /// The lab: sessions, runs and the store, with no transport.
@@ -134,12 +159,21 @@ impl Drop for LeaseWatch {
 }
 
 impl Lab {
+    /// What the recorder owes, against its bounds.
+    pub fn recorder_backlog(&self) -> &crate::store::Backlog {
+        self.store.backlog()
+    }
+
     /// Opens the store (restoring stored sessions, idle) and starts the shards. Blocking:
     /// call it from a blocking thread.
     pub fn open(cfg: &LabConfig) -> Result<Lab, LabError> {
         let store = Arc::new(
-            Store::open(&cfg.data_dir, cfg.recorder_queue_batches)
-                .map_err(|e| LabError::Unavailable(format!("run store: {e}")))?,
+            Store::open_with(
+                &cfg.data_dir,
+                cfg.recorder_queue_batches,
+                crate::store::Backlog::with_ceiling(cfg.recorder_backlog_bytes),
+            )
+            .map_err(|e| LabError::Unavailable(format!("run store: {e}")))?,
         );
         let scheduler = Arc::new(
             Scheduler::new(cfg.shards, cfg.spin_margin, cfg.rt_priority)
@@ -153,6 +187,7 @@ impl Lab {
             cfg.max_sessions,
             cfg.max_sessions_per_owner,
             cfg.max_run_steps,
+            crate::telemetry::StreamBudget::new(cfg.stream_buffer_bytes, cfg.stream_budget_bytes),
         ));
         let tokens = Arc::new(Tokens::open(store.path())?);
         let leases = LeaseWatch::start(devices.clone())?;
@@ -419,6 +454,22 @@ type BatchResult = (
     tokio::sync::oneshot::Receiver<Result<(), String>>,
 );
 
+/// Hands a batch run's samples to the recorder, first waiting (this is a worker thread)
+/// while the recorder owes more than a new run may start with: a batch run produces
+/// samples far faster than 1 kHz and must not fill memory ahead of the writer.
+fn send_batch(
+    tx: &crate::store::StoreSender,
+    run_id: &str,
+    samples: Vec<Sample>,
+) -> Result<(), StoreError> {
+    let since = std::time::Instant::now();
+    while tx.backlog().admits().is_err() && since.elapsed() < CONFIRM_WAIT {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let msg = tx.samples(run_id, samples);
+    tx.send_blocking(msg)
+}
+
 /// One batch run on a worker thread: design check, record start, simulate with samples
 /// streamed to the recorder (waiting for room: nothing is dropped), record the end.
 fn batch(
@@ -447,13 +498,7 @@ fn batch(
         buf.push(*s);
         if buf.len() >= BATCH_SAMPLES {
             let samples = std::mem::replace(&mut buf, Vec::with_capacity(BATCH_SAMPLES));
-            if tx
-                .send_blocking(StoreMsg::Samples {
-                    run_id: run_id.clone(),
-                    samples,
-                })
-                .is_err()
-            {
+            if send_batch(&tx, &run_id, samples).is_err() {
                 if let Ok(mut l) = lost.lock() {
                     *l = true;
                 }
@@ -461,11 +506,7 @@ fn batch(
         }
     });
     if !buf.is_empty() {
-        tx.send_blocking(StoreMsg::Samples {
-            run_id: run_id.clone(),
-            samples: buf,
-        })
-        .map_err(closed)?;
+        send_batch(&tx, &run_id, buf).map_err(closed)?;
     }
     if lost.lock().map(|l| *l).unwrap_or(true) {
         return Err(LabError::Unavailable(
@@ -490,4 +531,52 @@ fn batch(
     })
     .map_err(closed)?;
     Ok((run_id, summary, ack_rx))
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+    use crate::access::Principal;
+    use pendulab_protocol::session::CreateSession;
+
+    /// A recorder that owes more than a new run may start with refuses the start with a
+    /// reason and changes nothing; once it has caught up the same start goes through.
+    #[tokio::test(flavor = "multi_thread")]
+    async fn a_recorder_behind_refuses_new_starts_until_it_catches_up() {
+        let dir = std::env::temp_dir().join(format!("pendulab-admission-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let cfg = LabConfig {
+            data_dir: dir.clone(),
+            spin_margin: Duration::ZERO,
+            ..LabConfig::default()
+        };
+        let lab = tokio::task::spawn_blocking(move || Lab::open(&cfg))
+            .await
+            .unwrap()
+            .unwrap();
+        let who = Principal::anonymous();
+        let s = lab.sessions.create(CreateSession::default(), &who).unwrap();
+        let owed = lab.recorder_backlog();
+        let admit = owed.admit as usize;
+        owed.add(admit);
+        match lab.sessions.start(&s.id, &who).await {
+            Err(LabError::Unavailable(why)) => {
+                assert!(why.contains("the recorder is"), "{why}")
+            }
+            other => panic!("{other:?}"),
+        }
+        let info = lab.sessions.get(&s.id).unwrap();
+        assert_eq!(
+            info.state,
+            SessionState::Idle,
+            "a refused start changes nothing"
+        );
+        owed.sub(admit);
+        let started = lab.sessions.start(&s.id, &who).await.unwrap();
+        assert_eq!(started.state, SessionState::Running);
+        lab.sessions.stop(&s.id).await.unwrap();
+        lab.shutdown().await;
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

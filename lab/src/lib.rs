@@ -16,6 +16,7 @@
 //!   manual clock.
 //! - [`stats`]: the loop's timing histograms and counters.
 //! - [`run`]: a run's one state machine, its [`run::EndReason`], and the [`run::RunHandle`].
+//! - [`batch`]: one recorder batch of samples as one compact blob (a store row).
 //! - [`store`]: the SQLite run store and its writer thread.
 //! - [`tokens`]: API tokens (hashed in the store, verified in constant time, revocable)
 //!   and the first start's admin token file.
@@ -33,6 +34,7 @@
 //!   presets.
 
 pub mod access;
+pub mod batch;
 pub mod body;
 pub mod clock;
 pub mod device;

@@ -42,6 +42,10 @@ pub enum EndReason {
     Shutdown,
     /// The rig's lease ended (its time ran out, or an admin ended it) while the run drove it.
     LeaseExpired,
+    /// The recorder fell so far behind that the samples waiting for it reached the store's
+    /// ceiling: the run stops (torque zero) rather than grow memory or drop samples; every
+    /// sample up to the stop is recorded.
+    RecorderOverloaded,
 }
 
 /// What faulted a run.
@@ -82,7 +86,8 @@ impl EndReason {
             EndReason::Stopped
             | EndReason::EStop
             | EndReason::Shutdown
-            | EndReason::LeaseExpired => SessionState::Stopped,
+            | EndReason::LeaseExpired
+            | EndReason::RecorderOverloaded => SessionState::Stopped,
             EndReason::Fault(_) => SessionState::Faulted,
         }
     }
@@ -95,6 +100,7 @@ impl EndReason {
             EndReason::EStop => Some("e-stop".into()),
             EndReason::Shutdown => Some("server shutting down".into()),
             EndReason::LeaseExpired => Some("lease expired".into()),
+            EndReason::RecorderOverloaded => Some("recorder overloaded".into()),
             EndReason::Fault(FaultKind::Loop(why)) => Some((*why).to_string()),
             EndReason::Fault(FaultKind::Plant(why)) => Some(format!("plant: {why}")),
             EndReason::Fault(FaultKind::LinkLost(why)) => Some(format!("device link lost: {why}")),

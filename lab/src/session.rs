@@ -138,6 +138,8 @@ pub struct Sessions {
     /// Sessions one owner (below admin) may hold at once.
     max_sessions_per_owner: usize,
     max_run_steps: u64,
+    /// The stream-buffer budget every session's hub shares.
+    stream_budget: Arc<crate::telemetry::StreamBudget>,
     retired: Retired,
     /// Bumped when a session is created or deleted (the zenoh link follows it).
     changes: tokio::sync::watch::Sender<u64>,
@@ -194,6 +196,7 @@ impl Sessions {
         max_sessions: usize,
         max_sessions_per_owner: usize,
         max_run_steps: u64,
+        stream_budget: Arc<crate::telemetry::StreamBudget>,
     ) -> Self {
         let mut table = HashMap::new();
         match store.reader().and_then(|r| r.sessions()) {
@@ -209,7 +212,7 @@ impl Sessions {
                     let Some(plant) = PlantKind::parse(&s.plant) else {
                         continue;
                     };
-                    let hub = SessionHub::new(&s.id);
+                    let hub = SessionHub::new(&s.id, stream_budget.clone());
                     let external = Arc::new(ExternalPort::new(&s.id));
                     external.set_zenoh_commands(s.commands.zenoh);
                     table.insert(
@@ -250,9 +253,15 @@ impl Sessions {
             max_sessions,
             max_sessions_per_owner,
             max_run_steps,
+            stream_budget,
             retired: Retired::default(),
             changes: tokio::sync::watch::Sender::new(0),
         }
+    }
+
+    /// The stream-buffer budget (for `/metrics`).
+    pub fn stream_budget(&self) -> &crate::telemetry::StreamBudget {
+        &self.stream_budget
     }
 
     fn lock(&self) -> Result<MutexGuard<'_, HashMap<String, Session>>, LabError> {
@@ -329,7 +338,7 @@ impl Sessions {
         let external = Arc::new(ExternalPort::new(&id));
         external.set_zenoh_commands(commands.zenoh);
         let session = Session {
-            hub: SessionHub::new(&id),
+            hub: SessionHub::new(&id, self.stream_budget.clone()),
             external,
             id,
             created_ms: now_ms(),
@@ -615,6 +624,11 @@ impl Sessions {
             if s.starting || s.state() != SessionState::Idle {
                 return Err(s.conflict("start"));
             }
+            // Admission: a new run's samples would only add to what the recorder owes.
+            self.store
+                .backlog()
+                .admits()
+                .map_err(LabError::Unavailable)?;
             // A rig drives only for whoever holds its lease now (checked again here: it
             // may have ended since the session was made).
             if let Some(device) = s.plant.device() {

@@ -96,10 +96,7 @@ impl Sinks {
     fn queue_batch(&mut self, run_id: &str) {
         if !self.batch.is_empty() {
             let samples = std::mem::replace(&mut self.batch, Vec::with_capacity(BATCH));
-            self.backlog.push_back(StoreMsg::Samples {
-                run_id: run_id.to_string(),
-                samples,
-            });
+            self.backlog.push_back(self.store.samples(run_id, samples));
         }
     }
 
@@ -266,6 +263,11 @@ impl Job {
             }
         }
         self.sinks.flush(&self.shared, false);
+        if !self.ended && self.sinks.store.backlog().overloaded() {
+            // Stop rather than let what the recorder owes grow without bound; every
+            // sample so far is still written.
+            self.end(EndReason::RecorderOverloaded, clock);
+        }
         self.poll_at = clock.now() + POLL;
     }
 
@@ -710,6 +712,72 @@ mod tests {
             summary.settling_time_s.is_some() && !summary.diverged,
             "{summary:?}"
         );
+    }
+
+    /// A recorder that owes its ceiling stops a running run at its next period, with the
+    /// reason named, and every sample the run made is still recorded.
+    #[tokio::test(flavor = "multi_thread")]
+    async fn a_recorder_at_its_ceiling_stops_the_run_and_keeps_its_samples() {
+        let dir = std::env::temp_dir().join(format!("pendulab-shard-owed-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store =
+            Store::open_with(&dir, 64, crate::store::Backlog::with_ceiling(1 << 20)).unwrap();
+        let clock = Arc::new(ManualClock::new());
+        let scheduler =
+            Scheduler::with_clock(1, Duration::from_micros(150), 0, clock.clone()).unwrap();
+        let mut cfg = pendulab_protocol::presets::table1();
+        cfg.maneuver.duration_s = 5.0;
+        store
+            .send_blocking(StoreMsg::RunStart {
+                id: "owed".into(),
+                session_id: None,
+                kind: RunKind::RealTime,
+                plant: "simulated".into(),
+                started_ms: now_ms(),
+                config: Box::new(cfg.clone()),
+            })
+            .unwrap();
+        let shared = Arc::new(RunShared::new("owed".into(), wall_period(&cfg, 1.0)));
+        let (commands, rx) = command_channel();
+        let parts = JobParts {
+            shared: shared.clone(),
+            commands: rx,
+            core: LoopCore::new(&cfg).unwrap(),
+            plant: Box::new(SimPlant::new(&cfg)),
+            real_time_factor: 1.0,
+            store: store.handle().unwrap(),
+            catch_up: true,
+        };
+        // As if other runs' samples were waiting: the store owes its whole ceiling.
+        let max = store.backlog().max as usize;
+        store.backlog().add(max);
+        assert!(
+            store.backlog().admits().is_err(),
+            "no new run is admitted either"
+        );
+        scheduler
+            .spawn(Job::new(parts, &cfg, scheduler.clock().now()))
+            .unwrap();
+        let handle = RunHandle { shared, commands };
+        let status = handle
+            .ended(Duration::from_secs(30))
+            .await
+            .expect("the run ends");
+        assert_eq!(status.state, SessionState::Stopped);
+        assert_eq!(status.reason, Some(EndReason::RecorderOverloaded));
+        let steps = handle.shared.stats.snapshot().steps;
+        assert!(steps < 5_000, "stopped early: {steps}");
+        store.backlog().sub(max);
+        scheduler.shutdown();
+        store.close();
+        drop(store);
+        let reader = Store::open(&dir, 4).unwrap();
+        let run = reader.reader().unwrap().run("owed").unwrap().unwrap();
+        assert_eq!(run.reason.as_deref(), Some("recorder overloaded"));
+        assert_eq!(run.samples, steps, "every sample made is recorded");
+        reader.close();
+        drop(reader);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// Runs `cfg` through the shard under a manual clock, checks the run keeps k·Ts exactly,

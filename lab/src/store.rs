@@ -9,8 +9,9 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError, TrySendError};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -44,6 +45,9 @@ pub enum StoreError {
     /// The writer's queue is full.
     #[error("the run store is busy")]
     Busy,
+    /// A stored sample batch did not decode.
+    #[error("stored samples: {0}")]
+    Batch(#[from] crate::batch::BatchError),
     /// Another server holds the data directory.
     #[error("data directory {path} is in use by another pendulab-server ({holder}); stop it or choose another --data-dir")]
     InUse {
@@ -138,6 +142,71 @@ pub enum StoreMsg {
     },
 }
 
+/// What the recorder owes: samples handed to it (in jobs' own backlogs and the writer's
+/// queue) and not yet committed, against two bounds. Below `admit` new runs may start;
+/// at `max` running runs stop ([`crate::run::EndReason::RecorderOverloaded`]) instead of
+/// growing memory further. Samples are never dropped: what is owed is still written.
+#[derive(Debug)]
+pub struct Backlog {
+    samples: AtomicU64,
+    /// Most samples owed at which a new run may still start.
+    pub admit: u64,
+    /// Samples owed at which running runs stop.
+    pub max: u64,
+}
+
+impl Backlog {
+    /// Bounds for a ceiling of `bytes` of owed samples; new runs start below a quarter.
+    pub fn with_ceiling(bytes: u64) -> Backlog {
+        let max = (bytes / std::mem::size_of::<Sample>() as u64).max(1);
+        Backlog {
+            samples: AtomicU64::new(0),
+            admit: (max / 4).max(1),
+            max,
+        }
+    }
+
+    /// Samples owed right now.
+    pub fn samples(&self) -> u64 {
+        self.samples.load(Ordering::Relaxed)
+    }
+
+    /// Whether a new run may start: `Err` says why not.
+    pub fn admits(&self) -> Result<(), String> {
+        let owed = self.samples();
+        if owed < self.admit {
+            Ok(())
+        } else {
+            Err(format!(
+                "the recorder is {owed} samples behind (new runs start below {}); \
+                 retry when it has caught up",
+                self.admit
+            ))
+        }
+    }
+
+    /// Whether running runs must stop.
+    pub fn overloaded(&self) -> bool {
+        self.samples() >= self.max
+    }
+
+    pub(crate) fn add(&self, n: usize) {
+        self.samples.fetch_add(n as u64, Ordering::Relaxed);
+    }
+
+    pub(crate) fn sub(&self, n: usize) {
+        // Never below zero, whatever the order of the updates.
+        let _ = self
+            .samples
+            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |v| {
+                Some(v.saturating_sub(n as u64))
+            });
+    }
+}
+
+/// Default ceiling of samples owed to the recorder (see [`Backlog`]).
+pub const DEFAULT_BACKLOG_BYTES: u64 = 256 << 20;
+
 /// The store handle shared by the API, the loops and the batch workers.
 pub struct Store {
     /// The writer's queue; `None` once closed.
@@ -146,6 +215,8 @@ pub struct Store {
     writer: Mutex<Option<JoinHandle<()>>>,
     /// The database file.
     path: PathBuf,
+    /// What the recorder owes.
+    backlog: Arc<Backlog>,
     /// The data directory's exclusive lock, held for the store's life (released by the OS
     /// when the process ends, however it ends).
     _lock: std::fs::File,
@@ -249,7 +320,21 @@ CREATE TABLE IF NOT EXISTS samples (
     u REAL,
     PRIMARY KEY (run, k)
 ) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS sample_batches (
+    run INTEGER NOT NULL,
+    k0 INTEGER NOT NULL,
+    k_end INTEGER NOT NULL,
+    n INTEGER NOT NULL,
+    data BLOB NOT NULL,
+    PRIMARY KEY (run, k0)
+);
 ";
+
+/// A run's sample count (in `runs` context): its batch rows' counts, plus the one-row-per-
+/// sample table that stores written before the batch format hold (read, never written).
+const SAMPLE_COUNT: &str =
+    "((SELECT COALESCE(SUM(n), 0) FROM sample_batches WHERE sample_batches.run = runs.seq)
+    + (SELECT COUNT(*) FROM samples WHERE samples.run = runs.seq))";
 
 /// Adds the columns a store made by an earlier version lacks (sessions' owner and
 /// command transports); their rows read as owned by `anonymous`, zenoh commands off.
@@ -277,8 +362,17 @@ pub(crate) fn open_conn(path: &Path) -> Result<Connection, StoreError> {
 
 impl Store {
     /// Opens (creating) the database in `data_dir`, marks runs of a crashed process as
-    /// stopped, and starts the writer thread.
+    /// stopped, and starts the writer thread, with the default backlog ceiling.
     pub fn open(data_dir: &Path, queue: usize) -> Result<Store, StoreError> {
+        Store::open_with(
+            data_dir,
+            queue,
+            Backlog::with_ceiling(DEFAULT_BACKLOG_BYTES),
+        )
+    }
+
+    /// [`Store::open`] with the bounds of what the recorder may owe.
+    pub fn open_with(data_dir: &Path, queue: usize, backlog: Backlog) -> Result<Store, StoreError> {
         std::fs::create_dir_all(data_dir).map_err(|source| StoreError::Dir {
             path: data_dir.to_path_buf(),
             source,
@@ -289,10 +383,11 @@ impl Store {
         conn.execute_batch(SCHEMA)?;
         migrate(&conn)?;
         let recovered = conn.execute(
-            "UPDATE runs SET state = 'stopped', reason = 'server exited',
-                 ended_ms = COALESCE(ended_ms, ?1),
-                 samples = (SELECT COUNT(*) FROM samples WHERE samples.run = runs.seq)
-             WHERE state IN ('running', 'paused')",
+            &format!(
+                "UPDATE runs SET state = 'stopped', reason = 'server exited',
+                     ended_ms = COALESCE(ended_ms, ?1), samples = {SAMPLE_COUNT}
+                 WHERE state IN ('running', 'paused')"
+            ),
             params![now_ms()],
         )?;
         if recovered > 0 {
@@ -302,9 +397,11 @@ impl Store {
             );
         }
         let (tx, rx) = mpsc::sync_channel(queue);
+        let backlog = Arc::new(backlog);
+        let owed = backlog.clone();
         let writer = std::thread::Builder::new()
             .name("pendulab-store".into())
-            .spawn(move || writer_loop(conn, rx))
+            .spawn(move || writer_loop(conn, rx, &owed))
             .map_err(|source| StoreError::Dir {
                 path: data_dir.to_path_buf(),
                 source,
@@ -313,6 +410,7 @@ impl Store {
             tx: Mutex::new(Some(tx)),
             writer: Mutex::new(Some(writer)),
             path,
+            backlog,
             _lock: lock,
         })
     }
@@ -322,6 +420,11 @@ impl Store {
         &self.path
     }
 
+    /// What the recorder owes.
+    pub fn backlog(&self) -> &Backlog {
+        &self.backlog
+    }
+
     fn sender(&self) -> Result<SyncSender<StoreMsg>, StoreError> {
         let guard = self.tx.lock().map_err(|_| StoreError::Closed)?;
         guard.clone().ok_or(StoreError::Closed)
@@ -329,7 +432,7 @@ impl Store {
 
     /// A sender for a loop or worker to keep (no lock per message).
     pub fn handle(&self) -> Result<StoreSender, StoreError> {
-        Ok(StoreSender(self.sender()?))
+        Ok(StoreSender(self.sender()?, self.backlog.clone()))
     }
 
     /// Queues a message without blocking; `Busy` when the queue is full.
@@ -368,9 +471,24 @@ impl Store {
 
 /// A cloneable sender to the writer.
 #[derive(Clone)]
-pub struct StoreSender(SyncSender<StoreMsg>);
+pub struct StoreSender(SyncSender<StoreMsg>, Arc<Backlog>);
 
 impl StoreSender {
+    /// A batch of a run's samples for the writer, counted as owed from now until the
+    /// writer has committed it.
+    pub fn samples(&self, run_id: &str, samples: Vec<Sample>) -> StoreMsg {
+        self.1.add(samples.len());
+        StoreMsg::Samples {
+            run_id: run_id.to_string(),
+            samples,
+        }
+    }
+
+    /// What the recorder owes.
+    pub fn backlog(&self) -> &Backlog {
+        &self.1
+    }
+
     /// Queues without blocking; on a full queue the message comes back for a later try.
     #[allow(clippy::result_large_err)] // handing the message back by value: no allocation in the loop
     pub fn try_send(&self, msg: StoreMsg) -> Result<(), (StoreError, Option<StoreMsg>)> {
@@ -387,8 +505,10 @@ impl StoreSender {
     }
 }
 
-fn writer_loop(mut conn: Connection, rx: Receiver<StoreMsg>) {
+fn writer_loop(mut conn: Connection, rx: Receiver<StoreMsg>, owed: &Backlog) {
     let mut seqs: HashMap<String, i64> = HashMap::new();
+    // One blob buffer for every batch the writer encodes.
+    let mut blob = Vec::new();
     loop {
         let Ok(first) = rx.recv() else { break };
         let mut batch = vec![first];
@@ -404,15 +524,19 @@ fn writer_loop(mut conn: Connection, rx: Receiver<StoreMsg>) {
             }
         }
         let durable = batch.iter().any(|m| matches!(m, StoreMsg::RunEnd { .. }));
-        let result = commit(&mut conn, &mut seqs, &mut batch, durable);
+        let result = commit(&mut conn, &mut seqs, &mut blob, &mut batch, durable);
         let reply = result.as_ref().map(|_| ()).map_err(|e| e.to_string());
         if let Err(e) = &result {
             tracing::error!(error = %e, "store write failed");
         }
         for m in batch {
-            if let StoreMsg::RunEnd { ack: Some(ack), .. } = m {
-                // The requester may have gone away (timeout); nothing to tell then.
-                let _ = ack.send(reply.clone());
+            match m {
+                StoreMsg::RunEnd { ack: Some(ack), .. } => {
+                    // The requester may have gone away (timeout); nothing to tell then.
+                    let _ = ack.send(reply.clone());
+                }
+                StoreMsg::Samples { samples, .. } => owed.sub(samples.len()),
+                _ => {}
             }
         }
         if disconnected {
@@ -429,6 +553,7 @@ fn writer_loop(mut conn: Connection, rx: Receiver<StoreMsg>) {
 fn commit(
     conn: &mut Connection,
     seqs: &mut HashMap<String, i64>,
+    blob: &mut Vec<u8>,
     batch: &mut [StoreMsg],
     durable: bool,
 ) -> Result<(), StoreError> {
@@ -494,17 +619,21 @@ fn commit(
                     tracing::error!(%run_id, "samples for an unknown run dropped");
                     continue;
                 };
-                let mut stmt = tx.prepare_cached(
-                    "INSERT OR REPLACE INTO samples VALUES
-                     (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18)",
-                )?;
-                for s in samples {
-                    stmt.execute(params![
-                        seq, s.k as i64, s.t, s.x[0], s.x[1], s.x[2], s.x[3], s.x_hat[0],
-                        s.x_hat[1], s.x_hat[2], s.x_hat[3], s.y[0], s.y[1], s.r[0], s.r[1], s.r[2],
-                        s.r[3], s.u
-                    ])?;
-                }
+                let (Some(first), Some(last)) = (samples.first(), samples.last()) else {
+                    continue;
+                };
+                crate::batch::encode_into(samples, blob);
+                tx.prepare_cached(
+                    "INSERT OR REPLACE INTO sample_batches (run, k0, k_end, n, data)
+                     VALUES (?1, ?2, ?3, ?4, ?5)",
+                )?
+                .execute(params![
+                    seq,
+                    first.k as i64,
+                    last.k as i64,
+                    samples.len() as i64,
+                    &blob[..]
+                ])?;
             }
             StoreMsg::RunEnd {
                 id,
@@ -515,11 +644,11 @@ fn commit(
                 ..
             } => {
                 let seq = seqs.remove(id);
-                tx.prepare_cached(
+                tx.prepare_cached(&format!(
                     "UPDATE runs SET state = ?2, reason = ?3, ended_ms = ?4, summary = ?5,
-                         samples = (SELECT COUNT(*) FROM samples WHERE samples.run = runs.seq)
-                     WHERE id = ?1",
-                )?
+                         samples = {SAMPLE_COUNT}
+                     WHERE id = ?1"
+                ))?
                 .execute(params![
                     id,
                     state.as_str(),
@@ -573,13 +702,22 @@ fn sample_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Sample> {
     })
 }
 
+/// Samples a read reserves room for up front (more grow the vector as they come).
+const EXPORT_RESERVE: usize = 1 << 16;
+
 /// A read-only connection.
 pub struct Reader {
     conn: Connection,
 }
 
-const RUN_COLUMNS: &str = "id, session_id, kind, plant, state, reason, started_ms, ended_ms,
-    COALESCE(samples, (SELECT COUNT(*) FROM samples WHERE samples.run = runs.seq)), config, summary";
+/// The columns [`run_from_row`] reads (a live run's count is counted: `samples` is set at
+/// its end).
+fn run_columns() -> String {
+    format!(
+        "id, session_id, kind, plant, state, reason, started_ms, ended_ms,
+         COALESCE(samples, {SAMPLE_COUNT}), config, summary"
+    )
+}
 
 fn run_from_row(row: &rusqlite::Row<'_>) -> rusqlite::Result<(RunInfo, String, Option<String>)> {
     let state: String = row.get(4)?;
@@ -622,8 +760,9 @@ impl Reader {
             |r| r.get(0),
         )?;
         let mut stmt = self.conn.prepare(&format!(
-            "SELECT {RUN_COLUMNS} FROM runs WHERE (?1 IS NULL OR session_id = ?1)
-             ORDER BY seq DESC LIMIT ?2 OFFSET ?3"
+            "SELECT {} FROM runs WHERE (?1 IS NULL OR session_id = ?1)
+             ORDER BY seq DESC LIMIT ?2 OFFSET ?3",
+            run_columns()
         ))?;
         let rows = stmt.query_map(params![session, limit as i64, offset as i64], run_from_row)?;
         let mut runs = Vec::new();
@@ -643,7 +782,7 @@ impl Reader {
         let row = self
             .conn
             .query_row(
-                &format!("SELECT {RUN_COLUMNS} FROM runs WHERE id = ?1"),
+                &format!("SELECT {} FROM runs WHERE id = ?1", run_columns()),
                 params![id],
                 run_from_row,
             )
@@ -659,24 +798,53 @@ impl Reader {
         from_k: u64,
         limit: usize,
     ) -> Result<Vec<Sample>, StoreError> {
-        let mut stmt = self.conn.prepare_cached(
-            "SELECT k, t, x0, x1, x2, x3, xh0, xh1, xh2, xh3, y0, y1, r0, r1, r2, r3, u
-             FROM samples WHERE run = (SELECT seq FROM runs WHERE id = ?1) AND k >= ?2
-             ORDER BY k LIMIT ?3",
-        )?;
+        let seq: Option<i64> = self
+            .conn
+            .prepare_cached("SELECT seq FROM runs WHERE id = ?1")?
+            .query_row(params![id], |r| r.get(0))
+            .optional()?;
+        let Some(seq) = seq else {
+            return Ok(Vec::new());
+        };
         let from = i64::try_from(from_k).unwrap_or(i64::MAX);
-        let rows = stmt.query_map(params![id, from, limit as i64], sample_from_row)?;
-        Ok(rows.collect::<Result<Vec<_>, _>>()?)
+        let mut out = Vec::with_capacity(limit.min(EXPORT_RESERVE));
+        // The batch holding `from_k` starts at or before it; the ones after follow in order.
+        let start: i64 = self
+            .conn
+            .prepare_cached(
+                "SELECT COALESCE(MAX(k0), 0) FROM sample_batches WHERE run = ?1 AND k0 <= ?2",
+            )?
+            .query_row(params![seq, from], |r| r.get(0))?;
+        let mut stmt = self.conn.prepare_cached(
+            "SELECT data FROM sample_batches WHERE run = ?1 AND k0 >= ?2 ORDER BY k0",
+        )?;
+        let mut rows = stmt.query(params![seq, start])?;
+        while out.len() < limit {
+            let Some(row) = rows.next()? else { break };
+            let blob = row.get_ref(0)?.as_blob().map_err(|e| {
+                rusqlite::Error::FromSqlConversionFailure(0, rusqlite::types::Type::Blob, e.into())
+            })?;
+            crate::batch::decode_into(blob, from_k, limit, &mut out)?;
+        }
+        drop(rows);
+        if out.is_empty() {
+            // A run recorded before the batch format: one row per sample.
+            let mut stmt = self.conn.prepare_cached(
+                "SELECT k, t, x0, x1, x2, x3, xh0, xh1, xh2, xh3, y0, y1, r0, r1, r2, r3, u
+                 FROM samples WHERE run = ?1 AND k >= ?2 ORDER BY k LIMIT ?3",
+            )?;
+            let lim = i64::try_from(limit).unwrap_or(i64::MAX);
+            let rows = stmt.query_map(params![seq, from, lim], sample_from_row)?;
+            for r in rows {
+                out.push(r?);
+            }
+        }
+        Ok(out)
     }
 
     /// Every sample of a run, in step order.
     pub fn samples(&self, id: &str) -> Result<Vec<Sample>, StoreError> {
-        let mut stmt = self.conn.prepare(
-            "SELECT k, t, x0, x1, x2, x3, xh0, xh1, xh2, xh3, y0, y1, r0, r1, r2, r3, u
-             FROM samples WHERE run = (SELECT seq FROM runs WHERE id = ?1) ORDER BY k",
-        )?;
-        let rows = stmt.query_map(params![id], sample_from_row)?;
-        Ok(rows.collect::<Result<Vec<_>, _>>()?)
+        self.samples_from(id, 0, usize::MAX)
     }
 
     /// Sessions stored by an earlier process.
@@ -738,6 +906,115 @@ mod tests {
         let again = Store::open(&dir, 4).expect("free again once the first is gone");
         again.close();
         drop(again);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    fn sample(k: u64) -> Sample {
+        let v = |i: u64| ((k * 17 + i) as f64 * 0.37).sin() / 3.0;
+        Sample {
+            k,
+            t: k as f64 * 1e-3,
+            x: [v(1), v(2), v(3), v(4)],
+            x_hat: [v(5), v(6), v(7), v(8)],
+            y: [v(9), v(10)],
+            r: [v(11), v(12), v(13), v(14)],
+            u: v(15),
+        }
+    }
+
+    fn temp_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("pendulab-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    fn start(store: &Store, id: &str) {
+        store
+            .send_blocking(StoreMsg::RunStart {
+                id: id.into(),
+                session_id: None,
+                kind: RunKind::Batch,
+                plant: "simulated".into(),
+                started_ms: 1,
+                config: Box::default(),
+            })
+            .unwrap();
+    }
+
+    #[test]
+    fn batches_read_back_bit_for_bit_from_any_step() {
+        let dir = temp_dir("batches");
+        let store = Store::open(&dir, 8).unwrap();
+        start(&store, "r1");
+        let all: Vec<Sample> = (0..1_050).map(sample).collect();
+        for chunk in all.chunks(100) {
+            store
+                .send_blocking(StoreMsg::Samples {
+                    run_id: "r1".into(),
+                    samples: chunk.to_vec(),
+                })
+                .unwrap();
+        }
+        store.close();
+        drop(store);
+        let store = Store::open(&dir, 8).unwrap();
+        let r = store.reader().unwrap();
+        assert_eq!(r.samples("r1").unwrap(), all);
+        // A page that starts inside a batch and ends inside another.
+        assert_eq!(
+            r.samples_from("r1", 150, 301).unwrap(),
+            all[150..451].to_vec()
+        );
+        assert_eq!(
+            r.samples_from("r1", 1_049, 10).unwrap(),
+            all[1_049..].to_vec()
+        );
+        assert!(r.samples_from("r1", 1_050, 10).unwrap().is_empty());
+        assert!(r.samples_from("nope", 0, 10).unwrap().is_empty());
+        // A run still marked running was recovered with its count.
+        assert_eq!(r.run("r1").unwrap().unwrap().samples, 1_050);
+        store.close();
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn runs_stored_a_row_per_sample_still_read() {
+        let dir = temp_dir("legacy");
+        std::fs::create_dir_all(&dir).unwrap();
+        // A store as the row-per-sample version wrote it.
+        {
+            let conn = open_conn(&dir.join(DB_FILE)).unwrap();
+            conn.execute_batch(SCHEMA).unwrap();
+            conn.execute(
+                "INSERT INTO runs (id, kind, plant, state, started_ms, ended_ms, config)
+                 VALUES ('old', 'batch', 'simulated', 'finished', 1, 2, '{}')",
+                [],
+            )
+            .unwrap();
+            let mut stmt = conn
+                .prepare("INSERT INTO samples VALUES (1, ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17)")
+                .unwrap();
+            for k in 0..250 {
+                let s = sample(k);
+                stmt.execute(params![
+                    s.k as i64, s.t, s.x[0], s.x[1], s.x[2], s.x[3], s.x_hat[0], s.x_hat[1],
+                    s.x_hat[2], s.x_hat[3], s.y[0], s.y[1], s.r[0], s.r[1], s.r[2], s.r[3], s.u
+                ])
+                .unwrap();
+            }
+        }
+        let store = Store::open(&dir, 8).unwrap();
+        let r = store.reader().unwrap();
+        let want: Vec<Sample> = (0..250).map(sample).collect();
+        assert_eq!(r.samples("old").unwrap(), want);
+        assert_eq!(
+            r.samples_from("old", 200, 20).unwrap(),
+            want[200..220].to_vec()
+        );
+        assert_eq!(r.run("old").unwrap().unwrap().samples, 250);
+        store.close();
+        drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -44,8 +44,106 @@ pub const TAP_QUEUE: usize = 256;
 pub const MAX_BATCH_HZ: f64 = 1000.0;
 /// Longest subscriber queue (messages).
 pub const MAX_QUEUE: usize = 4096;
-/// Most samples in one frames message, whatever the rate.
-const MAX_SAMPLES_PER_MSG: usize = 10_000;
+/// Most samples in one frames message, whatever the rate (about 1 s at 1 kHz): a message
+/// is the unit a slow client's queue drops and a socket holds while it waits, so its size
+/// bounds both.
+pub const MAX_SAMPLES_PER_MSG: usize = 1_000;
+
+/// The bytes stream subscribers may hold queued: each at most `per_sub`, and all of them
+/// together at most `total`, so when many subscribe each gets an equal share
+/// `min(per_sub, total / subscribers)`. A subscriber over its share loses its oldest
+/// frames (counted, and announced by a `dropped` notice), never the newest message.
+/// Bytes are the queued messages' memory, the same measure RSS sees.
+#[derive(Debug)]
+pub struct StreamBudget {
+    per_sub: usize,
+    total: usize,
+    subs: AtomicUsize,
+    queued: AtomicUsize,
+    dropped: std::sync::atomic::AtomicU64,
+}
+
+impl StreamBudget {
+    /// A budget of `per_sub` bytes a subscriber and `total` for all.
+    pub fn new(per_sub: usize, total: usize) -> Arc<StreamBudget> {
+        Arc::new(StreamBudget {
+            per_sub: per_sub.max(1),
+            total: total.max(1),
+            subs: AtomicUsize::new(0),
+            queued: AtomicUsize::new(0),
+            dropped: Default::default(),
+        })
+    }
+
+    /// One subscriber's share right now.
+    pub fn share(&self) -> usize {
+        let n = self.subs.load(Ordering::Relaxed).max(1);
+        self.per_sub.min(self.total / n)
+    }
+
+    /// Bytes queued for all subscribers now.
+    pub fn queued(&self) -> usize {
+        self.queued.load(Ordering::Relaxed)
+    }
+
+    /// Subscribers now.
+    pub fn subscribers(&self) -> usize {
+        self.subs.load(Ordering::Relaxed)
+    }
+
+    /// Messages dropped for being over a share, since start.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// The per-subscriber and total limits.
+    pub fn limits(&self) -> (usize, usize) {
+        (self.per_sub, self.total)
+    }
+
+    fn take(&self, n: usize) {
+        self.queued.fetch_add(n, Ordering::Relaxed);
+    }
+
+    fn give(&self, n: usize) {
+        let _ = self
+            .queued
+            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |v| {
+                Some(v.saturating_sub(n))
+            });
+    }
+}
+
+impl Default for StreamBudget {
+    /// 1 MiB a subscriber, 64 MiB in all (the server's defaults).
+    fn default() -> Self {
+        StreamBudget {
+            per_sub: 1 << 20,
+            total: 64 << 20,
+            subs: AtomicUsize::new(0),
+            queued: AtomicUsize::new(0),
+            dropped: Default::default(),
+        }
+    }
+}
+
+/// The memory a queued message holds (its heap parts included).
+fn msg_cost(msg: &TelemetryMsg) -> usize {
+    let base = std::mem::size_of::<TelemetryMsg>();
+    match msg {
+        TelemetryMsg::Frames(m) => {
+            base + m.session.len()
+                + m.run.len()
+                + m.samples.capacity() * std::mem::size_of::<FrameSample>()
+        }
+        TelemetryMsg::Event(m) => {
+            base + m.session.len()
+                + m.run.as_ref().map_or(0, |r| r.len())
+                + m.reason.as_ref().map_or(0, |r| r.len())
+        }
+        TelemetryMsg::Dropped(_) => base,
+    }
+}
 
 /// What a subscriber wants.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -197,6 +295,8 @@ struct Attach {
 /// A subscriber's queue, shared by the hub task (pushes) and the [`Subscriber`] (pops).
 struct SubQueue {
     msgs: VecDeque<TelemetryMsg>,
+    /// The memory `msgs` holds ([`msg_cost`]), also counted in the budget.
+    bytes: usize,
     /// Dropped since the last notice.
     dropped: u64,
     /// Next message number.
@@ -217,6 +317,7 @@ struct Builder {
 
 struct SubShared {
     opts: SubscribeOpts,
+    budget: Arc<StreamBudget>,
     queue: Mutex<SubQueue>,
     notify: Notify,
     /// Messages dropped over the subscription's life.
@@ -235,18 +336,30 @@ impl SubShared {
         if q.closed {
             return;
         }
-        if q.msgs.len() >= self.opts.queue {
-            // Drop the oldest frames; events are kept unless there is nothing else.
+        let cost = msg_cost(&msg);
+        q.msgs.push_back(msg);
+        q.bytes += cost;
+        self.budget.take(cost);
+        // Over the length or the byte share: drop the oldest frames (events are kept
+        // unless there is nothing else), never the message just queued.
+        let share = self.budget.share();
+        while q.msgs.len() > 1 && (q.msgs.len() > self.opts.queue || q.bytes > share) {
+            let last = q.msgs.len() - 1;
             let i = q
                 .msgs
                 .iter()
+                .take(last)
                 .position(|m| matches!(m, TelemetryMsg::Frames(_)))
                 .unwrap_or(0);
-            q.msgs.remove(i);
+            if let Some(old) = q.msgs.remove(i) {
+                let c = msg_cost(&old);
+                q.bytes = q.bytes.saturating_sub(c);
+                self.budget.give(c);
+            }
             q.dropped += 1;
             self.dropped_total.fetch_add(1, Ordering::Relaxed);
+            self.budget.dropped.fetch_add(1, Ordering::Relaxed);
         }
-        q.msgs.push_back(msg);
         drop(q);
         self.notify.notify_one();
     }
@@ -265,7 +378,12 @@ impl SubShared {
             })
         } else {
             match q.msgs.pop_front() {
-                Some(m) => m,
+                Some(m) => {
+                    let c = msg_cost(&m);
+                    q.bytes = q.bytes.saturating_sub(c);
+                    self.budget.give(c);
+                    m
+                }
                 None => return Err(q.closed),
             }
         };
@@ -325,12 +443,24 @@ impl Subscriber {
 impl Drop for Subscriber {
     fn drop(&mut self) {
         self.shared.gone.store(true, Ordering::Relaxed);
+        self.shared.budget.subs.fetch_sub(1, Ordering::Relaxed);
+        // What it had queued is nobody's now: free it at once, not when the hub next looks.
+        if let Ok(mut q) = self.shared.queue.lock() {
+            let freed = std::mem::take(&mut q.msgs);
+            self.shared.budget.give(q.bytes);
+            q.bytes = 0;
+            q.closed = true;
+            drop(q);
+            drop(freed);
+        }
     }
 }
 
 /// A session's telemetry hub.
 pub struct SessionHub {
     session: String,
+    /// The server's stream-buffer budget, shared by every hub.
+    budget: Arc<StreamBudget>,
     subs: Mutex<Vec<Arc<SubShared>>>,
     /// Samples per hand-over for the current run's tap.
     every: Arc<AtomicUsize>,
@@ -346,11 +476,12 @@ pub struct SessionHub {
 impl SessionHub {
     /// A hub for `session`, its task spawned on the current tokio runtime (without one the
     /// hub stays inert: taps drop their samples silently and subscribers see nothing).
-    pub fn new(session: &str) -> Arc<SessionHub> {
+    pub fn new(session: &str, budget: Arc<StreamBudget>) -> Arc<SessionHub> {
         let (attach_tx, attach_rx) = mpsc::channel(4);
         let (close_tx, close_rx) = watch::channel(false);
         let hub = Arc::new(SessionHub {
             session: session.to_string(),
+            budget,
             subs: Mutex::new(Vec::new()),
             every: Arc::new(AtomicUsize::new(TAP_BATCH)),
             wall_period_ns: std::sync::atomic::AtomicU64::new(1_000_000),
@@ -395,10 +526,13 @@ impl SessionHub {
         };
         let closed = *self.close_tx.borrow();
         let wall = Duration::from_nanos(self.wall_period_ns.load(Ordering::Relaxed));
+        self.budget.subs.fetch_add(1, Ordering::Relaxed);
         let shared = Arc::new(SubShared {
             opts,
+            budget: self.budget.clone(),
             queue: Mutex::new(SubQueue {
-                msgs: VecDeque::with_capacity(opts.queue.min(256)),
+                msgs: VecDeque::with_capacity(opts.queue.min(64)),
+                bytes: 0,
                 dropped: 0,
                 seq: 0,
                 closed,
@@ -678,7 +812,7 @@ mod tests {
 
     #[tokio::test]
     async fn frames_events_drops_and_close() {
-        let hub = SessionHub::new("s1");
+        let hub = SessionHub::new("s1", Arc::new(StreamBudget::default()));
         let mut fast = hub.subscribe(SubscribeOpts {
             batch_hz: 100.0,
             decimation: 2,
@@ -750,5 +884,116 @@ mod tests {
                 ..
             }))
         ));
+    }
+
+    /// Runs `n` samples through a hub with the given subscribers and waits for the hub task
+    /// to have fanned them out (the fast subscriber saw them all).
+    async fn feed(hub: &SessionHub, n: u64, watcher: &mut Subscriber) {
+        let run = Arc::new(RunShared::new("r1".into(), Duration::from_millis(1)));
+        let mut tap = hub.attach(run.clone(), Duration::from_millis(1));
+        let stats = LoopStats::new(1_000_000);
+        let mut last_k = None;
+        let mut drain = |w: &mut Subscriber| {
+            while let Ok(m) = w.try_recv() {
+                if let TelemetryMsg::Frames(f) = m {
+                    last_k = f.samples.last().and_then(|s| s.k);
+                }
+            }
+            last_k
+        };
+        for k in 0..n {
+            tap.push(&sample(k), unix_ns(Instant::now()), &stats);
+            if k % 32 == 0 {
+                // Let the hub task keep up with the tap queue, and the watcher read.
+                tokio::time::sleep(Duration::from_millis(1)).await;
+                drain(watcher);
+            }
+        }
+        tap.flush(&stats);
+        let since = Instant::now();
+        while drain(watcher) != Some(n - 1) {
+            assert!(
+                since.elapsed() < Duration::from_secs(10),
+                "the hub never fanned out k = {}",
+                n - 1
+            );
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        assert_eq!(
+            watcher.dropped_total(),
+            0,
+            "the reading subscriber lost nothing"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_subscriber_that_does_not_read_holds_at_most_its_byte_share() {
+        let per_sub = 64 << 10;
+        let budget = StreamBudget::new(per_sub, 1 << 30);
+        let hub = SessionHub::new("s1", budget.clone());
+        let mut watcher = hub.subscribe(SubscribeOpts {
+            batch_hz: 1000.0,
+            queue: MAX_QUEUE,
+            ..SubscribeOpts::default()
+        });
+        // Asks for the longest queue: the byte share must bind before the length does.
+        let stalled = hub.subscribe(SubscribeOpts {
+            batch_hz: 100.0,
+            queue: MAX_QUEUE,
+            ..SubscribeOpts::default()
+        });
+        feed(&hub, 5_000, &mut watcher).await;
+        let held = stalled.shared.queue.lock().expect("queue").bytes;
+        assert!(held <= per_sub, "{held} bytes queued, share {per_sub}");
+        assert!(held > per_sub / 4, "{held}: the share is used, not wasted");
+        assert!(stalled.dropped_total() > 100, "{}", stalled.dropped_total());
+        // What the two hold is what the budget counts; dropping the stalled one frees it.
+        assert!(budget.queued() >= held);
+        drop(stalled);
+        assert!(budget.queued() < per_sub / 4, "{}", budget.queued());
+        assert_eq!(budget.subscribers(), 1);
+        hub.shutdown().await;
+    }
+
+    #[tokio::test]
+    async fn many_subscribers_share_the_total() {
+        let total = 256 << 10;
+        let budget = StreamBudget::new(1 << 20, total);
+        let hub = SessionHub::new("s1", budget.clone());
+        let mut watcher = hub.subscribe(SubscribeOpts {
+            batch_hz: 100.0,
+            queue: MAX_QUEUE,
+            ..SubscribeOpts::default()
+        });
+        let stalled: Vec<Subscriber> = (0..15)
+            .map(|_| {
+                hub.subscribe(SubscribeOpts {
+                    batch_hz: 200.0,
+                    queue: MAX_QUEUE,
+                    ..SubscribeOpts::default()
+                })
+            })
+            .collect();
+        assert_eq!(budget.share(), total / 16);
+        feed(&hub, 4_000, &mut watcher).await;
+        // Every stalled one is at its share at most (a message over it may stand alone).
+        let largest = size_of_frames(5);
+        for s in &stalled {
+            let held = s.shared.queue.lock().expect("queue").bytes;
+            assert!(held <= total / 16 + largest, "{held}");
+        }
+        assert!(
+            budget.queued() <= total + 16 * largest,
+            "{}",
+            budget.queued()
+        );
+        drop(stalled);
+        assert_eq!(budget.subscribers(), 1);
+        hub.shutdown().await;
+    }
+
+    /// The cost of one frames message of `n` samples.
+    fn size_of_frames(n: usize) -> usize {
+        std::mem::size_of::<TelemetryMsg>() + 64 + n * std::mem::size_of::<FrameSample>()
     }
 }

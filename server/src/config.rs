@@ -54,6 +54,18 @@ pub struct Config {
     pub max_connections: usize,
     /// Longest wait for a request head (and between requests on a kept-alive connection), s.
     pub header_timeout_s: f64,
+    /// Ceiling of samples owed to the recorder, in MiB: new runs are refused (503) above a
+    /// quarter of it, and running runs stop ("recorder overloaded") at it.
+    pub recorder_backlog_mb: u64,
+    /// Bytes one stream subscriber may have queued (messages beyond: its oldest dropped).
+    pub stream_buffer_kb: usize,
+    /// Bytes all stream subscribers together may have queued, in MiB; each gets an equal
+    /// share when they are many.
+    pub stream_budget_mb: usize,
+    /// Open WebSockets (stream and Foxglove) on one session, whoever holds them.
+    pub max_streams_per_session: usize,
+    /// Open WebSockets on the whole server, whoever holds them.
+    pub max_streams: usize,
 }
 
 impl Default for Config {
@@ -79,6 +91,11 @@ impl Default for Config {
             max_sessions_per_owner: 16,
             max_connections: 0,
             header_timeout_s: 10.0,
+            recorder_backlog_mb: 256,
+            stream_buffer_kb: 1024,
+            stream_budget_mb: 64,
+            max_streams_per_session: 256,
+            max_streams: 1024,
         }
     }
 }
@@ -166,6 +183,21 @@ impl Config {
         }
         if self.max_sessions_per_owner == 0 {
             return bad("max_sessions_per_owner", "must be at least 1");
+        }
+        if !(1..=65_536).contains(&self.recorder_backlog_mb) {
+            return bad("recorder_backlog_mb", "must be within 1..=65536");
+        }
+        if !(16..=1_048_576).contains(&self.stream_buffer_kb) {
+            return bad("stream_buffer_kb", "must be within 16..=1048576");
+        }
+        if !(1..=65_536).contains(&self.stream_budget_mb) {
+            return bad("stream_budget_mb", "must be within 1..=65536");
+        }
+        if self.max_streams_per_session == 0 || self.max_streams == 0 {
+            return bad(
+                "max_streams",
+                "max_streams and max_streams_per_session must be at least 1",
+            );
         }
         if let Some(o) = self
             .allowed_origins
@@ -314,6 +346,22 @@ pub struct Args {
     /// a kept-alive connection [default: 10].
     #[arg(long, env = "PENDULAB_HEADER_TIMEOUT_S", value_name = "S")]
     pub header_timeout_s: Option<f64>,
+    /// MiB of samples the recorder may owe: new runs are refused above a quarter, running
+    /// runs stop at it [default: 256].
+    #[arg(long, env = "PENDULAB_RECORDER_BACKLOG_MB", value_name = "MIB")]
+    pub recorder_backlog_mb: Option<u64>,
+    /// KiB one stream subscriber may have queued [default: 1024].
+    #[arg(long, env = "PENDULAB_STREAM_BUFFER_KB", value_name = "KIB")]
+    pub stream_buffer_kb: Option<usize>,
+    /// MiB all stream subscribers together may have queued [default: 64].
+    #[arg(long, env = "PENDULAB_STREAM_BUDGET_MB", value_name = "MIB")]
+    pub stream_budget_mb: Option<usize>,
+    /// Open WebSockets on one session [default: 256].
+    #[arg(long, env = "PENDULAB_MAX_STREAMS_PER_SESSION", value_name = "N")]
+    pub max_streams_per_session: Option<usize>,
+    /// Open WebSockets on the server [default: 1024].
+    #[arg(long, env = "PENDULAB_MAX_STREAMS", value_name = "N")]
+    pub max_streams: Option<usize>,
 }
 
 impl Args {
@@ -400,6 +448,21 @@ impl Args {
         }
         if let Some(v) = self.header_timeout_s {
             c.header_timeout_s = v;
+        }
+        if let Some(v) = self.recorder_backlog_mb {
+            c.recorder_backlog_mb = v;
+        }
+        if let Some(v) = self.stream_buffer_kb {
+            c.stream_buffer_kb = v;
+        }
+        if let Some(v) = self.stream_budget_mb {
+            c.stream_budget_mb = v;
+        }
+        if let Some(v) = self.max_streams_per_session {
+            c.max_streams_per_session = v;
+        }
+        if let Some(v) = self.max_streams {
+            c.max_streams = v;
         }
         c.check()?;
         Ok(c)

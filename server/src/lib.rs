@@ -66,6 +66,9 @@ pub async fn serve(
         max_sessions: config.max_sessions,
         max_sessions_per_owner: config.max_sessions_per_owner,
         max_run_steps: config.max_run_steps,
+        recorder_backlog_bytes: config.recorder_backlog_mb << 20,
+        stream_buffer_bytes: config.stream_buffer_kb << 10,
+        stream_budget_bytes: config.stream_budget_mb << 20,
     };
     let lab =
         Arc::new(tokio::task::spawn_blocking(move || pendulab_lab::Lab::open(&lab_config)).await??);
@@ -91,6 +94,8 @@ pub async fn serve(
         rate_per_s: config.rate_limit_per_s,
         rate_burst: config.rate_limit_burst,
         max_streams: config.max_streams_per_token,
+        max_streams_per_session: config.max_streams_per_session,
+        max_streams_total: config.max_streams,
     });
     let conns = Arc::new(http::listen::ConnStats::default());
     let state = http::AppState {

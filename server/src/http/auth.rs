@@ -47,6 +47,11 @@ pub struct AuthOptions {
     pub rate_burst: u32,
     /// WebSockets (stream and Foxglove) one token may hold open at once.
     pub max_streams: usize,
+    /// Stream WebSockets open on one session at once, whoever holds them (admins too:
+    /// this bounds memory, not people).
+    pub max_streams_per_session: usize,
+    /// WebSockets open on the server at once, whoever holds them.
+    pub max_streams_total: usize,
 }
 
 impl Default for AuthOptions {
@@ -58,6 +63,8 @@ impl Default for AuthOptions {
             rate_per_s: 100,
             rate_burst: 200,
             max_streams: 32,
+            max_streams_per_session: 256,
+            max_streams_total: 1024,
         }
     }
 }
@@ -66,7 +73,31 @@ impl Default for AuthOptions {
 pub struct Auth {
     opts: AuthOptions,
     limiter: DefaultKeyedRateLimiter<String>,
-    streams: Mutex<HashMap<String, usize>>,
+    streams: Mutex<Streams>,
+}
+
+/// Open WebSockets: per token, per session, and in all.
+#[derive(Default)]
+struct Streams {
+    by_token: HashMap<String, usize>,
+    by_session: HashMap<String, usize>,
+    total: usize,
+}
+
+/// Counts one more under `key`.
+fn bump(map: &mut HashMap<String, usize>, key: &str) {
+    *map.entry(key.to_string()).or_insert(0) += 1;
+}
+
+/// Counts one less under `key`, forgetting keys that reach zero (the maps stay as small as
+/// what is open).
+fn unbump(map: &mut HashMap<String, usize>, key: &str) {
+    if let Some(n) = map.get_mut(key) {
+        *n = n.saturating_sub(1);
+        if *n == 0 {
+            map.remove(key);
+        }
+    }
 }
 
 impl Auth {
@@ -76,7 +107,7 @@ impl Auth {
         let burst = NonZeroU32::new(opts.rate_burst).unwrap_or(NonZeroU32::MIN);
         Auth {
             limiter: RateLimiter::keyed(Quota::per_second(per_s).allow_burst(burst)),
-            streams: Mutex::new(HashMap::new()),
+            streams: Mutex::new(Streams::default()),
             opts,
         }
     }
@@ -140,43 +171,73 @@ impl Auth {
         })
     }
 
-    /// Takes one of `who`'s open-stream places, or says why not (the limit).
-    pub fn open_stream(self: &Arc<Self>, who: &Principal) -> Result<StreamPlace, LabError> {
+    /// Takes one of `who`'s open-stream places (on `session`, for a session's stream), or
+    /// says which limit refuses it: the token's, the session's or the server's.
+    pub fn open_stream(
+        self: &Arc<Self>,
+        who: &Principal,
+        session: Option<&str>,
+    ) -> Result<StreamPlace, LabError> {
         let key = who.token_id.clone().unwrap_or_else(|| who.name.clone());
         let mut s = self
             .streams
             .lock()
             .map_err(|_| LabError::Internal("stream table poisoned".into()))?;
-        let n = s.entry(key.clone()).or_insert(0);
-        if self.opts.enabled && who.role < Role::Admin && *n >= self.opts.max_streams {
+        if s.total >= self.opts.max_streams_total {
+            return Err(LabError::Limit(format!(
+                "the server has {} open streams; at most {}",
+                s.total, self.opts.max_streams_total
+            )));
+        }
+        if let Some(id) = session {
+            let n = s.by_session.get(id).copied().unwrap_or(0);
+            if n >= self.opts.max_streams_per_session {
+                return Err(LabError::Limit(format!(
+                    "session {id} has {n} open streams; at most {}",
+                    self.opts.max_streams_per_session
+                )));
+            }
+        }
+        let n = s.by_token.get(&key).copied().unwrap_or(0);
+        if self.opts.enabled && who.role < Role::Admin && n >= self.opts.max_streams {
             return Err(LabError::Limit(format!(
                 "{} already holds {n} open streams; at most {}",
                 who.name, self.opts.max_streams
             )));
         }
-        *n += 1;
+        bump(&mut s.by_token, &key);
+        if let Some(id) = session {
+            bump(&mut s.by_session, id);
+        }
+        s.total += 1;
         Ok(StreamPlace {
             auth: self.clone(),
             key,
+            session: session.map(str::to_string),
         })
+    }
+
+    /// WebSockets open on the server now.
+    pub fn open_streams(&self) -> usize {
+        self.streams.lock().map(|s| s.total).unwrap_or(0)
     }
 }
 
-/// One open stream of a token, given back when dropped.
+/// One open stream of a token (on a session), given back when dropped.
 pub struct StreamPlace {
     auth: Arc<Auth>,
     key: String,
+    session: Option<String>,
 }
 
 impl Drop for StreamPlace {
     fn drop(&mut self) {
         if let Ok(mut s) = self.auth.streams.lock() {
-            if let Some(n) = s.get_mut(&self.key) {
-                *n = n.saturating_sub(1);
-                if *n == 0 {
-                    s.remove(&self.key);
-                }
+            unbump(&mut s.by_token, &self.key);
+            if let Some(id) = &self.session {
+                unbump(&mut s.by_session, id);
             }
+            s.total = s.total.saturating_sub(1);
         }
     }
 }
@@ -450,6 +511,49 @@ mod tests {
             Role(pendulab_protocol::access::Role::Admin)
         );
         assert_eq!(need(&Method::GET, "/"), Public);
+    }
+
+    #[test]
+    fn stream_places_are_bounded_per_token_per_session_and_in_all() {
+        let auth = Arc::new(Auth::new(AuthOptions {
+            max_streams: 3,
+            max_streams_per_session: 2,
+            max_streams_total: 4,
+            ..AuthOptions::default()
+        }));
+        let who = |name: &str, role| Principal {
+            name: name.into(),
+            role,
+            token_id: Some(name.into()),
+        };
+        let (ann, bob, root) = (
+            who("ann", pendulab_protocol::access::Role::Operator),
+            who("bob", pendulab_protocol::access::Role::Observer),
+            who("root", pendulab_protocol::access::Role::Admin),
+        );
+        let a1 = auth.open_stream(&ann, Some("s1")).unwrap();
+        let _a2 = auth.open_stream(&bob, Some("s1")).unwrap();
+        // The session is full, for an admin too: the limit bounds memory, not people.
+        let e = auth
+            .open_stream(&root, Some("s1"))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("session s1 has 2 open streams"), "{e}");
+        let _a3 = auth.open_stream(&ann, Some("s2")).unwrap();
+        let _a4 = auth.open_stream(&ann, None).unwrap();
+        let e = auth
+            .open_stream(&ann, Some("s3"))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("the server has 4 open streams"), "{e}");
+        drop(a1);
+        let again = auth.open_stream(&ann, Some("s3"));
+        assert!(again.is_ok(), "a place given back is free again");
+        assert_eq!(auth.open_streams(), 4);
+        let s = auth.streams.lock().unwrap();
+        assert_eq!(s.by_session.get("s1"), Some(&1));
     }
 
     #[test]

@@ -300,7 +300,7 @@ pub async fn serve(
         }
         .into_response();
     };
-    let place = match st.auth.open_stream(&who) {
+    let place = match st.auth.open_stream(&who, None) {
         Ok(p) => p,
         Err(e) => return ApiError::from(e).into_response(),
     };

@@ -73,10 +73,108 @@ fn refusal(max: usize) -> Vec<u8> {
 }
 
 /// A connection that holds its place under the cap until it is dropped (after an upgrade,
-/// the WebSocket owns it).
+/// the WebSocket owns it), and whose bodiless automatic error answers get a problem body.
 struct Counted {
     io: TcpStream,
     _place: OwnedSemaphorePermit,
+    /// A problem answer replacing hyper's, still being written: (bytes, written so far,
+    /// the length of hyper's head to report once done).
+    rewrite: Option<(Vec<u8>, usize, usize)>,
+}
+
+impl Counted {
+    fn new(io: TcpStream, place: OwnedSemaphorePermit) -> Counted {
+        Counted {
+            io,
+            _place: place,
+            rewrite: None,
+        }
+    }
+
+    /// Writes the pending replacement; `Ready(Ok(n))` with hyper's length once it is out.
+    fn drain_rewrite(&mut self, cx: &mut Context<'_>) -> Poll<io::Result<usize>> {
+        while let Some((bytes, done, reported)) = self.rewrite.as_mut() {
+            if *done >= bytes.len() {
+                let n = *reported;
+                self.rewrite = None;
+                return Poll::Ready(Ok(n));
+            }
+            match Pin::new(&mut self.io).poll_write(cx, &bytes[*done..]) {
+                Poll::Ready(Ok(0)) => return Poll::Ready(Err(io::ErrorKind::WriteZero.into())),
+                Poll::Ready(Ok(n)) => *done += n,
+                Poll::Ready(Err(e)) => return Poll::Ready(Err(e)),
+                Poll::Pending => return Poll::Pending,
+            }
+        }
+        Poll::Ready(Ok(0))
+    }
+
+    /// If `head` is one of hyper's own answers to a request it could not parse, starts
+    /// writing a problem document in its place.
+    fn intercept(&mut self, head: &[u8]) -> bool {
+        match problem_for_auto_error(head) {
+            Some(bytes) => {
+                self.rewrite = Some((bytes, 0, head.len()));
+                true
+            }
+            None => false,
+        }
+    }
+}
+
+/// hyper answers a request head it cannot parse by itself, before any service runs, with
+/// an empty body: `400` (malformed), `414` (target over 64 KiB) or `431` (head over its
+/// read buffer). Those heads are exactly a status line, `content-length: 0` and `date`,
+/// which no answer of ours is (ours all carry a content type). Returns the problem
+/// document answer that replaces such a head, with `connection: close` as hyper closes.
+fn problem_for_auto_error(head: &[u8]) -> Option<Vec<u8>> {
+    if head.len() > 160 || !head.starts_with(b"HTTP/1.1 4") || !head.ends_with(b"\r\n\r\n") {
+        return None;
+    }
+    let text = std::str::from_utf8(head).ok()?;
+    let mut lines = text.split("\r\n");
+    let status_line = lines.next()?;
+    let mut rest: Vec<&str> = lines.filter(|l| !l.is_empty()).collect();
+    rest.sort_unstable();
+    let only_length_and_date =
+        rest.len() == 2 && rest[0] == "content-length: 0" && rest[1].starts_with("date: ");
+    if !only_length_and_date {
+        return None;
+    }
+    let (status, title, kind, detail) = match status_line {
+        "HTTP/1.1 400 Bad Request" => (
+            400,
+            "Bad request",
+            "bad-request",
+            "the request head is not valid HTTP/1.1 (request line, a header name or value)",
+        ),
+        "HTTP/1.1 414 URI Too Long" => (
+            414,
+            "URI too long",
+            "uri-too-long",
+            "the request target is longer than 65534 bytes",
+        ),
+        "HTTP/1.1 431 Request Header Fields Too Large" => (
+            431,
+            "Request header fields too large",
+            "header-too-large",
+            "the request head is larger than the server reads (about 400 KiB) or has too many headers",
+        ),
+        _ => return None,
+    };
+    let reason = &status_line["HTTP/1.1 400 ".len()..];
+    let body = format!(
+        "{{\"type\":\"https://pendulab.invalid/problems/{kind}\",\"title\":\"{title}\",\
+         \"status\":{status},\"detail\":\"{detail}\"}}"
+    );
+    Some(
+        format!(
+            "HTTP/1.1 {status} {reason}\r\ncontent-type: application/problem+json\r\n\
+             connection: close\r\ncontent-length: {}\r\n\r\n{body}",
+            body.len()
+        )
+        .into_bytes(),
+    )
 }
 
 impl AsyncRead for Counted {
@@ -95,6 +193,9 @@ impl AsyncWrite for Counted {
         cx: &mut Context<'_>,
         buf: &[u8],
     ) -> Poll<io::Result<usize>> {
+        if self.rewrite.is_some() || self.intercept(buf) {
+            return self.drain_rewrite(cx);
+        }
         Pin::new(&mut self.io).poll_write(cx, buf)
     }
 
@@ -111,6 +212,17 @@ impl AsyncWrite for Counted {
         cx: &mut Context<'_>,
         bufs: &[io::IoSlice<'_>],
     ) -> Poll<io::Result<usize>> {
+        if self.rewrite.is_some() {
+            return self.drain_rewrite(cx);
+        }
+        // An automatic error answer is a lone short head: look only at such writes.
+        let total: usize = bufs.iter().map(|b| b.len()).sum();
+        if total <= 160 {
+            let head: Vec<u8> = bufs.iter().flat_map(|b| b.iter().copied()).collect();
+            if self.intercept(&head) {
+                return self.drain_rewrite(cx);
+            }
+        }
         Pin::new(&mut self.io).poll_write_vectored(cx, bufs)
     }
 
@@ -176,10 +288,7 @@ pub async fn serve(
         };
         stats.accepted.fetch_add(1, Ordering::Relaxed);
         tune(&mut tcp);
-        let io = TokioIo::new(Counted {
-            io: tcp,
-            _place: place,
-        });
+        let io = TokioIo::new(Counted::new(tcp, place));
         let service = TowerToHyperService::new(
             app.clone()
                 .map_request(|req: hyper::Request<Incoming>| req.map(Body::new)),
@@ -237,4 +346,44 @@ pub fn default_max_connections() -> usize {
         .map(|n| n.saturating_sub(128))
         .unwrap_or(1024)
         .clamp(16, 16_384)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_hypers_bodiless_parse_error_answers_are_replaced() {
+        let date = "date: Tue, 15 Dec 2026 09:00:00 GMT";
+        for (line, status) in [
+            ("HTTP/1.1 431 Request Header Fields Too Large", 431),
+            ("HTTP/1.1 414 URI Too Long", 414),
+            ("HTTP/1.1 400 Bad Request", 400),
+        ] {
+            for head in [
+                format!("{line}\r\ncontent-length: 0\r\n{date}\r\n\r\n"),
+                format!("{line}\r\n{date}\r\ncontent-length: 0\r\n\r\n"),
+            ] {
+                let out = problem_for_auto_error(head.as_bytes()).unwrap();
+                let out = String::from_utf8(out).unwrap();
+                let (h, body) = out.split_once("\r\n\r\n").unwrap();
+                assert!(h.starts_with(line), "{h}");
+                assert!(h.contains("content-type: application/problem+json"));
+                assert!(h.contains(&format!("content-length: {}", body.len())));
+                let v: serde_json::Value = serde_json::from_str(body).unwrap();
+                assert_eq!(v["status"], status);
+                assert!(v["detail"].as_str().unwrap().len() > 10);
+            }
+        }
+        // Our own answers carry a type (or are not errors), and are left alone.
+        for head in [
+            format!("HTTP/1.1 400 Bad Request\r\ncontent-type: application/problem+json\r\ncontent-length: 0\r\n{date}\r\n\r\n"),
+            format!("HTTP/1.1 304 Not Modified\r\ncontent-length: 0\r\n{date}\r\n\r\n"),
+            format!("HTTP/1.1 404 Not Found\r\ncontent-length: 0\r\n{date}\r\n\r\n"),
+            "HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\n\r\n".to_string(),
+            format!("HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\n{date}\r\n\r\nx"),
+        ] {
+            assert!(problem_for_auto_error(head.as_bytes()).is_none(), "{head}");
+        }
+    }
 }

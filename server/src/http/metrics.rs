@@ -119,6 +119,63 @@ pub fn render(lab: &Lab, http: &Metrics, node: &str) -> String {
             "# HELP {name} {help}\n# TYPE {name} counter\n{name}{{node=\"{node}\"}} {v}"
         );
     }
+    let owed = lab.recorder_backlog();
+    let budget = lab.sessions.stream_budget();
+    let (per_sub, total) = budget.limits();
+    let gauges = [
+        (
+            "pendulab_recorder_owed_samples",
+            "Samples handed to the recorder and not yet committed.",
+            owed.samples(),
+        ),
+        (
+            "pendulab_recorder_admit_samples",
+            "Owed samples at which new runs are refused (503).",
+            owed.admit,
+        ),
+        (
+            "pendulab_recorder_ceiling_samples",
+            "Owed samples at which running runs stop (recorder overloaded).",
+            owed.max,
+        ),
+        (
+            "pendulab_stream_queued_bytes",
+            "Bytes queued for stream subscribers.",
+            budget.queued() as u64,
+        ),
+        (
+            "pendulab_stream_subscribers",
+            "Stream subscribers (WebSocket, Foxglove and zenoh feeds).",
+            budget.subscribers() as u64,
+        ),
+        (
+            "pendulab_stream_share_bytes",
+            "Bytes one stream subscriber may queue now.",
+            budget.share() as u64,
+        ),
+        (
+            "pendulab_stream_buffer_bytes",
+            "Bytes one stream subscriber may queue at most.",
+            per_sub as u64,
+        ),
+        (
+            "pendulab_stream_budget_bytes",
+            "Bytes all stream subscribers may queue together.",
+            total as u64,
+        ),
+    ];
+    for (name, help, v) in gauges {
+        let _ = writeln!(
+            o,
+            "# HELP {name} {help}\n# TYPE {name} gauge\n{name}{{node=\"{node}\"}} {v}"
+        );
+    }
+    let name = "pendulab_stream_dropped_total";
+    let _ = writeln!(
+        o,
+        "# HELP {name} Stream messages dropped for subscribers over their byte share.\n# TYPE {name} counter\n{name}{{node=\"{node}\"}} {}",
+        budget.dropped()
+    );
     render_external(&mut o, lab, &node);
     let _ = writeln!(
         o,

@@ -230,6 +230,12 @@ async fn metrics(State(st): State<AppState>) -> Response {
             "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}\n"
         );
     }
+    let name = "pendulab_streams_open";
+    let _ = write!(
+        text,
+        "# HELP {name} WebSockets (stream and Foxglove) open now.\n# TYPE {name} gauge\n{name} {}\n",
+        st.auth.open_streams()
+    );
     (
         [(
             header::CONTENT_TYPE,

@@ -186,6 +186,10 @@ impl IntoResponse for ApiError {
             ApiError::RateLimited { retry_after_s, .. } => {
                 h.insert(header::RETRY_AFTER, (*retry_after_s).into());
             }
+            // Busy, not broken (the recorder catching up, a full queue): worth a retry.
+            ApiError::Unavailable(_) => {
+                h.insert(header::RETRY_AFTER, 1.into());
+            }
             ApiError::Denied { status, .. } if *status == StatusCode::UNAUTHORIZED => {
                 h.insert(
                     header::WWW_AUTHENTICATE,

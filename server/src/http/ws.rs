@@ -33,8 +33,11 @@ use pendulab_lab::external::ObservationFrame;
 use pendulab_lab::telemetry::{SessionHub, SubscribeOpts, Subscriber};
 
 /// Bytes a socket may buffer for a client that does not read (beyond: the client is
-/// dropped). The kernel's socket buffer comes on top (see [`SOCKET_SEND_BUFFER`]).
-pub const MAX_WRITE_BUFFER: usize = 4 * 1024 * 1024;
+/// dropped). A send waits for the socket, so this holds one message at most: the largest
+/// frames message ([`pendulab_lab::telemetry::MAX_SAMPLES_PER_MSG`] samples with every
+/// field) is about 0.4 MB of JSON. The kernel's socket buffer comes on top (see
+/// [`SOCKET_SEND_BUFFER`]).
+pub const MAX_WRITE_BUFFER: usize = 1024 * 1024;
 /// Longest a single send may wait for the client before it is dropped.
 pub const SEND_TIMEOUT: Duration = Duration::from_secs(10);
 /// How often the server pings.
@@ -164,7 +167,7 @@ pub async fn stream(
     };
     // A caller known now takes a stream place before the upgrade (429 when over).
     let known = match caller.0 {
-        Some(who) => match st.auth.open_stream(&who) {
+        Some(who) => match st.auth.open_stream(&who, Some(&id)) {
             Ok(place) => Some((who, place)),
             Err(e) => return ApiError::from(e).into_response(),
         },
@@ -186,7 +189,7 @@ pub async fn stream(
         .max_write_buffer_size(MAX_WRITE_BUFFER)
         .max_message_size(MAX_READ_MESSAGE)
         .on_upgrade(move |mut socket| async move {
-            let Some((who, place)) = login(&st, &mut socket, known).await else {
+            let Some((who, place)) = login(&st, &mut socket, known, Some(&id)).await else {
                 return;
             };
             let sub = hub.subscribe(opts);
@@ -213,12 +216,13 @@ pub async fn login(
     st: &AppState,
     socket: &mut WebSocket,
     known: Option<(Principal, StreamPlace)>,
+    session: Option<&str>,
 ) -> Option<(Principal, StreamPlace)> {
     if let Some(k) = known {
         return Some(k);
     }
     let who = auth::authenticate_first(&st.lab, socket).await?;
-    match st.auth.open_stream(&who) {
+    match st.auth.open_stream(&who, session) {
         Ok(place) => Some((who, place)),
         Err(e) => {
             auth::close_policy(socket, &e.to_string()).await;

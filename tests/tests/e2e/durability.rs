@@ -106,7 +106,8 @@ fn sigkill_during_a_real_time_run_leaves_finished_runs_intact() {
         let rid = sim["run_id"].as_str().unwrap();
         let (state, n): (String, i64) = conn
             .query_row(
-                "SELECT state, (SELECT COUNT(*) FROM samples WHERE run = runs.seq) FROM runs WHERE id = ?1",
+                "SELECT state, (SELECT COALESCE(SUM(n), 0) FROM sample_batches WHERE run = runs.seq)
+                 FROM runs WHERE id = ?1",
                 [rid],
                 |r| Ok((r.get(0)?, r.get(1)?)),
             )

@@ -8,6 +8,7 @@
 use std::sync::{Mutex, MutexGuard};
 
 mod api;
+mod budgets;
 mod cli;
 mod contract;
 mod durability;
