@@ -5,7 +5,7 @@
 
 Starts the server (no auth, no zenoh, a fresh data dir), records one batch run of SECONDS
 at 1 kHz (default 300: 300,000 samples), then downloads its samples as CSV, JSON and MCAP
-one after the other while sampling the server's RSS every 10 ms. Prints bytes, time and
+one after the other (then three MCAP exports at once) while sampling the server's RSS every 10 ms. Prints bytes, time and
 the peak RSS above the idle RSS for each format. Loopback only.
 """
 import json
@@ -15,6 +15,7 @@ import sys
 import tempfile
 import threading
 import time
+import urllib.error
 import urllib.request
 
 
@@ -37,7 +38,22 @@ def main(binary, seconds):
         run = json.load(urllib.request.urlopen(req, timeout=3600))
         print(f"recorded {run['summary']['steps']} samples in {time.time() - t:.1f} s; "
               f"rss {rss_mb():.1f} MB")
-        for fmt in ["csv", "json", "mcap"]:
+        url = f"{base}/api/v1/runs/{run['run_id']}/samples?format="
+
+        def download(fmt, out):
+            t = time.time()
+            n, first = 0, None
+            try:
+                with urllib.request.urlopen(url + fmt, timeout=3600) as r:
+                    while chunk := r.read1(1 << 20):
+                        if first is None:
+                            first = time.time() - t
+                        n += len(chunk)
+                out.append((200, n, first, time.time() - t))
+            except urllib.error.HTTPError as e:
+                out.append((e.code, 0, None, time.time() - t))
+
+        def measured(jobs):
             time.sleep(1)
             idle = rss_mb()
             peak = [idle]
@@ -50,16 +66,24 @@ def main(binary, seconds):
 
             w = threading.Thread(target=watch)
             w.start()
-            t = time.time()
-            n = 0
-            with urllib.request.urlopen(f"{base}/api/v1/runs/{run['run_id']}/samples?format={fmt}",
-                                        timeout=3600) as r:
-                while chunk := r.read(1 << 20):
-                    n += len(chunk)
+            out = []
+            ts = [threading.Thread(target=download, args=(fmt, out)) for fmt in jobs]
+            for t in ts:
+                t.start()
+            for t in ts:
+                t.join()
             done.set()
             w.join()
-            print(f"{fmt:5} {n / 1e6:8.1f} MB in {time.time() - t:5.1f} s; "
-                  f"peak RSS {peak[0]:.1f} MB = idle {idle:.1f} + {peak[0] - idle:.1f} MB")
+            return idle, peak[0], out
+
+        for fmt in ["csv", "json", "mcap"]:
+            idle, peak, [(st, n, first, took)] = measured([fmt])
+            print(f"{fmt:5} {n / 1e6:8.1f} MB in {took:5.1f} s, first byte after "
+                  f"{first * 1e3:.0f} ms; peak RSS {peak:.1f} MB = idle {idle:.1f} + "
+                  f"{peak - idle:.1f} MB")
+        idle, peak, out = measured(["mcap"] * 3)
+        print(f"3 MCAP at once: statuses {[o[0] for o in out]}; peak RSS {peak:.1f} MB = "
+              f"idle {idle:.1f} + {peak - idle:.1f} MB")
     finally:
         srv.terminate()
         srv.wait(timeout=30)

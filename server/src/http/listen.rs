@@ -124,7 +124,8 @@ impl Counted {
 
 /// hyper answers a request head it cannot parse by itself, before any service runs, with
 /// an empty body: `400` (malformed), `414` (target over 64 KiB) or `431` (head over its
-/// read buffer). Those heads are exactly a status line, `content-length: 0` and `date`,
+/// read buffer). Those heads are exactly a status line, `content-length: 0` and `date`
+/// (and `connection: close`),
 /// which no answer of ours is (ours all carry a content type). Returns the problem
 /// document answer that replaces such a head, with `connection: close` as hyper closes.
 fn problem_for_auto_error(head: &[u8]) -> Option<Vec<u8>> {
@@ -134,7 +135,10 @@ fn problem_for_auto_error(head: &[u8]) -> Option<Vec<u8>> {
     let text = std::str::from_utf8(head).ok()?;
     let mut lines = text.split("\r\n");
     let status_line = lines.next()?;
-    let mut rest: Vec<&str> = lines.filter(|l| !l.is_empty()).collect();
+    // hyper adds `connection: close` when it closes after the answer (it always does here).
+    let mut rest: Vec<&str> = lines
+        .filter(|l| !l.is_empty() && *l != "connection: close")
+        .collect();
     rest.sort_unstable();
     let only_length_and_date =
         rest.len() == 2 && rest[0] == "content-length: 0" && rest[1].starts_with("date: ");
@@ -363,6 +367,7 @@ mod tests {
             for head in [
                 format!("{line}\r\ncontent-length: 0\r\n{date}\r\n\r\n"),
                 format!("{line}\r\n{date}\r\ncontent-length: 0\r\n\r\n"),
+                format!("{line}\r\nconnection: close\r\ncontent-length: 0\r\n{date}\r\n\r\n"),
             ] {
                 let out = problem_for_auto_error(head.as_bytes()).unwrap();
                 let out = String::from_utf8(out).unwrap();

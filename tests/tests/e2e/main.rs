@@ -14,6 +14,7 @@ mod contract;
 mod durability;
 mod external;
 mod foxglove;
+mod hardening;
 mod layers;
 mod limits;
 mod rig;
