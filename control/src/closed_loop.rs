@@ -5,7 +5,7 @@
 //! x̂_k = EKF(x̂_{k−1}, u_{k−1}, y_k)
 //! r_k, u_ss, K = schedule(t_k)
 //! u_k = sat(u_ss − K(x_c − r_k))  x_c = x̂_k, or the true state if asked (eq. 24)
-//! envelope check -> fault: u_k = 0
+//! envelope check -> fault: u_k = 0   (crate::envelope, the same for every plant)
 //! plant.apply(u_k)
 //! ```
 //!
@@ -21,10 +21,11 @@ use pendulab_protocol::ControllerSpec;
 
 use crate::design::{Law, LoopDesign};
 use crate::ekf::Ekf;
+use crate::envelope::{Breach, Envelope, Theta2Check};
 use crate::plant::{Plant, PlantError, SimPlant};
 use crate::schedule::{Command, Schedule};
 use crate::swing_up::{
-    upright_error, wrap, Mode, SwingUp, BALANCED_ANGLE_RAD, BALANCED_SPEED_RAD_S,
+    upright_error, Mode, SwingUp, BALANCED_ANGLE_RAD, BALANCED_SPEED_RAD_S,
 };
 use crate::{ControlError, Model, Row4, Vec2, Vec4};
 
@@ -48,7 +49,8 @@ pub struct LoopCore {
     model: Model,
     ts: f64,
     u_max: Option<f64>,
-    theta2_limit: f64,
+    /// The safety envelope, checked on the state the controller acts on.
+    envelope: Envelope,
     /// `None` for a swing-up: its reference is upright, `UPRIGHT_COMMAND`.
     schedule: Option<Schedule>,
     ekf: Ekf,
@@ -80,7 +82,7 @@ impl LoopCore {
             model: d.model,
             ts: d.ts,
             u_max: d.u_max,
-            theta2_limit: d.theta2_limit,
+            envelope: d.envelope,
             schedule: d.schedule,
             ekf,
             use_true_state: d.use_true_state,
@@ -232,26 +234,32 @@ impl LoopCore {
             _ => (u_raw, false),
         };
         let x_seen = p.x_true.unwrap_or(p.x_hat);
-        let finite = x_seen.iter().chain(p.x_hat.iter()).all(|v| v.is_finite()) && u.is_finite();
-        let fault = if !finite {
-            Some("non-finite state or torque")
-        } else if match mode {
-            None => (x_seen[2] - FRAC_PI_2).abs() > self.theta2_limit,
-            // A swing-up passes θ2 through every angle: the envelope guards the converged
-            // balance, on θ2 wrapped (a full turn is the same pose); pumping is bounded by
-            // u_max, and a converging catch by the release level.
+        // A swing-up passes θ2 through every angle: the θ2 limit guards the converged
+        // balance, on θ2 wrapped (a full turn is the same pose); pumping is bounded by
+        // u_max, and a converging catch by the release level. θ1 and the speeds are the
+        // rig's limits and hold in every mode.
+        let theta2 = match mode {
+            None => Theta2Check::Plain,
             Some(Mode::Balance) => {
                 self.envelope_armed |= is_balanced(&x_seen);
-                self.envelope_armed && wrap(x_seen[2] - FRAC_PI_2).abs() > self.theta2_limit
+                if self.envelope_armed {
+                    Theta2Check::Wrapped
+                } else {
+                    Theta2Check::Off
+                }
             }
             Some(Mode::SwingUp) => {
                 self.envelope_armed = false;
-                false
+                Theta2Check::Off
             }
-        } {
-            Some("theta2 left the safety envelope")
+        };
+        // x̂ must be finite too (a simulation shows the true state, the EKF may diverge).
+        let fault = if p.x_hat.iter().any(|v| !v.is_finite()) {
+            Some(Breach::NonFinite.reason())
         } else {
-            None
+            self.envelope
+                .check(&x_seen, u, theta2)
+                .map(Breach::reason)
         };
         if fault.is_some() {
             u = 0.0;
@@ -581,6 +589,72 @@ mod tests {
         assert_eq!(last.unwrap().u, 0.0);
         assert!(s.steps < 25_000);
         assert_eq!(s.settling_time_s, None);
+    }
+
+    /// A simulation that hides its true state, as a rig does (the loop then checks x̂).
+    struct NoTruth(SimPlant);
+
+    impl Plant for NoTruth {
+        fn measure(&mut self) -> Result<crate::plant::Measurement, PlantError> {
+            let mut m = self.0.measure()?;
+            m.x_true = None;
+            Ok(m)
+        }
+        fn apply(&mut self, u_nm: f64) -> Result<(), PlantError> {
+            self.0.apply(u_nm)
+        }
+        fn kind(&self) -> &'static str {
+            "device"
+        }
+    }
+
+    /// Runs `cfg` to its end against `plant`; the step and the fault that ended it.
+    fn run_to_fault(cfg: &RunConfig, plant: &mut dyn Plant) -> Option<(u64, &'static str)> {
+        let mut core = LoopCore::new(cfg).unwrap();
+        for _ in 0..step_count(cfg) {
+            let out = core.step(plant).unwrap();
+            if let Some(why) = out.fault {
+                assert_eq!(out.sample.u, 0.0, "a breach zeroes the torque");
+                return Some((out.sample.k, why));
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn the_same_breach_ends_a_simulation_and_a_rig_alike() {
+        // The stair goes from π/4 to 3π/4: a θ1 bound at 1.2 rad is crossed on the way,
+        // and 0.15 rad/s bounds on ω1 and ω2 by its steps (the run peaks at 0.21 and 0.24).
+        for (set, why) in [
+            (
+                (|l: &mut pendulab_protocol::LoopSpec| l.theta1_max_rad = Some(1.2))
+                    as fn(&mut pendulab_protocol::LoopSpec),
+                "theta1 left the safety envelope",
+            ),
+            (
+                |l| l.omega1_limit_rad_s = Some(0.15),
+                "omega1 exceeded its speed limit",
+            ),
+            (
+                |l| l.omega2_limit_rad_s = Some(0.15),
+                "omega2 exceeded its speed limit",
+            ),
+        ] {
+            let mut cfg = with(&presets::table1(), ControllerSpec::Lqg(Default::default()));
+            set(&mut cfg.loop_);
+            pendulab_protocol::Validate::validate(&cfg).unwrap();
+            let sim = run_to_fault(&cfg, &mut SimPlant::new(&cfg));
+            let rig = run_to_fault(&cfg, &mut NoTruth(SimPlant::new(&cfg)));
+            let (Some((k_sim, a)), Some((k_rig, b))) = (sim, rig) else {
+                panic!("{why}: sim {sim:?}, rig {rig:?}")
+            };
+            assert_eq!((a, b), (why, why));
+            // The rig sees x̂, the simulation x: the same breach, within a few periods.
+            assert!(k_sim.abs_diff(k_rig) < 200, "{why}: {k_sim} vs {k_rig}");
+        }
+        // Without the limits the same run finishes.
+        let cfg = with(&presets::table1(), ControllerSpec::Lqg(Default::default()));
+        assert_eq!(run_to_fault(&cfg, &mut NoTruth(SimPlant::new(&cfg))), None);
     }
 
     #[test]

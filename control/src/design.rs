@@ -6,6 +6,7 @@
 use pendulab_protocol::{ControllerSpec, EkfSpec, Fallback, RunConfig, Validate};
 
 use crate::closed_loop::step_count;
+use crate::envelope::Envelope;
 use crate::model::Model;
 use crate::schedule::{GainDesign, Schedule};
 use crate::swing_up::SwingUp;
@@ -45,9 +46,9 @@ pub struct LoopDesign {
     pub ts: f64,
     /// The torque limit |u| ≤ u_max (N·m), if any.
     pub u_max: Option<f64>,
-    /// The safety envelope |θ2 − π/2| ≤ limit (rad); a swing-up checks it, on θ2 wrapped,
-    /// only while balancing and once the balance has converged.
-    pub theta2_limit: f64,
+    /// The safety envelope (θ1 range, |θ2 − π/2|, |ω1|, |ω2|), the same for every plant; a
+    /// swing-up checks θ2, wrapped, only while balancing and once the balance has converged.
+    pub envelope: Envelope,
     /// The gain schedule along the reference path, every grid gain designed (eqs. 22–30);
     /// `None` for a swing-up, which has no path.
     pub schedule: Option<Schedule>,
@@ -120,7 +121,7 @@ impl TryFrom<&RunConfig> for LoopDesign {
             model,
             ts,
             u_max,
-            theta2_limit: cfg.loop_.theta2_limit_rad,
+            envelope: Envelope::from(&cfg.loop_),
             schedule,
             ekf: cfg.ekf(),
             initial: Vec4::from(cfg.initial_state()),

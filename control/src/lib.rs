@@ -21,6 +21,8 @@
 //! - [`plant`]: the [`plant::Plant`] trait and the simulated plant.
 //! - [`design`]: [`design::LoopDesign`], a run configuration resolved once (the only place
 //!   the controller spec is turned into a loop).
+//! - [`envelope`]: the one safety envelope (θ1 range, θ2, speed limits) every plant kind
+//!   is checked by, and the wire text of each breach.
 //! - [`closed_loop`]: one control period, whole runs and their summary.
 //! - [`analysis`]: the linear analysis at an equilibrium, as a wire document.
 //!
@@ -31,6 +33,7 @@ pub mod analysis;
 pub mod closed_loop;
 pub mod design;
 pub mod ekf;
+pub mod envelope;
 pub mod equilibrium;
 pub mod inertia;
 pub mod integrate;

@@ -9,9 +9,19 @@
 //! (`HelloRequest`), the calibration built from its `Hello` and the overrides, the motor
 //! enabled, and the first enabled measurement seen, all within bounded waits.
 //!
-//! Devices live in memory only (not in the SQLite store): a rig's address and calibration
-//! belong to the server's configuration of the day, and a link cannot outlive the
-//! process anyway. Sessions that named a device are therefore not restored.
+//! Registrations persist in the run store's `devices` table (id, creation time, the
+//! registration as sent) when the registry has a store ([`Devices::with_store`]). At the
+//! next start every stored device is registered again under its id and its link
+//! **reopened**: it asks for `Hello` in the background and reads `up` once the rig answers,
+//! `connecting` while it does not. A transport that cannot be opened at all (a serial port
+//! that is gone) leaves the device listed with link `down` and the open error as
+//! `link_detail`; `POST …/connect` retries. A restored rig is never enabled: only a
+//! session's start arms it. Sessions that named a device come back idle, holding it again
+//! ([`Devices::restore_claim`]); leases do not persist (a restart ends every booking).
+//!
+//! At most `max_devices` are registered ([`DEFAULT_MAX_DEVICES`]): each link holds two
+//! threads and a socket or a port, and `/metrics` labels device series by id, so the cap
+//! bounds both.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -33,7 +43,10 @@ use crate::device::{
 use crate::error::LabError;
 use crate::lease::{Grant, Lease, DEFAULT_MINUTES, MAX_MINUTES};
 use crate::run::RunShared;
-use crate::store::now_ms;
+use crate::store::{now_ms, Store, StoreMsg, StoredDevice};
+
+/// Devices one server registers at most, unless configured otherwise.
+pub const DEFAULT_MAX_DEVICES: usize = 32;
 
 /// How long a start or a connect waits for the link to come up.
 pub const UP_WAIT: Duration = Duration::from_secs(2);
@@ -47,8 +60,11 @@ struct Device {
     url: DeviceUrl,
     /// What it was registered with (echoed by the API).
     config: CreateDevice,
-    /// The open link; replaced by `connect`.
-    link: Arc<DeviceLink>,
+    /// The open link; replaced by `connect`. `None`: a restored device whose transport
+    /// could not be opened (`link_error` says why).
+    link: Option<Arc<DeviceLink>>,
+    /// Why the transport could not be opened at the last attempt.
+    link_error: Option<String>,
     /// The session it serves (claimed at the session's creation, or taken over at a start
     /// by the lease holder's session when the claimant's owner no longer holds the lease).
     session: Option<String>,
@@ -83,7 +99,10 @@ impl Device {
     }
 
     fn info(&self) -> DeviceInfo {
-        let st = self.link.status();
+        let Some(dev_link) = self.link.as_ref() else {
+            return self.info_without_link();
+        };
+        let st = dev_link.status();
         let (link, link_detail) = match &st.state {
             LinkState::Connecting => ("connecting", None),
             LinkState::Up => ("up", None),
@@ -91,7 +110,7 @@ impl Device {
             LinkState::Down { why } => ("down", Some(why.clone())),
             LinkState::Closed => ("closed", None),
         };
-        let s = self.link.stats();
+        let s = dev_link.stats();
         DeviceInfo {
             v: SCHEMA_VERSION,
             id: self.id.clone(),
@@ -109,7 +128,11 @@ impl Device {
                 max_rate_hz: u32::from(h.max_rate_hz),
             }),
             fault: st.fault.map(|f| f.code.to_string()),
-            last_seen_ms: self.link.last_seen_age().map(|d| d.as_secs_f64() * 1e3),
+            fault_at_ms: st.fault_at.and_then(|t| {
+                let d = t.duration_since(std::time::UNIX_EPOCH).ok()?;
+                i64::try_from(d.as_millis()).ok()
+            }),
+            last_seen_ms: dev_link.last_seen_age().map(|d| d.as_secs_f64() * 1e3),
             stats: DeviceLinkStats {
                 frames_rx: s.frames_rx,
                 frames_tx: s.frames_tx,
@@ -126,6 +149,51 @@ impl Device {
             },
             config: self.config.clone(),
         }
+    }
+
+    /// A device without a link: `down`, with the open error.
+    fn info_without_link(&self) -> DeviceInfo {
+        DeviceInfo {
+            v: SCHEMA_VERSION,
+            id: self.id.clone(),
+            name: self.config.name.clone(),
+            url: self.url.to_string(),
+            link: "down".into(),
+            link_detail: self.link_error.clone(),
+            session: self.session.clone(),
+            lease: self.lease.info(&self.id, "", now_ms()),
+            hello: None,
+            fault: None,
+            fault_at_ms: None,
+            last_seen_ms: None,
+            stats: DeviceLinkStats {
+                frames_rx: 0,
+                frames_tx: 0,
+                measurements_rx: 0,
+                measurements_missed: 0,
+                measurements_held: self.held.load(Ordering::Relaxed),
+                commands_tx: 0,
+                heartbeats_tx: 0,
+                crc_errors: 0,
+                decode_errors: 0,
+                io_errors: 0,
+                measurement_rate_hz: 0.0,
+                heartbeat_rtt_us: None,
+            },
+            config: self.config.clone(),
+        }
+    }
+
+    /// The link, or 503 naming why there is none.
+    fn link(&self) -> Result<Arc<DeviceLink>, LabError> {
+        self.link.clone().ok_or_else(|| {
+            LabError::Unavailable(format!(
+                "device {}: no link ({}); POST /api/v1/devices/{}/connect to retry",
+                self.id,
+                self.link_error.as_deref().unwrap_or("not open"),
+                self.id
+            ))
+        })
     }
 
     /// The device's `Hello` with the registered overrides.
@@ -219,14 +287,116 @@ fn check(req: &CreateDevice) -> Result<DeviceUrl, LabError> {
 pub struct Devices {
     table: Mutex<HashMap<String, Device>>,
     options: LinkOptions,
+    /// Where registrations persist; `None`: in memory only (unit tests).
+    store: Option<Arc<Store>>,
+    /// Registrations at most.
+    max_devices: usize,
 }
 
 impl Devices {
-    /// An empty registry whose links use `options`.
+    /// An empty registry in memory only, whose links use `options`.
     pub fn new(options: LinkOptions) -> Self {
         Self {
             table: Mutex::new(HashMap::new()),
             options,
+            store: None,
+            max_devices: DEFAULT_MAX_DEVICES,
+        }
+    }
+
+    /// A registry persisted in `store`, with the devices an earlier process stored
+    /// registered again (links reopened; see the module's docs), at most `max_devices`.
+    /// Blocking (opening transports): call it from a blocking thread.
+    pub fn with_store(options: LinkOptions, store: Arc<Store>, max_devices: usize) -> Self {
+        let devices = Self {
+            table: Mutex::new(HashMap::new()),
+            options,
+            store: Some(store.clone()),
+            max_devices: max_devices.max(1),
+        };
+        match store.reader().and_then(|r| r.devices()) {
+            Ok(stored) => {
+                let n = stored.len();
+                for d in stored.into_iter().take(devices.max_devices) {
+                    devices.restore(d);
+                }
+                if n > devices.max_devices {
+                    tracing::warn!(
+                        held_back = n - devices.max_devices,
+                        max_devices = devices.max_devices,
+                        "stored devices beyond --max-devices not restored (kept in the store)"
+                    );
+                }
+                if n > 0 {
+                    tracing::info!(devices = n.min(devices.max_devices), "devices restored (links reopened, disabled)");
+                }
+            }
+            Err(e) => tracing::error!(error = %e, "cannot restore devices"),
+        }
+        devices
+    }
+
+    /// Registers a stored device again under its id, reopening its link.
+    fn restore(&self, d: StoredDevice) {
+        let url = match check(&d.config) {
+            Ok(u) => u,
+            Err(e) => {
+                tracing::warn!(device = %d.id, error = %e, "a stored device is invalid; it is not restored");
+                return;
+            }
+        };
+        let (link, link_error) = match self.open(&url) {
+            Ok(l) => (Some(l), None),
+            Err(e) => {
+                tracing::warn!(device = %d.id, error = %e, "a restored device's link cannot open; it stays down until POST …/connect");
+                (None, Some(e.to_string()))
+            }
+        };
+        let dev = Device {
+            id: d.id.clone(),
+            created_ms: d.created_ms,
+            url,
+            config: d.config,
+            link,
+            link_error,
+            session: None,
+            claim_owner: None,
+            lease: Lease::new(),
+            run: None,
+            held: Arc::new(AtomicU64::new(0)),
+        };
+        if let Ok(mut t) = self.lock() {
+            t.insert(d.id, dev);
+        }
+    }
+
+    /// A restored session `session` of `owner` holds device `id` again (no lease is
+    /// checked: leases do not survive a restart, and the next start checks it). False when
+    /// there is no such device or another session holds it.
+    pub fn restore_claim(&self, id: &str, session: &str, owner: &str) -> bool {
+        let Ok(mut t) = self.lock() else {
+            return false;
+        };
+        match t.get_mut(id) {
+            Some(dev) if dev.session.is_none() => {
+                dev.session = Some(session.to_string());
+                dev.claim_owner = Some(owner.to_string());
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// How many devices are registered, and the most there may be.
+    pub fn count(&self) -> (usize, usize) {
+        (self.lock().map(|t| t.len()).unwrap_or(0), self.max_devices)
+    }
+
+    fn persist(&self, msg: StoreMsg) {
+        if let Some(store) = &self.store {
+            if let Err(e) = store.try_send(msg) {
+                tracing::warn!(error = %e, "device registration not persisted");
+            }
         }
     }
 
@@ -253,6 +423,16 @@ impl Devices {
     /// registers the device.
     pub fn add(&self, req: CreateDevice) -> Result<DeviceInfo, LabError> {
         let url = check(&req)?;
+        let full = |n: usize| {
+            LabError::Limit(format!(
+                "at most {} devices may be registered (registered: {n})",
+                self.max_devices
+            ))
+        };
+        let n = self.lock()?.len();
+        if n >= self.max_devices {
+            return Err(full(n));
+        }
         let link = self.open(&url)?;
         let id = uuid::Uuid::new_v4().to_string();
         let dev = Device {
@@ -260,7 +440,8 @@ impl Devices {
             created_ms: now_ms(),
             url,
             config: req,
-            link,
+            link: Some(link),
+            link_error: None,
             session: None,
             claim_owner: None,
             lease: Lease::new(),
@@ -268,8 +449,25 @@ impl Devices {
             held: Arc::new(AtomicU64::new(0)),
         };
         let info = dev.info();
+        let mut t = self.lock()?;
+        if t.len() >= self.max_devices {
+            // Another registration took the last place meanwhile.
+            let n = t.len();
+            drop(t);
+            if let Some(link) = dev.link {
+                if let Ok(link) = Arc::try_unwrap(link) {
+                    link.close();
+                }
+            }
+            return Err(full(n));
+        }
         tracing::info!(device = %id, url = %dev.url, "device added");
-        self.lock()?.insert(id, dev);
+        self.persist(StoreMsg::DeviceUpsert {
+            id: id.clone(),
+            created_ms: dev.created_ms,
+            config: Box::new(dev.config.clone()),
+        });
+        t.insert(id, dev);
         Ok(info)
     }
 
@@ -306,7 +504,10 @@ impl Devices {
             t.remove(id).ok_or_else(|| Self::not_found(id))?
         };
         tracing::info!(device = %id, "device deleted");
-        close_later(dev.link).await;
+        self.persist(StoreMsg::DeviceDelete { id: id.to_string() });
+        if let Some(link) = dev.link {
+            close_later(link).await;
+        }
         Ok(())
     }
 
@@ -322,14 +523,26 @@ impl Devices {
                     detail: format!("cannot reconnect device {id} while a run drives it"),
                 });
             }
-            self.open(&dev.url)?
+            dev.url.clone()
         };
-        let old = {
+        let opened = self.open(&new);
+        let (new, old) = {
             let mut t = self.lock()?;
             let dev = t.get_mut(id).ok_or_else(|| Self::not_found(id))?;
-            std::mem::replace(&mut dev.link, new.clone())
+            match opened {
+                Ok(link) => {
+                    dev.link_error = None;
+                    (link.clone(), dev.link.replace(link))
+                }
+                Err(e) => {
+                    dev.link_error = Some(e.to_string());
+                    return Err(e);
+                }
+            }
         };
-        close_later(old).await;
+        if let Some(old) = old {
+            close_later(old).await;
+        }
         let up = tokio::task::spawn_blocking(move || {
             new.wait_for(UP_WAIT, |s| s.state == LinkState::Up)
                 .is_some()
@@ -501,7 +714,7 @@ impl Devices {
             let dev = t.get(id).ok_or_else(|| {
                 LabError::invalid("plant.device", format!("no device {id} is registered"))
             })?;
-            (dev.link.clone(), dev.plant_options(), dev.held.clone())
+            (dev.link()?, dev.plant_options(), dev.held.clone())
         };
         let unavailable = |what: String| LabError::Unavailable(format!("device {id}: {what}"));
         let Some(st) = link.wait_for(UP_WAIT, |s| s.state == LinkState::Up) else {

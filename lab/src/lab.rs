@@ -48,6 +48,8 @@ pub struct LabConfig {
     pub max_sessions_per_owner: usize,
     /// Longest run, in periods.
     pub max_run_steps: u64,
+    /// Devices that may be registered at once.
+    pub max_devices: usize,
 }
 
 /// The lab: sessions, runs and the store, with no transport.
@@ -145,7 +147,11 @@ impl Lab {
             Scheduler::new(cfg.shards, cfg.spin_margin, cfg.rt_priority)
                 .map_err(|e| LabError::Unavailable(e.to_string()))?,
         );
-        let devices = Arc::new(Devices::new(LinkOptions::default()));
+        let devices = Arc::new(Devices::with_store(
+            LinkOptions::default(),
+            store.clone(),
+            cfg.max_devices,
+        ));
         let sessions = Arc::new(Sessions::new(
             store.clone(),
             scheduler.clone(),

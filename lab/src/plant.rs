@@ -20,12 +20,14 @@ impl PlantKind {
     /// Every kind's wire name.
     pub const NAMES: [&'static str; 2] = ["simulated", "device"];
 
-    /// Parses a stored name: `simulated` (device sessions are not restored: devices live
-    /// in memory only, see [`crate::devices`]).
+    /// Parses a stored name ([`PlantKind::stored_name`]): `simulated` or `device:ID`.
     pub fn parse(s: &str) -> Option<PlantKind> {
         match s {
             "simulated" => Some(PlantKind::Simulated),
-            _ => None,
+            _ => s
+                .strip_prefix("device:")
+                .filter(|id| !id.is_empty())
+                .map(|id| PlantKind::Device(id.to_string())),
         }
     }
 
@@ -64,8 +66,7 @@ impl PlantKind {
         }
     }
 
-    /// The name the store keeps (`device:ID` for a rig, which [`PlantKind::parse`] does not
-    /// restore).
+    /// The name the store keeps (`device:ID` for a rig).
     pub fn stored_name(&self) -> String {
         match self {
             PlantKind::Simulated => "simulated".into(),
@@ -152,6 +153,10 @@ mod tests {
             PlantKind::Device("d1".into())
         );
         assert!(!PlantKind::Device("d1".into()).catches_up());
+        for kind in [PlantKind::Simulated, PlantKind::Device("d1".into())] {
+            assert_eq!(PlantKind::parse(&kind.stored_name()), Some(kind));
+        }
+        assert_eq!(PlantKind::parse("device:"), None);
         let bad = PlantSpec::Object(PlantObject {
             kind: "device".into(),
             device: None,

@@ -17,7 +17,7 @@
 //! the run's `watch` channel: whoever waits for the end awaits [`RunHandle::ended`], and
 //! nobody polls.
 
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::mpsc::SyncSender;
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
@@ -145,6 +145,9 @@ pub struct RunShared {
     pub stats: LoopStats,
     /// The status announcements; only the loop sends.
     status: watch::Sender<RunStatus>,
+    /// test hooks: a freeze of the loop the server's `--test-hooks` asked for (ns; 0:
+    /// none), taken by the loop at its next period ([`RunShared::request_freeze`]).
+    freeze_ns: AtomicU64,
 }
 
 impl RunShared {
@@ -161,6 +164,23 @@ impl RunShared {
                 state: SessionState::Running,
                 reason: None,
             }),
+            freeze_ns: AtomicU64::new(0),
+        }
+    }
+
+    /// test hooks: asks the loop to do nothing at all (no measurement, no command) for
+    /// `d`, from its next period on: a stalled control loop, as a rig sees it. Stop and
+    /// e-stop still end the run meanwhile. Only the server's `--test-hooks` route calls it.
+    pub fn request_freeze(&self, d: Duration) {
+        let ns = u64::try_from(d.as_nanos()).unwrap_or(u64::MAX).max(1);
+        self.freeze_ns.store(ns, Ordering::Release);
+    }
+
+    /// test hooks: the freeze asked for since the last call, if any.
+    pub(crate) fn take_freeze(&self) -> Option<Duration> {
+        match self.freeze_ns.swap(0, Ordering::AcqRel) {
+            0 => None,
+            ns => Some(Duration::from_nanos(ns)),
         }
     }
 

@@ -209,6 +209,13 @@ impl Sessions {
                     let Some(plant) = PlantKind::parse(&s.plant) else {
                         continue;
                     };
+                    // A rig session holds its device again, or stays in the store.
+                    if let Some(device) = plant.device() {
+                        if !devices.restore_claim(device, &s.id, &s.owner) {
+                            tracing::warn!(session = %s.id, %device, "a stored device session's device is gone or taken; not restored (kept in the store)");
+                            continue;
+                        }
+                    }
                     let hub = SessionHub::new(&s.id);
                     let external = Arc::new(ExternalPort::new(&s.id));
                     external.set_zenoh_commands(s.commands.zenoh);
@@ -747,6 +754,32 @@ impl Sessions {
             tracing::warn!(session = %id, "the loop has not announced its end in time");
         }
         self.get(id)
+    }
+
+    /// The longest loop freeze the test hook takes (ms).
+    pub const MAX_FREEZE_MS: u64 = 10_000;
+
+    /// test hooks (the server's `--test-hooks` only): freezes the running loop of session
+    /// `id` for `ms` milliseconds from its next period: it neither measures nor commands,
+    /// as a stalled host would. A rig's watchdog then zeroes torque and faults; the loop,
+    /// back, ends the run with the device's fault. Errors name `ms` or say the state.
+    pub fn freeze(&self, id: &str, ms: u64) -> Result<SessionInfo, LabError> {
+        if !(1..=Self::MAX_FREEZE_MS).contains(&ms) {
+            return Err(LabError::invalid(
+                "ms",
+                format!("must satisfy 1 <= ms <= {}", Self::MAX_FREEZE_MS),
+            ));
+        }
+        self.with(id, |s| {
+            let Some(run) = s.run.clone() else {
+                return Err(s.conflict("freeze"));
+            };
+            if s.starting || run.state().is_terminal() {
+                return Err(s.conflict("freeze"));
+            }
+            run.shared.request_freeze(Duration::from_millis(ms));
+            Ok(s.info())
+        })
     }
 
     /// `POST .../stop`.

@@ -181,6 +181,8 @@ pub struct Job {
     external: Option<crate::external::LoopSide>,
     /// external: a period between its halves: (k, its start deadline, when to finish it).
     waiting: Option<(u64, Instant, Instant)>,
+    /// test hooks: the loop does nothing until then ([`RunShared::request_freeze`]).
+    frozen_until: Option<Instant>,
 }
 
 impl Job {
@@ -210,6 +212,7 @@ impl Job {
             ended: false,
             external: None,
             waiting: None,
+            frozen_until: None,
         }
     }
 
@@ -227,7 +230,9 @@ impl Job {
 
     /// When the shard should look at this job next.
     fn wake_at(&self) -> Instant {
-        if self.ended || self.paused {
+        if let Some(until) = self.frozen_until.filter(|_| !self.ended) {
+            until.min(self.poll_at)
+        } else if self.ended || self.paused {
             self.poll_at
         } else if let Some((_, _, finish_at)) = self.waiting {
             finish_at
@@ -252,6 +257,10 @@ impl Job {
                 self.end(reason, clock);
             }
         }
+        if self.frozen(clock) {
+            self.poll_at = clock.now() + POLL;
+            return;
+        }
         if self.waiting.is_some() && !self.ended {
             self.finish_external(clock);
         } else {
@@ -267,6 +276,28 @@ impl Job {
         }
         self.sinks.flush(&self.shared, false);
         self.poll_at = clock.now() + POLL;
+    }
+
+    /// test hooks: whether the loop is frozen now (it then neither measures nor commands:
+    /// a rig's watchdog sees a stalled loop). The missed periods count as misses after.
+    fn frozen(&mut self, clock: &dyn Clock) -> bool {
+        if self.ended {
+            self.frozen_until = None;
+            return false;
+        }
+        let now = clock.now();
+        if let Some(d) = self.shared.take_freeze() {
+            tracing::warn!(run = %self.shared.run_id, ms = d.as_millis() as u64, "test hook: the loop freezes");
+            self.frozen_until = Some(now + d);
+        }
+        match self.frozen_until {
+            Some(until) if now < until => true,
+            Some(_) => {
+                self.frozen_until = None;
+                false
+            }
+            None => false,
+        }
     }
 
     /// Takes up a pause or resume the API wrote into the run's state.

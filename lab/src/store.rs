@@ -14,6 +14,7 @@ use std::sync::Mutex;
 use std::thread::JoinHandle;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
+use pendulab_protocol::rig::CreateDevice;
 use pendulab_protocol::session::{RunInfo, RunList, SessionCommands, ANONYMOUS};
 use pendulab_protocol::{RunConfig, RunSummary, Sample, SessionState, SCHEMA_VERSION};
 use rusqlite::{params, Connection, OptionalExtension};
@@ -97,6 +98,20 @@ pub enum StoreMsg {
     /// A session was deleted (its runs stay).
     SessionDelete {
         /// Session id.
+        id: String,
+    },
+    /// A device was registered.
+    DeviceUpsert {
+        /// Device id (the server's).
+        id: String,
+        /// Registration time (ms).
+        created_ms: i64,
+        /// The registration as sent.
+        config: Box<CreateDevice>,
+    },
+    /// A device was deleted.
+    DeviceDelete {
+        /// Device id.
         id: String,
     },
     /// A run began.
@@ -203,7 +218,9 @@ pub fn now_ms() -> i64 {
         .unwrap_or(0)
 }
 
-/// The tables (created when missing; [`migrate`] adds columns later versions need).
+/// The tables. Every statement is `IF NOT EXISTS` and runs at each open: that is how a
+/// store made by an earlier version gains a table a later one added (`devices`), with its
+/// data untouched; [`migrate`] adds the columns later versions need.
 pub(crate) const SCHEMA: &str = "
 CREATE TABLE IF NOT EXISTS sessions (
     id TEXT PRIMARY KEY,
@@ -236,6 +253,11 @@ CREATE TABLE IF NOT EXISTS runs (
     samples INTEGER,
     config TEXT NOT NULL,
     summary TEXT
+);
+CREATE TABLE IF NOT EXISTS devices (
+    id TEXT PRIMARY KEY,
+    created_ms INTEGER NOT NULL,
+    config TEXT NOT NULL
 );
 CREATE INDEX IF NOT EXISTS runs_by_session ON runs(session_id, seq);
 CREATE TABLE IF NOT EXISTS samples (
@@ -467,6 +489,20 @@ fn commit(
             StoreMsg::SessionDelete { id } => {
                 tx.execute("DELETE FROM sessions WHERE id = ?1", params![id])?;
             }
+            StoreMsg::DeviceUpsert {
+                id,
+                created_ms,
+                config,
+            } => {
+                tx.prepare_cached(
+                    "INSERT INTO devices (id, created_ms, config) VALUES (?1, ?2, ?3)
+                     ON CONFLICT(id) DO UPDATE SET config = ?3",
+                )?
+                .execute(params![id, created_ms, serde_json::to_string(config)?])?;
+            }
+            StoreMsg::DeviceDelete { id } => {
+                tx.execute("DELETE FROM devices WHERE id = ?1", params![id])?;
+            }
             StoreMsg::RunStart {
                 id,
                 session_id,
@@ -557,6 +593,17 @@ pub struct StoredSession {
     pub owner: String,
     /// Its command transports.
     pub commands: SessionCommands,
+}
+
+/// A device as stored, for registering it again after a restart.
+#[derive(Debug, Clone)]
+pub struct StoredDevice {
+    /// Device id.
+    pub id: String,
+    /// Registration time (ms).
+    pub created_ms: i64,
+    /// The registration as sent.
+    pub config: CreateDevice,
 }
 
 /// One `samples` row (`k, t, x0..x3, xh0..xh3, y0, y1, r0..r3, u`) as a sample.
@@ -679,6 +726,34 @@ impl Reader {
         Ok(rows.collect::<Result<Vec<_>, _>>()?)
     }
 
+    /// Devices stored by an earlier process, oldest first. A row that does not parse is
+    /// skipped with a warning (it stays in the store).
+    pub fn devices(&self) -> Result<Vec<StoredDevice>, StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare("SELECT id, created_ms, config FROM devices ORDER BY created_ms, id")?;
+        let rows = stmt.query_map([], |r| {
+            Ok((
+                r.get::<_, String>(0)?,
+                r.get::<_, i64>(1)?,
+                r.get::<_, String>(2)?,
+            ))
+        })?;
+        let mut out = Vec::new();
+        for row in rows {
+            let (id, created_ms, config) = row?;
+            match serde_json::from_str(&config) {
+                Ok(config) => out.push(StoredDevice {
+                    id,
+                    created_ms,
+                    config,
+                }),
+                Err(e) => tracing::warn!(device = %id, error = %e, "a stored device is unreadable; skipped"),
+            }
+        }
+        Ok(out)
+    }
+
     /// Sessions stored by an earlier process.
     pub fn sessions(&self) -> Result<Vec<StoredSession>, StoreError> {
         let mut stmt = self.conn.prepare(
@@ -720,6 +795,62 @@ impl Reader {
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
     use super::*;
+
+    /// A store from before the `devices` table keeps its data and gains the table.
+    #[test]
+    fn an_older_store_gains_the_devices_table_and_keeps_its_sessions() {
+        let dir = std::env::temp_dir().join(format!("pendulab-migrate-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, 4).unwrap();
+        store
+            .send_blocking(StoreMsg::SessionUpsert {
+                id: "s1".into(),
+                created_ms: 1,
+                plant: "simulated".into(),
+                real_time_factor: 1.0,
+                config: Box::default(),
+                owner: "alice".into(),
+                commands: SessionCommands::default(),
+            })
+            .unwrap();
+        store.close();
+        drop(store);
+        // What an earlier version made: no devices table.
+        let conn = open_conn(&dir.join(DB_FILE)).unwrap();
+        conn.execute_batch("DROP TABLE devices").unwrap();
+        drop(conn);
+        let store = Store::open(&dir, 4).unwrap();
+        let r = store.reader().unwrap();
+        assert_eq!(r.sessions().unwrap()[0].owner, "alice");
+        assert!(r.devices().unwrap().is_empty());
+        let config = CreateDevice {
+            url: "udp://127.0.0.1:9".into(),
+            name: Some("bench rig".into()),
+            ..CreateDevice::default()
+        };
+        for (id, ms) in [("d2", 20), ("d1", 10), ("gone", 30)] {
+            store
+                .send_blocking(StoreMsg::DeviceUpsert {
+                    id: id.into(),
+                    created_ms: ms,
+                    config: Box::new(config.clone()),
+                })
+                .unwrap();
+        }
+        store
+            .send_blocking(StoreMsg::DeviceDelete { id: "gone".into() })
+            .unwrap();
+        store.close();
+        drop((r, store));
+        let store = Store::open(&dir, 4).unwrap();
+        let devices = store.reader().unwrap().devices().unwrap();
+        let ids: Vec<_> = devices.iter().map(|d| d.id.as_str()).collect();
+        assert_eq!(ids, ["d1", "d2"], "oldest first, the deleted one gone");
+        assert_eq!(devices[0].config, config);
+        store.close();
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn one_store_per_data_directory() {

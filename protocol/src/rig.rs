@@ -139,6 +139,10 @@ pub struct DeviceInfo {
     /// The device's latest fault (its code's name), until the next enable.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fault: Option<String>,
+    /// When that fault reached the host (ms since the Unix epoch, the clock of a run's
+    /// `ended_at_ms`): a watchdog trip shows here at the time the device tripped.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fault_at_ms: Option<i64>,
     /// How long ago the latest frame arrived (ms).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub last_seen_ms: Option<f64>,

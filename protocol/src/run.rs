@@ -29,6 +29,29 @@ pub struct LoopSpec {
     #[schemars(range(max = std::f64::consts::PI))]
     #[serde(default = "default_theta2_limit")]
     pub theta2_limit_rad: f64,
+    /// Safety envelope: θ1 below this (rad, −2π <= value <= 2π) ends the run, e.g. a rig's
+    /// cable or end stop. None: no lower bound. Checked for every plant alike.
+    #[schemars(range(min = -std::f64::consts::TAU, max = std::f64::consts::TAU))]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub theta1_min_rad: Option<f64>,
+    /// Safety envelope: θ1 above this (rad, −2π <= value <= 2π, above `theta1_min_rad`)
+    /// ends the run. None: no upper bound.
+    #[schemars(range(min = -std::f64::consts::TAU, max = std::f64::consts::TAU))]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub theta1_max_rad: Option<f64>,
+    /// Safety envelope: |ω1| beyond this (rad/s, 0 < value <= 1000) ends the run (the
+    /// motor's rated speed). Checked on the state the loop records: a simulation's true
+    /// state, a rig's EKF estimate (it has no other). None: no limit.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1000.0))]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub omega1_limit_rad_s: Option<f64>,
+    /// Safety envelope: |ω2| beyond this (rad/s, 0 < value <= 1000) ends the run. None: no
+    /// limit.
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(range(max = 1000.0))]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub omega2_limit_rad_s: Option<f64>,
 }
 
 impl Default for LoopSpec {
@@ -38,6 +61,10 @@ impl Default for LoopSpec {
             substeps: default_substeps(),
             u_max: None,
             theta2_limit_rad: default_theta2_limit(),
+            theta1_min_rad: None,
+            theta1_max_rad: None,
+            omega1_limit_rad_s: None,
+            omega2_limit_rad_s: None,
         }
     }
 }
@@ -68,6 +95,28 @@ impl Validate for LoopSpec {
             Bound::Excl(0.0),
             Bound::Incl(std::f64::consts::PI),
         );
+        let tau = std::f64::consts::TAU;
+        for (name, v) in [
+            ("theta1_min_rad", self.theta1_min_rad),
+            ("theta1_max_rad", self.theta1_max_rad),
+        ] {
+            if let Some(v) = v {
+                e.range(&f(name), v, Bound::Incl(-tau), Bound::Incl(tau));
+            }
+        }
+        if let (Some(lo), Some(hi)) = (self.theta1_min_rad, self.theta1_max_rad) {
+            if lo.is_finite() && hi.is_finite() && lo >= hi {
+                e.push(f("theta1_max_rad"), "must be greater than loop.theta1_min_rad");
+            }
+        }
+        for (name, v) in [
+            ("omega1_limit_rad_s", self.omega1_limit_rad_s),
+            ("omega2_limit_rad_s", self.omega2_limit_rad_s),
+        ] {
+            if let Some(v) = v {
+                e.range(&f(name), v, Bound::Excl(0.0), Bound::Incl(1000.0));
+            }
+        }
     }
 }
 
@@ -173,6 +222,10 @@ impl RunConfig {
                 self.loop_.u_max = Some(value)
             }
             "theta2_limit" => self.loop_.theta2_limit_rad = value,
+            "theta1_min" => self.loop_.theta1_min_rad = Some(value),
+            "theta1_max" => self.loop_.theta1_max_rad = Some(value),
+            "omega1_limit" => self.loop_.omega1_limit_rad_s = Some(value),
+            "omega2_limit" => self.loop_.omega2_limit_rad_s = Some(value),
             "duration" => self.maneuver.duration_s = value,
             "seed" => {
                 if value < 0.0 || value.fract() != 0.0 || value > 2f64.powi(53) {
@@ -185,7 +238,8 @@ impl RunConfig {
                 return self.params.set(name, value).map_err(|_| {
                     format!(
                         "unknown name '{name}' (known: m1, m2, l1, l2, d1, d2, g, i_o1, i_g2, \
-                         rho, eta, ts, u_max, theta2_limit, duration, seed, noise_std)"
+                         rho, eta, ts, u_max, theta2_limit, theta1_min, theta1_max, \
+                         omega1_limit, omega2_limit, duration, seed, noise_std)"
                     )
                 })
             }

@@ -54,6 +54,12 @@ pub struct Config {
     pub max_connections: usize,
     /// Longest wait for a request head (and between requests on a kept-alive connection), s.
     pub header_timeout_s: f64,
+    /// Devices that may be registered at once (each holds a link: two threads and a socket
+    /// or port; `/metrics` labels device series by id).
+    pub max_devices: usize,
+    /// Serve the test hooks (`POST /api/v1/test/sessions/{id}/freeze`, admin only): for
+    /// end-to-end tests of a stalled loop. Off unless asked for; never in the OpenAPI.
+    pub test_hooks: bool,
 }
 
 impl Default for Config {
@@ -79,6 +85,8 @@ impl Default for Config {
             max_sessions_per_owner: 16,
             max_connections: 0,
             header_timeout_s: 10.0,
+            max_devices: pendulab_lab::devices::DEFAULT_MAX_DEVICES,
+            test_hooks: false,
         }
     }
 }
@@ -136,6 +144,9 @@ impl Config {
         }
         if self.max_run_steps == 0 {
             return bad("max_run_steps", "must be at least 1");
+        }
+        if !(1..=1024).contains(&self.max_devices) {
+            return bad("max_devices", "must be in 1..=1024");
         }
         if self.spin_margin_us > 10_000 {
             return bad("spin_margin_us", "must be at most 10000");
@@ -314,6 +325,13 @@ pub struct Args {
     /// a kept-alive connection [default: 10].
     #[arg(long, env = "PENDULAB_HEADER_TIMEOUT_S", value_name = "S")]
     pub header_timeout_s: Option<f64>,
+    /// Devices that may be registered at once [default: 32].
+    #[arg(long, env = "PENDULAB_MAX_DEVICES", value_name = "N")]
+    pub max_devices: Option<usize>,
+    /// Serve the test hooks (an admin may freeze a session's loop), for end-to-end tests;
+    /// never on a lab with real rigs.
+    #[arg(long, env = "PENDULAB_TEST_HOOKS")]
+    pub test_hooks: bool,
 }
 
 impl Args {
@@ -340,6 +358,12 @@ impl Args {
         }
         if let Some(v) = self.max_run_steps {
             c.max_run_steps = v;
+        }
+        if let Some(v) = self.max_devices {
+            c.max_devices = v;
+        }
+        if self.test_hooks {
+            c.test_hooks = true;
         }
         if let Some(v) = self.rt_threads {
             c.rt_threads = v;

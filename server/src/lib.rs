@@ -66,6 +66,7 @@ pub async fn serve(
         max_sessions: config.max_sessions,
         max_sessions_per_owner: config.max_sessions_per_owner,
         max_run_steps: config.max_run_steps,
+        max_devices: config.max_devices,
     };
     let lab =
         Arc::new(tokio::task::spawn_blocking(move || pendulab_lab::Lab::open(&lab_config)).await??);
@@ -103,7 +104,13 @@ pub async fn serve(
     };
     let zenoh =
         zenoh_link::ZenohLink::start(&config.zenoh, &config.node, lab.sessions.clone()).await?;
-    let app = http::router(state, config.max_body_bytes);
+    if config.test_hooks {
+        tracing::warn!(
+            "TEST HOOKS ARE ON (--test-hooks): an admin may freeze a session's control loop \
+             (POST /api/v1/test/sessions/{{id}}/freeze). Never on a lab with real rigs."
+        );
+    }
+    let app = http::router_with(state, config.max_body_bytes, config.test_hooks);
     let addr = listener.local_addr()?;
     tracing::info!(%addr, node = %config.node, db = %lab.db_path().display(), shards = config.shard_count(), "pendulab-server listening on http://{addr}");
     let listen = http::listen::ListenOptions {

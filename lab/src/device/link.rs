@@ -76,6 +76,8 @@ pub struct LinkStatus {
     pub hello: Option<Hello>,
     /// The device's latest `Fault` (kept until the next `enable`).
     pub fault: Option<Fault>,
+    /// When the reader decoded that fault (wall time, for the API).
+    pub fault_at: Option<std::time::SystemTime>,
     /// How many `Hello`s arrived (a device reset shows up as one more).
     pub hellos: u64,
 }
@@ -357,6 +359,7 @@ impl DeviceLink {
                 state: LinkState::Connecting,
                 hello: None,
                 fault: None,
+                fault_at: None,
                 hellos: 0,
             }),
             changed: Condvar::new(),
@@ -429,7 +432,10 @@ impl DeviceLink {
 
     /// Asks the device to arm the motor; clears the last fault.
     pub fn enable(&self) -> Result<(), DeviceError> {
-        self.shared.update(|s| s.fault = None);
+        self.shared.update(|s| {
+            s.fault = None;
+            s.fault_at = None;
+        });
         self.shared.enabled.store(true, Ordering::Release);
         self.control_message(Message::Enable)
     }
@@ -668,7 +674,14 @@ fn on_message(shared: &Shared, msg: Message, now: Instant, st: &mut ReaderState)
         Message::Fault(f) => {
             tracing::warn!(code = %f.code, "device fault");
             shared.enabled.store(false, Ordering::Release);
-            shared.update(|s| s.fault = Some(f));
+            shared.update(|s| {
+                // The first report of a fault dates it; a repeat (an Enable refused in
+                // fault) does not.
+                if s.fault != Some(f) {
+                    s.fault_at = Some(std::time::SystemTime::now());
+                }
+                s.fault = Some(f);
+            });
         }
         Message::Heartbeat(h) => {
             if let Some((_, [seq, sent_ns])) = shared.heartbeat_sent.read() {

@@ -125,11 +125,51 @@ pub fn served_routes() -> Vec<(String, String)> {
     routes().routes
 }
 
+/// test hooks: served only under `--test-hooks`, so neither the route table above nor
+/// the OpenAPI document has them. `/api/v1/test/…` is outside every other rule of
+/// [`auth::need`]: admin only.
+fn test_hook_routes(api: Api) -> Api {
+    api.add(
+        Method::POST,
+        "/api/v1/test/sessions/{id}/freeze",
+        post(freeze),
+    )
+}
+
+/// test hooks: `{"ms": N}` freezes the session's loop for N ms (1..=10000).
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FreezeRequest {
+    ms: u64,
+}
+
+impl pendulab_lab::body::BodyPrefix for FreezeRequest {
+    const PREFIX: &'static str = "";
+}
+
+async fn freeze(
+    State(st): State<AppState>,
+    PathParam(id): PathParam,
+    ApiJson(req): ApiJson<FreezeRequest>,
+) -> ApiResult<Response> {
+    Ok(Json(st.lab.sessions.freeze(&id, req.ms)?).into_response())
+}
+
 /// The application: routes, auth hook, metrics, body limit, a problem for unknown routes
 /// and for known paths asked with a method they do not take.
 pub fn router(state: AppState, max_body_bytes: usize) -> Router {
+    router_with(state, max_body_bytes, false)
+}
+
+/// [`router`], with the test hooks when `test_hooks`.
+pub fn router_with(state: AppState, max_body_bytes: usize, test_hooks: bool) -> Router {
     let cors = cors(&state.auth.options().allowed_origins);
-    let api = routes()
+    let routes = if test_hooks {
+        routes().with(test_hook_routes)
+    } else {
+        routes()
+    };
+    let api = routes
         .router
         .fallback(|| async {
             ApiError::NotFound {
