@@ -24,9 +24,7 @@ use crate::ekf::Ekf;
 use crate::envelope::{Breach, Envelope, Theta2Check};
 use crate::plant::{Plant, PlantError, SimPlant};
 use crate::schedule::{Command, Schedule};
-use crate::swing_up::{
-    upright_error, Mode, SwingUp, BALANCED_ANGLE_RAD, BALANCED_SPEED_RAD_S,
-};
+use crate::swing_up::{upright_error, Mode, SwingUp, BALANCED_ANGLE_RAD, BALANCED_SPEED_RAD_S};
 use crate::{ControlError, Model, Row4, Vec2, Vec4};
 
 /// The result of one period.
@@ -257,9 +255,7 @@ impl LoopCore {
         let fault = if p.x_hat.iter().any(|v| !v.is_finite()) {
             Some(Breach::NonFinite.reason())
         } else {
-            self.envelope
-                .check(&x_seen, u, theta2)
-                .map(Breach::reason)
+            self.envelope.check(&x_seen, u, theta2).map(Breach::reason)
         };
         if fault.is_some() {
             u = 0.0;

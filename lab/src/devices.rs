@@ -328,7 +328,10 @@ impl Devices {
                     );
                 }
                 if n > 0 {
-                    tracing::info!(devices = n.min(devices.max_devices), "devices restored (links reopened, disabled)");
+                    tracing::info!(
+                        devices = n.min(devices.max_devices),
+                        "devices restored (links reopened, disabled)"
+                    );
                 }
             }
             Err(e) => tracing::error!(error = %e, "cannot restore devices"),

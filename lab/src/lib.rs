@@ -15,7 +15,8 @@
 //! - [`pacer`]: one loop's deadlines: grid, miss rule, catch-up; unit-tested under a
 //!   manual clock.
 //! - [`stats`]: the loop's timing histograms and counters.
-//! - [`run`]: a run's one state machine, its [`run::EndReason`], and the [`run::RunHandle`].
+//! - [`run`]: a run's one state machine, its [`run::EndReason`], and the [`run::RunHandle`]
+//!   (and the loop-freeze test hook the server serves under `--test-hooks`).
 //! - [`store`]: the SQLite run store and its writer thread.
 //! - [`tokens`]: API tokens (hashed in the store, verified in constant time, revocable)
 //!   and the first start's admin token file.
@@ -25,7 +26,8 @@
 //! - [`device`]: the host side of a device link (UDP or serial, its own I/O threads),
 //!   device URLs and the counts → radians calibration.
 //! - [`lease`]: a rig's booking: one holder for a fixed length, a queue behind.
-//! - [`devices`]: the registry of rigs: add, list, get, delete, connect; one session each.
+//! - [`devices`]: the registry of rigs: add, list, get, delete, connect; one session each;
+//!   persisted in the store and reopened at start; at most `max_devices`.
 //! - [`plant`]: which [`pendulab_control::plant::Plant`] a session drives.
 //! - [`shard`]: the real-time shards; the 1 kHz path, top to bottom, is `Job` in there.
 //! - [`session`]: sessions and their life (idle → running ⇄ paused → ended).

@@ -498,7 +498,11 @@ fn commit(
                     "INSERT INTO devices (id, created_ms, config) VALUES (?1, ?2, ?3)
                      ON CONFLICT(id) DO UPDATE SET config = ?3",
                 )?
-                .execute(params![id, created_ms, serde_json::to_string(config)?])?;
+                .execute(params![
+                    id,
+                    created_ms,
+                    serde_json::to_string(config)?
+                ])?;
             }
             StoreMsg::DeviceDelete { id } => {
                 tx.execute("DELETE FROM devices WHERE id = ?1", params![id])?;
@@ -748,7 +752,9 @@ impl Reader {
                     created_ms,
                     config,
                 }),
-                Err(e) => tracing::warn!(device = %id, error = %e, "a stored device is unreadable; skipped"),
+                Err(e) => {
+                    tracing::warn!(device = %id, error = %e, "a stored device is unreadable; skipped")
+                }
             }
         }
         Ok(out)

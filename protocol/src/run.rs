@@ -106,7 +106,10 @@ impl Validate for LoopSpec {
         }
         if let (Some(lo), Some(hi)) = (self.theta1_min_rad, self.theta1_max_rad) {
             if lo.is_finite() && hi.is_finite() && lo >= hi {
-                e.push(f("theta1_max_rad"), "must be greater than loop.theta1_min_rad");
+                e.push(
+                    f("theta1_max_rad"),
+                    "must be greater than loop.theta1_min_rad",
+                );
             }
         }
         for (name, v) in [

@@ -1,4 +1,5 @@
-//! `pendulab emulate-device` as a child process: a rig on a loopback UDP port.
+//! `pendulab emulate-device` as a child process: a rig on a loopback UDP port, or behind a
+//! pseudo-terminal the server opens as a serial port.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -13,16 +14,31 @@ const START: Duration = Duration::from_secs(30);
 /// One running emulator, killed on drop.
 pub struct Emulator {
     child: Option<Child>,
-    /// `udp://127.0.0.1:PORT`, the URL to register it with.
+    /// `udp://127.0.0.1:PORT` or `serial:///dev/pts/N?baud=…`, the URL to register it with.
     pub url: String,
 }
+
+/// The line speed a pty device is registered with: a pty ignores it (as USB CDC-ACM does),
+/// and DEVICE.md asks for at least 460800 baud at 1 kHz on a real UART.
+pub const PTY_BAUD: u32 = 921_600;
 
 impl Emulator {
     /// Starts `pendulab emulate-device --udp 127.0.0.1:0` with `extra` flags and waits
     /// (bounded) for its `udp: ADDR` line.
     pub fn start(extra: &[&str]) -> HarnessResult<Emulator> {
+        Self::spawn(&["--udp", "127.0.0.1:0"], extra)
+    }
+
+    /// Starts `pendulab emulate-device --pty` with `extra` flags and waits (bounded) for
+    /// its `pty: PATH` line; the URL is `serial://PATH?baud=`[`PTY_BAUD`].
+    pub fn start_pty(extra: &[&str]) -> HarnessResult<Emulator> {
+        Self::spawn(&["--pty"], extra)
+    }
+
+    fn spawn(transport: &[&str], extra: &[&str]) -> HarnessResult<Emulator> {
         let mut child = Command::new(cli_binary()?)
-            .args(["emulate-device", "--udp", "127.0.0.1:0"])
+            .arg("emulate-device")
+            .args(transport)
             .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -32,16 +48,21 @@ impl Emulator {
         let (tx, rx) = mpsc::channel();
         std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if let Some(addr) = line.strip_prefix("udp: ") {
-                    // The receiver may have given up; nothing to do then.
-                    let _ = tx.send(addr.trim().to_string());
-                }
+                let url = if let Some(addr) = line.strip_prefix("udp: ") {
+                    format!("udp://{}", addr.trim())
+                } else if let Some(path) = line.strip_prefix("pty: ") {
+                    format!("serial://{}?baud={PTY_BAUD}", path.trim())
+                } else {
+                    continue;
+                };
+                // The receiver may have given up; nothing to do then.
+                let _ = tx.send(url);
             }
         });
         match rx.recv_timeout(START) {
-            Ok(addr) => Ok(Emulator {
+            Ok(url) => Ok(Emulator {
                 child: Some(child),
-                url: format!("udp://{addr}"),
+                url,
             }),
             Err(_) => {
                 let _ = child.kill();

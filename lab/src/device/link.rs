@@ -338,6 +338,13 @@ impl DeviceLink {
                         url: name.clone(),
                         source,
                     })?;
+                // Bytes a device sent to an earlier host (a pty keeps them until read):
+                // stale frames, an old Hello. The first HelloRequest gets fresh ones.
+                port.clear(serialport::ClearBuffer::Input)
+                    .map_err(|source| DeviceError::Serial {
+                        url: name.clone(),
+                        source,
+                    })?;
                 Transport::Serial(port)
             }
         };

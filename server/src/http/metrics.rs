@@ -11,6 +11,7 @@ use axum::response::Response;
 use axum::http::Method;
 use pendulab_lab::Lab;
 use pendulab_protocol::external::ExternalStats;
+use pendulab_protocol::rig::DeviceInfo;
 
 /// HTTP request counters. Every label is drawn from a closed set the server owns (route
 /// templates, a fixed list of methods, the statuses it sends), never from what a client
@@ -120,6 +121,7 @@ pub fn render(lab: &Lab, http: &Metrics, node: &str) -> String {
         );
     }
     render_external(&mut o, lab, &node);
+    render_devices(&mut o, lab, &node);
     let _ = writeln!(
         o,
         "# HELP pendulab_http_requests_total HTTP requests by route and status.\n# TYPE pendulab_http_requests_total counter"
@@ -198,6 +200,107 @@ fn render_external(o: &mut String, lab: &Lab, node: &str) {
                 o,
                 "{name}{{node=\"{node}\",session=\"{}\",quantile=\"{q}\"}} {v}",
                 escape(id)
+            );
+        }
+    }
+}
+
+/// The link states a device series may carry: a closed set.
+pub const LINK_STATES: [&str; 5] = ["connecting", "up", "lost", "down", "closed"];
+
+/// A device counter series: name, help, and how to read it.
+type DeviceCounter = (&'static str, &'static str, fn(&DeviceInfo) -> u64);
+
+/// Rigs: link state, traffic and error counters, last-seen age. Labels: the node and the
+/// device id, which the server generates and `--max-devices` bounds (never a client's
+/// text), and for the link a state from [`LINK_STATES`].
+fn render_devices(o: &mut String, lab: &Lab, node: &str) {
+    let (count, max) = lab.devices.count();
+    let _ = writeln!(
+        o,
+        "# HELP pendulab_devices Registered devices.\n# TYPE pendulab_devices gauge\npendulab_devices{{node=\"{node}\"}} {count}\n# HELP pendulab_devices_max The device cap (--max-devices).\n# TYPE pendulab_devices_max gauge\npendulab_devices_max{{node=\"{node}\"}} {max}"
+    );
+    let Ok(devices) = lab.devices.list() else {
+        return;
+    };
+    if devices.is_empty() {
+        return;
+    }
+    let name = "pendulab_device_link";
+    let _ = writeln!(
+        o,
+        "# HELP {name} The device link's state: 1 for the current one.\n# TYPE {name} gauge"
+    );
+    for d in &devices {
+        for st in LINK_STATES {
+            let v = u8::from(d.link == st);
+            let _ = writeln!(
+                o,
+                "{name}{{node=\"{node}\",device=\"{}\",state=\"{st}\"}} {v}",
+                escape(&d.id)
+            );
+        }
+    }
+    let counters: [DeviceCounter; 7] = [
+        (
+            "pendulab_device_measurements_total",
+            "Measurements received from the device.",
+            |d| d.stats.measurements_rx,
+        ),
+        (
+            "pendulab_device_measurements_missed_total",
+            "Measurements missing by their sequence numbers (lost on the way).",
+            |d| d.stats.measurements_missed,
+        ),
+        (
+            "pendulab_device_periods_held_total",
+            "Control periods that found no new measurement (the previous one held).",
+            |d| d.stats.measurements_held,
+        ),
+        (
+            "pendulab_device_commands_total",
+            "Torque commands sent to the device.",
+            |d| d.stats.commands_tx,
+        ),
+        (
+            "pendulab_device_crc_errors_total",
+            "Frames from the device dropped for a bad CRC.",
+            |d| d.stats.crc_errors,
+        ),
+        (
+            "pendulab_device_decode_errors_total",
+            "Frames from the device dropped for another decoding error.",
+            |d| d.stats.decode_errors,
+        ),
+        (
+            "pendulab_device_io_errors_total",
+            "Transport errors that did not end the link.",
+            |d| d.stats.io_errors,
+        ),
+    ];
+    for (name, help, get) in counters {
+        let _ = writeln!(o, "# HELP {name} {help}\n# TYPE {name} counter");
+        for d in &devices {
+            let _ = writeln!(
+                o,
+                "{name}{{node=\"{node}\",device=\"{}\"}} {}",
+                escape(&d.id),
+                get(d)
+            );
+        }
+    }
+    let name = "pendulab_device_last_seen_seconds";
+    let _ = writeln!(
+        o,
+        "# HELP {name} Seconds since the device's latest frame (absent before the first).\n# TYPE {name} gauge"
+    );
+    for d in &devices {
+        if let Some(ms) = d.last_seen_ms {
+            let _ = writeln!(
+                o,
+                "{name}{{node=\"{node}\",device=\"{}\"}} {:.6}",
+                escape(&d.id),
+                ms / 1e3
             );
         }
     }

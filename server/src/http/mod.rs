@@ -7,7 +7,8 @@
 //! - [`web`]: the dashboard's page and assets at `/` and `/assets/…`, embedded at build time.
 //! - [`problem`]: RFC 9457 problem responses, the JSON body extractor and the RFC 7396
 //!   merge-patch body extractor (its media type checked, 415 otherwise).
-//! - [`metrics`]: `/metrics` in the Prometheus text format, and the request counter.
+//! - [`metrics`]: `/metrics` in the Prometheus text format (sessions, loops, external
+//!   controllers, devices), and the request counter.
 //! - [`auth`]: the one check every request passes through: origin, token, the route's
 //!   rule, session ownership, rate; and the WebSocket first-message login.
 //! - [`listen`]: the accept loop: a connection cap, a header-read (and idle) deadline,
@@ -19,7 +20,8 @@
 //! - [`devices`]: the rigs' handlers (`/api/v1/devices`) and the session e-stop.
 //! - [`openapi`]: the OpenAPI 3.1 document, assembled from the route table and the JSON
 //!   Schemas the protocol types derive.
-//! - this module: the route table, the router and the REST handlers.
+//! - this module: the route table, the router and the REST handlers; the test hooks
+//!   (`/api/v1/test/…`), routed only under `--test-hooks`.
 
 pub mod auth;
 pub mod devices;

@@ -317,10 +317,17 @@ fn estop_ends_a_device_session_stopped_and_disables_the_rig() {
     let (st, v) = action(&srv, &id, "estop");
     assert_eq!(st, StatusCode::CONFLICT, "{v}");
     // A second run on the same rig after a reset.
-    let (st, v) = action(&srv, &id, "reset");
+    run_again_and_stop(&srv, &id, &dev);
+}
+
+/// Resets an ended session, starts it again on its rig (which arms: nothing was left
+/// locked, no fault kept), and stops it.
+fn run_again_and_stop(srv: &Server, id: &str, dev: &str) {
+    let (st, v) = action(srv, id, "reset");
     assert_eq!(st, StatusCode::OK, "{v}");
-    start(&srv, &id);
-    let (st, v) = action(&srv, &id, "stop");
+    start(srv, id);
+    assert_eq!(device(srv, dev).get("fault"), None);
+    let (st, v) = action(srv, id, "stop");
     assert_eq!(st, StatusCode::OK, "{v}");
     assert_eq!(v["state"], "stopped", "{v}");
 }
@@ -473,4 +480,285 @@ fn a_rig_is_leased_to_one_operator_at_a_time_and_its_end_stops_the_run() {
     // bob gives the rig back; the booking is empty.
     let (st, v) = json_of(bob.delete(&lease).unwrap()).unwrap();
     assert_eq!((st, v["holder"].as_str()), (StatusCode::OK, None), "{v}");
+}
+
+/// The summary of a finished rig run on the shortened Table 1 stair: it tracked to 3π/4,
+/// upright all the way.
+fn assert_tracked(summary: &Value) {
+    let theta1 = summary["final_state"][0].as_f64().unwrap();
+    assert!(
+        (theta1 - 3.0 * FRAC_PI_4).abs() < 0.1,
+        "θ1 ended at {theta1}: {summary}"
+    );
+    let dev2 = summary["max_theta2_dev"].as_f64().unwrap();
+    assert!(dev2 < 0.2, "θ2 strayed {dev2} rad: {summary}");
+    assert!(!summary["diverged"].as_bool().unwrap(), "{summary}");
+}
+
+#[test]
+fn lqg_maneuver_over_a_pty_finishes_upright() {
+    let _s = serial();
+    let dir = TempDir::new("rig-pty").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let emu = Emulator::start_pty(&[]).unwrap();
+    assert!(emu.url.starts_with("serial:///dev/"), "{}", emu.url);
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    wait_up(&srv, &dev);
+    assert_eq!(
+        device(&srv, &dev)["hello"]["counts_per_rev"],
+        json!([4096, 4096])
+    );
+    let id = device_session(&srv, &dev, maneuver());
+    start(&srv, &id);
+    let v = ended(&srv, &id, Duration::from_secs(30));
+    assert_eq!(v["state"], "finished", "{v}");
+    let rig = run(&srv, v["run_id"].as_str().unwrap());
+    assert_eq!(rig["plant"], "device");
+    assert_tracked(&rig["summary"]);
+    let stats = device(&srv, &dev)["stats"].clone();
+    eprintln!("rig over a pty: {} ; link {stats}", rig["summary"]);
+    assert!(
+        stats["measurements_rx"].as_u64().unwrap() > 5_000,
+        "{stats}"
+    );
+    assert!(stats["commands_tx"].as_u64().unwrap() > 5_000, "{stats}");
+    assert_eq!(stats["crc_errors"], 0, "a pty is a clean wire: {stats}");
+    // Disabled at the end, and the port is given back on delete (a second open works).
+    let resp = srv.delete(&format!("/api/v1/sessions/{id}")).unwrap();
+    assert_eq!(resp.status(), StatusCode::NO_CONTENT);
+    let resp = srv.delete(&format!("/api/v1/devices/{dev}")).unwrap();
+    assert_eq!(resp.status(), StatusCode::NO_CONTENT);
+    let dev = add_device(&srv, json!({"url": emu.url}));
+    wait_up(&srv, &dev);
+}
+
+#[test]
+fn a_frozen_loop_trips_the_emulators_watchdog_and_the_session_faults_naming_it() {
+    let _s = serial();
+    let dir = TempDir::new("rig-freeze").unwrap();
+    let srv = Server::start_with(dir.path(), &["--test-hooks"]).unwrap();
+    // The emulator's default watchdog: 50 ms.
+    let emu = Emulator::start(&[]).unwrap();
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    wait_up(&srv, &dev);
+    let id = device_session(&srv, &dev, json!({"duration_s": 20.0}));
+    let freeze = format!("/api/v1/test/sessions/{id}/freeze");
+    // Not running: nothing to freeze. A bad length names its field.
+    let (st, v) = json_of(srv.post(&freeze, &json!({"ms": 400})).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    start(&srv, &id);
+    std::thread::sleep(Duration::from_millis(500));
+    let (st, v) = json_of(srv.post(&freeze, &json!({"ms": 0})).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(v["errors"][0]["field"], "ms", "{v}");
+
+    let asked_ms = now_ms();
+    let (st, v) = json_of(srv.post(&freeze, &json!({"ms": 400})).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let v = ended(&srv, &id, Duration::from_secs(5));
+    assert_eq!(v["state"], "faulted", "{v}");
+    assert_eq!(v["reason"], "device fault: watchdog", "{v}");
+    let d = device(&srv, &dev);
+    assert_eq!(d["fault"], "watchdog", "{d}");
+    let fault_at = d["fault_at_ms"].as_f64().unwrap();
+    let rig = run(&srv, v["run_id"].as_str().unwrap());
+    let ended_at = rig["ended_at_ms"].as_f64().unwrap();
+    eprintln!(
+        "rig: loop frozen at +0 ms; the emulator's watchdog fault reached the server at +{:.0} ms; \
+         the loop, back, ended the run at +{:.0} ms",
+        fault_at - asked_ms,
+        ended_at - asked_ms
+    );
+    // The device zeroed torque on its own: its fault came after its 50 ms watchdog (the
+    // last command left after the request) and while the loop was still frozen, not
+    // when the loop came back (a host-side Disable would come at +400 ms or later).
+    assert!(fault_at - asked_ms >= 50.0, "{fault_at} vs {asked_ms}");
+    assert!(fault_at - asked_ms < 400.0, "{fault_at} vs {asked_ms}");
+    assert!(ended_at >= fault_at, "{ended_at} vs {fault_at}");
+    // Nothing is left locked: the same rig arms again for the next run.
+    run_again_and_stop(&srv, &id, &dev);
+}
+
+#[test]
+fn an_envelope_breach_ends_a_simulation_and_a_rig_with_the_same_reason() {
+    let _s = serial();
+    let dir = TempDir::new("rig-envelope").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    // The limits are checked at the edge, naming the field.
+    for (limits, field) in [
+        (json!({"theta1_max_rad": 7.0}), "loop.theta1_max_rad"),
+        (
+            json!({"theta1_min_rad": 1.0, "theta1_max_rad": 0.5}),
+            "loop.theta1_max_rad",
+        ),
+        (
+            json!({"omega2_limit_rad_s": 0.0}),
+            "loop.omega2_limit_rad_s",
+        ),
+    ] {
+        let (st, v) = create(&srv, json!({"loop": limits}));
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+        assert_eq!(v["errors"][0]["field"], field, "{v}");
+    }
+    // The stair passes θ1 = 1.2 rad about 1.5 s in: a rig with its end stop there.
+    let limits = json!({"theta1_max_rad": 1.2});
+    let (st, v) = create(&srv, json!({"maneuver": maneuver(), "loop": limits}));
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    let sim = v["id"].as_str().unwrap().to_string();
+    start(&srv, &sim);
+    let sim_end = ended(&srv, &sim, Duration::from_secs(20));
+
+    let emu = Emulator::start(&[]).unwrap();
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    wait_up(&srv, &dev);
+    let (st, v) = create(
+        &srv,
+        json!({"plant": {"kind": "device", "device": dev}, "maneuver": maneuver(), "loop": limits}),
+    );
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    let rig = v["id"].as_str().unwrap().to_string();
+    let beats = heartbeats(&srv, &dev);
+    start(&srv, &rig);
+    let rig_end = ended(&srv, &rig, Duration::from_secs(20));
+    eprintln!(
+        "envelope: simulation {} ; rig {}",
+        sim_end["reason"], rig_end["reason"]
+    );
+    for end in [&sim_end, &rig_end] {
+        assert_eq!(end["state"], "faulted", "{end}");
+        assert_eq!(end["reason"], "theta1 left the safety envelope", "{end}");
+    }
+    // The rig was disarmed after the breach.
+    wait_disabled(&srv, &dev, beats);
+    let rig_run = run(&srv, rig_end["run_id"].as_str().unwrap());
+    let last = rig_run["summary"]["final_state"][0].as_f64().unwrap();
+    assert!(
+        (1.1..1.4).contains(&last),
+        "stopped at the bound: θ1 {last}"
+    );
+}
+
+#[test]
+fn devices_and_their_sessions_survive_a_restart() {
+    let _s = serial();
+    let dir = TempDir::new("rig-restart").unwrap();
+    let emu = Emulator::start(&[]).unwrap();
+    let silent = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let registration = json!({
+        "url": emu.url, "name": "bench rig", "sign": [1.0, -1.0], "max_measurement_age_ms": 50.0
+    });
+    let (dev, quiet, id) = {
+        let srv = Server::start(dir.path()).unwrap();
+        let dev = add_device(&srv, registration.clone());
+        let quiet = add_device(
+            &srv,
+            json!({"url": format!("udp://{}", silent.local_addr().unwrap())}),
+        );
+        wait_up(&srv, &dev);
+        let id = device_session(&srv, &dev, json!({"duration_s": 20.0}));
+        assert!(srv.terminate().unwrap(), "a clean exit");
+        (dev, quiet, id)
+    };
+    let srv = Server::start(dir.path()).unwrap();
+    let (_, list) = json_of(srv.get("/api/v1/devices").unwrap()).unwrap();
+    let ids: Vec<_> = list["devices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["id"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(ids, [dev.clone(), quiet.clone()], "{list}");
+    let d = device(&srv, &dev);
+    assert_eq!(d["config"], registration, "{d}");
+    assert_eq!(
+        d["session"],
+        id.as_str(),
+        "the session holds its rig again: {d}"
+    );
+    // The links were reopened: the live rig answers, the silent one keeps trying.
+    wait_up(&srv, &dev);
+    assert_eq!(device(&srv, &quiet)["link"], "connecting");
+    let (_, s) = json_of(srv.get(&format!("/api/v1/sessions/{id}")).unwrap()).unwrap();
+    assert_eq!(
+        (s["state"].as_str(), s["plant"].as_str()),
+        (Some("idle"), Some("device")),
+        "{s}"
+    );
+    start(&srv, &id);
+    std::thread::sleep(Duration::from_millis(300));
+    let metrics = srv.get("/metrics").unwrap().text().unwrap();
+    let (st, v) = action(&srv, &id, "stop");
+    assert_eq!(st, StatusCode::OK, "{v}");
+    // Device series: a closed label set (the server's ids, a fixed list of link states).
+    let line = |name: &str, labels: &str| -> f64 {
+        let prefix = format!("{name}{{");
+        metrics
+            .lines()
+            .find(|l| l.starts_with(&prefix) && l.contains(labels))
+            .and_then(|l| l.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no {name} with {labels} in:\n{metrics}"))
+    };
+    let this = format!("device=\"{dev}\"");
+    assert_eq!(
+        line("pendulab_device_link", &format!("{this},state=\"up\"")),
+        1.0
+    );
+    assert_eq!(
+        line("pendulab_device_link", &format!("{this},state=\"lost\"")),
+        0.0
+    );
+    assert_eq!(
+        line(
+            "pendulab_device_link",
+            &format!("device=\"{quiet}\",state=\"connecting\"")
+        ),
+        1.0
+    );
+    assert!(line("pendulab_device_measurements_total", &this) > 100.0);
+    assert!(line("pendulab_device_commands_total", &this) > 100.0);
+    assert_eq!(line("pendulab_device_crc_errors_total", &this), 0.0);
+    line("pendulab_device_periods_held_total", &this);
+    line("pendulab_device_measurements_missed_total", &this);
+    assert!(line("pendulab_device_last_seen_seconds", &this) < 5.0);
+    assert_eq!(line("pendulab_devices", "node="), 2.0);
+    // A deleted device stays deleted across the next restart.
+    srv.delete(&format!("/api/v1/sessions/{id}")).unwrap();
+    let resp = srv.delete(&format!("/api/v1/devices/{quiet}")).unwrap();
+    assert_eq!(resp.status(), StatusCode::NO_CONTENT);
+    assert!(srv.terminate().unwrap());
+    let srv = Server::start(dir.path()).unwrap();
+    let (_, list) = json_of(srv.get("/api/v1/devices").unwrap()).unwrap();
+    assert_eq!(list["devices"].as_array().unwrap().len(), 1, "{list}");
+    assert_eq!(list["devices"][0]["id"], dev.as_str());
+    assert_eq!(list["devices"][0].get("session"), None, "{list}");
+}
+
+#[test]
+fn the_device_count_is_capped() {
+    let _s = serial();
+    let dir = TempDir::new("rig-cap").unwrap();
+    let srv = Server::start_with(dir.path(), &["--max-devices", "2"]).unwrap();
+    let silent = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let url = format!("udp://{}", silent.local_addr().unwrap());
+    add_device(&srv, json!({"url": url}));
+    add_device(&srv, json!({"url": url}));
+    let (st, v) = json_of(srv.post("/api/v1/devices", &json!({"url": url})).unwrap()).unwrap();
+    assert_eq!(st, StatusCode::TOO_MANY_REQUESTS, "{v}");
+    assert!(
+        v["detail"].as_str().unwrap().contains("at most 2 devices"),
+        "{v}"
+    );
+    // Without --test-hooks there is no freeze route.
+    let resp = srv
+        .post("/api/v1/test/sessions/x/freeze", &json!({"ms": 10}))
+        .unwrap();
+    assert_eq!(resp.status(), StatusCode::NOT_FOUND);
+}
+
+fn now_ms() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64() * 1e3)
+        .unwrap_or(0.0)
 }

@@ -79,6 +79,10 @@ const LOOP = {
   substeps: { sym: 'sub-steps', text: 'RK4 steps per period' },
   u_max: { sym: 'u_max', unit: 'N·m', text: 'torque limit (saturation)', placeholder: 'none' },
   theta2_limit_rad: { sym: '|θ₂−π/2| max', unit: 'rad', text: 'safety envelope' },
+  theta1_min_rad: { sym: 'θ₁ min', unit: 'rad', text: 'safety envelope: θ₁ range', placeholder: 'none' },
+  theta1_max_rad: { sym: 'θ₁ max', unit: 'rad', text: 'safety envelope: θ₁ range', placeholder: 'none' },
+  omega1_limit_rad_s: { sym: '|ω₁| max', unit: 'rad/s', text: 'safety envelope: speed limit', placeholder: 'none' },
+  omega2_limit_rad_s: { sym: '|ω₂| max', unit: 'rad/s', text: 'safety envelope: speed limit', placeholder: 'none' },
 };
 
 const SECTIONS = [
