@@ -500,9 +500,11 @@ fn lqg_maneuver_over_a_pty_finishes_upright() {
     let _s = serial();
     let dir = TempDir::new("rig-pty").unwrap();
     let srv = Server::start(dir.path()).unwrap();
-    let emu = Emulator::start_pty(&[]).unwrap();
+    // This test is about the transport: generous timing limits, so that a host stall on
+    // this shared 2-core VM (50–85 ms seen) is not mistaken for a dead rig.
+    let emu = Emulator::start_pty(&SLACK).unwrap();
     assert!(emu.url.starts_with("serial:///dev/"), "{}", emu.url);
-    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 250}));
     wait_up(&srv, &dev);
     assert_eq!(
         device(&srv, &dev)["hello"]["counts_per_rev"],
@@ -537,14 +539,16 @@ fn a_frozen_loop_trips_the_emulators_watchdog_and_the_session_faults_naming_it()
     let _s = serial();
     let dir = TempDir::new("rig-freeze").unwrap();
     let srv = Server::start_with(dir.path(), &["--test-hooks"]).unwrap();
-    // The emulator's default watchdog: 50 ms.
-    let emu = Emulator::start(&[]).unwrap();
-    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    // A 150 ms watchdog (the default is 50) and a 250 ms measurement age: a host stall
+    // before the freeze (50–85 ms seen here) must not trip either; the freeze (800 ms)
+    // must trip the watchdog.
+    let emu = Emulator::start(&["--watchdog-ms", "150"]).unwrap();
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 250}));
     wait_up(&srv, &dev);
     let id = device_session(&srv, &dev, json!({"duration_s": 20.0}));
     let freeze = format!("/api/v1/test/sessions/{id}/freeze");
     // Not running: nothing to freeze. A bad length names its field.
-    let (st, v) = json_of(srv.post(&freeze, &json!({"ms": 400})).unwrap()).unwrap();
+    let (st, v) = json_of(srv.post(&freeze, &json!({"ms": 800})).unwrap()).unwrap();
     assert_eq!(st, StatusCode::CONFLICT, "{v}");
     start(&srv, &id);
     std::thread::sleep(Duration::from_millis(500));
@@ -553,7 +557,7 @@ fn a_frozen_loop_trips_the_emulators_watchdog_and_the_session_faults_naming_it()
     assert_eq!(v["errors"][0]["field"], "ms", "{v}");
 
     let asked_ms = now_ms();
-    let (st, v) = json_of(srv.post(&freeze, &json!({"ms": 400})).unwrap()).unwrap();
+    let (st, v) = json_of(srv.post(&freeze, &json!({"ms": 800})).unwrap()).unwrap();
     assert_eq!(st, StatusCode::OK, "{v}");
     let v = ended(&srv, &id, Duration::from_secs(5));
     assert_eq!(v["state"], "faulted", "{v}");
@@ -569,11 +573,11 @@ fn a_frozen_loop_trips_the_emulators_watchdog_and_the_session_faults_naming_it()
         fault_at - asked_ms,
         ended_at - asked_ms
     );
-    // The device zeroed torque on its own: its fault came after its 50 ms watchdog (the
+    // The device zeroed torque on its own: its fault came after its 150 ms watchdog (the
     // last command left after the request) and while the loop was still frozen, not
-    // when the loop came back (a host-side Disable would come at +400 ms or later).
-    assert!(fault_at - asked_ms >= 50.0, "{fault_at} vs {asked_ms}");
-    assert!(fault_at - asked_ms < 400.0, "{fault_at} vs {asked_ms}");
+    // when the loop came back (a host-side Disable would come at +800 ms or later).
+    assert!(fault_at - asked_ms >= 150.0, "{fault_at} vs {asked_ms}");
+    assert!(fault_at - asked_ms < 800.0, "{fault_at} vs {asked_ms}");
     assert!(ended_at >= fault_at, "{ended_at} vs {fault_at}");
     // Nothing is left locked: the same rig arms again for the next run.
     run_again_and_stop(&srv, &id, &dev);
@@ -608,8 +612,8 @@ fn an_envelope_breach_ends_a_simulation_and_a_rig_with_the_same_reason() {
     start(&srv, &sim);
     let sim_end = ended(&srv, &sim, Duration::from_secs(20));
 
-    let emu = Emulator::start(&[]).unwrap();
-    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
+    let emu = Emulator::start(&SLACK).unwrap();
+    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 250}));
     wait_up(&srv, &dev);
     let (st, v) = create(
         &srv,
@@ -642,10 +646,10 @@ fn an_envelope_breach_ends_a_simulation_and_a_rig_with_the_same_reason() {
 fn devices_and_their_sessions_survive_a_restart() {
     let _s = serial();
     let dir = TempDir::new("rig-restart").unwrap();
-    let emu = Emulator::start(&[]).unwrap();
+    let emu = Emulator::start(&SLACK).unwrap();
     let silent = UdpSocket::bind("127.0.0.1:0").unwrap();
     let registration = json!({
-        "url": emu.url, "name": "bench rig", "sign": [1.0, -1.0], "max_measurement_age_ms": 50.0
+        "url": emu.url, "name": "bench rig", "torque_limit_nm": 4.0, "max_measurement_age_ms": 250.0
     });
     let (dev, quiet, id) = {
         let srv = Server::start(dir.path()).unwrap();
@@ -755,6 +759,10 @@ fn the_device_count_is_capped() {
         .unwrap();
     assert_eq!(resp.status(), StatusCode::NOT_FOUND);
 }
+
+/// Emulator flags for tests that are not about timing: a 250 ms watchdog, so that a host
+/// stall on this shared 2-core VM (50–85 ms seen) is not a tripped rig.
+const SLACK: [&str; 2] = ["--watchdog-ms", "250"];
 
 fn now_ms() -> f64 {
     std::time::SystemTime::now()
