@@ -6,14 +6,14 @@
 //! - **echo**: a `Heartbeat` out, its echo back (the link's own RTT measurement: writer
 //!   thread → transport → emulator's receive and pacing threads → transport → reader
 //!   thread). The emulator answers a heartbeat as soon as its pacer sees it.
-//! - **command → measurement**: a `Command` handed to the link right after a measurement
-//!   arrived (what the loop does), until the next measurement arrives. That measurement is
-//!   latched at the device's next 1 kHz period, so this is about one period, less the
-//!   host's reaction; a figure well above 1 ms is a lost period.
-//! - **budget**: the same cadence with a pause of `d` µs between the measurement and the
-//!   command (a control law that takes `d`), for several `d`: the share of commands that
-//!   reach the device before its next period (its next measurement is not `STALE`). The
-//!   largest `d` that keeps ~100 % is what a 1 ms period leaves for the control law.
+//! - **measurement → command → measurement**, in the loop's cadence: when measurement s
+//!   arrives, wait `d` µs (a control law that takes `d`), hand command k to the link; the
+//!   device's next measurement s+1 says whether that command arrived within its period
+//!   (`STALE` clear) or not. `STALE` says that *a* command arrived, not which, so only
+//!   every other measurement is answered (the torque is held in between). For several `d`: the share in time, and the host's reaction
+//!   (measurement decoded by the reader thread → command handed to the writer). The largest
+//!   `d` that keeps ~100 % in time is what a 1 ms period leaves for the control law; 1 ms
+//!   less that is the command's trip (writer thread → transport → device).
 //!
 //! Run: `cargo run -p pendulab-lab --example rig_rtt -- [--emulator PATH] [--periods N]
 //! [udp] [pty]`. The emulator defaults to `pendulab` beside this example's own binary
@@ -28,8 +28,8 @@ use anyhow::{bail, Context as _};
 use pendulab_lab::device::{DeviceLink, DeviceUrl, LinkOptions, LinkState};
 use pendulab_protocol::device::status;
 
-/// Pauses between a measurement and its command (µs), for the budget.
-const PAUSES_US: [u64; 6] = [0, 250, 500, 700, 850, 950];
+/// Control-law times between a measurement and its command (µs).
+const PAUSES_US: [u64; 7] = [0, 250, 500, 700, 800, 900, 950];
 
 fn main() -> anyhow::Result<()> {
     let mut emulator = None;
@@ -75,9 +75,12 @@ fn spawn(emulator: &PathBuf, transport: &str) -> anyhow::Result<(Child, String)>
         "udp" => &["--udp", "127.0.0.1:0"],
         _ => &["--pty"],
     };
+    // A 1 s watchdog: this measures latency, and a host stall (50–85 ms seen on the shared
+    // VM) must not end the measurement with a tripped rig.
     let mut child = Command::new(emulator)
         .arg("emulate-device")
         .args(flags)
+        .args(["--watchdog-ms", "1000"])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -159,31 +162,44 @@ fn measure(url: &str, periods: usize) -> anyhow::Result<()> {
     }
     for pause_us in PAUSES_US {
         let pause = Duration::from_micros(pause_us);
-        let mut lat = Vec::with_capacity(periods);
-        let mut in_time = 0usize;
+        // Host reaction: the reader decoded measurement s, the loop handed command k.
+        let mut reaction = Vec::with_capacity(periods);
+        let (mut in_time, mut late, mut unseen) = (0usize, 0usize, 0usize);
         let mut last = link.latest().map(|m| m.measurement.seq);
-        let mut pending: Option<Instant> = None;
-        let mut seen = 0usize;
+        // The seq of the measurement the latest command answered.
+        let mut answered: Option<u32> = None;
         let deadline = Instant::now() + Duration::from_secs(periods as u64 / 200 + 10);
-        while seen < periods {
+        while in_time + late + unseen < periods {
             if Instant::now() > deadline {
-                bail!("measurements stopped (pause {pause_us} µs, {seen} seen)");
+                bail!("measurements stopped (pause {pause_us} µs)");
             }
             let Some(m) = link.latest() else { continue };
-            if Some(m.measurement.seq) == last {
+            let seq = m.measurement.seq;
+            if Some(seq) == last {
                 std::hint::spin_loop();
                 continue;
             }
-            last = Some(m.measurement.seq);
+            last = Some(seq);
             if m.measurement.status & status::FAULT != 0 {
                 bail!("the device faulted (pause {pause_us} µs)");
             }
-            if let Some(sent) = pending.take() {
-                lat.push(m.received.saturating_duration_since(sent).as_secs_f64() * 1e6);
-                if m.measurement.status & status::STALE == 0 {
-                    in_time += 1;
+            // Measurement s+1 tells whether the command for s arrived within the period
+            // (not STALE); a later one cannot tell (the slot keeps only the newest).
+            match answered.take() {
+                Some(s) if seq == s.wrapping_add(1) => {
+                    if m.measurement.status & status::STALE == 0 {
+                        in_time += 1;
+                    } else {
+                        late += 1;
+                    }
                 }
-                seen += 1;
+                Some(_) => unseen += 1,
+                None => {}
+            }
+            // `STALE` says whether *a* command arrived in the period, not which: answer
+            // every other measurement only, so that s+1's flag belongs to s's command.
+            if seq % 2 == 1 {
+                continue;
             }
             // The control law's time, then the command.
             let t = Instant::now();
@@ -192,12 +208,19 @@ fn measure(url: &str, periods: usize) -> anyhow::Result<()> {
             }
             link.send_command(k, 0.0);
             k += 1;
-            pending = Some(Instant::now());
+            reaction.push(
+                Instant::now()
+                    .saturating_duration_since(m.received)
+                    .as_secs_f64()
+                    * 1e6,
+            );
+            answered = Some(seq);
         }
-        let (l50, l99, lmax) = quantiles(&mut lat);
+        let (r50, r99, rmax) = quantiles(&mut reaction);
+        let judged = (in_time + late).max(1);
         println!(
-            "{url}: pause {pause_us:>3} µs: command → next measurement p50 {l50:.0} µs, p99 {l99:.0} µs, max {lmax:.0} µs; in the device's next period {:.1} %",
-            in_time as f64 * 100.0 / periods as f64
+            "{url}: law {pause_us:>3} µs: measurement decoded → command handed p50 {r50:.0} µs, p99 {r99:.0} µs, max {rmax:.0} µs; commands in the device's next period {:.2} % ({late} late of {judged}; {unseen} not judged: a measurement passed unseen)",
+            in_time as f64 * 100.0 / judged as f64
         );
     }
     link.disable()?;

@@ -482,12 +482,12 @@ fn a_rig_is_leased_to_one_operator_at_a_time_and_its_end_stops_the_run() {
     assert_eq!((st, v["holder"].as_str()), (StatusCode::OK, None), "{v}");
 }
 
-/// The summary of a finished rig run on the shortened Table 1 stair: it tracked to 3π/4,
-/// upright all the way.
-fn assert_tracked(summary: &Value) {
+/// The summary of a finished rig run on the shortened Table 1 stair: upright all the way,
+/// and θ1 ended within `theta1_tol` of 3π/4 (the run ends mid-settling).
+fn assert_tracked(summary: &Value, theta1_tol: f64) {
     let theta1 = summary["final_state"][0].as_f64().unwrap();
     assert!(
-        (theta1 - 3.0 * FRAC_PI_4).abs() < 0.1,
+        (theta1 - 3.0 * FRAC_PI_4).abs() < theta1_tol,
         "θ1 ended at {theta1}: {summary}"
     );
     let dev2 = summary["max_theta2_dev"].as_f64().unwrap();
@@ -516,7 +516,12 @@ fn lqg_maneuver_over_a_pty_finishes_upright() {
     assert_eq!(v["state"], "finished", "{v}");
     let rig = run(&srv, v["run_id"].as_str().unwrap());
     assert_eq!(rig["plant"], "device");
-    assert_tracked(&rig["summary"]);
+    // Over a pty the command's trip goes through the kernel's tty flip-buffer work queue:
+    // on this loaded VM a few percent to a quarter of the commands miss the device's
+    // period (rig_rtt), one period of extra lag, so θ1 ends a little further from 3π/4
+    // mid-settling (0.05 and 0.13 rad were seen) than over UDP; a rig that did not track
+    // would be off by the whole stair (1.57 rad) or fall.
+    assert_tracked(&rig["summary"], 0.25);
     let stats = device(&srv, &dev)["stats"].clone();
     eprintln!("rig over a pty: {} ; link {stats}", rig["summary"]);
     assert!(
