@@ -321,6 +321,7 @@ mod tests {
                     max_sessions_per_owner: 8,
                     max_run_steps: 30_000,
                     max_devices: 4,
+                    ..pendulab_lab::lab::LabConfig::default()
                 })
             })
             .unwrap();
