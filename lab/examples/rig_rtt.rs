@@ -169,9 +169,13 @@ fn measure(url: &str, periods: usize) -> anyhow::Result<()> {
         // The seq of the measurement the latest command answered.
         let mut answered: Option<u32> = None;
         let deadline = Instant::now() + Duration::from_secs(periods as u64 / 200 + 10);
+        // A point that cannot gather its periods in time (a host this loaded that few
+        // measurements are seen) reports what it has, saying so, and the next goes on.
+        let mut cut_short = false;
         while in_time + late + unseen < periods {
             if Instant::now() > deadline {
-                bail!("measurements stopped (pause {pause_us} µs)");
+                cut_short = true;
+                break;
             }
             let Some(m) = link.latest() else { continue };
             let seq = m.measurement.seq;
@@ -222,6 +226,12 @@ fn measure(url: &str, periods: usize) -> anyhow::Result<()> {
             "{url}: law {pause_us:>3} µs: measurement decoded → command handed p50 {r50:.0} µs, p99 {r99:.0} µs, max {rmax:.0} µs; commands in the device's next period {:.2} % ({late} late of {judged}; {unseen} not judged: a measurement passed unseen)",
             in_time as f64 * 100.0 / judged as f64
         );
+        if cut_short {
+            println!(
+                "{url}: law {pause_us:>3} µs: cut short at its deadline with {} of {periods} periods",
+                in_time + late + unseen
+            );
+        }
     }
     link.disable()?;
     let stats = link.close();

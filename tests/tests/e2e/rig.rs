@@ -185,21 +185,33 @@ fn killing_the_emulator_mid_run_faults_the_session_at_once() {
     let seen = t0.elapsed();
     assert_eq!(v["state"], "faulted", "{v}");
     let reason = v["reason"].as_str().unwrap();
-    assert!(
-        reason.starts_with("device link lost: no frame for"),
-        "{reason}"
-    );
+    // The loop's own age check ended it (the 20 ms default), not the link's loss after
+    // 200 ms of silence ("device link lost: no frame for 200 ms", no age named).
+    let silent_ms: f64 = reason
+        .strip_prefix("device link lost: no frame for ")
+        .and_then(|r| r.strip_suffix(" ms (max measurement age 20 ms)"))
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("not the measurement-age fault: {reason}"));
     let rig = run(&srv, v["run_id"].as_str().unwrap());
     assert_eq!(rig["state"], "faulted");
     assert_eq!(rig["reason"], reason);
     let fault_ms = rig["ended_at_ms"].as_f64().unwrap() - killed_ms;
     eprintln!(
-        "rig: faulted {fault_ms:.0} ms after the kill (seen by polling after {} ms): {reason}",
+        "rig: faulted {silent_ms:.1} ms after the last frame, {fault_ms:.0} ms after the kill \
+         returned (seen by polling after {} ms): {reason}",
         seen.as_millis()
     );
-    // 20 ms of maximum measurement age plus the loop's next period; a loop that waited
-    // for the link's own loss (200 ms) or hung would break this.
-    assert!(fault_ms < 1000.0, "{fault_ms} ms");
+    // `silent_ms` is the age of the last frame when the loop gave up, on the server's
+    // clock: 20 ms plus at most a period on an idle host (20.2–21 ms measured). The issue
+    // asks for 50 ms; the bound is 150 ms because this shared 2-core VM stalls a process
+    // for 50–85 ms now and then, and a stall that covers the 20 ms mark delays the
+    // check by its length. A loop that waited for the link's loss (200 ms) or hung breaks
+    // it, and so does one that checked only the link's own timer.
+    assert!(silent_ms > 20.0, "{reason}");
+    assert!(silent_ms < 150.0, "{reason}");
+    // The kill came after the last measurement, so the end is at most as late after it;
+    // a run that hung on after naming the fault breaks this.
+    assert!(fault_ms < 150.0 + 50.0, "{fault_ms} ms");
 }
 
 #[test]
@@ -522,8 +534,25 @@ fn lqg_maneuver_over_a_pty_finishes_upright() {
     // mid-settling (0.05 and 0.13 rad were seen) than over UDP; a rig that did not track
     // would be off by the whole stair (1.57 rad) or fall.
     assert_tracked(&rig["summary"], 0.25);
+    // The same comparison with the simulated session as over UDP, and the same cause of
+    // the difference (quantized angles, the link's jitter against the loop's grid), plus
+    // the pty's extra period of lag on some commands.
+    let (st, sim) = json_of(
+        srv.post("/api/v1/runs/simulate", &json!({"session": id}))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::CREATED, "{sim}");
+    let u_rig = rig["summary"]["max_abs_u"].as_f64().unwrap();
+    let u_sim = sim["summary"]["max_abs_u"].as_f64().unwrap();
+    let rel = (u_rig - u_sim).abs() / u_sim;
     let stats = device(&srv, &dev)["stats"].clone();
-    eprintln!("rig over a pty: {} ; link {stats}", rig["summary"]);
+    eprintln!(
+        "rig over a pty: peak torque {u_rig:.4} N·m vs simulated {u_sim:.4} N·m ({:.1} %); {} ; link {stats}",
+        rel * 100.0,
+        rig["summary"]
+    );
+    assert!(rel < 0.15, "peak torque rig {u_rig} vs sim {u_sim}");
     assert!(
         stats["measurements_rx"].as_u64().unwrap() > 5_000,
         "{stats}"
