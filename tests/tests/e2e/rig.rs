@@ -202,11 +202,11 @@ fn killing_the_emulator_mid_run_faults_the_session_at_once() {
         seen.as_millis()
     );
     // `silent_ms` is the age of the last frame when the loop gave up, on the server's
-    // clock: 20 ms plus at most a period on an idle host (20.2–21 ms measured). The issue
-    // asks for 50 ms; the bound is 150 ms because this shared 2-core VM stalls a process
-    // for 50–85 ms now and then, and a stall that covers the 20 ms mark delays the
-    // check by its length. A loop that waited for the link's loss (200 ms) or hung breaks
-    // it, and so does one that checked only the link's own timer.
+    // clock: 20 ms plus at most a period when the host does not stall (20.1 ms seen).
+    // The issue asks for 50 ms; the bound is 150 ms because this shared 2-core VM stalls
+    // a process for 50–85 ms now and then, and a stall that covers the 20 ms mark delays
+    // the check by its length. A loop that waited for the link's loss (200 ms) or hung
+    // breaks it, and so does one that checked only the link's own timer.
     assert!(silent_ms > 20.0, "{reason}");
     assert!(silent_ms < 150.0, "{reason}");
     // The kill came after the last measurement, so the end is at most as late after it;
