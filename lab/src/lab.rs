@@ -48,6 +48,8 @@ pub struct LabConfig {
     pub max_sessions_per_owner: usize,
     /// Longest run, in periods.
     pub max_run_steps: u64,
+    /// Devices that may be registered at once.
+    pub max_devices: usize,
     /// Ceiling of samples owed to the recorder, in bytes (see [`crate::store::Backlog`]).
     pub recorder_backlog_bytes: u64,
     /// Bytes one stream subscriber may have queued.
@@ -68,6 +70,7 @@ impl Default for LabConfig {
             max_sessions: 256,
             max_sessions_per_owner: 16,
             max_run_steps: 5_000_000,
+            max_devices: crate::devices::DEFAULT_MAX_DEVICES,
             recorder_backlog_bytes: crate::store::DEFAULT_BACKLOG_BYTES,
             stream_buffer_bytes: 1 << 20,
             stream_budget_bytes: 64 << 20,
@@ -179,7 +182,11 @@ impl Lab {
             Scheduler::new(cfg.shards, cfg.spin_margin, cfg.rt_priority)
                 .map_err(|e| LabError::Unavailable(e.to_string()))?,
         );
-        let devices = Arc::new(Devices::new(LinkOptions::default()));
+        let devices = Arc::new(Devices::with_store(
+            LinkOptions::default(),
+            store.clone(),
+            cfg.max_devices,
+        ));
         let sessions = Arc::new(Sessions::new(
             store.clone(),
             scheduler.clone(),

@@ -54,6 +54,12 @@ pub struct Config {
     pub max_connections: usize,
     /// Longest wait for a request head (and between requests on a kept-alive connection), s.
     pub header_timeout_s: f64,
+    /// Devices that may be registered at once (each holds a link: two threads and a socket
+    /// or port; `/metrics` labels device series by id).
+    pub max_devices: usize,
+    /// Serve the test hooks (`POST /api/v1/test/sessions/{id}/freeze`, admin only): for
+    /// end-to-end tests of a stalled loop. Off unless asked for; never in the OpenAPI.
+    pub test_hooks: bool,
     /// Ceiling of samples owed to the recorder, in MiB: new runs are refused (503) above a
     /// quarter of it, and running runs stop ("recorder overloaded") at it.
     pub recorder_backlog_mb: u64,
@@ -91,6 +97,8 @@ impl Default for Config {
             max_sessions_per_owner: 16,
             max_connections: 0,
             header_timeout_s: 10.0,
+            max_devices: pendulab_lab::devices::DEFAULT_MAX_DEVICES,
+            test_hooks: false,
             recorder_backlog_mb: 256,
             stream_buffer_kb: 1024,
             stream_budget_mb: 64,
@@ -153,6 +161,9 @@ impl Config {
         }
         if self.max_run_steps == 0 {
             return bad("max_run_steps", "must be at least 1");
+        }
+        if !(1..=1024).contains(&self.max_devices) {
+            return bad("max_devices", "must be in 1..=1024");
         }
         if self.spin_margin_us > 10_000 {
             return bad("spin_margin_us", "must be at most 10000");
@@ -346,6 +357,13 @@ pub struct Args {
     /// a kept-alive connection [default: 10].
     #[arg(long, env = "PENDULAB_HEADER_TIMEOUT_S", value_name = "S")]
     pub header_timeout_s: Option<f64>,
+    /// Devices that may be registered at once [default: 32].
+    #[arg(long, env = "PENDULAB_MAX_DEVICES", value_name = "N")]
+    pub max_devices: Option<usize>,
+    /// Serve the test hooks (an admin may freeze a session's loop), for end-to-end tests;
+    /// never on a lab with real rigs.
+    #[arg(long, env = "PENDULAB_TEST_HOOKS")]
+    pub test_hooks: bool,
     /// MiB of samples the recorder may owe: new runs are refused above a quarter, running
     /// runs stop at it [default: 256].
     #[arg(long, env = "PENDULAB_RECORDER_BACKLOG_MB", value_name = "MIB")]
@@ -388,6 +406,12 @@ impl Args {
         }
         if let Some(v) = self.max_run_steps {
             c.max_run_steps = v;
+        }
+        if let Some(v) = self.max_devices {
+            c.max_devices = v;
+        }
+        if self.test_hooks {
+            c.test_hooks = true;
         }
         if let Some(v) = self.rt_threads {
             c.rt_threads = v;

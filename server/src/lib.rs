@@ -66,6 +66,7 @@ pub async fn serve(
         max_sessions: config.max_sessions,
         max_sessions_per_owner: config.max_sessions_per_owner,
         max_run_steps: config.max_run_steps,
+        max_devices: config.max_devices,
         recorder_backlog_bytes: config.recorder_backlog_mb << 20,
         stream_buffer_bytes: config.stream_buffer_kb << 10,
         stream_budget_bytes: config.stream_budget_mb << 20,
@@ -108,7 +109,13 @@ pub async fn serve(
     };
     let zenoh =
         zenoh_link::ZenohLink::start(&config.zenoh, &config.node, lab.sessions.clone()).await?;
-    let app = http::router(state, config.max_body_bytes);
+    if config.test_hooks {
+        tracing::warn!(
+            "TEST HOOKS ARE ON (--test-hooks): an admin may freeze a session's control loop \
+             (POST /api/v1/test/sessions/{{id}}/freeze). Never on a lab with real rigs."
+        );
+    }
+    let app = http::router_with(state, config.max_body_bytes, config.test_hooks);
     let addr = listener.local_addr()?;
     tracing::info!(%addr, node = %config.node, db = %lab.db_path().display(), shards = config.shard_count(), "pendulab-server listening on http://{addr}");
     let listen = http::listen::ListenOptions {

@@ -7,7 +7,8 @@
 //! - [`web`]: the dashboard's page and assets at `/` and `/assets/…`, embedded at build time.
 //! - [`problem`]: RFC 9457 problem responses, the JSON body extractor and the RFC 7396
 //!   merge-patch body extractor (its media type checked, 415 otherwise).
-//! - [`metrics`]: `/metrics` in the Prometheus text format, and the request counter.
+//! - [`metrics`]: `/metrics` in the Prometheus text format (sessions, loops, external
+//!   controllers, devices), and the request counter.
 //! - [`auth`]: the one check every request passes through: origin, token, the route's
 //!   rule, session ownership, rate; and the WebSocket first-message login.
 //! - [`listen`]: the accept loop: a connection cap, a header-read (and idle) deadline,
@@ -19,7 +20,8 @@
 //! - [`devices`]: the rigs' handlers (`/api/v1/devices`) and the session e-stop.
 //! - [`openapi`]: the OpenAPI 3.1 document, assembled from the route table and the JSON
 //!   Schemas the protocol types derive.
-//! - this module: the route table, the router and the REST handlers.
+//! - this module: the route table, the router and the REST handlers; the test hooks
+//!   (`/api/v1/test/…`), routed only under `--test-hooks`.
 
 pub mod auth;
 pub mod devices;
@@ -125,11 +127,51 @@ pub fn served_routes() -> Vec<(String, String)> {
     routes().routes
 }
 
+/// test hooks: served only under `--test-hooks`, so neither the route table above nor
+/// the OpenAPI document has them. `/api/v1/test/…` is outside every other rule of
+/// [`auth::need`]: admin only.
+fn test_hook_routes(api: Api) -> Api {
+    api.add(
+        Method::POST,
+        "/api/v1/test/sessions/{id}/freeze",
+        post(freeze),
+    )
+}
+
+/// test hooks: `{"ms": N}` freezes the session's loop for N ms (1..=10000).
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FreezeRequest {
+    ms: u64,
+}
+
+impl pendulab_lab::body::BodyPrefix for FreezeRequest {
+    const PREFIX: &'static str = "";
+}
+
+async fn freeze(
+    State(st): State<AppState>,
+    PathParam(id): PathParam,
+    ApiJson(req): ApiJson<FreezeRequest>,
+) -> ApiResult<Response> {
+    Ok(Json(st.lab.sessions.freeze(&id, req.ms)?).into_response())
+}
+
 /// The application: routes, auth hook, metrics, body limit, a problem for unknown routes
 /// and for known paths asked with a method they do not take.
 pub fn router(state: AppState, max_body_bytes: usize) -> Router {
+    router_with(state, max_body_bytes, false)
+}
+
+/// [`router`], with the test hooks when `test_hooks`.
+pub fn router_with(state: AppState, max_body_bytes: usize, test_hooks: bool) -> Router {
     let cors = cors(&state.auth.options().allowed_origins);
-    let api = routes()
+    let routes = if test_hooks {
+        routes().with(test_hook_routes)
+    } else {
+        routes()
+    };
+    let api = routes
         .router
         .fallback(|| async {
             ApiError::NotFound {
