@@ -40,8 +40,8 @@ pub struct LabConfig {
     pub shards: usize,
     /// How long before a deadline a shard stops sleeping and spins.
     pub spin_margin: Duration,
-    /// SCHED_FIFO priority of the shards (0: normal scheduling).
-    pub rt_priority: u8,
+    /// What the shards ask the OS for: SCHED_FIFO, locked memory, pinning.
+    pub rt: crate::rt::RtOptions,
     /// Sessions that may exist at once.
     pub max_sessions: usize,
     /// Sessions one owner below admin may hold at once.
@@ -60,6 +60,8 @@ pub struct Lab {
     pub tokens: Arc<Tokens>,
     store: Arc<Store>,
     scheduler: Arc<Scheduler>,
+    /// What the OS granted the real-time loop at start.
+    rt_status: pendulab_protocol::health::RtStatus,
     max_run_steps: u64,
     /// Batch runs in flight at most (one per shard): the blocking pool is not a CPU limit.
     batch_permits: Arc<Semaphore>,
@@ -141,10 +143,17 @@ impl Lab {
             Store::open(&cfg.data_dir, cfg.recorder_queue_batches)
                 .map_err(|e| LabError::Unavailable(format!("run store: {e}")))?,
         );
+        let mlock = cfg.rt.lock_memory.then(crate::rt::lock_memory);
         let scheduler = Arc::new(
-            Scheduler::new(cfg.shards, cfg.spin_margin, cfg.rt_priority)
-                .map_err(|e| LabError::Unavailable(e.to_string()))?,
+            Scheduler::start(
+                cfg.shards,
+                cfg.spin_margin,
+                &cfg.rt,
+                Arc::new(crate::clock::MonotonicClock),
+            )
+            .map_err(|e| LabError::Unavailable(e.to_string()))?,
         );
+        let rt_status = crate::rt::summarize(&cfg.rt, scheduler.granted(), mlock);
         let devices = Arc::new(Devices::new(LinkOptions::default()));
         let sessions = Arc::new(Sessions::new(
             store.clone(),
@@ -164,6 +173,7 @@ impl Lab {
             tokens,
             store,
             scheduler,
+            rt_status,
             max_run_steps: cfg.max_run_steps,
             batch_permits: Arc::new(Semaphore::new(cfg.shards.max(1))),
             batch_runs: Default::default(),
@@ -174,6 +184,11 @@ impl Lab {
     /// The run store's database file.
     pub fn db_path(&self) -> PathBuf {
         self.store.path().to_path_buf()
+    }
+
+    /// What the OS granted the real-time loop at start (SCHED_FIFO, mlockall, pinning).
+    pub fn rt_status(&self) -> &pendulab_protocol::health::RtStatus {
+        &self.rt_status
     }
 
     /// Jobs per shard.

@@ -12,6 +12,8 @@
 //!   the RFC 7396 merge of partial documents over a preset or a session's configuration.
 //! - [`clock`]: the [`clock::Clock`] the loop reads time through (monotonic, or manual in
 //!   tests), and the one Unix-time stamp of frames and observations.
+//! - [`rt`]: what the OS grants the loop: SCHED_FIFO, mlockall, CPU affinity; one
+//!   warning when refused.
 //! - [`pacer`]: one loop's deadlines: grid, miss rule, catch-up; unit-tested under a
 //!   manual clock.
 //! - [`stats`]: the loop's timing histograms and counters.
@@ -44,6 +46,7 @@ pub mod lab;
 pub mod lease;
 pub mod pacer;
 pub mod plant;
+pub mod rt;
 pub mod run;
 pub mod session;
 pub mod shard;

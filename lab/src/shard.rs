@@ -32,6 +32,7 @@ use pendulab_protocol::{RunConfig, Sample, SessionState};
 
 use crate::clock::Clock;
 use crate::pacer::Pacer;
+use crate::rt::{RtOptions, ShardGrant};
 use crate::run::{Command, EndReason, FaultKind, RunShared};
 use crate::store::{now_ms, StoreMsg, StoreSender};
 
@@ -470,6 +471,8 @@ struct Shard {
 pub struct Scheduler {
     shards: Vec<Shard>,
     clock: Arc<dyn Clock>,
+    /// What each shard got at start (SCHED_FIFO, pinning).
+    granted: Vec<ShardGrant>,
 }
 
 /// Why the scheduler failed.
@@ -491,10 +494,14 @@ impl Scheduler {
         spin_margin: Duration,
         rt_priority: u8,
     ) -> Result<Scheduler, RtError> {
-        Self::with_clock(
+        let rt = RtOptions {
+            priority: rt_priority,
+            ..RtOptions::default()
+        };
+        Self::start(
             threads,
             spin_margin,
-            rt_priority,
+            &rt,
             Arc::new(crate::clock::MonotonicClock),
         )
     }
@@ -506,21 +513,38 @@ impl Scheduler {
         rt_priority: u8,
         clock: Arc<dyn Clock>,
     ) -> Result<Scheduler, RtError> {
+        let rt = RtOptions {
+            priority: rt_priority,
+            ..RtOptions::default()
+        };
+        Self::start(threads, spin_margin, &rt, clock)
+    }
+
+    /// Starts `threads` shard threads that read time from `clock`, each asking for what
+    /// `rt` says (pinning, SCHED_FIFO) before it takes a job. Waits for every shard's answer
+    /// so [`Scheduler::granted`] tells what they got; the caller logs it once
+    /// ([`crate::rt::summarize`]).
+    pub fn start(
+        threads: usize,
+        spin_margin: Duration,
+        rt: &RtOptions,
+        clock: Arc<dyn Clock>,
+    ) -> Result<Scheduler, RtError> {
         let mut shards = Vec::new();
+        let (granted_tx, granted_rx) = mpsc::channel();
         for i in 0..threads.max(1) {
             let (tx, rx) = mpsc::channel();
             let load = Arc::new(AtomicUsize::new(0));
             let l = load.clone();
             let c = clock.clone();
+            let opts = rt.clone();
+            let granted_tx = granted_tx.clone();
             let thread = std::thread::Builder::new()
                 .name(format!("pendulab-rt-{i}"))
                 .spawn(move || {
-                    if rt_priority > 0 {
-                        match set_realtime(rt_priority) {
-                            Ok(()) => tracing::debug!(shard = i, rt_priority, "SCHED_FIFO"),
-                            Err(e) => tracing::warn!(shard = i, error = %e, "cannot use SCHED_FIFO; normal scheduling"),
-                        }
-                    }
+                    let grant = crate::rt::apply_to_shard(&opts);
+                    // The constructor waits for this; it is gone only if it gave up.
+                    let _ = granted_tx.send(grant);
                     shard_loop(rx, l, spin_margin, &*c)
                 })?;
             shards.push(Shard {
@@ -529,7 +553,20 @@ impl Scheduler {
                 thread: Mutex::new(Some(thread)),
             });
         }
-        Ok(Scheduler { shards, clock })
+        drop(granted_tx);
+        let granted = (0..shards.len())
+            .map_while(|_| granted_rx.recv_timeout(Duration::from_secs(5)).ok())
+            .collect();
+        Ok(Scheduler {
+            shards,
+            clock,
+            granted,
+        })
+    }
+
+    /// What each shard thread got from the OS at its start.
+    pub fn granted(&self) -> &[ShardGrant] {
+        &self.granted
     }
 
     /// The clock the shards read.
@@ -575,29 +612,6 @@ impl Scheduler {
             }
         }
     }
-}
-
-/// Puts the calling thread under SCHED_FIFO at `priority` (1..=99). A shard spins at most
-/// `spin_margin` per period, so it never holds a core; the kernel's RT throttling is the
-/// backstop.
-#[cfg(unix)]
-fn set_realtime(priority: u8) -> Result<(), String> {
-    use thread_priority::{
-        set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy,
-        ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
-    };
-    let value = ThreadPriorityValue::try_from(priority)?;
-    set_thread_priority_and_policy(
-        thread_native_id(),
-        ThreadPriority::Crossplatform(value),
-        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
-    )
-    .map_err(|e| format!("{e:?}"))
-}
-
-#[cfg(not(unix))]
-fn set_realtime(_priority: u8) -> Result<(), String> {
-    Err("real-time priority is only supported on unix".into())
 }
 
 /// One shard: takes new jobs, sleeps to the earliest wake-up, steps every due job, drops

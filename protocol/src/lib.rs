@@ -15,6 +15,7 @@
 //! - [`columns`]: the one table of a sample's columns (name, unit, accessor) behind the
 //!   CSV, Foxglove's flat payload and schema, and MCAP exports.
 //! - [`session`]: the server's session, stats and run documents, and its problem body.
+//! - [`health`]: `/healthz`: liveness and what the real-time loop was granted.
 //! - [`merge_patch`]: RFC 7396 JSON merge patch, the one way a partial document changes a whole.
 //! - [`presets`]: the paper's Table 1 and Figure 6 configurations, and their wire form.
 //! - [`rig`]: hardware rigs as a resource (`/api/v1/devices`) and a session's plant choice.
@@ -36,6 +37,7 @@ pub mod controller;
 pub mod device;
 pub mod external;
 pub mod geometry;
+pub mod health;
 pub mod keys;
 pub mod maneuver;
 pub mod merge_patch;

@@ -8,6 +8,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+/// The shards' SCHED_FIFO priority unless told otherwise: mid-range, as ros2_control's
+/// default; above every normal thread, below the kernel's own RT threads' usual 99.
+pub const DEFAULT_RT_PRIORITY: u8 = 50;
+
 /// Everything [`crate::run`] needs to know.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -29,8 +33,15 @@ pub struct Config {
     /// How long before a deadline the loop stops sleeping and starts spinning (µs).
     pub spin_margin_us: u64,
     /// SCHED_FIFO priority (1..=99) of the shard threads; 0 keeps the normal scheduler.
-    /// Needs CAP_SYS_NICE; without it the server warns and runs unprivileged.
+    /// Asked for by default; without CAP_SYS_NICE (or an RLIMIT_RTPRIO) the server warns
+    /// once and runs under the normal scheduler. `/healthz` → `rt` says what it got.
     pub rt_priority: u8,
+    /// Lock the process's memory (`mlockall`) where that cannot make allocations fail
+    /// (CAP_IPC_LOCK or an unlimited RLIMIT_MEMLOCK), so no page fault lands in a period.
+    pub mlockall: bool,
+    /// CPUs to pin the shard threads to; the rest of the server (HTTP, telemetry
+    /// encoding, the recorder, zenoh) then runs on the other CPUs. Empty: not pinned.
+    pub rt_cpus: Vec<usize>,
     /// Capacity of the recorder's queue, in sample batches (a full queue backs up in the
     /// loop's own buffer; samples are never dropped).
     pub recorder_queue_batches: usize,
@@ -67,7 +78,9 @@ impl Default for Config {
             max_run_steps: 5_000_000,
             rt_threads: 0,
             spin_margin_us: 150,
-            rt_priority: 0,
+            rt_priority: DEFAULT_RT_PRIORITY,
+            mlockall: true,
+            rt_cpus: Vec::new(),
             recorder_queue_batches: 16_384,
             zenoh: crate::zenoh_link::ZenohOptions::default(),
             no_auth: false,
@@ -184,6 +197,15 @@ impl Config {
         Ok(())
     }
 
+    /// What the shards ask the OS for.
+    pub fn rt_options(&self) -> pendulab_lab::rt::RtOptions {
+        pendulab_lab::rt::RtOptions {
+            priority: self.rt_priority,
+            lock_memory: self.mlockall,
+            shard_cpus: self.rt_cpus.clone(),
+        }
+    }
+
     /// The number of real-time shard threads to start.
     pub fn shard_count(&self) -> usize {
         if self.rt_threads > 0 {
@@ -241,9 +263,21 @@ pub struct Args {
     /// Spin this long before each deadline, in µs [default: 150].
     #[arg(long, env = "PENDULAB_SPIN_MARGIN_US", value_name = "US")]
     pub spin_margin_us: Option<u64>,
-    /// SCHED_FIFO priority 1..=99 for the real-time threads; 0 = off [default: 0].
+    /// SCHED_FIFO priority 1..=99 for the real-time threads; 0 = off [default: 50].
     #[arg(long, env = "PENDULAB_RT_PRIORITY", value_name = "N")]
     pub rt_priority: Option<u8>,
+    /// No real-time scheduling: no SCHED_FIFO and no mlockall (e.g. on a shared laptop).
+    #[arg(long, env = "PENDULAB_NO_RT", conflicts_with = "rt_priority")]
+    pub no_rt: bool,
+    /// Pin the real-time shard threads to these CPUs (comma-separated), and keep the rest
+    /// of the server off them [default: not pinned].
+    #[arg(
+        long,
+        env = "PENDULAB_RT_CPUS",
+        value_name = "CPU",
+        value_delimiter = ','
+    )]
+    pub rt_cpus: Vec<usize>,
     /// Recorder queue capacity in sample batches [default: 16384].
     #[arg(long, env = "PENDULAB_RECORDER_QUEUE_BATCHES", value_name = "N")]
     pub recorder_queue_batches: Option<usize>,
@@ -349,6 +383,13 @@ impl Args {
         }
         if let Some(v) = self.rt_priority {
             c.rt_priority = v;
+        }
+        if self.no_rt {
+            c.rt_priority = 0;
+            c.mlockall = false;
+        }
+        if !self.rt_cpus.is_empty() {
+            c.rt_cpus = self.rt_cpus.clone();
         }
         if let Some(v) = self.recorder_queue_batches {
             c.recorder_queue_batches = v;

@@ -62,7 +62,7 @@ pub async fn serve(
         recorder_queue_batches: config.recorder_queue_batches,
         shards: config.shard_count(),
         spin_margin: Duration::from_micros(config.spin_margin_us),
-        rt_priority: config.rt_priority,
+        rt: config.rt_options(),
         max_sessions: config.max_sessions,
         max_sessions_per_owner: config.max_sessions_per_owner,
         max_run_steps: config.max_run_steps,

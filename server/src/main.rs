@@ -25,6 +25,11 @@ fn main() -> anyhow::Result<()> {
         .init();
     let args = pendulab_server::config::Args::parse();
     let config = args.resolve()?;
+    // Before any other thread starts, so the runtime, the recorder and zenoh inherit it:
+    // off the shards' CPUs (the shards pin themselves onto them).
+    if let Err(e) = pendulab_lab::rt::keep_off(&config.rt_cpus) {
+        tracing::warn!("real-time: cannot keep the server off the shard CPUs: {e}");
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("pendulab-http")

@@ -131,7 +131,7 @@ impl Fixture {
             shards: 1,
             // Sleep to each deadline: the paused session must not spin a shared core.
             spin_margin: Duration::ZERO,
-            rt_priority: 0,
+            rt: Default::default(),
             max_sessions: 64,
             max_sessions_per_owner: 16,
             // A 25 s maneuver at 1 ms, the presets' own, and no longer: batch runs stay short.

@@ -4,6 +4,7 @@
 //! # Layout
 //! - [`server_binary`]: the binary, built once per test process with cargo.
 //! - [`cli_binary`]: the `pendulab` CLI, likewise (for tests that drive real clients).
+//! - [`bench_binary`]: the `pendulab-bench` harness, likewise (its smoke test).
 //! - [`Server`]: one running server process with its own data directory, and HTTP helpers.
 //! - [`TempDir`]: a scratch directory removed on drop.
 //! - [`emulator`]: `pendulab emulate-device` on a loopback UDP port, killable.
@@ -64,6 +65,12 @@ pub fn server_binary() -> HarnessResult<PathBuf> {
 pub fn cli_binary() -> HarnessResult<PathBuf> {
     static BIN: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     BIN.get_or_init(|| build_binary("pendulab")).clone()
+}
+
+/// The benchmark harness `pendulab-bench`, likewise (for its smoke test).
+pub fn bench_binary() -> HarnessResult<PathBuf> {
+    static BIN: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    BIN.get_or_init(|| build_binary("pendulab-bench")).clone()
 }
 
 /// Builds the workspace's binaries with cargo in the tests' profile and returns the path

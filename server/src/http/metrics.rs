@@ -119,6 +119,7 @@ pub fn render(lab: &Lab, http: &Metrics, node: &str) -> String {
             "# HELP {name} {help}\n# TYPE {name} counter\n{name}{{node=\"{node}\"}} {v}"
         );
     }
+    render_rt(&mut o, lab, &node);
     render_external(&mut o, lab, &node);
     let _ = writeln!(
         o,
@@ -134,6 +135,44 @@ pub fn render(lab: &Lab, http: &Metrics, node: &str) -> String {
         }
     }
     o
+}
+
+/// What the OS granted the real-time loop at start, as gauges.
+fn render_rt(o: &mut String, lab: &Lab, node: &str) {
+    let rt = lab.rt_status();
+    let fifo = rt.policy == pendulab_protocol::health::RtPolicy::Fifo;
+    for (name, help, v) in [
+        (
+            "pendulab_rt_fifo",
+            "1 when every real-time shard runs under SCHED_FIFO.",
+            u64::from(fifo),
+        ),
+        (
+            "pendulab_rt_priority",
+            "SCHED_FIFO priority of the shards (0: normal scheduling).",
+            u64::from(rt.priority),
+        ),
+        (
+            "pendulab_rt_mlockall",
+            "1 when the process's memory is locked (mlockall).",
+            u64::from(rt.mlockall),
+        ),
+        (
+            "pendulab_rt_shards",
+            "Real-time shard threads.",
+            rt.shards as u64,
+        ),
+        (
+            "pendulab_rt_pinned",
+            "1 when the shards are pinned to their own CPUs.",
+            u64::from(!rt.shard_cpus.is_empty()),
+        ),
+    ] {
+        let _ = writeln!(
+            o,
+            "# HELP {name} {help}\n# TYPE {name} gauge\n{name}{{node=\"{node}\"}} {v}"
+        );
+    }
 }
 
 /// A counter series: name, help, and how to read it.

@@ -199,8 +199,12 @@ async fn guard(
     auth::guard(&st.auth, &st.lab, req, next).await
 }
 
-async fn healthz(State(st): State<AppState>) -> Json<serde_json::Value> {
-    Json(serde_json::json!({"status": "ok", "node": &*st.node}))
+async fn healthz(State(st): State<AppState>) -> Json<pendulab_protocol::health::Health> {
+    Json(pendulab_protocol::health::Health {
+        status: "ok".into(),
+        node: st.node.to_string(),
+        rt: st.lab.rt_status().clone(),
+    })
 }
 
 async fn metrics(State(st): State<AppState>) -> Response {

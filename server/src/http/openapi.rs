@@ -456,7 +456,7 @@ The same documents are published over zenoh. The Foxglove WebSocket \
 protocol (`foxglove.websocket.v1`) is served at `/foxglove`: one JSON channel \
 `/pendulab/<session>/state` per session.";
 
-/// The component schemas: every wire type, each `…Patch` form, and two hand-written ones.
+/// The component schemas: every wire type, each `…Patch` form, and one hand-written one.
 fn components() -> Map<String, Value> {
     let mut g = SchemaGenerator::new(SchemaSettings::draft2020_12().with(|s| {
         s.definitions_path = "/components/schemas".into();
@@ -492,6 +492,7 @@ fn components() -> Map<String, Value> {
         g.subschema_for::<pendulab_protocol::access::WhoAmI>(),
         g.subschema_for::<pendulab_protocol::rig::LeaseRequest>(),
         g.subschema_for::<pendulab_protocol::rig::LeaseInfo>(),
+        g.subschema_for::<pendulab_protocol::health::Health>(),
     );
     let _ = (
         g.subschema_for::<TelemetryMsg>(),
@@ -509,16 +510,6 @@ fn components() -> Map<String, Value> {
     if let Some(Value::Object(spec)) = c.get_mut("ControllerSpec") {
         spec.insert("description".into(), json!(CONTROLLER_DESCRIPTION));
     }
-    c.insert(
-        "Health".into(),
-        json!({
-            "description": "Liveness",
-            "type": "object",
-            "properties": {"status": {"type": "string"}, "node": {"type": "string"}},
-            "required": ["status", "node"],
-            "additionalProperties": false,
-        }),
-    );
     c.insert(
         "OpenApi".into(),
         json!({"type": "object", "description": "An OpenAPI 3.1 document"}),

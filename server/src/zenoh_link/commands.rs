@@ -316,7 +316,7 @@ mod tests {
                     recorder_queue_batches: 256,
                     shards: 1,
                     spin_margin: Duration::ZERO,
-                    rt_priority: 0,
+                    rt: Default::default(),
                     max_sessions: 8,
                     max_sessions_per_owner: 8,
                     max_run_steps: 30_000,

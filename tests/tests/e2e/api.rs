@@ -101,6 +101,21 @@ fn openapi_documents_every_served_route() {
 }
 
 #[test]
+fn no_rt_turns_real_time_off() {
+    let _s = serial();
+    let dir = TempDir::new("no-rt").unwrap();
+    let srv = Server::start_with(dir.path(), &["--no-rt"]).unwrap();
+    let (st, h) = json_of(srv.get("/healthz").unwrap()).unwrap();
+    assert_eq!(st, StatusCode::OK);
+    let rt = &h["rt"];
+    assert_eq!(rt["policy"], "other", "{rt}");
+    assert_eq!(rt["priority"], 0, "{rt}");
+    assert_eq!(rt["requested_priority"], 0, "{rt}");
+    assert_eq!(rt["mlockall"], false, "{rt}");
+    assert!(rt.get("warning").is_none(), "nothing was refused: {rt}");
+}
+
+#[test]
 fn health_and_metrics() {
     let _s = serial();
     let dir = TempDir::new("metrics").unwrap();
@@ -109,6 +124,14 @@ fn health_and_metrics() {
     assert_eq!(st, StatusCode::OK);
     assert_eq!(h["status"], "ok");
     assert_eq!(h["node"], "rig-7");
+    // Real time is asked for by default: granted (this CI runs as root), or one warning
+    // that says why not.
+    let rt = &h["rt"];
+    assert_eq!(rt["requested_priority"], 50, "{rt}");
+    assert!(
+        rt["policy"] == "fifo" || rt["warning"].is_string(),
+        "granted or explained: {rt}"
+    );
     let _ = srv.post("/api/v1/sessions", &json!({})).unwrap();
     let _ = srv.get("/api/v1/sessions/nope").unwrap();
     let text = srv.get("/metrics").unwrap().text().unwrap();
@@ -118,6 +141,12 @@ fn health_and_metrics() {
     );
     assert!(text.contains("pendulab_rt_deadline_misses_total"), "{text}");
     assert!(text.contains("pendulab_telemetry_drops_total"), "{text}");
+    let fifo = if h["rt"]["policy"] == "fifo" { 1 } else { 0 };
+    assert!(
+        text.contains(&format!("pendulab_rt_fifo{{node=\"rig-7\"}} {fifo}")),
+        "{text}"
+    );
+    assert!(text.contains("pendulab_rt_mlockall{node=\"rig-7\"}"), "{text}");
     assert!(
         text.contains("route=\"/api/v1/sessions\",method=\"POST\",status=\"201\"} 1"),
         "{text}"

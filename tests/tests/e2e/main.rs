@@ -8,6 +8,7 @@
 use std::sync::{Mutex, MutexGuard};
 
 mod api;
+mod bench;
 mod cli;
 mod contract;
 mod durability;

@@ -1,0 +1,448 @@
+//! The bench's client side, run in a *separate process* (`pendulab-bench client …`, which
+//! the scenarios spawn): WebSocket stream clients, zenoh subscribers and an HTTP load
+//! generator. Each prints `ready` once connected, then one JSON line with what it saw.
+//!
+//! Latency is the receive time minus the frame's `ns` (when the server's loop produced the
+//! batch's last sample, Unix ns): both read the same machine's clock, the server through
+//! a monotonic clock anchored to the wall clock once at its start, the client the wall
+//! clock at receipt. The two agree to the wall clock's drift against CLOCK_MONOTONIC
+//! since the server started (NTP slewing: a few µs per second at most).
+
+use std::io::{BufRead as _, BufReader, Write as _};
+use std::path::Path;
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{bail, Context as _};
+use pendulab_protocol::telemetry::TelemetryMsg;
+use serde::{Deserialize, Serialize};
+
+use crate::pace::{percentiles, Pct};
+
+/// What one stream client saw.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct StreamSeen {
+    /// Frames messages received.
+    pub msgs: u64,
+    /// Samples received.
+    pub samples: u64,
+    /// First and last k seen.
+    pub first_k: Option<u64>,
+    /// Last k seen.
+    pub last_k: Option<u64>,
+    /// Places where k did not follow on from the previous sample.
+    pub gaps: u64,
+    /// Messages the server said it dropped for this client.
+    pub dropped: u64,
+    /// The run ended (its `run_ended` event came).
+    pub ended: bool,
+}
+
+impl StreamSeen {
+    /// Every sample from `first_k` to `last_k` came, none twice, none lost.
+    pub fn complete(&self) -> bool {
+        match (self.first_k, self.last_k) {
+            (Some(a), Some(b)) => self.gaps == 0 && self.dropped == 0 && self.samples == b - a + 1,
+            _ => false,
+        }
+    }
+}
+
+/// What a client process prints at the end.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct ClientReport {
+    /// `ws` or `zenoh`.
+    pub kind: String,
+    /// One entry per client.
+    pub clients: Vec<StreamSeen>,
+    /// Receive time − frame `ns`, over every frames message of every client (µs).
+    pub latency_us: Pct,
+    /// Clients that failed to connect or broke off, with why.
+    pub errors: Vec<String>,
+}
+
+/// One client's state, shared with zenoh's callback threads.
+#[derive(Default)]
+struct Tracker {
+    seen: StreamSeen,
+    latencies: Vec<f64>,
+}
+
+fn now_unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+impl Tracker {
+    fn message(&mut self, msg: &TelemetryMsg, recv_ns: u64) {
+        match msg {
+            TelemetryMsg::Frames(f) => {
+                self.seen.msgs += 1;
+                self.latencies
+                    .push(recv_ns.saturating_sub(f.ns) as f64 / 1_000.0);
+                for (i, s) in f.samples.iter().enumerate() {
+                    let k = s.k.unwrap_or(f.k0 + i as u64);
+                    if let Some(last) = self.seen.last_k {
+                        if k != last + 1 {
+                            self.seen.gaps += 1;
+                        }
+                    } else {
+                        self.seen.first_k = Some(k);
+                    }
+                    self.seen.last_k = Some(k);
+                    self.seen.samples += 1;
+                }
+            }
+            TelemetryMsg::Dropped(d) => self.seen.dropped += d.count,
+            TelemetryMsg::Event(e) => {
+                use pendulab_protocol::telemetry::EventKind;
+                if matches!(e.event, EventKind::RunEnded | EventKind::SessionClosed) {
+                    self.seen.ended = true;
+                }
+            }
+        }
+    }
+}
+
+fn report(kind: &str, trackers: &[Arc<Mutex<Tracker>>], errors: Vec<String>) -> ClientReport {
+    let mut all = Vec::new();
+    let mut clients = Vec::new();
+    for t in trackers {
+        if let Ok(t) = t.lock() {
+            all.extend_from_slice(&t.latencies);
+            clients.push(t.seen.clone());
+        }
+    }
+    ClientReport {
+        kind: kind.into(),
+        clients,
+        latency_us: percentiles(&mut all),
+        errors,
+    }
+}
+
+/// `n` WebSocket clients of each of `urls` (`ws://…/stream?…`) with bearer `token`, each
+/// in its own thread, until its run ends or `seconds` pass.
+pub fn run_ws(urls: &[String], token: &str, n: usize, seconds: f64) -> anyhow::Result<ClientReport> {
+    use tungstenite::client::IntoClientRequest as _;
+    let deadline = Instant::now() + Duration::from_secs_f64(seconds);
+    let mut sockets = Vec::new();
+    let mut errors = Vec::new();
+    for url in urls.iter().flat_map(|u| std::iter::repeat_n(u, n)) {
+        let mut req = url.as_str().into_client_request()?;
+        req.headers_mut()
+            .insert("Authorization", format!("Bearer {token}").parse()?);
+        match tungstenite::connect(req) {
+            Ok((ws, _)) => sockets.push(ws),
+            Err(e) => errors.push(format!("connect: {e}")),
+        }
+    }
+    println!("ready");
+    std::io::stdout().flush()?;
+    let trackers: Vec<Arc<Mutex<Tracker>>> = (0..sockets.len())
+        .map(|_| Arc::new(Mutex::new(Tracker::default())))
+        .collect();
+    let errs = Arc::new(Mutex::new(errors));
+    let mut threads = Vec::new();
+    for (mut ws, t) in sockets.into_iter().zip(trackers.iter().cloned()) {
+        let errs = errs.clone();
+        threads.push(std::thread::spawn(move || {
+            if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_mut() {
+                // Bounded reads, so the deadline is checked.
+                let _ = s.set_read_timeout(Some(Duration::from_millis(500)));
+            }
+            while Instant::now() < deadline {
+                match ws.read() {
+                    Ok(tungstenite::Message::Text(text)) => {
+                        let recv = now_unix_ns();
+                        // Replies (`subscribed`) are not telemetry; skip them.
+                        if let Ok(msg) = serde_json::from_str::<TelemetryMsg>(text.as_str()) {
+                            if let Ok(mut t) = t.lock() {
+                                t.message(&msg, recv);
+                                if t.seen.ended {
+                                    break;
+                                }
+                            }
+                        }
+                    }
+                    Ok(tungstenite::Message::Close(_)) => break,
+                    Ok(_) => {}
+                    Err(tungstenite::Error::Io(e))
+                        if matches!(
+                            e.kind(),
+                            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                        ) => {}
+                    Err(e) => {
+                        if let Ok(mut v) = errs.lock() {
+                            v.push(format!("read: {e}"));
+                        }
+                        break;
+                    }
+                }
+            }
+            // Closing politely; a socket the server already closed is fine.
+            let _ = ws.close(None);
+            let _ = ws.flush();
+        }));
+    }
+    for th in threads {
+        let _ = th.join();
+    }
+    let errors = errs.lock().map(|v| v.clone()).unwrap_or_default();
+    Ok(report("ws", &trackers, errors))
+}
+
+/// `n` zenoh client sessions of `endpoint`, each subscribed to session `id`'s telemetry
+/// and events on node `node`, until every one saw the run end or `seconds` pass.
+pub fn run_zenoh(
+    endpoint: &str,
+    node: &str,
+    id: &str,
+    n: usize,
+    seconds: f64,
+) -> anyhow::Result<ClientReport> {
+    use zenoh::Wait as _;
+    let deadline = Instant::now() + Duration::from_secs_f64(seconds);
+    let tele_key = pendulab_protocol::keys::telemetry(node, id);
+    let event_key = pendulab_protocol::keys::events(node, id);
+    let mut keep = Vec::new();
+    let mut trackers = Vec::new();
+    let mut errors = Vec::new();
+    for _ in 0..n {
+        let mut c = zenoh::Config::default();
+        for (k, v) in [
+            ("mode", serde_json::json!("client")),
+            ("listen/endpoints", serde_json::json!([])),
+            ("connect/endpoints", serde_json::json!([endpoint])),
+            ("scouting/multicast/enabled", serde_json::json!(false)),
+            ("scouting/gossip/enabled", serde_json::json!(false)),
+        ] {
+            c.insert_json5(k, &v.to_string())
+                .map_err(|e| anyhow::anyhow!("zenoh config {k}: {e}"))?;
+        }
+        let session = match zenoh::open(c).wait() {
+            Ok(s) => s,
+            Err(e) => {
+                errors.push(format!("zenoh open: {e}"));
+                continue;
+            }
+        };
+        let t = Arc::new(Mutex::new(Tracker::default()));
+        let mut subs = Vec::new();
+        for key in [&tele_key, &event_key] {
+            let t2 = t.clone();
+            let sub = session
+                .declare_subscriber(key.as_str())
+                .callback(move |sample| {
+                    let recv = now_unix_ns();
+                    let bytes = sample.payload().to_bytes();
+                    if let Ok(msg) = serde_json::from_slice::<TelemetryMsg>(&bytes) {
+                        if let Ok(mut t) = t2.lock() {
+                            t.message(&msg, recv);
+                        }
+                    }
+                })
+                .wait();
+            match sub {
+                Ok(s) => subs.push(s),
+                Err(e) => errors.push(format!("subscribe {key}: {e}")),
+            }
+        }
+        trackers.push(t);
+        keep.push((session, subs));
+    }
+    println!("ready");
+    std::io::stdout().flush()?;
+    while Instant::now() < deadline {
+        let all_ended = trackers
+            .iter()
+            .all(|t| t.lock().map(|t| t.seen.ended).unwrap_or(true));
+        if all_ended {
+            // The last frames may trail the event by a batch.
+            std::thread::sleep(Duration::from_millis(200));
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let r = report("zenoh", &trackers, errors);
+    for (s, subs) in keep {
+        drop(subs);
+        // Closing is best effort at the end of a bench.
+        let _ = s.close().wait();
+    }
+    Ok(r)
+}
+
+/// What the HTTP load generator saw.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct ApiReport {
+    /// Requests sent.
+    pub requests: u64,
+    /// Answers that were not 2xx (or failed).
+    pub errors: u64,
+    /// Wall time of the whole load (s).
+    pub seconds: f64,
+    /// Request latency (µs).
+    pub latency_us: Pct,
+}
+
+/// Sends requests from `threads` threads (each its own kept-alive connection) for
+/// `seconds`, at most `max` in all, paced at `rate` per second overall (0: as fast as
+/// answers come). `what` is `GET:<path>` or `create` (POST a session, then DELETE it;
+/// only the POST is timed).
+pub fn run_api(
+    base: &str,
+    token: &str,
+    what: &str,
+    threads: usize,
+    rate: f64,
+    seconds: f64,
+    max: u64,
+) -> anyhow::Result<ApiReport> {
+    let threads = threads.max(1);
+    let per_thread_max = max.div_ceil(threads as u64);
+    let interval = (rate > 0.0).then(|| Duration::from_secs_f64(threads as f64 / rate));
+    println!("ready");
+    std::io::stdout().flush()?;
+    let t0 = Instant::now();
+    let end = t0 + Duration::from_secs_f64(seconds);
+    let mut handles = Vec::new();
+    for i in 0..threads {
+        let (base, token, what) = (base.to_string(), token.to_string(), what.to_string());
+        handles.push(std::thread::spawn(move || {
+            let client = reqwest::blocking::Client::builder()
+                .timeout(Duration::from_secs(10))
+                .no_proxy()
+                .build();
+            let Ok(client) = client else {
+                return (0u64, per_thread_max, Vec::new());
+            };
+            let (mut sent, mut errors, mut lat) = (0u64, 0u64, Vec::new());
+            // Threads start spread over one interval.
+            let mut next = t0 + interval.map(|d| d * i as u32 / threads as u32).unwrap_or_default();
+            while sent < per_thread_max && Instant::now() < end {
+                if let Some(d) = interval {
+                    let now = Instant::now();
+                    if next > now {
+                        std::thread::sleep(next - now);
+                    }
+                    next += d;
+                }
+                let start = Instant::now();
+                let ok = if what == "create" {
+                    let r = client
+                        .post(format!("{base}/api/v1/sessions"))
+                        .bearer_auth(&token)
+                        .json(&serde_json::json!({}))
+                        .send();
+                    let elapsed = start.elapsed();
+                    lat.push(elapsed.as_secs_f64() * 1e6);
+                    match r.and_then(|r| r.error_for_status()) {
+                        Ok(r) => {
+                            let id = r
+                                .json::<serde_json::Value>()
+                                .ok()
+                                .and_then(|v| v["id"].as_str().map(str::to_string));
+                            match id {
+                                Some(id) => client
+                                    .delete(format!("{base}/api/v1/sessions/{id}"))
+                                    .bearer_auth(&token)
+                                    .send()
+                                    .map(|r| r.status().is_success())
+                                    .unwrap_or(false),
+                                None => false,
+                            }
+                        }
+                        Err(_) => false,
+                    }
+                } else {
+                    let path = what.strip_prefix("GET:").unwrap_or(&what);
+                    let r = client
+                        .get(format!("{base}{path}"))
+                        .bearer_auth(&token)
+                        .send()
+                        .and_then(|r| {
+                            let ok = r.status().is_success();
+                            r.bytes().map(|_| ok)
+                        });
+                    lat.push(start.elapsed().as_secs_f64() * 1e6);
+                    r.unwrap_or(false)
+                };
+                sent += 1;
+                if !ok {
+                    errors += 1;
+                }
+            }
+            (sent, errors, lat)
+        }));
+    }
+    let (mut requests, mut errors, mut lat) = (0, 0, Vec::new());
+    for h in handles {
+        if let Ok((s, e, l)) = h.join() {
+            requests += s;
+            errors += e;
+            lat.extend(l);
+        }
+    }
+    Ok(ApiReport {
+        requests,
+        errors,
+        seconds: t0.elapsed().as_secs_f64(),
+        latency_us: percentiles(&mut lat),
+    })
+}
+
+/// A client process this bench started: `pendulab-bench client <args>`.
+pub struct ChildClient {
+    child: Child,
+    out: BufReader<ChildStdout>,
+}
+
+impl ChildClient {
+    /// Starts this binary as `client <args>` and waits (≤ 60 s) for its `ready` line.
+    pub fn spawn(args: &[String]) -> anyhow::Result<ChildClient> {
+        let exe = std::env::current_exe()?;
+        Self::spawn_bin(&exe, args)
+    }
+
+    fn spawn_bin(exe: &Path, args: &[String]) -> anyhow::Result<ChildClient> {
+        let mut child = Command::new(exe)
+            .arg("client")
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .context("spawning a client process")?;
+        let stdout = child.stdout.take().context("client stdout")?;
+        let mut out = BufReader::new(stdout);
+        let mut line = String::new();
+        // `ready` comes once every connection is up: bounded by the client's own timeouts.
+        out.read_line(&mut line)?;
+        if line.trim() != "ready" {
+            let _ = child.kill();
+            let _ = child.wait();
+            bail!("client printed {line:?} instead of ready");
+        }
+        Ok(ChildClient { child, out })
+    }
+
+    /// Waits for its JSON report.
+    pub fn finish<T: for<'de> Deserialize<'de>>(mut self) -> anyhow::Result<T> {
+        let mut line = String::new();
+        self.out.read_line(&mut line)?;
+        let _ = self.child.wait();
+        serde_json::from_str(line.trim()).with_context(|| format!("client report {line:?}"))
+    }
+}
+
+impl Drop for ChildClient {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
