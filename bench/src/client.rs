@@ -126,7 +126,12 @@ fn report(kind: &str, trackers: &[Arc<Mutex<Tracker>>], errors: Vec<String>) -> 
 
 /// `n` WebSocket clients of each of `urls` (`ws://…/stream?…`) with bearer `token`, each
 /// in its own thread, until its run ends or `seconds` pass.
-pub fn run_ws(urls: &[String], token: &str, n: usize, seconds: f64) -> anyhow::Result<ClientReport> {
+pub fn run_ws(
+    urls: &[String],
+    token: &str,
+    n: usize,
+    seconds: f64,
+) -> anyhow::Result<ClientReport> {
     use tungstenite::client::IntoClientRequest as _;
     let deadline = Instant::now() + Duration::from_secs_f64(seconds);
     let mut sockets = Vec::new();
@@ -322,7 +327,10 @@ pub fn run_api(
             };
             let (mut sent, mut errors, mut lat) = (0u64, 0u64, Vec::new());
             // Threads start spread over one interval.
-            let mut next = t0 + interval.map(|d| d * i as u32 / threads as u32).unwrap_or_default();
+            let mut next = t0
+                + interval
+                    .map(|d| d * i as u32 / threads as u32)
+                    .unwrap_or_default();
             while sent < per_thread_max && Instant::now() < end {
                 if let Some(d) = interval {
                     let now = Instant::now();

@@ -160,7 +160,8 @@ fn dare_naive(a: &DMatrix<f64>, g: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DM
         a = a_next;
         g = g_next;
         h = h_next;
-        if change <= 1e-15 * size.max(f64::MIN_POSITIVE) || (change <= 1e-13 * size && a.norm() < 1e-12)
+        if change <= 1e-15 * size.max(f64::MIN_POSITIVE)
+            || (change <= 1e-13 * size && a.norm() < 1e-12)
         {
             return Some(h);
         }
@@ -187,19 +188,24 @@ fn linearize_naive(model: &Model, theta1: f64, ts: f64) -> (DMatrix<f64>, DVecto
         m[(i, 4)] = gcol[i] * ts;
     }
     let e = m.exp();
-    (e.view((0, 0), (4, 4)).into_owned(), e.view((0, 4), (4, 1)).column(0).into_owned())
+    (
+        e.view((0, 0), (4, 4)).into_owned(),
+        e.view((0, 4), (4, 1)).column(0).into_owned(),
+    )
 }
 
 /// One run of every core figure, `secs` per measurement, into `runs`.
 pub fn run_once(secs: f64, runs: &mut Runs) {
     let fast = lqg_steps(secs);
     let naive = NaiveLoop::new()
-        .map(|mut l| rate(secs, || {
-            for _ in 0..1_000 {
-                black_box(l.step());
-            }
-            1_000
-        }))
+        .map(|mut l| {
+            rate(secs, || {
+                for _ in 0..1_000 {
+                    black_box(l.step());
+                }
+                1_000
+            })
+        })
         .unwrap_or(0.0);
     runs.push("lqg_steps_per_s", "1/s", fast);
     runs.push("lqg_naive_steps_per_s", "1/s", naive);

@@ -220,7 +220,11 @@ fn main() -> anyhow::Result<()> {
             if search {
                 scenarios::search(&ctx, from, max, step, &mut report)?;
             } else {
-                let counts = if counts.is_empty() { vec![1, 100] } else { counts };
+                let counts = if counts.is_empty() {
+                    vec![1, 100]
+                } else {
+                    counts
+                };
                 for n in counts {
                     scenarios::sessions(&ctx, n, &mut report)?;
                 }

@@ -130,7 +130,12 @@ fn start_sessions(server: &Server, n: usize, duration_s: f64) -> anyhow::Result<
 }
 
 /// One `sessions N` run: the empty loop on the idle server, then N sessions.
-fn sessions_run(ctx: &Ctx, n: usize, runs: &mut Runs, report: &mut Report) -> anyhow::Result<Value> {
+fn sessions_run(
+    ctx: &Ctx,
+    n: usize,
+    runs: &mut Runs,
+    report: &mut Report,
+) -> anyhow::Result<Value> {
     let server = ctx.server(report)?;
     let idle0 = server.cpu_s();
     let t0 = Instant::now();
@@ -154,11 +159,7 @@ fn sessions_run(ctx: &Ctx, n: usize, runs: &mut Runs, report: &mut Report) -> an
     runs.push("period_max_us", "µs", worst(&w.last, "max"));
     runs.push("baseline_period_p99_us", "µs", base.period_us.p99);
     runs.push("baseline_period_max_us", "µs", base.period_us.max);
-    runs.push(
-        "steps_per_s",
-        "1/s",
-        w.steps as f64 / w.elapsed_s,
-    );
+    runs.push("steps_per_s", "1/s", w.steps as f64 / w.elapsed_s);
     runs.push("server_cpu_pct", "%", cpu_pct);
     runs.push(
         "cpu_per_session_pct",
@@ -208,7 +209,13 @@ pub fn sessions(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<bool
 
 /// `sessions --search`: the largest N whose misses stay within the goal: doubling from
 /// `from` until a point fails (or `max`), then bisecting to `step` sessions.
-pub fn search(ctx: &Ctx, from: usize, max: usize, step: usize, report: &mut Report) -> anyhow::Result<usize> {
+pub fn search(
+    ctx: &Ctx,
+    from: usize,
+    max: usize,
+    step: usize,
+    report: &mut Report,
+) -> anyhow::Result<usize> {
     let mut tried = Vec::new();
     let mut probe = |n: usize, report: &mut Report| -> anyhow::Result<bool> {
         let mut sub = Report::new();
@@ -221,7 +228,10 @@ pub fn search(ctx: &Ctx, from: usize, max: usize, step: usize, report: &mut Repo
             .find(|f| f.metric == "excess_pp")
             .map(|f| f.median)
             .unwrap_or(f64::NAN);
-        eprintln!("search: N={n} excess {excess:+.3} pp → {}", if ok { "ok" } else { "over" });
+        eprintln!(
+            "search: N={n} excess {excess:+.3} pp → {}",
+            if ok { "ok" } else { "over" }
+        );
         tried.push(json!({"n": n, "excess_pp": excess, "ok": ok}));
         Ok(ok)
     };
@@ -249,8 +259,16 @@ pub fn search(ctx: &Ctx, from: usize, max: usize, step: usize, report: &mut Repo
         good = lo;
     }
     report.figures.push(
-        Figure::new("sessions --search", "largest_n", "sessions", vec![good as f64])
-            .goal(format!("misses ≤ baseline + {MISS_GOAL_PP} pp; ≥ 100"), good >= 100),
+        Figure::new(
+            "sessions --search",
+            "largest_n",
+            "sessions",
+            vec![good as f64],
+        )
+        .goal(
+            format!("misses ≤ baseline + {MISS_GOAL_PP} pp; ≥ 100"),
+            good >= 100,
+        ),
     );
     report
         .detail
@@ -265,7 +283,12 @@ fn ws_url(server: &Server, id: &str, query: &str) -> String {
     )
 }
 
-fn ws_child(server: &Server, urls: &[String], per_url: usize, seconds: f64) -> anyhow::Result<ChildClient> {
+fn ws_child(
+    server: &Server,
+    urls: &[String],
+    per_url: usize,
+    seconds: f64,
+) -> anyhow::Result<ChildClient> {
     let mut args = vec![
         "ws".to_string(),
         "--token".into(),
@@ -319,7 +342,11 @@ pub fn latency(ctx: &Ctx, report: &mut Report) -> anyhow::Result<()> {
     for _ in 0..ctx.runs {
         let server = ctx.server(report)?;
         let id = server.create_session(ctx.seconds, 1)?;
-        let url = ws_url(&server, &id, "batch_hz=1000&decimation=1&fields=k,ns&queue=1024");
+        let url = ws_url(
+            &server,
+            &id,
+            "batch_hz=1000&decimation=1&fields=k,ns&queue=1024",
+        );
         let limit = ctx.seconds + 30.0;
         let ws = ws_child(&server, &[url], 1, limit)?;
         let z = zenoh_child(&server, &id, 1, limit)?;
@@ -334,7 +361,11 @@ pub fn latency(ctx: &Ctx, report: &mut Report) -> anyhow::Result<()> {
             runs.push(&format!("{name}_p99_us"), "µs", r.latency_us.p99);
             runs.push(&format!("{name}_max_us"), "µs", r.latency_us.max);
             let complete = r.clients.iter().all(|c| c.complete()) && !r.clients.is_empty();
-            runs.push(&format!("{name}_complete"), "bool", f64::from(u8::from(complete)));
+            runs.push(
+                &format!("{name}_complete"),
+                "bool",
+                f64::from(u8::from(complete)),
+            );
         }
         detail.push(json!({"ws": ws, "zenoh": z, "steps": stats["steps"], "misses": stats["deadline_misses"]}));
         server.stop();
@@ -362,10 +393,18 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
         let base = ctx.baseline(&server, report);
         let quiet_id = server.create_session(ctx.seconds, 1)?;
         server.start_session(&quiet_id)?;
-        let quiet = wait_ended(&server, &quiet_id, Duration::from_secs_f64(ctx.seconds + 30.0))?;
+        let quiet = wait_ended(
+            &server,
+            &quiet_id,
+            Duration::from_secs_f64(ctx.seconds + 30.0),
+        )?;
         let id = server.create_session(ctx.seconds, 2)?;
         let limit = ctx.seconds + 60.0;
-        let url = ws_url(&server, &id, "batch_hz=50&decimation=1&fields=k,ns,x,u&queue=256");
+        let url = ws_url(
+            &server,
+            &id,
+            "batch_hz=50&decimation=1&fields=k,ns,x,u&queue=256",
+        );
         let ws = ws_child(&server, &[url], n, limit)?;
         let z = zenoh_child(&server, &id, n, limit)?;
         std::thread::sleep(Duration::from_millis(1_000));
@@ -386,7 +425,11 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
                 .iter()
                 .filter(|c| c.complete() && c.samples == steps)
                 .count();
-            runs.push(&format!("{name}_clients_complete"), "clients", complete as f64);
+            runs.push(
+                &format!("{name}_clients_complete"),
+                "clients",
+                complete as f64,
+            );
             runs.push(&format!("{name}_p99_us"), "µs", r.latency_us.p99);
         }
         detail.push(json!({
@@ -418,7 +461,14 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn api_child(server: &Server, what: &str, threads: usize, rate: f64, seconds: f64, max: u64) -> anyhow::Result<ChildClient> {
+fn api_child(
+    server: &Server,
+    what: &str,
+    threads: usize,
+    rate: f64,
+    seconds: f64,
+    max: u64,
+) -> anyhow::Result<ChildClient> {
     ChildClient::spawn(&[
         "api".into(),
         "--base".into(),
@@ -450,7 +500,14 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
         std::thread::sleep(Duration::from_secs(1));
         let quiet = window(&server, &ids, ctx.seconds)?;
         let max = (burst_rate * ctx.seconds) as u64;
-        let burst = api_child(&server, "GET:/api/v1/sessions", 8, burst_rate, ctx.seconds, max)?;
+        let burst = api_child(
+            &server,
+            "GET:/api/v1/sessions",
+            8,
+            burst_rate,
+            ctx.seconds,
+            max,
+        )?;
         let loaded = window(&server, &ids, ctx.seconds)?;
         let burst: ApiReport = burst.finish()?;
         for id in &ids {
@@ -458,7 +515,8 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
         }
         // Throughput with the sessions stopped: reads as fast as answers come, then
         // creations (each followed by its DELETE, untimed).
-        let reads: ApiReport = api_child(&server, "GET:/api/v1/sessions", 4, 0.0, 3.0, 200_000)?.finish()?;
+        let reads: ApiReport =
+            api_child(&server, "GET:/api/v1/sessions", 4, 0.0, 3.0, 200_000)?.finish()?;
         let creates: ApiReport = api_child(&server, "create", 2, 0.0, 3.0, 5_000)?.finish()?;
         let bq = pct(quiet.misses, quiet.steps);
         let bl = pct(loaded.misses, loaded.steps);
@@ -466,12 +524,24 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
         runs.push("quiet_miss_pct", "%", bq);
         runs.push("burst_miss_pct", "%", bl);
         runs.push("burst_excess_pp", "pp", bl - base.miss_pct());
-        runs.push("burst_req_per_s", "1/s", burst.requests as f64 / burst.seconds.max(1e-9));
+        runs.push(
+            "burst_req_per_s",
+            "1/s",
+            burst.requests as f64 / burst.seconds.max(1e-9),
+        );
         runs.push("burst_p99_us", "µs", burst.latency_us.p99);
-        runs.push("reads_per_s", "1/s", reads.requests as f64 / reads.seconds.max(1e-9));
+        runs.push(
+            "reads_per_s",
+            "1/s",
+            reads.requests as f64 / reads.seconds.max(1e-9),
+        );
         runs.push("read_p50_us", "µs", reads.latency_us.p50);
         runs.push("read_p99_us", "µs", reads.latency_us.p99);
-        runs.push("creates_per_s", "1/s", creates.requests as f64 / creates.seconds.max(1e-9));
+        runs.push(
+            "creates_per_s",
+            "1/s",
+            creates.requests as f64 / creates.seconds.max(1e-9),
+        );
         runs.push("create_p50_us", "µs", creates.latency_us.p50);
         runs.push("create_p99_us", "µs", creates.latency_us.p99);
         detail.push(json!({
@@ -517,7 +587,10 @@ pub fn soak(ctx: &Ctx, minutes: f64, every_s: f64, report: &mut Report) -> anyho
         std::thread::sleep(Duration::from_secs_f64(every_s.min(total)));
         let rss = server.rss_kib() as f64 / 1024.0;
         curve.push(json!({"t_s": t0.elapsed().as_secs_f64().round(), "rss_mib": (rss * 10.0).round() / 10.0}));
-        eprintln!("soak: t={:.0} s RSS {rss:.1} MiB", t0.elapsed().as_secs_f64());
+        eprintln!(
+            "soak: t={:.0} s RSS {rss:.1} MiB",
+            t0.elapsed().as_secs_f64()
+        );
     }
     let stats: Vec<Value> = ids
         .iter()
@@ -535,14 +608,30 @@ pub fn soak(ctx: &Ctx, minutes: f64, every_s: f64, report: &mut Report) -> anyho
         .iter()
         .map(|r| 100.0 * (r - first) / first.max(1e-9))
         .fold(0.0, |a: f64, d| if d.abs() > a.abs() { d } else { a });
-    let (steps, misses) = stats.iter().map(snap).fold((0, 0), |(s, m), x| (s + x.steps, m + x.misses));
+    let (steps, misses) = stats
+        .iter()
+        .map(snap)
+        .fold((0, 0), |(s, m), x| (s + x.steps, m + x.misses));
     let scenario = format!("soak {minutes} min");
-    report.figures.push(Figure::new(&scenario, "rss_first_mib", "MiB", vec![first]));
-    report.figures.push(Figure::new(&scenario, "rss_last_mib", "MiB", vec![rss.last().copied().unwrap_or(0.0)]));
+    report
+        .figures
+        .push(Figure::new(&scenario, "rss_first_mib", "MiB", vec![first]));
+    report.figures.push(Figure::new(
+        &scenario,
+        "rss_last_mib",
+        "MiB",
+        vec![rss.last().copied().unwrap_or(0.0)],
+    ));
     report.figures.push(
-        Figure::new(&scenario, "rss_drift_pct", "%", vec![drift]).goal("within ±10 %", drift.abs() <= 10.0),
+        Figure::new(&scenario, "rss_drift_pct", "%", vec![drift])
+            .goal("within ±10 %", drift.abs() <= 10.0),
     );
-    report.figures.push(Figure::new(&scenario, "miss_pct", "%", vec![pct(misses, steps)]));
+    report.figures.push(Figure::new(
+        &scenario,
+        "miss_pct",
+        "%",
+        vec![pct(misses, steps)],
+    ));
     report.figures.push(Figure::new(
         &scenario,
         "ws_dropped",

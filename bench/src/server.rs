@@ -39,7 +39,9 @@ pub fn server_binary(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
 
 /// A TCP port on 127.0.0.1 that was free a moment ago.
 pub fn free_port() -> anyhow::Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
 }
 
 /// One running server.
@@ -77,7 +79,8 @@ impl Server {
             .arg(dir.join("data"))
             .args(["--zenoh-listen", &zenoh])
             .args(extra)
-            .env("PENDULAB_LOG", "warn")
+            .env("PENDULAB_LOG", "warn,zenoh::net::routing::hat::peer=error")
+            .env("NO_COLOR", "1")
             .stdout(Stdio::piped())
             .stderr(Stdio::from(log))
             .spawn()

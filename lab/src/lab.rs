@@ -63,7 +63,7 @@ pub struct Lab {
     /// What the OS granted the real-time loop at start.
     rt_status: pendulab_protocol::health::RtStatus,
     max_run_steps: u64,
-    /// Batch runs in flight at most (one per shard): the blocking pool is not a CPU limit.
+    /// Batch runs in flight at most (one per core): the blocking pool is not a CPU limit.
     batch_permits: Arc<Semaphore>,
     /// Batch runs and their steps since start (for `/metrics`).
     batch_runs: std::sync::atomic::AtomicU64,
@@ -175,7 +175,14 @@ impl Lab {
             scheduler,
             rt_status,
             max_run_steps: cfg.max_run_steps,
-            batch_permits: Arc::new(Semaphore::new(cfg.shards.max(1))),
+            // One per core, not per shard: fewer shards than cores is a real-time choice
+            // (issue 12) that should not halve batch throughput.
+            batch_permits: Arc::new(Semaphore::new(
+                std::thread::available_parallelism()
+                    .map(|n| n.get())
+                    .unwrap_or(1)
+                    .max(cfg.shards),
+            )),
             batch_runs: Default::default(),
             batch_steps: Default::default(),
         })

@@ -177,7 +177,11 @@ pub fn apply_to_shard(opts: &RtOptions) -> ShardGrant {
 
 /// Folds what the shards and the process got into one status, and logs one line: INFO
 /// when everything asked for was granted, one WARN naming what was not and why.
-pub fn summarize(opts: &RtOptions, grants: &[ShardGrant], mlock: Option<Result<(), String>>) -> RtStatus {
+pub fn summarize(
+    opts: &RtOptions,
+    grants: &[ShardGrant],
+    mlock: Option<Result<(), String>>,
+) -> RtStatus {
     let fifo = !grants.is_empty() && grants.iter().all(|g| g.fifo);
     let mut problems = Vec::new();
     if opts.priority > 0 && !fifo {
@@ -188,7 +192,10 @@ pub fn summarize(opts: &RtOptions, grants: &[ShardGrant], mlock: Option<Result<(
         problems.push(format!("SCHED_FIFO {} refused ({why})", opts.priority));
     }
     if let Some(e) = grants.iter().find_map(|g| g.pin_error.clone()) {
-        problems.push(format!("pinning the shards to CPUs {:?} failed ({e})", opts.shard_cpus));
+        problems.push(format!(
+            "pinning the shards to CPUs {:?} failed ({e})",
+            opts.shard_cpus
+        ));
     }
     let mlockall = match &mlock {
         Some(Ok(())) => true,
@@ -200,12 +207,20 @@ pub fn summarize(opts: &RtOptions, grants: &[ShardGrant], mlock: Option<Result<(
     };
     let pinned = !opts.shard_cpus.is_empty() && grants.iter().all(|g| g.pin_error.is_none());
     let status = RtStatus {
-        policy: if fifo { RtPolicy::Fifo } else { RtPolicy::Other },
+        policy: if fifo {
+            RtPolicy::Fifo
+        } else {
+            RtPolicy::Other
+        },
         priority: if fifo { opts.priority } else { 0 },
         requested_priority: opts.priority,
         shards: grants.len(),
         mlockall,
-        shard_cpus: if pinned { opts.shard_cpus.clone() } else { Vec::new() },
+        shard_cpus: if pinned {
+            opts.shard_cpus.clone()
+        } else {
+            Vec::new()
+        },
         warning: (!problems.is_empty()).then(|| problems.join("; ")),
     };
     match &status.warning {
@@ -241,19 +256,29 @@ mod tests {
             fifo_error: Some("EPERM".into()),
             pin_error: None,
         };
-        let s = summarize(&opts, &[refused.clone(), refused], Some(Err("limit".into())));
+        let s = summarize(
+            &opts,
+            &[refused.clone(), refused],
+            Some(Err("limit".into())),
+        );
         assert_eq!(s.policy, RtPolicy::Other);
         assert_eq!(s.priority, 0);
         assert_eq!(s.requested_priority, 50);
         assert!(!s.mlockall);
         let w = s.warning.unwrap_or_default();
-        assert!(w.contains("SCHED_FIFO 50 refused (EPERM)") && w.contains("limit"), "{w}");
+        assert!(
+            w.contains("SCHED_FIFO 50 refused (EPERM)") && w.contains("limit"),
+            "{w}"
+        );
         let granted = ShardGrant {
             fifo: true,
             ..ShardGrant::default()
         };
         let s = summarize(&opts, &[granted], Some(Ok(())));
-        assert_eq!((s.policy, s.priority, s.mlockall), (RtPolicy::Fifo, 50, true));
+        assert_eq!(
+            (s.policy, s.priority, s.mlockall),
+            (RtPolicy::Fifo, 50, true)
+        );
         assert!(s.warning.is_none());
         let off = summarize(&RtOptions::default(), &[ShardGrant::default()], None);
         assert_eq!((off.policy, off.warning), (RtPolicy::Other, None));

@@ -4,7 +4,7 @@
 //! control period, and [`Sinks::sample`] hands the sample to everyone who wants it.
 //!
 //! One spinning OS thread per session cannot hold 100 sessions at 1 kHz on two cores: the
-//! spinners starve each other. So each of `rt_threads` (default: one per core) shard
+//! spinners starve each other. So each of `rt_threads` (default: one per two cores, at least one) shard
 //! threads owns a set of [`Job`]s. A shard sleeps until `spin_margin` before the earliest
 //! deadline of its jobs, spins to it, then steps every job that is due, in deadline order.
 //! Deadlines sit on a grid `epoch + n·period` of the shard ([`crate::pacer`]), so sessions

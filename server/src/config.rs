@@ -28,7 +28,8 @@ pub struct Config {
     pub max_sessions: usize,
     /// Control periods a single run may have (batch or real time); more is a 422.
     pub max_run_steps: u64,
-    /// Real-time shard threads that drive the sessions; 0 means one per core.
+    /// Real-time shard threads that drive the sessions; 0 picks one per two cores (at least
+    /// one), so a core is left to HTTP, telemetry and the recorder (measured, issue 12).
     pub rt_threads: usize,
     /// How long before a deadline the loop stops sleeping and starts spinning (µs).
     pub spin_margin_us: u64,
@@ -211,9 +212,13 @@ impl Config {
         if self.rt_threads > 0 {
             self.rt_threads
         } else {
-            std::thread::available_parallelism()
+            // On 2 cores, 100 sessions: one SCHED_FIFO shard missed 0.10 % beside a 0.06 %
+            // empty loop; two missed 0.52 % beside 0.22 % with 41 ms period stalls (both
+            // cores under FIFO starve the recorder and the runtime the shards feed).
+            let cores = std::thread::available_parallelism()
                 .map(|n| n.get())
-                .unwrap_or(1)
+                .unwrap_or(1);
+            (cores / 2).max(1)
         }
     }
 }
@@ -257,7 +262,7 @@ pub struct Args {
     /// Control periods one run may have [default: 5000000].
     #[arg(long, env = "PENDULAB_MAX_RUN_STEPS", value_name = "N")]
     pub max_run_steps: Option<u64>,
-    /// Real-time shard threads; 0 = one per core [default: 0].
+    /// Real-time shard threads; 0 = one per two cores, at least one [default: 0].
     #[arg(long, env = "PENDULAB_RT_THREADS", value_name = "N")]
     pub rt_threads: Option<usize>,
     /// Spin this long before each deadline, in µs [default: 150].

@@ -3,7 +3,9 @@
 //! JSON schema ([`pendulab_protocol::telemetry::TelemetryMsg`]).
 //!
 //! Frames and `dropped` notices go to `…/telemetry` (a gap in the frames is announced in
-//! the same stream), events to `…/events`; `seq` counts the messages of both keys.
+//! the same stream), events to `…/events`; `seq` counts the messages of both keys. Frames
+//! are serialized only while some subscriber matches `…/telemetry` (zenoh's matching
+//! status): a session nobody watches costs no JSON.
 
 use pendulab_protocol::telemetry::Fields;
 
@@ -43,9 +45,10 @@ impl Feed {
         Feed { sub }
     }
 
-    /// The next message (`None` for one that could not be serialized); pending forever
-    /// once the hub has closed.
-    pub async fn next(&mut self) -> Option<Out> {
+    /// The next message (`None` for one that could not be serialized, or a frames message
+    /// nobody on zenoh subscribes to: `frames_wanted` false); pending forever once the hub
+    /// has closed.
+    pub async fn next(&mut self, frames_wanted: bool) -> Option<Out> {
         let Some(sub) = self.sub.as_mut() else {
             return std::future::pending().await;
         };
@@ -54,6 +57,12 @@ impl Feed {
             return None;
         };
         let is_frames = !matches!(msg, TelemetryMsg::Event(_));
+        if is_frames && !frames_wanted {
+            // Serializing 1000 batches/s per session for nobody cost ~30 % of a core at
+            // 100 sessions (issue 12); a subscriber that joins later sees `seq` go on
+            // from where the stream is, as it always did.
+            return None;
+        }
         match serde_json::to_vec(&msg) {
             Ok(json) => Some(Out { is_frames, json }),
             Err(e) => {

@@ -8,6 +8,7 @@
 //! is dropped, never blocks zenoh's receive thread); the task does the work, and a child
 //! task it owns applies the commands.
 
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -80,6 +81,19 @@ async fn serve(
         .congestion_control(CongestionControl::Drop)
         .await
         .map_err(zerr("declaring the telemetry publisher"))?;
+    // Whether any subscriber matches …/telemetry: the listener is declared before the
+    // first read, so no change between the two is lost.
+    let watched = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let w = watched.clone();
+    telemetry
+        .matching_listener()
+        .callback(move |status| w.store(status.matching(), Ordering::Relaxed))
+        .background()
+        .await
+        .map_err(zerr("declaring the telemetry matching listener"))?;
+    if let Ok(status) = telemetry.matching_status().await {
+        watched.fetch_or(status.matching(), Ordering::Relaxed);
+    }
     let events = z
         .declare_publisher(keys::events(node, id))
         .encoding(Encoding::APPLICATION_JSON)
@@ -169,7 +183,7 @@ async fn serve(
     loop {
         tokio::select! {
             _ = &mut stopped => break,
-            msg = feed.next() => {
+            msg = feed.next(watched.load(Ordering::Relaxed)) => {
                 let Some(out) = msg else { continue };
                 let publisher = if out.is_frames { &telemetry } else { &events };
                 if let Err(e) = publisher.put(out.json).await {

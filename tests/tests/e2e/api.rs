@@ -146,7 +146,10 @@ fn health_and_metrics() {
         text.contains(&format!("pendulab_rt_fifo{{node=\"rig-7\"}} {fifo}")),
         "{text}"
     );
-    assert!(text.contains("pendulab_rt_mlockall{node=\"rig-7\"}"), "{text}");
+    assert!(
+        text.contains("pendulab_rt_mlockall{node=\"rig-7\"}"),
+        "{text}"
+    );
     assert!(
         text.contains("route=\"/api/v1/sessions\",method=\"POST\",status=\"201\"} 1"),
         "{text}"

@@ -47,7 +47,12 @@ fn bench_sessions_and_core_write_a_report() {
         .unwrap();
     assert!((0.0..=100.0).contains(&miss), "{miss}");
     assert!(figure(&report, "sessions N=2", "excess_pp")["ok"].is_boolean());
-    assert!(figure(&report, "sessions N=2", "period_p50_us")["median"].as_f64().unwrap() > 0.0);
+    assert!(
+        figure(&report, "sessions N=2", "period_p50_us")["median"]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
 
     let out = dir.path().join("core.json");
     let st = Command::new(bench_binary().unwrap())
