@@ -20,6 +20,14 @@ x-pendulab: &pendulab
   image: pendulab-server:latest
   init: true
   restart: unless-stopped
+  # real time: SCHED_FIFO for the shard threads and locked memory (the server asks for
+  # both at start and warns once, naming what was refused; /healthz → rt says what it got).
+  cap_add:
+    - SYS_NICE
+    - IPC_LOCK
+  ulimits:
+    rtprio: 99
+    memlock: -1
   depends_on:
     - router
 

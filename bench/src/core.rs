@@ -179,13 +179,13 @@ fn linearize_naive(model: &Model, theta1: f64, ts: f64) -> (DMatrix<f64>, DVecto
         let mut dx = Vec4::zeros();
         dx[j] = eps;
         let col = (model.f(&(x0 + dx), u0) - model.f(&(x0 - dx), u0)) / (2.0 * eps);
-        for i in 0..4 {
-            m[(i, j)] = col[i] * ts;
+        for (i, c) in col.iter().enumerate() {
+            m[(i, j)] = c * ts;
         }
     }
     let gcol = (model.f(&x0, u0 + eps) - model.f(&x0, u0 - eps)) / (2.0 * eps);
-    for i in 0..4 {
-        m[(i, 4)] = gcol[i] * ts;
+    for (i, c) in gcol.iter().enumerate() {
+        m[(i, 4)] = c * ts;
     }
     let e = m.exp();
     (
