@@ -9,6 +9,7 @@ use std::sync::{Mutex, MutexGuard};
 
 mod api;
 mod bench;
+mod budgets;
 mod cli;
 mod contract;
 mod durability;
