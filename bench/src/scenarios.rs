@@ -421,7 +421,11 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
         runs.push("miss_ratio", "×", l.misses as f64 / q.misses.max(1) as f64);
         // The ratio is noise below a few tens of misses: the difference says the same
         // in percentage points.
-        runs.push("excess_pp", "pp", pct(l.misses, l.steps) - pct(q.misses, q.steps));
+        runs.push(
+            "excess_pp",
+            "pp",
+            pct(l.misses, l.steps) - pct(q.misses, q.steps),
+        );
         for (name, r) in [("ws", &ws), ("zenoh", &z)] {
             let complete = r
                 .clients

@@ -79,16 +79,18 @@ fn streams_are_limited_per_session_and_in_all() {
     let _a1 = open_stream(&srv, &a, "").unwrap();
     let _a2 = open_stream(&srv, &a, "").unwrap();
     // The admin is refused too: the limit bounds the server's memory, not people.
-    let (status, body) = open_stream(&srv, &a, "")
-        .err()
-        .expect("a third on one session");
+    let Err((status, body)) = open_stream(&srv, &a, "") else {
+        panic!("a third on one session was accepted");
+    };
     assert_eq!(status, 429, "{body}");
     assert!(
         body.contains(&format!("session {a} has 2 open streams")),
         "{body}"
     );
     let _b1 = open_stream(&srv, &b, "").unwrap();
-    let (status, body) = open_stream(&srv, &b, "").err().expect("a fourth in all");
+    let Err((status, body)) = open_stream(&srv, &b, "") else {
+        panic!("a fourth in all was accepted");
+    };
     assert_eq!(status, 429, "{body}");
     assert!(body.contains("the server has 3 open streams"), "{body}");
     assert_eq!(metric(&srv, "pendulab_streams_open"), 3.0);
