@@ -40,8 +40,8 @@ pub struct LabConfig {
     pub shards: usize,
     /// How long before a deadline a shard stops sleeping and spins.
     pub spin_margin: Duration,
-    /// SCHED_FIFO priority of the shards (0: normal scheduling).
-    pub rt_priority: u8,
+    /// What the shards ask the OS for: SCHED_FIFO, locked memory, pinning.
+    pub rt: crate::rt::RtOptions,
     /// Sessions that may exist at once.
     pub max_sessions: usize,
     /// Sessions one owner below admin may hold at once.
@@ -66,7 +66,9 @@ impl Default for LabConfig {
             recorder_queue_batches: 16_384,
             shards: 1,
             spin_margin: Duration::from_micros(150),
-            rt_priority: 0,
+            // In-process labs (tests, tools) ask for nothing; the server's config asks for
+            // SCHED_FIFO and mlockall by default.
+            rt: crate::rt::RtOptions::default(),
             max_sessions: 256,
             max_sessions_per_owner: 16,
             max_run_steps: 5_000_000,
@@ -88,8 +90,10 @@ pub struct Lab {
     pub tokens: Arc<Tokens>,
     store: Arc<Store>,
     scheduler: Arc<Scheduler>,
+    /// What the OS granted the real-time loop at start.
+    rt_status: pendulab_protocol::health::RtStatus,
     max_run_steps: u64,
-    /// Batch runs in flight at most (one per shard): the blocking pool is not a CPU limit.
+    /// Batch runs in flight at most (one per core): the blocking pool is not a CPU limit.
     batch_permits: Arc<Semaphore>,
     /// Batch runs and their steps since start (for `/metrics`).
     batch_runs: std::sync::atomic::AtomicU64,
@@ -178,10 +182,17 @@ impl Lab {
             )
             .map_err(|e| LabError::Unavailable(format!("run store: {e}")))?,
         );
+        let mlock = cfg.rt.lock_memory.then(crate::rt::lock_memory);
         let scheduler = Arc::new(
-            Scheduler::new(cfg.shards, cfg.spin_margin, cfg.rt_priority)
-                .map_err(|e| LabError::Unavailable(e.to_string()))?,
+            Scheduler::start(
+                cfg.shards,
+                cfg.spin_margin,
+                &cfg.rt,
+                Arc::new(crate::clock::MonotonicClock),
+            )
+            .map_err(|e| LabError::Unavailable(e.to_string()))?,
         );
+        let rt_status = crate::rt::summarize(&cfg.rt, scheduler.granted(), mlock);
         let devices = Arc::new(Devices::with_store(
             LinkOptions::default(),
             store.clone(),
@@ -206,8 +217,16 @@ impl Lab {
             tokens,
             store,
             scheduler,
+            rt_status,
             max_run_steps: cfg.max_run_steps,
-            batch_permits: Arc::new(Semaphore::new(cfg.shards.max(1))),
+            // One per core, not per shard: fewer shards than cores is a real-time choice
+            // (issue 12) that should not halve batch throughput.
+            batch_permits: Arc::new(Semaphore::new(
+                std::thread::available_parallelism()
+                    .map(|n| n.get())
+                    .unwrap_or(1)
+                    .max(cfg.shards),
+            )),
             batch_runs: Default::default(),
             batch_steps: Default::default(),
         })
@@ -216,6 +235,11 @@ impl Lab {
     /// The run store's database file.
     pub fn db_path(&self) -> PathBuf {
         self.store.path().to_path_buf()
+    }
+
+    /// What the OS granted the real-time loop at start (SCHED_FIFO, mlockall, pinning).
+    pub fn rt_status(&self) -> &pendulab_protocol::health::RtStatus {
+        &self.rt_status
     }
 
     /// Jobs per shard.

@@ -8,6 +8,7 @@
 use std::sync::{Mutex, MutexGuard};
 
 mod api;
+mod bench;
 mod budgets;
 mod cli;
 mod contract;
