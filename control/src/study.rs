@@ -21,6 +21,7 @@ use std::f64::consts::FRAC_PI_2;
 use pendulab_protocol::geometry::{LinkSpec, RigSpec};
 use pendulab_protocol::study::{
     AxisParam, AxisValue, BisectSpec, PointMetrics, PointResult, StudyRequest, StudySummary,
+    TradeOff, Verdict,
 };
 use pendulab_protocol::{RunConfig, RunSummary, Validate, ValidationErrors};
 
@@ -103,7 +104,8 @@ fn apply(
         }
         (AxisParam::Rho, _, Some(x)) => cfg.set("rho", x)?,
         (AxisParam::Eta, _, Some(x)) => cfg.set("eta", x)?,
-        (AxisParam::UMax, _, Some(x)) => cfg.loop_.u_max = Some(x),
+        // Both limits: a swing_up's own `u_max_nm` and the loop's (the tighter applies).
+        (AxisParam::UMax, _, Some(x)) => set_u_max(cfg, x),
         (AxisParam::DwellS, _, Some(x)) => cfg.maneuver.schedule.dwell_s = x,
         (AxisParam::StepRad, _, Some(x)) => cfg.maneuver.schedule.step_rad = x,
         (AxisParam::NoiseStd, _, Some(x)) => cfg.sensor.noise_std_rad = [x; 2],
@@ -114,30 +116,77 @@ fn apply(
     Ok(())
 }
 
-/// Expands a validated study into its points, in the documented order. Each point's
-/// configuration is validated (and its rig resolved) on its own.
-pub fn expand(req: &StudyRequest) -> Result<Vec<StudyPoint>, ControlError> {
-    req.validate()?;
-    let base = req
-        .base_config()
-        .ok_or_else(|| invalid("preset", "give either preset or base, not both"))?;
-    let values: Vec<Vec<AxisValue>> = req.axes.iter().map(|a| a.values()).collect();
-    let seeds = u64::from(req.seeds_per_point);
-    let total = req.point_count();
-    let mut points = Vec::with_capacity(total as usize);
-    let mut idx = vec![0usize; values.len()];
-    for index in 0..total {
+/// Sets the torque limit a run obeys (N·m): `loop.u_max`, and a swing-up's own
+/// `u_max_nm` too (its limit is the tighter of the two), so an axis or a bisection over
+/// u_max moves the limit that actually applies.
+pub fn set_u_max(cfg: &mut RunConfig, u_max_nm: f64) {
+    if let pendulab_protocol::ControllerSpec::SwingUp(s) = &mut cfg.controller {
+        s.u_max_nm = u_max_nm;
+    }
+    cfg.loop_.u_max = Some(u_max_nm);
+}
+
+/// A validated study, ready to produce any of its points on demand (so a 100 000-point
+/// study never holds 100 000 configurations at once).
+#[derive(Debug, Clone)]
+pub struct Expansion {
+    req: StudyRequest,
+    base: RunConfig,
+    values: Vec<Vec<AxisValue>>,
+    total: u64,
+}
+
+impl Expansion {
+    /// Validates the request and resolves its base.
+    pub fn new(req: &StudyRequest) -> Result<Expansion, ControlError> {
+        req.validate()?;
+        let base = req
+            .base_config()
+            .ok_or_else(|| invalid("preset", "give either preset or base, not both"))?;
+        Ok(Expansion {
+            values: req.axes.iter().map(|a| a.values()).collect(),
+            total: req.point_count(),
+            req: req.clone(),
+            base,
+        })
+    }
+
+    /// Points in all.
+    pub fn len(&self) -> u64 {
+        self.total
+    }
+
+    /// True for a study of no points (an axis with no values; validation refuses it).
+    pub fn is_empty(&self) -> bool {
+        self.total == 0
+    }
+
+    /// The request it expands.
+    pub fn request(&self) -> &StudyRequest {
+        &self.req
+    }
+
+    /// Point `index` (< [`Expansion::len`]) in the documented order; its configuration is
+    /// validated (and its rig resolved) on its own.
+    pub fn point(&self, index: u64) -> StudyPoint {
+        let seeds = u64::from(self.req.seeds_per_point);
         // Mixed radix: seeds innermost, then the last axis, …, the first axis outermost.
+        let mut idx = vec![0usize; self.values.len()];
         let mut rest = index / seeds;
-        for (i, v) in values.iter().enumerate().rev() {
-            idx[i] = (rest % v.len() as u64) as usize;
-            rest /= v.len() as u64;
+        for (i, v) in self.values.iter().enumerate().rev() {
+            let n = (v.len() as u64).max(1);
+            idx[i] = (rest % n) as usize;
+            rest /= n;
         }
-        let coords: Vec<AxisValue> = idx.iter().zip(&values).map(|(&j, v)| v[j]).collect();
-        let mut cfg = base.clone();
-        let mut rig = req.rig;
+        let coords: Vec<AxisValue> = idx
+            .iter()
+            .zip(&self.values)
+            .filter_map(|(&j, v)| v.get(j).copied())
+            .collect();
+        let mut cfg = self.base.clone();
+        let mut rig = self.req.rig;
         let mut config = Ok(());
-        for (i, (axis, value)) in req.axes.iter().zip(&coords).enumerate() {
+        for (i, (axis, value)) in self.req.axes.iter().zip(&coords).enumerate() {
             if let Some(param) = axis.param {
                 config = config.and_then(|_| {
                     apply(&mut cfg, &mut rig, param, value)
@@ -156,14 +205,19 @@ pub fn expand(req: &StudyRequest) -> Result<Vec<StudyPoint>, ControlError> {
                 Ok(())
             })
             .map(|_| cfg);
-        points.push(StudyPoint {
+        StudyPoint {
             index,
             coords,
             seed,
             config,
-        });
+        }
     }
-    Ok(points)
+}
+
+/// Expands a validated study into all its points, in the documented order.
+pub fn expand(req: &StudyRequest) -> Result<Vec<StudyPoint>, ControlError> {
+    let e = Expansion::new(req)?;
+    Ok((0..e.len()).map(|i| e.point(i)).collect())
 }
 
 /// The run's summary with the motor's net and absolute work (J).
@@ -212,7 +266,7 @@ pub fn min_u_max(
 ) -> Result<Option<(f64, Option<f64>)>, ControlError> {
     let ok = |u: f64| -> Result<bool, ControlError> {
         let mut c = cfg.clone();
-        c.loop_.u_max = Some(u);
+        set_u_max(&mut c, u);
         let s = simulate(&c, |_| {})?;
         Ok(succeeded(&c, &s))
     };
@@ -277,7 +331,7 @@ pub fn evaluate_point(p: &StudyPoint, bisect: Option<&BisectSpec>) -> PointResul
 }
 
 /// The torque a successful point needs: its bisected min u_max, else its max |u|.
-fn needed_torque(m: &PointMetrics) -> Option<f64> {
+pub fn needed_torque(m: &PointMetrics) -> Option<f64> {
     match m.min_u_max_nm {
         Some(u) => Some(u),
         None if m.success => Some(m.max_abs_u_nm),
@@ -312,14 +366,162 @@ pub fn summarize(results: &[PointResult], feasible_at_nm: Option<f64>) -> StudyS
     s
 }
 
+/// The summary of a whole study: [`summarize`] plus the paper's trade-offs judged along
+/// the study's own axes ([`tradeoffs`]).
+pub fn summarize_study(req: &StudyRequest, results: &[PointResult]) -> StudySummary {
+    let mut s = summarize(results, req.feasible_at_nm);
+    s.tradeoffs = tradeoffs(req, results);
+    s
+}
+
+/// The paper's claims (§4) this module can judge: which axis, which quantity, which way.
+const CLAIMS: &[(AxisParam, Quantity, &str)] = &[
+    (
+        AxisParam::M2,
+        Quantity::Torque,
+        "a heavier link 2 needs more torque",
+    ),
+    (
+        AxisParam::M2,
+        Quantity::Cond,
+        "a heavier link 2 is more controllable (smaller condition number)",
+    ),
+    (
+        AxisParam::L1,
+        Quantity::Torque,
+        "a longer link 1 needs more torque",
+    ),
+    (
+        AxisParam::L2,
+        Quantity::Torque,
+        "a longer link 2 needs more torque",
+    ),
+];
+
+/// What a claim compares.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Quantity {
+    /// [`needed_torque`]: it should rise along the axis.
+    Torque,
+    /// The controllability condition number: it should fall along the axis.
+    Cond,
+}
+
+/// Judges each of the paper's trade-offs that the study has an axis for. Lines are the
+/// points that share every other coordinate and the seed; along each line, neighbours
+/// (by the axis's value) with the quantity known on both are compared. A change no larger
+/// than the bisection's tolerance (torque) is a tie and counts neither way.
+pub fn tradeoffs(req: &StudyRequest, results: &[PointResult]) -> Vec<TradeOff> {
+    use std::collections::BTreeMap;
+    let tol = req.bisect.map_or(0.0, |b| b.tol_nm);
+    let mut out = Vec::new();
+    for (axis, a) in req.axes.iter().enumerate() {
+        for &(param, quantity, claim) in CLAIMS {
+            if a.param != Some(param) {
+                continue;
+            }
+            let mut lines: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+            for r in results {
+                let (Some(AxisValue::Number(x)), Some(m)) = (r.coords.get(axis), &r.metrics) else {
+                    continue;
+                };
+                let q = match quantity {
+                    Quantity::Torque => needed_torque(m),
+                    Quantity::Cond => Some(m.max_controllability_cond).filter(|c| c.is_finite()),
+                };
+                let Some(q) = q else { continue };
+                let mut key = format!("{}|", r.seed);
+                for (j, c) in r.coords.iter().enumerate() {
+                    if j != axis {
+                        key.push_str(&format!("{c:?}|"));
+                    }
+                }
+                lines.entry(key).or_default().push((*x, q));
+            }
+            let (mut agree, mut disagree) = (0u64, 0u64);
+            let mut worst: Option<(f64, f64, f64, f64)> = None;
+            let (mut first, mut last) = (Vec::new(), Vec::new());
+            for line in lines.values_mut() {
+                line.sort_by(|p, q| p.0.total_cmp(&q.0));
+                if let (Some(f), Some(l)) = (line.first(), line.last()) {
+                    if line.len() > 1 {
+                        first.push(*f);
+                        last.push(*l);
+                    }
+                }
+                for w in line.windows(2) {
+                    let d = w[1].1 - w[0].1;
+                    let tie = match quantity {
+                        Quantity::Torque => d.abs() <= tol,
+                        Quantity::Cond => d == 0.0,
+                    };
+                    if tie {
+                        continue;
+                    }
+                    let with = match quantity {
+                        Quantity::Torque => d > 0.0,
+                        Quantity::Cond => d < 0.0,
+                    };
+                    if with {
+                        agree += 1;
+                    } else {
+                        disagree += 1;
+                        let size = d.abs();
+                        if worst.is_none_or(|w| size > (w.3 - w.1).abs()) {
+                            worst = Some((w[0].0, w[0].1, w[1].0, w[1].1));
+                        }
+                    }
+                }
+            }
+            let verdict = match (agree, disagree) {
+                (_, d) if d > 0 => Verdict::Refuted,
+                (0, 0) => Verdict::Inconclusive,
+                _ => Verdict::Confirmed,
+            };
+            let mean = |v: &[(f64, f64)]| v.iter().map(|p| p.1).sum::<f64>() / v.len() as f64;
+            let name = match quantity {
+                Quantity::Torque => "needed_torque_nm",
+                Quantity::Cond => "max_controllability_cond",
+            };
+            let mut evidence = if first.is_empty() {
+                "no line with two points that have the quantity".to_string()
+            } else {
+                format!(
+                    "{name}: mean {:.4} at {param:?} = {:.4} and {:.4} at {:.4} over {} lines; \
+                     {agree} neighbour pairs agree, {disagree} disagree",
+                    mean(&first),
+                    first[0].0,
+                    mean(&last),
+                    last[0].0,
+                    first.len()
+                )
+            };
+            if let Some((x0, q0, x1, q1)) = worst {
+                evidence.push_str(&format!(
+                    "; largest counter-example {q0:.4} at {x0:.4} → {q1:.4} at {x1:.4}"
+                ));
+            }
+            out.push(TradeOff {
+                claim: claim.to_string(),
+                axis,
+                quantity: name.to_string(),
+                agree,
+                disagree,
+                verdict,
+                evidence,
+            });
+        }
+    }
+    out
+}
+
 /// Expands and evaluates a whole study, one point after another.
 pub fn run_study(req: &StudyRequest) -> Result<(Vec<PointResult>, StudySummary), ControlError> {
-    let points = expand(req)?;
-    let results: Vec<PointResult> = points
-        .iter()
-        .map(|p| evaluate_point(p, req.bisect.as_ref()))
+    let e = Expansion::new(req)?;
+    let results: Vec<PointResult> = (0..e.len())
+        .map(|i| evaluate_point(&e.point(i), req.bisect.as_ref()))
         .collect();
-    let summary = summarize(&results, req.feasible_at_nm);
+    let summary = summarize_study(req, &results);
     Ok((results, summary))
 }
 
@@ -522,6 +724,84 @@ mod tests {
         );
         assert_eq!(s.least_torque_index, Some(1));
         assert_eq!(s.least_torque_nm, Some(need[1]));
+        // The paper's two m2 claims, judged on the study's own three points.
+        let verdicts: Vec<_> = s
+            .tradeoffs
+            .iter()
+            .map(|t| (t.quantity.as_str(), t.verdict))
+            .collect();
+        assert_eq!(
+            verdicts,
+            [
+                ("needed_torque_nm", Verdict::Confirmed),
+                ("max_controllability_cond", Verdict::Confirmed)
+            ],
+            "{:?}",
+            s.tradeoffs
+        );
+        assert_eq!((s.tradeoffs[0].agree, s.tradeoffs[0].disagree), (2, 0));
+    }
+
+    #[test]
+    fn a_counter_example_refutes_a_claim() {
+        let req = StudyRequest {
+            axes: vec![list(AxisParam::L1, &[0.2, 0.3, 0.4])],
+            ..StudyRequest::default()
+        };
+        let point = |i: u64, x: f64, u: f64| PointResult {
+            index: i,
+            coords: vec![AxisValue::Number(x)],
+            seed: 1,
+            metrics: Some(PointMetrics {
+                max_abs_u_nm: u,
+                rms_u_nm: 0.0,
+                motor_work_j: 0.0,
+                motor_abs_work_j: 0.0,
+                settling_time_s: Some(1.0),
+                max_theta2_dev_rad: 0.0,
+                saturated_steps: 0,
+                diverged: false,
+                success: true,
+                max_controllability_cond: 10.0,
+                min_u_max_nm: None,
+            }),
+            error: None,
+        };
+        let t = tradeoffs(
+            &req,
+            &[point(0, 0.2, 1.0), point(1, 0.3, 2.0), point(2, 0.4, 1.5)],
+        );
+        assert_eq!(t.len(), 1);
+        assert_eq!(
+            (t[0].agree, t[0].disagree, t[0].verdict),
+            (1, 1, Verdict::Refuted)
+        );
+        assert!(
+            t[0].evidence
+                .contains("2.0000 at 0.3000 → 1.5000 at 0.4000"),
+            "{}",
+            t[0].evidence
+        );
+    }
+
+    #[test]
+    fn a_u_max_axis_sets_the_swing_up_limit_too() {
+        let mut base = presets::table1();
+        base.controller = pendulab_protocol::ControllerSpec::SwingUp(Default::default());
+        base.maneuver.duration_s = 8.0;
+        let req = StudyRequest {
+            base: Some(base),
+            axes: vec![list(AxisParam::UMax, &[0.7, 2.5])],
+            ..StudyRequest::default()
+        };
+        for (p, u) in expand(&req).unwrap().iter().zip([0.7, 2.5]) {
+            let cfg = p.config.as_ref().unwrap();
+            assert_eq!(cfg.loop_.u_max, Some(u));
+            let pendulab_protocol::ControllerSpec::SwingUp(s) = &cfg.controller else {
+                panic!("swing_up")
+            };
+            assert_eq!(s.u_max_nm, u);
+        }
     }
 
     #[test]

@@ -22,6 +22,7 @@ use crate::plant::PlantKind;
 use crate::session::{check_config, Sessions};
 use crate::shard::Scheduler;
 use crate::store::{now_ms, Reader, RunKind, Store, StoreError, StoreMsg};
+use crate::studies::Studies;
 use crate::tokens::Tokens;
 
 /// Samples per recorder batch of a batch run.
@@ -48,6 +49,8 @@ pub struct LabConfig {
     pub max_sessions_per_owner: usize,
     /// Longest run, in periods.
     pub max_run_steps: u64,
+    /// The design-study pool and queue.
+    pub studies: crate::studies::StudyOptions,
 }
 
 /// The lab: sessions, runs and the store, with no transport.
@@ -58,6 +61,8 @@ pub struct Lab {
     pub devices: Arc<Devices>,
     /// The API tokens.
     pub tokens: Arc<Tokens>,
+    /// Design studies: their queue, worker pool, stored points.
+    pub studies: Arc<Studies>,
     store: Arc<Store>,
     scheduler: Arc<Scheduler>,
     max_run_steps: u64,
@@ -155,6 +160,7 @@ impl Lab {
             cfg.max_run_steps,
         ));
         let tokens = Arc::new(Tokens::open(store.path())?);
+        let studies = Arc::new(Studies::open(store.path(), &cfg.studies)?);
         let leases = LeaseWatch::start(devices.clone())?;
         Ok(Lab {
             leases,
@@ -162,6 +168,7 @@ impl Lab {
             sessions,
             devices,
             tokens,
+            studies,
             store,
             scheduler,
             max_run_steps: cfg.max_run_steps,
@@ -195,7 +202,9 @@ impl Lab {
     pub async fn shutdown(&self) {
         self.leases.signal();
         let (scheduler, store) = (self.scheduler.clone(), self.store.clone());
+        let studies = self.studies.clone();
         if let Err(e) = tokio::task::spawn_blocking(move || {
+            studies.shutdown();
             scheduler.shutdown();
             store.close();
         })
@@ -379,6 +388,57 @@ impl Lab {
         Ok((run, rx))
     }
 
+    /// Accepts a design study (202 in HTTP terms): validated, stored, queued.
+    pub async fn create_study(
+        &self,
+        req: pendulab_protocol::study::StudyRequest,
+        who: &crate::access::Principal,
+    ) -> Result<pendulab_protocol::study::StudyInfo, LabError> {
+        let (studies, who) = (self.studies.clone(), who.clone());
+        blocking(move || studies.create(req, &who)).await
+    }
+
+    /// One study: progress, and its summary once ended.
+    pub async fn study(&self, id: &str) -> Result<pendulab_protocol::study::StudyInfo, LabError> {
+        let (studies, id) = (self.studies.clone(), id.to_string());
+        blocking(move || studies.get(&id)).await
+    }
+
+    /// A page of studies, newest first.
+    pub async fn study_list(
+        &self,
+        limit: u64,
+        offset: u64,
+    ) -> Result<pendulab_protocol::study::StudyList, LabError> {
+        let studies = self.studies.clone();
+        blocking(move || studies.list(limit, offset)).await
+    }
+
+    /// Cancels a study (its owner or an admin); its finished points stay.
+    pub async fn cancel_study(
+        &self,
+        id: &str,
+        who: &crate::access::Principal,
+    ) -> Result<pendulab_protocol::study::StudyInfo, LabError> {
+        let (studies, id, who) = (self.studies.clone(), id.to_string(), who.clone());
+        blocking(move || studies.cancel(&id, &who)).await
+    }
+
+    /// A study's stored points as CSV or JSON, streamed a page at a time.
+    pub async fn study_results(
+        &self,
+        id: &str,
+        format: crate::studies::ResultFormat,
+    ) -> Result<crate::studies::ResultStream, LabError> {
+        let (studies, id) = (self.studies.clone(), id.to_string());
+        let rt = tokio::runtime::Handle::current();
+        blocking(move || {
+            let _enter = rt.enter();
+            studies.export(&id, format)
+        })
+        .await
+    }
+
     async fn read<T: Send + 'static>(
         &self,
         f: impl FnOnce(Reader) -> Result<T, StoreError> + Send + 'static,
@@ -404,6 +464,15 @@ pub fn preset(name: &str) -> Result<Preset, LabError> {
         what: "preset",
         id: name.into(),
     })
+}
+
+/// Runs `f` on a blocking thread (SQLite calls), never on an async worker.
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, LabError> + Send + 'static,
+) -> Result<T, LabError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| LabError::Internal(format!("blocking task: {e}")))?
 }
 
 async fn analyze(cfg: RunConfig, theta1: Option<f64>) -> Result<Analysis, LabError> {

@@ -20,6 +20,9 @@
 //! - [`tokens`]: API tokens (hashed in the store, verified in constant time, revocable)
 //!   and the first start's admin token file.
 //! - [`export`]: a run's samples as CSV or MCAP.
+//! - [`studies`]: design studies as a service: a bounded queue, the `rayon` worker pool
+//!   (low priority, never the shards or the async runtime), points stored in SQLite,
+//!   cancellation, progress events, CSV/JSON results.
 //! - [`telemetry`]: per-session fan-out of the loop's samples and events to subscribers.
 //! - [`external`]: the external controller's port: observations out, torques in.
 //! - [`device`]: the host side of a device link (UDP or serial, its own I/O threads),
@@ -30,7 +33,7 @@
 //! - [`shard`]: the real-time shards; the 1 kHz path, top to bottom, is `Job` in there.
 //! - [`session`]: sessions and their life (idle → running ⇄ paused → ended).
 //! - [`lab`]: the [`Lab`] facade the adapters hold: sessions, batch runs, analysis, runs,
-//!   presets.
+//!   presets, studies.
 
 pub mod access;
 pub mod body;
@@ -49,6 +52,7 @@ pub mod session;
 pub mod shard;
 pub mod stats;
 pub mod store;
+pub mod studies;
 pub mod telemetry;
 pub mod tokens;
 

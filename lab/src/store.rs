@@ -249,11 +249,50 @@ CREATE TABLE IF NOT EXISTS samples (
     u REAL,
     PRIMARY KEY (run, k)
 ) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS studies (
+    seq INTEGER PRIMARY KEY,
+    id TEXT NOT NULL UNIQUE,
+    owner TEXT NOT NULL,
+    state TEXT NOT NULL,
+    created_ms INTEGER NOT NULL,
+    started_ms INTEGER,
+    ended_ms INTEGER,
+    total INTEGER NOT NULL,
+    done INTEGER NOT NULL DEFAULT 0,
+    request TEXT NOT NULL,
+    summary TEXT,
+    error TEXT
+);
 ";
 
-/// Adds the columns a store made by an earlier version lacks (sessions' owner and
-/// command transports); their rows read as owned by `anonymous`, zenoh commands off.
+/// The table of a study's points: `study` (its `studies.seq`), `idx`, `seed`, one REAL
+/// column per [`pendulab_protocol::study::METRIC_COLUMNS`] entry (exact f64s: a stored
+/// point reads back bit for bit), `error`. Made from the one column table, so it cannot
+/// disagree with the CSV.
+pub(crate) fn study_points_schema() -> String {
+    let cols: Vec<String> = pendulab_protocol::study::METRIC_COLUMNS
+        .iter()
+        .map(|c| format!("{c} REAL"))
+        .collect();
+    format!(
+        "CREATE TABLE IF NOT EXISTS study_points (
+            study INTEGER NOT NULL,
+            idx INTEGER NOT NULL,
+            seed INTEGER NOT NULL,
+            {},
+            error TEXT,
+            PRIMARY KEY (study, idx)
+        ) WITHOUT ROWID;",
+        cols.join(", ")
+    )
+}
+
+/// Brings a store made by an earlier version up to this one, keeping every row: the
+/// tables it lacks are created ([`SCHEMA`], the study tables), and the sessions' owner and
+/// command transports columns added (their rows read as owned by `anonymous`, zenoh
+/// commands off).
 fn migrate(conn: &Connection) -> Result<(), StoreError> {
+    conn.execute_batch(&study_points_schema())?;
     let mut stmt = conn.prepare("SELECT name FROM pragma_table_info('sessions')")?;
     let cols: Vec<String> = stmt
         .query_map([], |r| r.get::<_, String>(0))?

@@ -7,12 +7,13 @@
 //! `width_m` of a bar lies in the plane of swing (it adds to the inertia about z),
 //! `height_m` lies along the joint axis (it adds mass, not lever arm).
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::validate::{join, Bound, Validate, ValidationErrors};
 
 /// A link's material; each has one typical density, [`Material::density_kg_m3`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Material {
     /// Aluminium 6061-T6: 2700 kg/m³ (ASM Aerospace Specification Metals / MatWeb
@@ -74,7 +75,7 @@ impl Material {
 }
 
 /// A link's cross-section, constant along its length, tagged by `shape`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "shape", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Section {
     /// A solid round rod of diameter d (m).
@@ -113,7 +114,7 @@ impl Section {
 
 /// A uniform link given by its mass: a thin rod (the model's default, I = m l²/3 about
 /// its joint).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct MassLink {
     /// Mass (kg).
@@ -123,7 +124,7 @@ pub struct MassLink {
 }
 
 /// A link given by what it is made of: its mass and inertia follow from ρ·A·L.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct MaterialLink {
     /// The material (its density).
@@ -137,7 +138,7 @@ pub struct MaterialLink {
 
 /// One link, either by mass (`{mass_kg, length_m}`) or by material
 /// (`{material, section, length_m}`); the fields present say which (untagged).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(untagged)]
 pub enum LinkSpec {
     /// A thin uniform rod of a given mass.
@@ -157,7 +158,7 @@ impl LinkSpec {
 }
 
 /// A whole rig: two links, point masses, joint damping and gravity.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RigSpec {
     /// Link 1, from the motor at O to joint A.

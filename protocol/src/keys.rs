@@ -11,6 +11,7 @@
 //! pendulab/<node>/sessions/<id>/cmd/reference   subscribed: {"theta1": rad}
 //! pendulab/<node>/sessions/<id>/cmd/estop       subscribed: any payload; zero torque, run stopped
 //! pendulab/<node>/sessions/<id>/cmd/torque      subscribed: {"k": step, "u": N·m} (external controller)
+//! pendulab/<node>/studies/<id>/progress         put: a design study's progress (JSON, StudyProgress)
 //! ```
 //!
 //! Plain strings: this crate does no I/O and does not depend on zenoh.
@@ -61,6 +62,11 @@ pub fn state(node: &str, id: &str) -> String {
 /// `…/sessions/<id>/observation`: the external controller's per-period observations.
 pub fn observation(node: &str, id: &str) -> String {
     format!("{}/observation", session(node, id))
+}
+
+/// `pendulab/<node>/studies/<id>/progress`: a design study's progress.
+pub fn study_progress(node: &str, id: &str) -> String {
+    format!("{ROOT}/{node}/studies/{id}/progress")
 }
 
 /// A command a session accepts over zenoh.
@@ -122,6 +128,7 @@ mod tests {
             "pendulab/a/sessions/s1/cmd/estop"
         );
         assert_eq!(parse_session("pendulab/a/sessions/s1"), Some(("a", "s1")));
+        assert_eq!(study_progress("a", "x"), "pendulab/a/studies/x/progress");
         assert_eq!(parse_session("pendulab/a/sessions/s1/state"), None);
         assert_eq!(parse_session("pendulab/a"), None);
     }

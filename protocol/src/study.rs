@@ -3,6 +3,7 @@
 //! a choice of lengths and materials requires). `pendulab_control::study` expands and
 //! evaluates them; running them in parallel and serving them is the lab's business.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{LinkSpec, Material, RigSpec, Section};
@@ -14,7 +15,7 @@ pub const MAX_POINTS: u64 = 100_000;
 
 /// What an axis varies. Geometry axes act on `rig` when the study has one, else on
 /// `params`; material and section axes need a rig whose link is a material link.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum AxisParam {
     /// Length of link 1 (m).
@@ -67,7 +68,7 @@ impl AxisParam {
 
 /// One swept dimension: numbers as a linear range (`from`, `to`, `count`) or a list
 /// (`values`); materials, sections and rules as lists.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Axis {
     /// What the axis varies.
@@ -96,7 +97,7 @@ pub struct Axis {
 }
 
 /// One coordinate of a point along an axis.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(untagged)]
 pub enum AxisValue {
     /// A number (SI units of the parameter).
@@ -162,7 +163,7 @@ impl Axis {
 }
 
 /// Searching each point for the smallest torque limit that still succeeds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct BisectSpec {
     /// Lower end of the bracket (N·m), > 0.
@@ -200,7 +201,7 @@ fn default_seeds() -> u32 {
 }
 
 /// A study request: a base run (a config or a preset), an optional rig, axes, seeds.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct StudyRequest {
     /// A preset name (`table1`, `figure6`) as the base; exclusive with `base`.
@@ -439,7 +440,7 @@ impl Validate for StudyRequest {
 }
 
 /// What one point needed and did.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PointMetrics {
     /// Largest |u| applied (N·m).
@@ -468,8 +469,161 @@ pub struct PointMetrics {
     pub min_u_max_nm: Option<f64>,
 }
 
+/// The metric columns, in the one order every table of points uses (the store's columns,
+/// CSV, the CLI's plots): [`PointMetrics::to_row`] and [`PointMetrics::from_row`].
+/// Booleans are 0/1, counts whole numbers; `None` is an empty cell / SQL NULL.
+pub const METRIC_COLUMNS: [&str; 11] = [
+    "max_abs_u_nm",
+    "rms_u_nm",
+    "motor_work_j",
+    "motor_abs_work_j",
+    "settling_time_s",
+    "max_theta2_dev_rad",
+    "saturated_steps",
+    "diverged",
+    "success",
+    "max_controllability_cond",
+    "min_u_max_nm",
+];
+
+impl PointMetrics {
+    /// The metrics as numbers in [`METRIC_COLUMNS`] order (exact: every value is an f64,
+    /// counts below 2⁵³).
+    pub fn to_row(&self) -> [Option<f64>; 11] {
+        let b = |x: bool| Some(if x { 1.0 } else { 0.0 });
+        [
+            Some(self.max_abs_u_nm),
+            Some(self.rms_u_nm),
+            Some(self.motor_work_j),
+            Some(self.motor_abs_work_j),
+            self.settling_time_s,
+            Some(self.max_theta2_dev_rad),
+            Some(self.saturated_steps as f64),
+            b(self.diverged),
+            b(self.success),
+            Some(self.max_controllability_cond),
+            self.min_u_max_nm,
+        ]
+    }
+
+    /// The metrics back from a row in [`METRIC_COLUMNS`] order (missing numbers read 0).
+    pub fn from_row(r: &[Option<f64>; 11]) -> PointMetrics {
+        let n = |i: usize| r[i].unwrap_or(0.0);
+        PointMetrics {
+            max_abs_u_nm: n(0),
+            rms_u_nm: n(1),
+            motor_work_j: n(2),
+            motor_abs_work_j: n(3),
+            settling_time_s: r[4],
+            max_theta2_dev_rad: n(5),
+            saturated_steps: n(6).max(0.0) as u64,
+            diverged: n(7) != 0.0,
+            success: n(8) != 0.0,
+            max_controllability_cond: n(9),
+            min_u_max_nm: r[10],
+        }
+    }
+}
+
+impl AxisParam {
+    /// The wire name (`m2`, `dwell_s`, …): an axis's CSV column.
+    pub fn name(self) -> &'static str {
+        match self {
+            AxisParam::L1 => "l1",
+            AxisParam::L2 => "l2",
+            AxisParam::M1 => "m1",
+            AxisParam::M2 => "m2",
+            AxisParam::Material1 => "material1",
+            AxisParam::Material2 => "material2",
+            AxisParam::Section1 => "section1",
+            AxisParam::Section2 => "section2",
+            AxisParam::Rho => "rho",
+            AxisParam::Eta => "eta",
+            AxisParam::UMax => "u_max",
+            AxisParam::DwellS => "dwell_s",
+            AxisParam::Rule => "rule",
+            AxisParam::StepRad => "step_rad",
+            AxisParam::NoiseStd => "noise_std",
+            AxisParam::Seed => "seed",
+        }
+    }
+}
+
+impl AxisValue {
+    /// The value as one CSV cell without commas: a number in its shortest exact form, a
+    /// material's or rule's wire name, a section as `shape:dims` (`round_tube:0.02:0.001`).
+    pub fn cell(&self) -> String {
+        match self {
+            AxisValue::Number(x) => format!("{x}"),
+            AxisValue::Material(m) => m.name().to_string(),
+            AxisValue::Rule(r) => match r {
+                ScheduleRule::Stair => "stair",
+                ScheduleRule::Ramp => "ramp",
+                ScheduleRule::Settle => "settle",
+            }
+            .to_string(),
+            AxisValue::Section(Section::SolidRod { diameter_m }) => {
+                format!("solid_rod:{diameter_m}")
+            }
+            AxisValue::Section(Section::RoundTube {
+                outer_diameter_m,
+                wall_m,
+            }) => format!("round_tube:{outer_diameter_m}:{wall_m}"),
+            AxisValue::Section(Section::RectangularBar { width_m, height_m }) => {
+                format!("rectangular_bar:{width_m}:{height_m}")
+            }
+        }
+    }
+
+    /// The number, for numeric axes.
+    pub fn number(&self) -> Option<f64> {
+        match self {
+            AxisValue::Number(x) => Some(*x),
+            _ => None,
+        }
+    }
+}
+
+/// The CSV header of a study's points: `index`, one column per axis (its name), `seed`,
+/// the [`METRIC_COLUMNS`], `error`.
+pub fn csv_header(req: &StudyRequest) -> String {
+    let mut h = vec!["index".to_string()];
+    for a in &req.axes {
+        h.push(a.param.map_or("axis", AxisParam::name).to_string());
+    }
+    h.push("seed".into());
+    h.extend(METRIC_COLUMNS.iter().map(|c| c.to_string()));
+    h.push("error".into());
+    let mut s = h.join(",");
+    s.push('\n');
+    s
+}
+
+/// One point as a CSV row under [`csv_header`] (numbers in their shortest exact form; the
+/// error quoted, its quotes doubled).
+pub fn csv_row(r: &PointResult) -> String {
+    let mut cells: Vec<String> = vec![r.index.to_string()];
+    cells.extend(r.coords.iter().map(AxisValue::cell));
+    cells.push(r.seed.to_string());
+    match &r.metrics {
+        Some(m) => cells.extend(
+            m.to_row()
+                .iter()
+                .map(|v| v.map_or(String::new(), |x| format!("{x}"))),
+        ),
+        None => cells.extend(std::iter::repeat_n(String::new(), METRIC_COLUMNS.len())),
+    }
+    cells.push(match &r.error {
+        Some(e) => format!("\"{}\"", e.replace('"', "\"\"").replace(['\n', '\r'], " ")),
+        None => String::new(),
+    });
+    let mut s = cells.join(",");
+    s.push('\n');
+    s
+}
+
 /// One evaluated point.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PointResult {
     /// Position in the expansion order.
@@ -487,7 +641,7 @@ pub struct PointResult {
 }
 
 /// What the points add up to.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct StudySummary {
     /// Points evaluated.
@@ -508,6 +662,176 @@ pub struct StudySummary {
     /// That torque (N·m).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub least_torque_nm: Option<f64>,
+    /// The paper's trade-offs (§4), each judged by this study's own numbers where its axes
+    /// allow (an m2, l1 or l2 axis).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub tradeoffs: Vec<TradeOff>,
+}
+
+/// How a study's numbers bear on one of the paper's claims.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// Every comparable pair of neighbouring points moves the way the claim says.
+    Confirmed,
+    /// At least one comparable pair moves against it (see `evidence`).
+    Refuted,
+    /// No comparable pair (too few points with a needed torque on the axis).
+    Inconclusive,
+}
+
+/// One of the paper's trade-offs, checked along one axis: for each line of points that
+/// differ only in that axis (same other coordinates, same seed), neighbours are compared.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TradeOff {
+    /// The claim, as the paper states it.
+    pub claim: String,
+    /// The axis it is judged on (its index in `axes`).
+    pub axis: usize,
+    /// The quantity compared: `needed_torque_nm` or `max_controllability_cond`.
+    pub quantity: String,
+    /// Neighbouring pairs that move the way the claim says.
+    pub agree: u64,
+    /// Neighbouring pairs that move against it.
+    pub disagree: u64,
+    /// The verdict from those counts.
+    pub verdict: Verdict,
+    /// The numbers: the quantity's mean at the axis's first and last value, and the
+    /// worst counter-example when there is one.
+    pub evidence: String,
+}
+
+/// Where a study is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum StudyState {
+    /// Waiting for the running study to end.
+    Queued,
+    /// Its points are being evaluated.
+    Running,
+    /// Every point was evaluated; the summary is in.
+    Done,
+    /// Cancelled (by its owner or an admin, or by a server shutdown): its finished points
+    /// are kept and summarized.
+    Cancelled,
+    /// It could not run (the reason is in `error`).
+    Failed,
+}
+
+impl StudyState {
+    /// The wire name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StudyState::Queued => "queued",
+            StudyState::Running => "running",
+            StudyState::Done => "done",
+            StudyState::Cancelled => "cancelled",
+            StudyState::Failed => "failed",
+        }
+    }
+
+    /// Parses the wire name.
+    pub fn parse(s: &str) -> Option<StudyState> {
+        [
+            StudyState::Queued,
+            StudyState::Running,
+            StudyState::Done,
+            StudyState::Cancelled,
+            StudyState::Failed,
+        ]
+        .into_iter()
+        .find(|x| x.as_str() == s)
+    }
+
+    /// Whether the study will not change any more.
+    pub fn is_final(self) -> bool {
+        matches!(
+            self,
+            StudyState::Done | StudyState::Cancelled | StudyState::Failed
+        )
+    }
+}
+
+/// How far a study is: the body of `GET /api/v1/studies/{id}`'s `progress`, and the message
+/// published on zenoh `pendulab/<node>/studies/<id>/progress` and the study's WebSocket.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StudyProgress {
+    /// Schema version.
+    pub v: u32,
+    /// The study.
+    pub id: String,
+    /// Its state.
+    pub state: StudyState,
+    /// Points evaluated (and stored).
+    pub done: u64,
+    /// Points in all.
+    pub total: u64,
+    /// Points per second since the study started running (0 before).
+    pub points_per_s: f64,
+    /// Seconds left at that rate, when running and the rate is known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eta_s: Option<f64>,
+}
+
+/// A study as the server knows it: `POST /api/v1/studies` (202), `GET …/{id}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StudyInfo {
+    /// Schema version.
+    pub v: u32,
+    /// Its id.
+    pub id: String,
+    /// Who created it (a token name); they or an admin may cancel it.
+    pub owner: String,
+    /// When it was accepted (Unix ms).
+    pub created_at_ms: i64,
+    /// When its first point started (Unix ms).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub started_at_ms: Option<i64>,
+    /// When it ended (Unix ms).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ended_at_ms: Option<i64>,
+    /// Progress: state, done/total, points/s, ETA.
+    pub progress: StudyProgress,
+    /// The request as accepted.
+    pub request: StudyRequest,
+    /// What the stored points add up to, once it is done or cancelled.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub summary: Option<StudySummary>,
+    /// Why it failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+/// `GET /api/v1/studies`: one page, newest first (without the requests' and summaries'
+/// bodies: `GET …/{id}` has them).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StudyList {
+    /// The studies on this page, newest first.
+    pub studies: Vec<StudyBrief>,
+    /// Studies in all.
+    pub total: u64,
+    /// Page size asked for.
+    pub limit: u64,
+    /// Studies skipped before this page.
+    pub offset: u64,
+}
+
+/// One line of the study list.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StudyBrief {
+    /// Its id.
+    pub id: String,
+    /// Who created it.
+    pub owner: String,
+    /// When it was accepted (Unix ms).
+    pub created_at_ms: i64,
+    /// Its progress.
+    pub progress: StudyProgress,
 }
 
 #[cfg(test)]

@@ -54,6 +54,10 @@ pub struct Config {
     pub max_connections: usize,
     /// Longest wait for a request head (and between requests on a kept-alive connection), s.
     pub header_timeout_s: f64,
+    /// Worker threads of the design-study pool; 0 means one per core.
+    pub study_threads: usize,
+    /// Start the study workers at the lowest priority (SCHED_BATCH, nice 19).
+    pub study_low_priority: bool,
 }
 
 impl Default for Config {
@@ -79,6 +83,8 @@ impl Default for Config {
             max_sessions_per_owner: 16,
             max_connections: 0,
             header_timeout_s: 10.0,
+            study_threads: 0,
+            study_low_priority: true,
         }
     }
 }
@@ -247,6 +253,9 @@ pub struct Args {
     /// Recorder queue capacity in sample batches [default: 16384].
     #[arg(long, env = "PENDULAB_RECORDER_QUEUE_BATCHES", value_name = "N")]
     pub recorder_queue_batches: Option<usize>,
+    /// Design-study worker threads; 0 = one per core [default: 0].
+    #[arg(long, env = "PENDULAB_STUDY_THREADS", value_name = "N")]
+    pub study_threads: Option<usize>,
     /// Run without zenoh.
     #[arg(long, env = "PENDULAB_NO_ZENOH")]
     pub no_zenoh: bool,
@@ -352,6 +361,9 @@ impl Args {
         }
         if let Some(v) = self.recorder_queue_batches {
             c.recorder_queue_batches = v;
+        }
+        if let Some(v) = self.study_threads {
+            c.study_threads = v;
         }
         if self.no_zenoh {
             c.zenoh.enabled = false;

@@ -66,6 +66,11 @@ pub async fn serve(
         max_sessions: config.max_sessions,
         max_sessions_per_owner: config.max_sessions_per_owner,
         max_run_steps: config.max_run_steps,
+        studies: pendulab_lab::studies::StudyOptions {
+            threads: config.study_threads,
+            low_priority: config.study_low_priority,
+            ..Default::default()
+        },
     };
     let lab =
         Arc::new(tokio::task::spawn_blocking(move || pendulab_lab::Lab::open(&lab_config)).await??);

@@ -136,6 +136,7 @@ impl Fixture {
             max_sessions_per_owner: 16,
             // A 25 s maneuver at 1 ms, the presets' own, and no longer: batch runs stay short.
             max_run_steps: 30_000,
+            studies: Default::default(),
         };
         let lab = Arc::new(rt.block_on(async { Lab::open(&lab_config) }).expect("lab"));
         let auth = auth::Auth::new(auth::AuthOptions {

@@ -320,6 +320,7 @@ mod tests {
                     max_sessions: 8,
                     max_sessions_per_owner: 8,
                     max_run_steps: 30_000,
+                    studies: Default::default(),
                 })
             })
             .unwrap();
