@@ -199,6 +199,12 @@ impl BodyPrefix for CreateSession {
     }
 }
 
+/// A study's body is whole: its `base` (when given) is a whole run configuration, each of
+/// whose parts takes its defaults; `preset` names the alternative.
+impl BodyPrefix for pendulab_protocol::study::StudyRequest {
+    const PREFIX: &'static str = "";
+}
+
 impl BodyPrefix for SimulateRequest {
     const PREFIX: &'static str = "";
     const MERGED: bool = true;

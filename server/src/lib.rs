@@ -106,8 +106,11 @@ pub async fn serve(
         node: config.node.clone().into(),
         openapi: Arc::new(http::openapi::document()),
     };
-    let zenoh =
+    let mut zenoh =
         zenoh_link::ZenohLink::start(&config.zenoh, &config.node, lab.sessions.clone()).await?;
+    if let Some(z) = zenoh.as_mut() {
+        z.publish_studies(&config.node, lab.studies.events());
+    }
     let app = http::router(state, config.max_body_bytes);
     let addr = listener.local_addr()?;
     tracing::info!(%addr, node = %config.node, db = %lab.db_path().display(), shards = config.shard_count(), "pendulab-server listening on http://{addr}");

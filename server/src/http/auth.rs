@@ -208,7 +208,9 @@ pub fn need(method: &Method, route: &str) -> Need {
     match route {
         "/healthz" | "/api/v1/openapi.json" => Need::Public,
         _ if *method == Method::OPTIONS => Need::Public,
-        "/api/v1/sessions/{id}/stream" | "/foxglove" if read => Need::Stream,
+        "/api/v1/sessions/{id}/stream" | "/api/v1/studies/{id}/events" | "/foxglove" if read => {
+            Need::Stream
+        }
         r if r.starts_with("/api/v1/tokens") => Need::Role(Role::Admin),
         "/api/v1/whoami" if read => Need::Read,
         r if read && (r.starts_with("/api/") || r == "/metrics") => Need::Read,
@@ -217,6 +219,8 @@ pub fn need(method: &Method, route: &str) -> Need {
         // A computation that changes nothing.
         "/api/v1/analysis" => Need::Read,
         "/api/v1/sessions" | "/api/v1/runs/simulate" => Need::Role(Role::Operator),
+        // Cancelling is the owner's or an admin's: the lab checks whose study it is.
+        "/api/v1/studies" | "/api/v1/studies/{id}/cancel" => Need::Role(Role::Operator),
         r if r.starts_with("/api/v1/sessions/{id}") => Need::Session(Act::Drive),
         r if r.starts_with("/api/v1/devices/{id}/lease") => Need::Role(Role::Operator),
         _ => Need::Role(Role::Admin),
@@ -424,13 +428,18 @@ mod tests {
         let expect = |m: &str, p: &str| -> Need {
             match (m, p) {
                 (_, "/healthz") | ("GET", "/api/v1/openapi.json") => Public,
-                ("GET", "/api/v1/sessions/{id}/stream") | ("GET", "/foxglove") => Stream,
+                ("GET", "/api/v1/sessions/{id}/stream")
+                | ("GET", "/api/v1/studies/{id}/events")
+                | ("GET", "/foxglove") => Stream,
                 (_, p) if p.starts_with("/api/v1/tokens") => {
                     Role(pendulab_protocol::access::Role::Admin)
                 }
                 ("GET", _) => Read,
                 ("POST", "/api/v1/analysis") => Read,
-                ("POST", "/api/v1/sessions") | ("POST", "/api/v1/runs/simulate") => {
+                ("POST", "/api/v1/sessions")
+                | ("POST", "/api/v1/runs/simulate")
+                | ("POST", "/api/v1/studies")
+                | ("POST", "/api/v1/studies/{id}/cancel") => {
                     Role(pendulab_protocol::access::Role::Operator)
                 }
                 (_, p) if p.starts_with("/api/v1/sessions/{id}") => Session(Act::Drive),

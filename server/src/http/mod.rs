@@ -17,6 +17,8 @@
 //! - [`foxglove`]: the Foxglove WebSocket protocol at `/foxglove`.
 //! - [`tokens`]: token management (`/api/v1/tokens`) and `/api/v1/whoami`.
 //! - [`devices`]: the rigs' handlers (`/api/v1/devices`) and the session e-stop.
+//! - [`studies`]: design studies (`/api/v1/studies`): create, list, get, cancel, results,
+//!   and their progress WebSocket.
 //! - [`openapi`]: the OpenAPI 3.1 document, assembled from the route table and the JSON
 //!   Schemas the protocol types derive.
 //! - this module: the route table, the router and the REST handlers.
@@ -29,6 +31,7 @@ pub mod metrics;
 pub mod openapi;
 pub mod problem;
 pub mod state;
+pub mod studies;
 pub mod tokens;
 pub mod web;
 pub mod ws;
@@ -118,6 +121,7 @@ fn routes() -> Api {
     .add(Method::GET, "/foxglove", get(foxglove::serve))
     .with(devices::routes)
     .with(tokens::routes)
+    .with(studies::routes)
 }
 
 /// Every (method, path) the router serves.

@@ -502,6 +502,13 @@ fn components() -> Map<String, Value> {
         g.subschema_for::<ObservationMsg>(),
         g.subschema_for::<TorqueCmd>(),
     );
+    let _ = (
+        g.subschema_for::<pendulab_protocol::study::StudyRequest>(),
+        g.subschema_for::<pendulab_protocol::study::StudyInfo>(),
+        g.subschema_for::<pendulab_protocol::study::StudyList>(),
+        g.subschema_for::<pendulab_protocol::study::StudyProgress>(),
+        g.subschema_for::<pendulab_protocol::study::PointResult>(),
+    );
     let mut c = g.take_definitions(true);
     for name in ["CreateSession", "SimulateRequest", "SessionConfig"] {
         add_patch(&mut c, name);
@@ -607,6 +614,10 @@ fn success(ok: Option<&str>) -> Value {
             "application/json": {"schema": {"type": "array", "items": reference("Sample")}},
             "application/x-mcap": {"schema": {"type": "string", "format": "binary"}},
         }}),
+        Some("points") => json!({"description": "the study's points", "content": {
+            "text/csv": {"schema": {"type": "string"}},
+            "application/json": {"schema": {"type": "array", "items": reference("PointResult")}},
+        }}),
         Some("stream") => json!({
             "description": "switching protocols: a WebSocket (see the operation's description). \
                 The server sends StreamMsg (TelemetryMsg or ReplyMsg) and, to clients that asked \
@@ -628,7 +639,7 @@ fn success(ok: Option<&str>) -> Value {
 fn error_text(status: u16) -> &'static str {
     match status {
         400 => "malformed body or query",
-        404 => "no such session, run, preset or device",
+        404 => "no such session, run, preset, device or study",
         409 => "invalid in the current state (the body names it)",
         413 => "body over the size limit",
         415 => "wrong Content-Type (PATCH takes application/merge-patch+json)",
@@ -657,14 +668,120 @@ fn body_media_type(method: &str) -> &'static str {
     }
 }
 
-/// Every documented operation: [`OPERATIONS`], [`DEVICE_OPERATIONS`] and
-/// [`ACCESS_OPERATIONS`].
+/// Every documented operation: [`OPERATIONS`], [`DEVICE_OPERATIONS`],
+/// [`ACCESS_OPERATIONS`] and [`STUDY_OPERATIONS`].
 pub fn operations() -> impl Iterator<Item = &'static Operation> {
     OPERATIONS
         .iter()
         .chain(DEVICE_OPERATIONS)
         .chain(ACCESS_OPERATIONS)
+        .chain(STUDY_OPERATIONS)
 }
+
+const STUDY_DESCRIPTION: &str = "A design study: a base run (`preset` or `base`, optionally \
+a `rig` by materials) swept over `axes` (l1, l2, m1, m2, material1/2, section1/2, rho, eta, \
+u_max, dwell_s, rule, step_rad, noise_std, seed: `from`/`to`/`count` or a list), with \
+`seeds_per_point` runs per point (seeds innermost; the first axis outermost) and, with \
+`bisect`, each point's smallest successful torque limit found by bisection on u_max to \
+`tol_nm` (an axis or bisection over u_max sets both `loop.u_max` and a swing_up's \
+`u_max_nm`). At most 100000 points (422 naming `axes`); one study runs at a time, a few \
+wait behind it (429 beyond). Points run on the server's study pool (low priority; never the \
+real-time shards). **Success rule** per point: no fault (link 2 inside the envelope, every \
+number finite), the run reached its end, θ1 settled into the 1° band around its final value \
+at least 1 s before the end and stayed there, and link 2 ends within 1° of upright; a torque \
+limit clips u and the rule judges what the clipping did. Per point: max |u|, RMS u, the \
+motor's net work ∫uω1 dt and ∫|uω1| dt, settling time, max |θ2 − π/2|, saturated periods, \
+the largest controllability condition number of [Γ ΦΓ Φ²Γ Φ³Γ] over the schedule's \
+linearization points, and min u_max. The summary (when done or cancelled): the feasible set \
+at `feasible_at_nm`, the least-torque point, and the paper's trade-offs (heavier m2 needs \
+more torque and is better conditioned; longer links need more torque) judged along the \
+study's own axes. Progress: GET …/{id}, the WebSocket …/{id}/events, and zenoh \
+`pendulab/<node>/studies/<id>/progress` (StudyProgress).";
+
+/// studies: the design-study operations of `super::studies`.
+const STUDY_OPERATIONS: &[Operation] = &[
+    Operation {
+        description: STUDY_DESCRIPTION,
+        ..op(
+            "POST",
+            "/api/v1/studies",
+            "create_study",
+            "Start a design study (202: queued; `Location` is the study)",
+            Some("StudyRequest"),
+            (202, Some("StudyInfo")),
+            &[400, 413, 415, 422, 503],
+        )
+    },
+    Operation {
+        query: &[
+            (
+                "limit",
+                r#"{"type":"integer","minimum":1,"maximum":1000}"#,
+                "page size (1..=1000, default 50)",
+            ),
+            (
+                "offset",
+                r#"{"type":"integer","minimum":0,"maximum":9223372036854775807}"#,
+                "studies to skip (default 0)",
+            ),
+        ],
+        ..op(
+            "GET",
+            "/api/v1/studies",
+            "list_studies",
+            "Studies, newest first, a page at a time (`total` counts them all)",
+            None,
+            (200, Some("StudyList")),
+            &[400],
+        )
+    },
+    op(
+        "GET",
+        "/api/v1/studies/{id}",
+        "get_study",
+        "One study: progress (done/total, points/s, ETA) and, once ended, its summary",
+        None,
+        (200, Some("StudyInfo")),
+        &[404],
+    ),
+    op(
+        "POST",
+        "/api/v1/studies/{id}/cancel",
+        "cancel_study",
+        "Cancel a study (its owner or an admin); finished points are kept and summarized",
+        None,
+        (200, Some("StudyInfo")),
+        &[404, 503],
+    ),
+    Operation {
+        query: &[(
+            "format",
+            r#"{"type":"string","enum":["csv","json"]}"#,
+            "csv (default) or json",
+        )],
+        ..op(
+            "GET",
+            "/api/v1/studies/{id}/results",
+            "study_results",
+            "The study's stored points as CSV (index, one column per axis, seed, metrics, error) or a JSON array of PointResult",
+            None,
+            (200, Some("points")),
+            &[400, 404],
+        )
+    },
+    Operation {
+        description: "Upgrades to a WebSocket of StudyProgress JSON text messages: the current progress at once, then one per stored chunk and state change; closed normally (1000) once the study has ended. A token in the Authorization header or `{\"type\":\"auth\",\"token\":…}` first.",
+        ..op(
+            "GET",
+            "/api/v1/studies/{id}/events",
+            "study_events",
+            "WebSocket: the study's progress events",
+            None,
+            (101, Some("websocket")),
+            &[404, 426],
+        )
+    },
+];
 
 /// Operations that need no token (the rest need `Authorization: Bearer`).
 fn is_public(o: &Operation) -> bool {

@@ -14,7 +14,8 @@
 //! Tasks: [`ZenohLink::start`] spawns the node task; it starts a session task for each
 //! session that exists and stops it when the session is deleted (it follows
 //! [`Sessions::changes`]). [`ZenohLink::shutdown`] stops the node task, which stops
-//! every session task, and then closes the zenoh session.
+//! every session task, and then closes the zenoh session. [`ZenohLink::publish_studies`]
+//! puts design studies' progress on `pendulab/<node>/studies/<id>/progress`.
 
 pub mod conf;
 
@@ -84,6 +85,8 @@ pub struct ZenohLink {
     session: zenoh::Session,
     stop: watch::Sender<bool>,
     task: JoinHandle<()>,
+    /// Publishes design-study progress ([`ZenohLink::publish_studies`]); aborted at shutdown.
+    studies: Option<JoinHandle<()>>,
 }
 
 impl ZenohLink {
@@ -146,6 +149,7 @@ impl ZenohLink {
             session,
             stop,
             task,
+            studies: None,
         }))
     }
 
@@ -154,8 +158,45 @@ impl ZenohLink {
         &self.session
     }
 
+    /// Puts every design study's progress on `pendulab/<node>/studies/<id>/progress`
+    /// (StudyProgress JSON), from the lab's event channel. A subscriber that lags loses
+    /// the oldest events (a later one says more), never blocking the studies.
+    pub fn publish_studies(
+        &mut self,
+        node: &str,
+        mut events: tokio::sync::broadcast::Receiver<pendulab_protocol::study::StudyProgress>,
+    ) {
+        let (session, node) = (self.session.clone(), node.to_string());
+        self.studies = Some(tokio::spawn(async move {
+            use tokio::sync::broadcast::error::RecvError;
+            loop {
+                let p = match events.recv().await {
+                    Ok(p) => p,
+                    Err(RecvError::Lagged(n)) => {
+                        tracing::debug!(missed = n, "study progress events skipped");
+                        continue;
+                    }
+                    Err(RecvError::Closed) => break,
+                };
+                let Ok(body) = serde_json::to_vec(&p) else {
+                    continue;
+                };
+                if let Err(e) = session
+                    .put(keys::study_progress(&node, &p.id), body)
+                    .encoding(Encoding::APPLICATION_JSON)
+                    .await
+                {
+                    tracing::debug!(error = %e, "study progress put failed");
+                }
+            }
+        }));
+    }
+
     /// Stops every session task, undeclares the node's entities and closes the session.
     pub async fn shutdown(self) {
+        if let Some(t) = &self.studies {
+            t.abort();
+        }
         // The node task may have ended already; then there is nothing to tell.
         let _ = self.stop.send(true);
         let abort = self.task.abort_handle();

@@ -598,6 +598,84 @@ fn every_operation_answers_as_documented() {
     assert_eq!(del(&mut c, &one), StatusCode::NO_CONTENT);
     assert_eq!(del(&mut c, &one), StatusCode::NOT_FOUND);
 
+    // studies: create (202), get until done, list, results in both formats, the events
+    // route without an upgrade, cancel of an ended study (no change); errors name the field.
+    let studies = "/api/v1/studies";
+    let study = "/api/v1/studies/{id}";
+    let (st, made) = c.post(
+        &srv,
+        studies,
+        studies,
+        json!({"base": {"maneuver": {"duration_s": 0.5}},
+               "axes": [{"param": "m2", "values": [0.3, 0.5]}]}),
+    );
+    assert_eq!(st, StatusCode::ACCEPTED, "{made}");
+    let sid = format!("{studies}/{}", made["id"].as_str().unwrap());
+    let (st, p) = c.post(&srv, studies, studies, json!({"seeds_per_point": 0}));
+    assert_eq!(
+        (st, field_of(&p)),
+        (StatusCode::UNPROCESSABLE_ENTITY, "seeds_per_point")
+    );
+    let (st, _) = c.raw(&srv, "POST", studies, studies, "application/json", "x");
+    assert_eq!(st, StatusCode::BAD_REQUEST);
+    pendulab_tests::wait_for(std::time::Duration::from_secs(60), || {
+        Ok((c.get(&srv, study, &sid).1["progress"]["state"] == "done").then_some(()))
+    })
+    .unwrap();
+    assert_eq!(
+        c.get(&srv, study, &format!("{studies}/{MISSING}")).0,
+        StatusCode::NOT_FOUND
+    );
+    let (st, page) = c.get(&srv, studies, "/api/v1/studies?limit=5");
+    assert_eq!((st, page["total"].as_u64()), (StatusCode::OK, Some(1)));
+    assert_eq!(
+        c.get(&srv, studies, "/api/v1/studies?limit=0").0,
+        StatusCode::BAD_REQUEST
+    );
+    let results = "/api/v1/studies/{id}/results";
+    for format in ["csv", "json"] {
+        let (st, body) = c.get(&srv, results, &format!("{sid}/results?format={format}"));
+        assert_eq!(st, StatusCode::OK, "{format}");
+        if format == "json" {
+            assert_eq!(body.as_array().map(Vec::len), Some(2));
+        }
+    }
+    assert_eq!(
+        c.get(&srv, results, &format!("{sid}/results?format=xml")).0,
+        StatusCode::BAD_REQUEST
+    );
+    assert_eq!(
+        c.get(&srv, results, &format!("{studies}/{MISSING}/results"))
+            .0,
+        StatusCode::NOT_FOUND
+    );
+    let events = "/api/v1/studies/{id}/events";
+    assert_eq!(
+        c.get(&srv, events, &format!("{sid}/events")).0,
+        StatusCode::UPGRADE_REQUIRED
+    );
+    assert_eq!(
+        c.get(&srv, events, &format!("{studies}/{MISSING}/events"))
+            .0,
+        StatusCode::NOT_FOUND
+    );
+    let cancel = "/api/v1/studies/{id}/cancel";
+    let (st, v) = c.post(&srv, cancel, &format!("{sid}/cancel"), json!({}));
+    assert_eq!(
+        (st, v["progress"]["state"].as_str()),
+        (StatusCode::OK, Some("done"))
+    );
+    assert_eq!(
+        c.post(
+            &srv,
+            cancel,
+            &format!("{studies}/{MISSING}/cancel"),
+            json!({})
+        )
+        .0,
+        StatusCode::NOT_FOUND
+    );
+
     // access: tokens and whoami, and the refusals every protected operation documents.
     let tokens = "/api/v1/tokens";
     let token = "/api/v1/tokens/{id}";

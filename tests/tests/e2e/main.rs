@@ -19,6 +19,7 @@ mod rig;
 mod runs;
 mod security;
 mod sessions;
+mod studies;
 mod swing;
 mod telemetry;
 mod web;
