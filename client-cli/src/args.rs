@@ -55,6 +55,71 @@ pub enum Command {
     Run(crate::remote::args::RunArgs),
     /// A lab server's recorded runs: list, show, export (CSV, JSON, MCAP), plot.
     Runs(crate::remote::args::RunsArgs),
+    /// A design study from a TOML file: here on all cores, or on a lab server (`--remote`,
+    /// or an explicit --server / PENDULAB_SERVER); writes CSV, prints the summary, plots.
+    Study(StudyArgs),
+}
+
+/// `pendulab study`.
+#[derive(Debug, Args)]
+pub struct StudyArgs {
+    /// The study: a StudyRequest in TOML (`base` merged over `preset`), with an optional
+    /// `[output]` table of files to write (see docs/studies/*.toml).
+    pub file: PathBuf,
+    /// Run it on the lab server (--server) instead of in this process.
+    #[arg(long)]
+    pub remote: bool,
+    /// Worker threads of a local study; 0 = one per core.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub threads: usize,
+    /// Write the points as CSV here [default: the file's [output] csv, else FILE.csv].
+    #[arg(long, value_name = "FILE.csv")]
+    pub csv: Option<PathBuf>,
+    /// Write the summary as JSON here.
+    #[arg(long, value_name = "FILE.json")]
+    pub summary: Option<PathBuf>,
+    /// Also draw a heatmap of --metric over the first two axes (infeasible cells crossed).
+    #[arg(long, value_name = "FILE.png")]
+    pub heatmap: Option<PathBuf>,
+    /// Also draw --metric against the first axis, one line per value of the second.
+    #[arg(long, value_name = "FILE.png")]
+    pub line: Option<PathBuf>,
+    /// What --heatmap and --line show.
+    #[arg(long, value_enum, default_value = "torque")]
+    pub metric: Metric,
+    /// How --heatmap and --line combine the seeds and other axes [default: mean].
+    #[arg(long, value_enum)]
+    pub agg: Option<crate::study_plot::Agg>,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// A per-point quantity to plot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Metric {
+    /// The torque a point needs: its bisected min u_max, else the max |u| of a success;
+    /// none for a failure.
+    Torque,
+    /// Largest |u| applied (any point that ran).
+    MaxAbsU,
+    /// RMS of u.
+    RmsU,
+    /// Largest controllability condition number along the path.
+    Cond,
+    /// 1 for a success, 0 otherwise (as a mean: the success fraction).
+    Success,
+    /// 1 for a run that faulted (left the envelope, or could not be designed), else 0 (as a
+    /// mean: the divergence fraction).
+    Diverged,
+    /// θ1 settling time.
+    Settling,
+    /// ∫|u ω1| dt, the work the motor moves either way.
+    AbsWork,
 }
 
 /// What `analyze` and `simulate` use to build a configuration offline.

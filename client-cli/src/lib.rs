@@ -14,6 +14,9 @@
 //!   samples, prints the [`pendulab_protocol::RunSummary`].
 //! - [`emulate`]: `pendulab emulate-device`: a rig speaking the device protocol over UDP or a
 //!   pty, the nonlinear model behind it, fault injection; its engine is I/O-free.
+//! - [`study`]: `pendulab study FILE.toml`: a design study on a local `rayon` pool or on a
+//!   server, its CSV, summary and plots.
+//! - [`study_plot`]: a study's heatmap (two axes, infeasible cells crossed) and line plot.
 //! - [`csv`]: the per-step CSV format (header and rows).
 //! - [`plot`]: the three-panel PNG of θ1 with its reference, θ2 and u (the paper's Figs. 5, 6).
 //! - [`output`]: files that appear only when complete (temporary file, then rename).
@@ -37,6 +40,8 @@ pub mod output;
 pub mod plot;
 pub mod remote;
 pub mod simulate;
+pub mod study;
+pub mod study_plot;
 pub mod watch;
 pub mod zlink;
 
@@ -135,5 +140,6 @@ pub fn run(cli: args::Cli) -> Result<(), CliError> {
         args::Command::Session(s) => remote::session::run(&s, server, &mut out),
         args::Command::Run(r) => remote::run::run(&r, server, &mut out),
         args::Command::Runs(r) => remote::runs::run(&r, server, &mut out),
+        args::Command::Study(s) => study::run(&s, server, &mut out),
     }
 }

@@ -17,7 +17,7 @@ use pendulab_protocol::Sample;
 /// DejaVu Sans (Debian `fonts-dejavu-core`).
 static DEJAVU_SANS: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 /// The family name the drawing code asks for.
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 /// Image size (px): wide enough for 25 s of 1 kHz detail, tall enough for three panels.
 pub const SIZE: (u32, u32) = (1200, 1100);
 /// Length of a legend's line sample (px); the legend's sample column is 14 px wider.
@@ -186,7 +186,7 @@ pub struct PlotLabels {
     pub u_max_nm: Option<f64>,
 }
 
-fn ensure_font() -> anyhow::Result<()> {
+pub(crate) fn ensure_font() -> anyhow::Result<()> {
     static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
     REGISTERED
         .get_or_init(|| {
@@ -198,7 +198,7 @@ fn ensure_font() -> anyhow::Result<()> {
 }
 
 /// A y range around the data, padded by 8 %, never empty.
-fn y_range(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
+pub(crate) fn y_range(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
     let (lo, hi) = values
         .filter(|v| v.is_finite())
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
@@ -213,7 +213,7 @@ fn y_range(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
 }
 
 /// Tick label with as many decimals as the axis span needs.
-fn tick_label(span: f64, min_decimals: usize) -> impl Fn(&f64) -> String {
+pub(crate) fn tick_label(span: f64, min_decimals: usize) -> impl Fn(&f64) -> String {
     let decimals = if span <= 0.0 {
         3
     } else {
@@ -233,7 +233,7 @@ type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 type Chart<'a, 'b> =
     ChartContext<'b, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
-fn draw_error<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+pub(crate) fn draw_error<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("drawing the plot: {e:?}")
 }
 

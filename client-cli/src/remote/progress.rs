@@ -43,7 +43,7 @@ pub struct Ended {
 }
 
 /// The bar, or a hidden one off a terminal.
-fn bar(len: u64, template: &str) -> ProgressBar {
+pub(crate) fn bar(len: u64, template: &str) -> ProgressBar {
     let target = if std::io::stderr().is_terminal() {
         ProgressDrawTarget::stderr_with_hz(10)
     } else {

@@ -24,10 +24,11 @@ fn mint(srv: &Server, name: &str, role: &str) -> String {
     v["token"].as_str().unwrap().to_string()
 }
 
-/// Table 1 LQG, `secs` long, m2 over `m2`, `seeds` per point.
+/// Table 1 LQG, `secs` long with a 0.1 s dwell per step (the path takes 1.8 s), m2 over
+/// `m2`, `seeds` per point.
 fn study(secs: f64, m2: Value, seeds: u32) -> Value {
     json!({
-        "base": {"maneuver": {"duration_s": secs}},
+        "base": {"maneuver": {"duration_s": secs, "schedule": {"dwell_s": 0.1}}},
         "axes": [{"param": "m2", "values": m2}],
         "seeds_per_point": seeds,
         "feasible_at_nm": 1.5,
@@ -99,7 +100,7 @@ fn a_study_runs_to_done_reports_progress_and_exports_every_point() {
 
     let alice = srv.as_token(Some(&mint(&srv, "alice", "operator")));
     let resp = alice
-        .post("/api/v1/studies", &study(3.0, json!([0.3, 0.5, 0.8]), 2))
+        .post("/api/v1/studies", &study(6.0, json!([0.3, 0.5, 0.8]), 2))
         .unwrap();
     let location = resp
         .headers()
@@ -138,6 +139,8 @@ fn a_study_runs_to_done_reports_progress_and_exports_every_point() {
         lines[0]
     );
     assert!(lines[6].starts_with("5,0.8,2,"), "{}", lines[6]);
+    let feasible = summary["feasible"].as_array().map(Vec::len).unwrap_or(0);
+    assert!(feasible >= 2, "m2 = 0.3 needs < 1.5 N·m: {summary}");
     let (st, points) = json_of(
         srv.get(&format!("/api/v1/studies/{id}/results?format=json"))
             .unwrap(),
@@ -248,4 +251,76 @@ fn owners_cancel_others_may_not_and_bad_studies_name_the_field() {
         status_of(srv.get("/api/v1/studies/no-such-study")),
         StatusCode::NOT_FOUND
     );
+}
+
+const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
+
+/// `pendulab study FILE.toml`: in this process (no server named) and on the server
+/// (`--remote`); the same points either way, one CSV row each, and the plots drawn.
+#[test]
+fn the_cli_runs_a_study_here_and_on_the_server_with_the_same_points() {
+    let _s = serial();
+    let dir = TempDir::new("studies-cli").unwrap();
+    let file = dir.path().join("s.toml");
+    std::fs::write(
+        &file,
+        r#"
+preset = "table1"
+seeds_per_point = 2
+[base.maneuver]
+duration_s = 6.0
+schedule = { dwell_s = 0.1 }
+[[axes]]
+param = "m2"
+values = [0.3, 0.5]
+[[axes]]
+param = "u_max"
+values = [0.05, 5.0]
+[output]
+csv = "here.csv"
+[[output.plot]]
+kind = "heatmap"
+file = "heat.png"
+[[output.plot]]
+kind = "line"
+file = "line.png"
+metric = "max_abs_u"
+"#,
+    )
+    .unwrap();
+    let run = |cmd: &mut std::process::Command| {
+        let out = cmd.output().unwrap();
+        assert!(
+            out.status.success(),
+            "{:?}\n{}\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let here = run(
+        std::process::Command::new(pendulab_tests::cli_binary().unwrap())
+            .env_remove("PENDULAB_SERVER")
+            .args(["study", "--quiet"])
+            .arg(&file),
+    );
+    assert!(here.contains("points 8  successes 4"), "{here}");
+    let csv = std::fs::read_to_string(dir.path().join("here.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 8, "{csv}");
+    for png in ["heat.png", "line.png"] {
+        let bytes = std::fs::read(dir.path().join(png)).unwrap();
+        assert!(bytes.starts_with(PNG_MAGIC), "{png}");
+    }
+    // The same study on the server: the same rows, bit for bit.
+    let srv = Server::start(&dir.path().join("data")).unwrap();
+    let there_csv = dir.path().join("there.csv");
+    let there = run(srv
+        .cli()
+        .unwrap()
+        .args(["study", "--quiet", "--remote", "--csv"])
+        .arg(&there_csv)
+        .arg(&file));
+    assert!(there.contains("points 8  successes 4"), "{there}");
+    assert_eq!(std::fs::read_to_string(&there_csv).unwrap(), csv);
 }
