@@ -147,7 +147,7 @@ async fn events(
         }
     };
     let known = match caller.0 {
-        Some(who) => match st.auth.open_stream(&who) {
+        Some(who) => match st.auth.open_stream(&who, None) {
             Ok(place) => Some((who, place)),
             Err(e) => return ApiError::from(e).into_response(),
         },
@@ -156,7 +156,7 @@ async fn events(
     ws.max_write_buffer_size(MAX_WRITE_BUFFER)
         .max_message_size(MAX_READ_MESSAGE)
         .on_upgrade(move |mut socket| async move {
-            let Some((_who, _place)) = login(&st, &mut socket, known).await else {
+            let Some((_who, _place)) = login(&st, &mut socket, known, None).await else {
                 return;
             };
             let watch = st.lab.studies.watch(&id);
