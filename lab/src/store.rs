@@ -350,7 +350,6 @@ const SAMPLE_COUNT: &str =
     "((SELECT COALESCE(SUM(n), 0) FROM sample_batches WHERE sample_batches.run = runs.seq)
     + (SELECT COUNT(*) FROM samples WHERE samples.run = runs.seq))";
 
-
 /// The table of a study's points: `study` (its `studies.seq`), `idx`, `seed`, one REAL
 /// column per [`pendulab_protocol::study::METRIC_COLUMNS`] entry (exact f64s: a stored
 /// point reads back bit for bit), `error`. Made from the one column table, so it cannot
