@@ -336,7 +336,7 @@ fn centre_label(v: f64, every: usize, label: &dyn Fn(usize) -> String) -> String
         return String::new();
     }
     let i = c.round() as usize;
-    if i % every == 0 {
+    if i.is_multiple_of(every) {
         label(i)
     } else {
         String::new()
