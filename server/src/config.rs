@@ -72,6 +72,10 @@ pub struct Config {
     /// Serve the test hooks (`POST /api/v1/test/sessions/{id}/freeze`, admin only): for
     /// end-to-end tests of a stalled loop. Off unless asked for; never in the OpenAPI.
     pub test_hooks: bool,
+    /// Worker threads of the design-study pool; 0 means one per core.
+    pub study_threads: usize,
+    /// Start the study workers at the lowest priority (SCHED_BATCH, nice 19).
+    pub study_low_priority: bool,
     /// Ceiling of samples owed to the recorder, in MiB: new runs are refused (503) above a
     /// quarter of it, and running runs stop ("recorder overloaded") at it.
     pub recorder_backlog_mb: u64,
@@ -113,6 +117,8 @@ impl Default for Config {
             header_timeout_s: 10.0,
             max_devices: pendulab_lab::devices::DEFAULT_MAX_DEVICES,
             test_hooks: false,
+            study_threads: 0,
+            study_low_priority: true,
             recorder_backlog_mb: 256,
             stream_buffer_kb: 1024,
             stream_budget_mb: 64,
@@ -329,6 +335,9 @@ pub struct Args {
     /// Recorder queue capacity in sample batches [default: 16384].
     #[arg(long, env = "PENDULAB_RECORDER_QUEUE_BATCHES", value_name = "N")]
     pub recorder_queue_batches: Option<usize>,
+    /// Design-study worker threads; 0 = one per core [default: 0].
+    #[arg(long, env = "PENDULAB_STUDY_THREADS", value_name = "N")]
+    pub study_threads: Option<usize>,
     /// Run without zenoh.
     #[arg(long, env = "PENDULAB_NO_ZENOH")]
     pub no_zenoh: bool,
@@ -470,6 +479,9 @@ impl Args {
         }
         if let Some(v) = self.recorder_queue_batches {
             c.recorder_queue_batches = v;
+        }
+        if let Some(v) = self.study_threads {
+            c.study_threads = v;
         }
         if self.no_zenoh {
             c.zenoh.enabled = false;

@@ -70,6 +70,11 @@ pub async fn serve(
         recorder_backlog_bytes: config.recorder_backlog_mb << 20,
         stream_buffer_bytes: config.stream_buffer_kb << 10,
         stream_budget_bytes: config.stream_budget_mb << 20,
+        studies: pendulab_lab::studies::StudyOptions {
+            threads: config.study_threads,
+            low_priority: config.study_low_priority,
+            ..Default::default()
+        },
     };
     let lab =
         Arc::new(tokio::task::spawn_blocking(move || pendulab_lab::Lab::open(&lab_config)).await??);
@@ -107,8 +112,11 @@ pub async fn serve(
         node: config.node.clone().into(),
         openapi: Arc::new(http::openapi::document()),
     };
-    let zenoh =
+    let mut zenoh =
         zenoh_link::ZenohLink::start(&config.zenoh, &config.node, lab.sessions.clone()).await?;
+    if let Some(z) = zenoh.as_mut() {
+        z.publish_studies(&config.node, lab.studies.events());
+    }
     if config.test_hooks {
         tracing::warn!(
             "TEST HOOKS ARE ON (--test-hooks): an admin may freeze a session's control loop \
