@@ -85,7 +85,7 @@ fn stop_and_estop_are_never_refused_while_commands_flood_the_loop() {
                     while !done.load(Ordering::Relaxed) {
                         i += 1;
                         let theta = 1.4 + 0.001 * ((i + t) % 50) as f64;
-                        let body = json!({"duration_s": 60.0, "final": [theta, 0.0, 1.5707963267948966, 0.0]});
+                        let body = json!({"duration_s": 60.0, "final": [theta, 0.0, std::f64::consts::FRAC_PI_2, 0.0]});
                         let Ok(r) = srv.send(
                             "PUT",
                             &format!("/api/v1/sessions/{id}/maneuver"),
