@@ -25,7 +25,9 @@ fn mint(srv: &Server, name: &str, role: &str) -> String {
 }
 
 /// Table 1 LQG, `secs` long with a 0.1 s dwell per step (the path takes 1.8 s), m2 over
-/// `m2`, `seeds` per point.
+/// `m2`, `seeds` per point. Runs of 8 s: with sensor noise θ1 settles into its 1° band
+/// as late as 5.8 s for some seeds, and the success rule asks for 1 s of it before the end
+/// (6 s runs made half the points fail on the seed alone).
 fn study(secs: f64, m2: Value, seeds: u32) -> Value {
     json!({
         "base": {"maneuver": {"duration_s": secs, "schedule": {"dwell_s": 0.1}}},
@@ -100,7 +102,7 @@ fn a_study_runs_to_done_reports_progress_and_exports_every_point() {
 
     let alice = srv.as_token(Some(&mint(&srv, "alice", "operator")));
     let resp = alice
-        .post("/api/v1/studies", &study(6.0, json!([0.3, 0.5, 0.8]), 2))
+        .post("/api/v1/studies", &study(8.0, json!([0.3, 0.5, 0.8]), 2))
         .unwrap();
     let location = resp
         .headers()
@@ -268,7 +270,7 @@ fn the_cli_runs_a_study_here_and_on_the_server_with_the_same_points() {
 preset = "table1"
 seeds_per_point = 2
 [base.maneuver]
-duration_s = 6.0
+duration_s = 8.0
 schedule = { dwell_s = 0.1 }
 [[axes]]
 param = "m2"
