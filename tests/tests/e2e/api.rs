@@ -76,13 +76,19 @@ fn openapi_documents_every_served_route() {
         ("post", "/api/v1/devices/{id}/lease"),
         ("get", "/api/v1/devices/{id}/lease"),
         ("delete", "/api/v1/devices/{id}/lease"),
+        ("post", "/api/v1/studies"),
+        ("get", "/api/v1/studies"),
+        ("get", "/api/v1/studies/{id}"),
+        ("post", "/api/v1/studies/{id}/cancel"),
+        ("get", "/api/v1/studies/{id}/results"),
+        ("get", "/api/v1/studies/{id}/events"),
     ] {
         assert!(
             doc["paths"][p][m].is_object(),
             "{m} {p} missing from the OpenAPI document"
         );
     }
-    assert_eq!(count, 43);
+    assert_eq!(count, 49);
     for name in [
         "RunConfig",
         "PendulumParams",
