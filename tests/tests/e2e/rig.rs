@@ -610,7 +610,10 @@ fn a_frozen_loop_trips_the_emulators_watchdog_and_the_session_faults_naming_it()
     // The device zeroed torque on its own: its fault came after its 150 ms watchdog (the
     // last command left after the request) and while the loop was still frozen, not
     // when the loop came back (a host-side Disable would come at +800 ms or later).
-    assert!(fault_at - asked_ms >= 150.0, "{fault_at} vs {asked_ms}");
+    // Less 5 ms: `fault_at_ms` is whole milliseconds of the server's clock and the
+    // emulator's watchdog ticks at 1 kHz (149.8 ms was seen); a host-side Disable would be
+    // 650 ms later still.
+    assert!(fault_at - asked_ms >= 145.0, "{fault_at} vs {asked_ms}");
     assert!(fault_at - asked_ms < 800.0, "{fault_at} vs {asked_ms}");
     assert!(ended_at >= fault_at, "{ended_at} vs {fault_at}");
     // Nothing is left locked: the same rig arms again for the next run.
