@@ -52,6 +52,8 @@ pub const DEFAULT_MAX_DEVICES: usize = 32;
 pub const UP_WAIT: Duration = Duration::from_secs(2);
 /// How long a start waits for the device's fresh `Hello` and its first enabled measurement.
 const ARM_WAIT: Duration = Duration::from_secs(1);
+/// HelloRequests sent within [`ARM_WAIT`] before a start gives up.
+const HELLO_TRIES: u32 = 5;
 
 /// One registered device.
 struct Device {
@@ -730,10 +732,23 @@ impl Devices {
         };
         // A fresh Hello: the device resets to disabled (the emulator also puts its
         // pendulum back at the maneuver's start).
-        link.request_hello()
-            .map_err(|e| unavailable(e.to_string()))?;
-        let Some(st) = link.wait_for(ARM_WAIT, |s| s.hellos > st.hellos) else {
-            return Err(unavailable("no Hello after a HelloRequest".into()));
+        // A lossy or noisy link loses a Hello as it loses any frame (30 % corrupted frames
+        // lose one start in three): ask again, each try a fraction of the wait.
+        let before = st.hellos;
+        let mut got = None;
+        for _ in 0..HELLO_TRIES {
+            link.request_hello()
+                .map_err(|e| unavailable(e.to_string()))?;
+            got = link.wait_for(ARM_WAIT / HELLO_TRIES, |s| s.hellos > before);
+            if got.is_some() {
+                break;
+            }
+        }
+        let Some(st) = got else {
+            return Err(unavailable(format!(
+                "no Hello after {HELLO_TRIES} HelloRequests over {} ms",
+                ARM_WAIT.as_millis()
+            )));
         };
         let Some(hello) = st.hello else {
             return Err(unavailable("no Hello".into()));

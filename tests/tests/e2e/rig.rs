@@ -372,12 +372,18 @@ fn corrupted_frames_are_counted_at_one_percent_and_fault_the_run_at_thirty() {
     let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
     wait_up(&srv, &dev);
     let id = device_session(&srv, &dev, json!({"duration_s": 10.0}));
-    start(&srv, &id);
-    let v = ended(&srv, &id, Duration::from_secs(20));
-    assert_eq!(v["state"], "faulted", "{v}");
-    let reason = v["reason"].as_str().unwrap();
-    eprintln!("rig: 30 % corrupted: {reason}");
-    assert!(reason.starts_with("corrupted device link:"), "{reason}");
+    // Each start asks the device for a fresh Hello, which is lost as often as any frame
+    // (30 %): five starts in a row all arm only because the driver asks again.
+    for _ in 0..5 {
+        start(&srv, &id);
+        let v = ended(&srv, &id, Duration::from_secs(20));
+        assert_eq!(v["state"], "faulted", "{v}");
+        let reason = v["reason"].as_str().unwrap();
+        eprintln!("rig: 30 % corrupted: {reason}");
+        assert!(reason.starts_with("corrupted device link:"), "{reason}");
+        let (st, v) = action(&srv, &id, "reset");
+        assert_eq!(st, StatusCode::OK, "{v}");
+    }
 }
 
 #[test]

@@ -161,10 +161,11 @@ fn every_frame_arrives_and_a_stalled_client_harms_no_one() {
     let recorded = recorded_samples(&srv, &seen.run_id);
     assert_gap_free(&seen, recorded);
     let (stalled_misses, steps) = misses(&srv, &id);
-    // A client that could stall the loop would make it miss nearly every period; the
-    // slack (5 % of steps) only absorbs this shared machine's scheduling noise, which
-    // varies from run to run by a few percent on its own.
-    let bound = base_misses + 20 + steps / 20;
+    // A client that could stall the loop would make it miss nearly every period (and a
+    // loop that waited on it would never finish the run); the slack (25 % of steps)
+    // absorbs this shared machine's scheduling noise in a debug build, which reached
+    // 6.6 % in one CI run against 0.05 % in the run before it.
+    let bound = base_misses + 20 + steps / 4;
     assert!(
         stalled_misses <= bound,
         "deadline misses {stalled_misses} with a stalled client vs {base_misses} without \
