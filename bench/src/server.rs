@@ -14,6 +14,9 @@ use serde_json::{json, Value};
 
 /// Every request gives up after this long.
 const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
+/// Below the server's idle timeout (its 10 s header timeout): a scenario that waits
+/// through a baseline must not reuse a connection the server is closing ("connection reset").
+const POOL_IDLE: Duration = Duration::from_secs(5);
 
 /// The server binary: `--server-bin`, else `pendulab-server` beside this binary (both
 /// are in `target/release/` after `cargo build --release -p pendulab-server -p
@@ -109,6 +112,7 @@ impl Server {
             .unwrap_or_default();
         let http = reqwest::blocking::Client::builder()
             .timeout(REQUEST_TIMEOUT)
+            .pool_idle_timeout(POOL_IDLE)
             .no_proxy()
             .build()?;
         let mut s = Server {

@@ -8,7 +8,7 @@
 //! The success rule ([`succeeded`]): the run reached the end without a fault (link 2
 //! inside the safety envelope, every number finite), θ1 settled into the 1° band around
 //! its final value at least 1 s before the end and stayed there, and link 2 ends within
-//! 1° of upright. A torque limit clips u (a motor cannot give more): clipping is allowed,
+//! 1° of upright (angles wrapped: a full turn is the same pose). A torque limit clips u (a motor cannot give more): clipping is allowed,
 //! what it does to the run is judged by the rule.
 //!
 //! Motor work: u is held over each period (zero-order hold, eq. 20), so the work of
@@ -241,7 +241,9 @@ pub fn succeeded(cfg: &RunConfig, s: &RunSummary) -> bool {
     !s.diverged
         && s.steps == crate::closed_loop::step_count(cfg)
         && s.settling_time_s.is_some_and(|t| t <= end - 1.0)
-        && (s.final_state[2] - FRAC_PI_2).abs() < SETTLING_BAND_RAD
+        // Wrapped: a swing-up may turn link 2 over on its way up, and a full turn is the
+        // same pose (the settling time is judged wrapped too).
+        && crate::swing_up::wrap(s.final_state[2] - FRAC_PI_2).abs() < SETTLING_BAND_RAD
 }
 
 /// Largest controllability condition number over the schedule's linearization points.
@@ -802,6 +804,20 @@ mod tests {
             };
             assert_eq!(s.u_max_nm, u);
         }
+    }
+
+    #[test]
+    fn a_swing_up_that_turned_link_2_over_on_its_way_up_succeeds() {
+        let mut base = presets::table1();
+        base.controller = pendulab_protocol::ControllerSpec::SwingUp(Default::default());
+        base.maneuver.duration_s = 20.0;
+        base.sensor.noise_std_rad = [0.0; 2];
+        set_u_max(&mut base, 1.5);
+        let s = simulate(&base, |_| {}).unwrap();
+        assert!(s.settling_time_s.is_some(), "balanced: {s:?}");
+        // It ends a whole turn away from π/2 (unwrapped), upright all the same.
+        assert!((s.final_state[2] - FRAC_PI_2).abs() > 6.0, "{s:?}");
+        assert!(succeeded(&base, &s), "{s:?}");
     }
 
     #[test]

@@ -114,8 +114,12 @@ pub struct Lab {
 pub const EXPORT_PAGE: usize = 4096;
 /// Encoded pages an export may have in flight to a slow client.
 pub const EXPORT_QUEUE: usize = 4;
-/// Exports that stream at once; more wait their turn.
+/// Exports that stream at once; one more is refused with 503 (and `Retry-After`): a
+/// queued request would hold its connection for as long as the running ones take.
 pub const EXPORTS_AT_ONCE: usize = 2;
+/// An export whose client takes no page for this long is abandoned, so a client that
+/// stops reading cannot hold one of the [`EXPORTS_AT_ONCE`] slots forever.
+pub const EXPORT_STALL: std::time::Duration = std::time::Duration::from_secs(30);
 
 /// An export's bytes, chunk by chunk; an `Err` ends it (the client sees a cut stream).
 pub type ExportStream = tokio::sync::mpsc::Receiver<Result<Vec<u8>, String>>;
@@ -400,17 +404,30 @@ impl Lab {
         let permit = self
             .export_permits
             .clone()
-            .acquire_owned()
-            .await
-            .map_err(|_| LabError::Unavailable("shutting down".into()))?;
+            .try_acquire_owned()
+            .map_err(|_| {
+                LabError::Unavailable(format!(
+                    "{EXPORTS_AT_ONCE} exports are streaming already; retry when one ends"
+                ))
+            })?;
         let (tx, rx) = tokio::sync::mpsc::channel(EXPORT_QUEUE);
         let (store, info) = (self.store.clone(), run.clone());
+        let rt = tokio::runtime::Handle::current();
         tokio::task::spawn_blocking(move || {
             let _permit = permit;
+            // False once the client went away or took nothing for EXPORT_STALL.
+            let send = |chunk| match rt.block_on(tx.send_timeout(chunk, EXPORT_STALL)) {
+                Ok(()) => true,
+                Err(tokio::sync::mpsc::error::SendTimeoutError::Timeout(_)) => {
+                    tracing::warn!(run = %info.id, "export abandoned: the client stopped reading");
+                    false
+                }
+                Err(tokio::sync::mpsc::error::SendTimeoutError::Closed(_)) => false,
+            };
             let fail = |e: String| {
                 tracing::warn!(run = %info.id, error = %e, "export failed");
                 // The client may be gone already.
-                let _ = tx.blocking_send(Err(e));
+                let _ = send(Err(e));
             };
             let reader = match store.reader() {
                 Ok(r) => r,
@@ -419,8 +436,8 @@ impl Lab {
             let mut enc = crate::export::Encoder::new(&info, format);
             match enc.begin() {
                 Ok(b) => {
-                    if tx.blocking_send(Ok(b)).is_err() {
-                        return; // the client went away
+                    if !send(Ok(b)) {
+                        return;
                     }
                 }
                 Err(e) => return fail(e.to_string()),
@@ -435,8 +452,8 @@ impl Lab {
                 from = last.k + 1;
                 match enc.page(&page) {
                     Ok(b) => {
-                        if tx.blocking_send(Ok(b)).is_err() {
-                            return; // the client went away
+                        if !send(Ok(b)) {
+                            return;
                         }
                     }
                     Err(e) => return fail(e.to_string()),
@@ -447,7 +464,7 @@ impl Lab {
             }
             match enc.end() {
                 Ok(b) => {
-                    let _ = tx.blocking_send(Ok(b));
+                    let _ = send(Ok(b));
                 }
                 Err(e) => fail(e.to_string()),
             }

@@ -6,11 +6,15 @@
 //! - **SCHED_FIFO** ([`set_fifo`]): a shard sleeps to `spin_margin` before each deadline,
 //!   so it never holds a core; the kernel's RT throttling (`sched_rt_runtime_us`) is the
 //!   backstop. Needs CAP_SYS_NICE or an `RLIMIT_RTPRIO`.
-//! - **mlockall** ([`lock_memory`]): `MCL_CURRENT | MCL_FUTURE`, so a page fault never
-//!   lands inside a period. Only when it cannot make later allocations fail: with
-//!   CAP_IPC_LOCK, or an unlimited `RLIMIT_MEMLOCK`. Under a finite limit (8 MiB is the
-//!   usual default for a user) `MCL_FUTURE` would turn the first allocation past the
-//!   limit into an out-of-memory abort, so the server does not ask.
+//! - **mlockall** ([`lock_memory`]): `MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT`, so a page
+//!   once touched is never paged out and never faults again inside a period (the loop's
+//!   memory is touched before its first period). Untouched reservations, such as thread
+//!   stacks and malloc arenas, are not committed: idle RSS 18.5 MB instead of 50.4 MB,
+//!   and 94 MB instead of 149 MB with 300 sessions recording (`tests/probes/recorder.py`).
+//!   Only when it cannot make later allocations fail: with CAP_IPC_LOCK, or an unlimited
+//!   `RLIMIT_MEMLOCK`. Under a finite limit (8 MiB is the usual default for a user)
+//!   `MCL_FUTURE` would turn the first allocation past the limit into an out-of-memory
+//!   abort, so the server does not ask.
 //! - **Affinity** ([`pin_current_thread`]): the shard threads may be pinned to a set of
 //!   CPUs and everything else (the async runtime, the recorder, zenoh) kept off them.
 //!
@@ -59,7 +63,15 @@ pub fn lock_memory() -> Result<(), String> {
             ));
         }
     }
-    mlockall(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE).map_err(|e| format!("mlockall: {e}"))
+    // ONFAULT: a page is locked once touched, never before. Without it every new mapping
+    // is committed whole at once — each thread's 2 MiB stack, each malloc arena's heap —
+    // and a locked page can never be given back (madvise DONTNEED refuses locked pages),
+    // so RSS only ever grows to the high-water mark of every mapping. Kernels before 4.4
+    // lack the flag (EINVAL): lock as before there.
+    let flags = MlockAllFlags::CURRENT | MlockAllFlags::FUTURE;
+    mlockall(flags | MlockAllFlags::ONFAULT)
+        .or_else(|_| mlockall(flags))
+        .map_err(|e| format!("mlockall: {e}"))
 }
 
 #[cfg(not(target_os = "linux"))]

@@ -3,6 +3,11 @@
 use anyhow::Context as _;
 use clap::Parser as _;
 
+/// mimalloc, when built with `--features mimalloc` (glibc malloc otherwise).
+#[cfg(feature = "mimalloc")]
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// The zenoh target that would print the session's configuration, capped below debug.
 const SESSION_CONFIG_LOG: &str = "zenoh::api::session=info";
 

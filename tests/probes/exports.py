@@ -5,8 +5,9 @@
 
 Starts the server (no auth, no zenoh, a fresh data dir), records one batch run of SECONDS
 at 1 kHz (default 300: 300,000 samples), then downloads its samples as CSV, JSON and MCAP
-one after the other (then three MCAP exports at once) while sampling the server's RSS every 10 ms. Prints bytes, time and
-the peak RSS above the idle RSS for each format. Loopback only.
+one after the other, then three MCAP exports at once (two stream, the third is refused
+with 503), while sampling the server's RSS every 10 ms. Prints bytes, time, the first
+byte's delay and the peak RSS above the idle RSS for each format. Loopback only.
 """
 import json
 import re

@@ -215,6 +215,9 @@ impl Server {
         };
         let client = reqwest::blocking::Client::builder()
             .timeout(REQUEST_TIMEOUT)
+            // Below the server's idle timeout (its 10 s header timeout): a test that waits
+            // must not reuse a connection the server is closing ("connection reset").
+            .pool_idle_timeout(Duration::from_secs(5))
             .no_proxy()
             .build()
             .map_err(|e| format!("http client: {e}"))?;

@@ -85,6 +85,9 @@ impl Remote {
         let http = reqwest::blocking::Client::builder()
             .timeout(REQUEST_TIMEOUT)
             .connect_timeout(CONNECT_TIMEOUT)
+            // The server closes a kept-alive connection idle for its header timeout (10 s
+            // by default); reusing one it is closing is a "connection reset".
+            .pool_idle_timeout(Duration::from_secs(5))
             .build()
             .context("HTTP client")?;
         Ok(Remote {

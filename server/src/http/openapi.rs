@@ -372,10 +372,12 @@ pub const OPERATIONS: &[Operation] = &[
             "GET",
             "/api/v1/runs/{id}/samples",
             "run_samples",
-            "Every sample of a run as CSV, JSON or MCAP",
+            "Every sample of a run as CSV, JSON or MCAP, streamed from the store (two \
+             exports at a time: a third gets 503 with Retry-After; a client that reads \
+             nothing for 30 s is cut off)",
             None,
             (200, Some("samples")),
-            &[400, 404],
+            &[400, 404, 503],
         )
     },
     // telemetry: the WebSocket streams.

@@ -2,7 +2,8 @@
 //! example: stop is never refused by command traffic, client-chosen methods are no
 //! label, pacing that asks for less than 100 µs of wall time is a 422 naming both fields
 //! and misses never exceed steps, a huge offset is no first page, and every error the
-//! transport itself answers (400, 414, 431) is a problem document.
+//! transport itself answers (400, 414, 431) is a problem document; exports stream with
+//! flat memory, two at a time.
 
 use std::io::{Read, Write};
 use std::net::TcpStream;
@@ -303,4 +304,86 @@ fn errors_the_transport_answers_are_problem_documents() {
     assert_eq!(body["status"], status, "{body}");
     // And the server still serves.
     assert_eq!(srv.get("/healthz").unwrap().status(), StatusCode::OK);
+}
+
+fn rss_mb(srv: &Server) -> f64 {
+    let status = std::fs::read_to_string(format!("/proc/{}/status", srv.pid().unwrap())).unwrap();
+    let kb: f64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap();
+    kb / 1024.0
+}
+
+#[test]
+fn exports_stream_from_the_store_two_at_a_time_and_a_third_is_refused() {
+    let _s = serial();
+    let dir = TempDir::new("exports").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    // 200,000 samples: about 65 MB of JSON, which a body built in memory would hold
+    // whole (before the fix, 450 B a sample).
+    let (st, run) = json_of(
+        srv.post(
+            "/api/v1/runs/simulate",
+            &json!({"config": {"maneuver": {"duration_s": 200.0}}}),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::CREATED, "{run}");
+    let steps = run["summary"]["steps"].as_u64().unwrap();
+    assert_eq!(steps, 200_000);
+    let url = format!(
+        "/api/v1/runs/{}/samples?format=",
+        run["run_id"].as_str().unwrap()
+    );
+    let idle = rss_mb(&srv);
+
+    // Two clients take the first bytes and stop reading: the first byte is there long
+    // before a whole body could be encoded, and the server holds only its pages.
+    let mut held = Vec::new();
+    for fmt in ["json", "csv"] {
+        let t0 = Instant::now();
+        let mut r = srv.get(&format!("{url}{fmt}")).unwrap();
+        assert_eq!(r.status(), StatusCode::OK);
+        let mut first = [0u8; 1];
+        r.read_exact(&mut first).unwrap();
+        let took = t0.elapsed();
+        assert!(
+            took < Duration::from_secs(5),
+            "{fmt}: first byte after {took:?}"
+        );
+        held.push(r);
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let grown = rss_mb(&srv) - idle;
+    assert!(
+        grown < 30.0,
+        "two stalled exports grew RSS by {grown:.1} MB"
+    );
+
+    // A third is refused at once, a problem document with Retry-After.
+    let r = srv.get(&format!("{url}mcap")).unwrap();
+    assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);
+    assert!(r.headers().contains_key("retry-after"));
+    let (_, v) = json_of(r).unwrap();
+    assert!(v["detail"].as_str().unwrap().contains("exports"), "{v}");
+
+    // The held ones read on to the end, whole.
+    let mut bodies = Vec::new();
+    for mut r in held {
+        let mut rest = Vec::new();
+        r.read_to_end(&mut rest).unwrap();
+        bodies.push(rest);
+    }
+    // The first byte each client took: JSON's "[", the CSV header's first letter.
+    let samples: Vec<Value> =
+        serde_json::from_slice(&[b"[".as_slice(), &bodies[0]].concat()).unwrap();
+    assert_eq!(samples.len() as u64, steps);
+    let lines = bodies[1].iter().filter(|&&b| b == b'\n').count() as u64;
+    assert_eq!(lines, steps + 1, "a header and a row per sample");
+    // With both done, an export is accepted again.
+    let r = srv.get(&format!("{url}mcap")).unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
 }
