@@ -118,7 +118,8 @@ pub const EXPORT_QUEUE: usize = 4;
 /// queued request would hold its connection for as long as the running ones take.
 pub const EXPORTS_AT_ONCE: usize = 2;
 /// An export whose client takes no page for this long is abandoned, so a client that
-/// stops reading cannot hold one of the [`EXPORTS_AT_ONCE`] slots forever.
+/// stops reading cannot hold one of the [`EXPORTS_AT_ONCE`] slots forever. A page is at
+/// most ~2 MB (MCAP), so only a client slower than ~70 kB/s is cut off.
 pub const EXPORT_STALL: std::time::Duration = std::time::Duration::from_secs(30);
 
 /// An export's bytes, chunk by chunk; an `Err` ends it (the client sees a cut stream).
