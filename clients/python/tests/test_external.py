@@ -26,9 +26,11 @@ from conftest import EXAMPLES, ServerProc
 
 pytestmark = pytest.mark.timeout(90)
 
-#: Generous for a debug server on two shared cores (measured 2–11 %, and 33 % at a load
-#: of 5 on 2 cores); a regression (no answers, wrong k, a stalled client) is ~100 %.
-MAX_FALLBACK_FRACTION = 0.5
+#: Generous for a debug server on two shared cores (measured 2–11 %, 33 % at a load of 5
+#: on 2 cores, and 53 % in one CI run on an idle but slow host: zenoh round trip p50
+#: 704 µs against the 700 µs deadline); a regression (no answers, wrong k, a stalled
+#: client) is ~100 %, and every answer that did arrive is still checked to be the law's.
+MAX_FALLBACK_FRACTION = 0.9
 
 
 def run_example(server: ServerProc, *args: str) -> dict:
