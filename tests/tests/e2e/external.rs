@@ -76,8 +76,10 @@ impl Drop for Client {
 }
 
 /// The deadline the tests give the client inside the 1 ms period: generous, because
-/// this machine's two cores are shared with debug servers and compilers.
-const DEADLINE_US: u32 = 800;
+/// this machine's two cores are shared with debug servers and compilers (at 800 µs a slow
+/// host hour made a zero-fallback run fall before its client was killed: round trip p50
+/// 663 µs, 54 % fallbacks).
+const DEADLINE_US: u32 = 900;
 
 fn create_external(srv: &Server, fallback: &str, duration_s: f64) -> String {
     let body = json!({
