@@ -13,7 +13,9 @@
 //!
 //! The loop never waits: it copies each sample into a fixed array ([`TapBatch`], no heap
 //! allocation) and hands the array over with `try_send` every few samples — as often as
-//! the fastest subscriber needs, at most [`TAP_BATCH`] samples. A subscriber that does not
+//! the fastest subscriber needs, at most [`TAP_BATCH`] samples, and not at all while no
+//! subscriber wants frames (each subscription has a [`FramesSwitch`]; zenoh's feed keeps
+//! its frames off until someone on zenoh subscribes). A subscriber that does not
 //! keep up loses its oldest frames messages (events are kept) and its next message is a
 //! `dropped` notice with the count; the loop and the other subscribers never notice.
 //!
@@ -241,7 +243,8 @@ enum TapItem {
 pub struct Tap {
     tx: mpsc::Sender<TapItem>,
     batch: TapBatch,
-    /// Samples per hand-over, set by the hub from its fastest subscriber.
+    /// Samples per hand-over, set by the hub from its fastest subscriber that wants
+    /// frames; 0 when none does.
     every: Arc<AtomicUsize>,
 }
 
@@ -250,14 +253,20 @@ impl Tap {
     /// over when it is due.
     #[inline]
     pub fn push(&mut self, sample: &Sample, ns: u64, stats: &LoopStats) {
+        let every = self.every.load(Ordering::Relaxed);
+        if every == 0 {
+            // Nobody wants frames: no copy and no hand-over, so a session nobody watches
+            // wakes no task (100 sessions at 1 kHz would be 100,000 wake-ups a second).
+            self.batch.len = 0;
+            return;
+        }
         let i = self.batch.len;
         if i < TAP_BATCH {
             self.batch.samples[i] = *sample;
             self.batch.ns[i] = ns;
             self.batch.len = i + 1;
         }
-        let every = self.every.load(Ordering::Relaxed).clamp(1, TAP_BATCH);
-        if self.batch.len >= every {
+        if self.batch.len >= every.min(TAP_BATCH) {
             self.flush(stats);
         }
     }
@@ -324,6 +333,8 @@ struct SubShared {
     dropped_total: std::sync::atomic::AtomicU64,
     /// The [`Subscriber`] was dropped; the hub forgets it.
     gone: AtomicBool,
+    /// It wants frames (events always come): see [`FramesSwitch`].
+    frames: AtomicBool,
     /// Only the hub task touches it.
     builder: Mutex<Builder>,
 }
@@ -407,6 +418,7 @@ impl SubShared {
 /// One subscription to a session's stream. Dropping it unsubscribes.
 pub struct Subscriber {
     shared: Arc<SubShared>,
+    tuning: std::sync::Weak<Tuning>,
 }
 
 impl Subscriber {
@@ -434,6 +446,14 @@ impl Subscriber {
         self.shared.opts
     }
 
+    /// The switch that turns this subscription's frames on or off.
+    pub fn frames_switch(&self) -> FramesSwitch {
+        FramesSwitch {
+            shared: self.shared.clone(),
+            tuning: self.tuning.clone(),
+        }
+    }
+
     /// Messages dropped for this subscriber so far.
     pub fn dropped_total(&self) -> u64 {
         self.shared.dropped_total.load(Ordering::Relaxed)
@@ -456,16 +476,59 @@ impl Drop for Subscriber {
     }
 }
 
+/// What sets the loop's hand-over size: the subscribers, shared with each
+/// [`FramesSwitch`] so that turning frames on or off retunes the tap at once.
+struct Tuning {
+    subs: Mutex<Vec<Arc<SubShared>>>,
+    /// Samples per hand-over for the current run's tap; 0: no subscriber wants frames.
+    every: Arc<AtomicUsize>,
+    /// The wall period of the current run (for the hand-over size).
+    wall_period_ns: std::sync::atomic::AtomicU64,
+}
+
+impl Tuning {
+    /// Sets the hand-over size from the fastest subscriber that wants frames.
+    fn retune(&self, subs: &[Arc<SubShared>]) {
+        let wall = Duration::from_nanos(self.wall_period_ns.load(Ordering::Relaxed));
+        let every = subs
+            .iter()
+            .filter(|s| !s.gone.load(Ordering::Relaxed) && s.frames.load(Ordering::Relaxed))
+            .map(|s| s.opts.steps_per_msg(wall).clamp(1, TAP_BATCH as u64))
+            .min()
+            .unwrap_or(0);
+        self.every.store(every as usize, Ordering::Relaxed);
+    }
+}
+
+/// Turns one subscriber's frames on or off (its events keep coming), from any thread.
+/// A subscription with frames off costs the loop and the hub nothing per sample; when no
+/// subscriber of a session wants frames, the loop hands nothing over.
+#[derive(Clone)]
+pub struct FramesSwitch {
+    shared: Arc<SubShared>,
+    tuning: std::sync::Weak<Tuning>,
+}
+
+impl FramesSwitch {
+    /// Frames on (`true`) or off.
+    pub fn set(&self, on: bool) {
+        if self.shared.frames.swap(on, Ordering::Relaxed) == on {
+            return;
+        }
+        if let Some(t) = self.tuning.upgrade() {
+            if let Ok(subs) = t.subs.lock() {
+                t.retune(&subs);
+            }
+        }
+    }
+}
+
 /// A session's telemetry hub.
 pub struct SessionHub {
     session: String,
     /// The server's stream-buffer budget, shared by every hub.
     budget: Arc<StreamBudget>,
-    subs: Mutex<Vec<Arc<SubShared>>>,
-    /// Samples per hand-over for the current run's tap.
-    every: Arc<AtomicUsize>,
-    /// The wall period of the current run (for the hand-over size).
-    wall_period_ns: std::sync::atomic::AtomicU64,
+    tuning: Arc<Tuning>,
     /// The current or last run.
     run: Mutex<Option<Arc<RunShared>>>,
     attach_tx: mpsc::Sender<Attach>,
@@ -482,9 +545,11 @@ impl SessionHub {
         let hub = Arc::new(SessionHub {
             session: session.to_string(),
             budget,
-            subs: Mutex::new(Vec::new()),
-            every: Arc::new(AtomicUsize::new(TAP_BATCH)),
-            wall_period_ns: std::sync::atomic::AtomicU64::new(1_000_000),
+            tuning: Arc::new(Tuning {
+                subs: Mutex::new(Vec::new()),
+                every: Arc::new(AtomicUsize::new(0)),
+                wall_period_ns: std::sync::atomic::AtomicU64::new(1_000_000),
+            }),
             run: Mutex::new(None),
             attach_tx,
             close_tx,
@@ -525,7 +590,7 @@ impl SessionHub {
             queue: opts.queue.clamp(1, MAX_QUEUE),
         };
         let closed = *self.close_tx.borrow();
-        let wall = Duration::from_nanos(self.wall_period_ns.load(Ordering::Relaxed));
+        let wall = Duration::from_nanos(self.tuning.wall_period_ns.load(Ordering::Relaxed));
         self.budget.subs.fetch_add(1, Ordering::Relaxed);
         let shared = Arc::new(SubShared {
             opts,
@@ -540,16 +605,20 @@ impl SessionHub {
             notify: Notify::new(),
             dropped_total: Default::default(),
             gone: AtomicBool::new(false),
+            frames: AtomicBool::new(true),
             builder: Mutex::new(Builder {
                 steps_per_msg: opts.steps_per_msg(wall),
                 ..Builder::default()
             }),
         });
-        if let Ok(mut subs) = self.subs.lock() {
+        if let Ok(mut subs) = self.tuning.subs.lock() {
             subs.push(shared.clone());
-            self.retune(&subs);
+            self.tuning.retune(&subs);
         }
-        Subscriber { shared }
+        Subscriber {
+            shared,
+            tuning: Arc::downgrade(&self.tuning),
+        }
     }
 
     /// The latest sample of the current or last run.
@@ -562,7 +631,8 @@ impl SessionHub {
 
     /// Subscribers right now.
     pub fn subscriber_count(&self) -> usize {
-        self.subs
+        self.tuning
+            .subs
             .lock()
             .map(|s| s.iter().filter(|x| !x.gone.load(Ordering::Relaxed)).count())
             .unwrap_or(0)
@@ -572,13 +642,14 @@ impl SessionHub {
     /// another; the hub finishes the previous run's stream first.
     pub fn attach(&self, run: Arc<RunShared>, wall_period: Duration) -> Tap {
         let (tx, rx) = mpsc::channel(TAP_QUEUE);
-        self.wall_period_ns
+        self.tuning
+            .wall_period_ns
             .store(wall_period.as_nanos().max(1) as u64, Ordering::Relaxed);
         if let Ok(mut r) = self.run.lock() {
             *r = Some(run.clone());
         }
-        if let Ok(subs) = self.subs.lock() {
-            self.retune(&subs);
+        if let Ok(subs) = self.tuning.subs.lock() {
+            self.tuning.retune(&subs);
         }
         let attach = Attach {
             run,
@@ -591,7 +662,7 @@ impl SessionHub {
         Tap {
             tx,
             batch: TapBatch::EMPTY,
-            every: self.every.clone(),
+            every: self.tuning.every.clone(),
         }
     }
 
@@ -614,27 +685,14 @@ impl SessionHub {
         }
     }
 
-    /// Sets the hand-over size from the fastest subscriber.
-    fn retune(&self, subs: &[Arc<SubShared>]) {
-        let wall = Duration::from_nanos(self.wall_period_ns.load(Ordering::Relaxed));
-        let every = subs
-            .iter()
-            .filter(|s| !s.gone.load(Ordering::Relaxed))
-            .map(|s| s.opts.steps_per_msg(wall))
-            .min()
-            .unwrap_or(TAP_BATCH as u64)
-            .clamp(1, TAP_BATCH as u64);
-        self.every.store(every as usize, Ordering::Relaxed);
-    }
-
     fn live_subs(&self) -> Vec<Arc<SubShared>> {
-        let Ok(mut subs) = self.subs.lock() else {
+        let Ok(mut subs) = self.tuning.subs.lock() else {
             return Vec::new();
         };
         let before = subs.len();
         subs.retain(|s| !s.gone.load(Ordering::Relaxed));
         if subs.len() != before {
-            self.retune(&subs);
+            self.tuning.retune(&subs);
         }
         subs.clone()
     }
@@ -672,6 +730,11 @@ impl SubShared {
         let Ok(mut b) = self.builder.lock() else {
             return;
         };
+        if !self.frames.load(Ordering::Relaxed) {
+            // A partial message would join samples across the time frames were off.
+            b.samples.clear();
+            return;
+        }
         b.steps_per_msg = self.opts.steps_per_msg(wall_period);
         let f = self.opts.fields;
         for (s, ns) in batch.iter() {
@@ -704,7 +767,9 @@ impl SubShared {
         let (Some(run), Ok(mut b)) = (run, self.builder.lock()) else {
             return;
         };
-        if !b.samples.is_empty() {
+        if !self.frames.load(Ordering::Relaxed) {
+            b.samples.clear();
+        } else if !b.samples.is_empty() {
             let msg = take_frames(&mut b, session, &run.run_id);
             self.push(msg);
         }
@@ -782,7 +847,7 @@ async fn hub_task(
             .map(|r| r.state())
             .unwrap_or(SessionState::Idle);
         hub.event(EventKind::SessionClosed, run.as_deref(), state);
-        if let Ok(subs) = hub.subs.lock() {
+        if let Ok(subs) = hub.tuning.subs.lock() {
             for s in subs.iter() {
                 s.close();
             }
@@ -826,7 +891,7 @@ mod tests {
         });
         let run = Arc::new(RunShared::new("r1".into(), Duration::from_millis(1)));
         let mut tap = hub.attach(run.clone(), Duration::from_millis(1));
-        assert_eq!(hub.every.load(Ordering::Relaxed), 1);
+        assert_eq!(hub.tuning.every.load(Ordering::Relaxed), 1);
         let stats = LoopStats::new(1_000_000);
         for k in 0..100 {
             tap.push(&sample(k), unix_ns(Instant::now()), &stats);
@@ -952,6 +1017,73 @@ mod tests {
         drop(stalled);
         assert!(budget.queued() < per_sub / 4, "{}", budget.queued());
         assert_eq!(budget.subscribers(), 1);
+        hub.shutdown().await;
+    }
+
+    #[tokio::test]
+    async fn frames_off_hands_nothing_over_and_events_still_come() {
+        let hub = SessionHub::new("s1", Arc::new(StreamBudget::default()));
+        assert_eq!(hub.tuning.every.load(Ordering::Relaxed), 0, "no subscriber");
+        let mut sub = hub.subscribe(SubscribeOpts {
+            batch_hz: 1000.0,
+            queue: 4096,
+            ..SubscribeOpts::default()
+        });
+        let switch = sub.frames_switch();
+        switch.set(false);
+        let run = Arc::new(RunShared::new("r1".into(), Duration::from_millis(1)));
+        let mut tap = hub.attach(run.clone(), Duration::from_millis(1));
+        assert_eq!(hub.tuning.every.load(Ordering::Relaxed), 0, "frames off");
+        let stats = LoopStats::new(1_000_000);
+        for k in 0..100 {
+            tap.push(&sample(k), unix_ns(Instant::now()), &stats);
+        }
+        // Nothing was handed over: the tap's queue is as empty as it started.
+        assert_eq!(tap.tx.capacity(), TAP_QUEUE);
+        tap.state(SessionState::Paused, &stats);
+        switch.set(true);
+        assert_eq!(
+            hub.tuning.every.load(Ordering::Relaxed),
+            1,
+            "frames on, 1 kHz"
+        );
+        for k in 100..200 {
+            tap.push(&sample(k), unix_ns(Instant::now()), &stats);
+        }
+        tap.flush(&stats);
+        run.transition(SessionState::Running, SessionState::Stopped)
+            .expect("running");
+        drop(tap);
+
+        let mut events = Vec::new();
+        let mut ks = Vec::new();
+        loop {
+            match next(&mut sub).await {
+                TelemetryMsg::Frames(f) => ks.extend(f.samples.iter().map(|s| s.k.expect("k"))),
+                TelemetryMsg::Event(e) => {
+                    events.push(e.event);
+                    if e.event == EventKind::RunEnded {
+                        break;
+                    }
+                }
+                m => panic!("{m:?}"),
+            }
+        }
+        assert_eq!(
+            events,
+            [
+                EventKind::RunStarted,
+                EventKind::StateChanged,
+                EventKind::RunEnded
+            ]
+        );
+        assert_eq!(
+            ks,
+            (100..200).collect::<Vec<_>>(),
+            "only the frames made while on"
+        );
+        assert_eq!(sub.dropped_total(), 0);
+        drop(sub);
         hub.shutdown().await;
     }
 

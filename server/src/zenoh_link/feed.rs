@@ -4,13 +4,14 @@
 //!
 //! Frames and `dropped` notices go to `…/telemetry` (a gap in the frames is announced in
 //! the same stream), events to `…/events`; `seq` counts the messages of both keys. Frames
-//! are serialized only while some subscriber matches `…/telemetry` (zenoh's matching
-//! status): a session nobody watches costs no JSON.
+//! are made only while some subscriber matches `…/telemetry` (zenoh's matching status
+//! drives the subscription's [`FramesSwitch`]): a session nobody watches on zenoh costs
+//! no hand-over from the loop, no hub wake-up and no JSON.
 
 use pendulab_protocol::telemetry::Fields;
 
 use super::NodeCtx;
-use pendulab_lab::telemetry::{SubscribeOpts, Subscriber, TelemetryMsg};
+use pendulab_lab::telemetry::{FramesSwitch, SubscribeOpts, Subscriber, TelemetryMsg};
 
 /// Messages kept for zenoh before the hub drops the oldest frames (1 s at 1 kHz batches).
 const QUEUE: usize = 1024;
@@ -45,6 +46,12 @@ impl Feed {
         Feed { sub }
     }
 
+    /// The switch that turns the frames on while someone on zenoh watches (`None`
+    /// when the session has no hub).
+    pub fn frames_switch(&self) -> Option<FramesSwitch> {
+        self.sub.as_ref().map(|s| s.frames_switch())
+    }
+
     /// The next message (`None` for one that could not be serialized, or a frames message
     /// nobody on zenoh subscribes to: `frames_wanted` false); pending forever once the hub
     /// has closed.
@@ -58,9 +65,8 @@ impl Feed {
         };
         let is_frames = !matches!(msg, TelemetryMsg::Event(_));
         if is_frames && !frames_wanted {
-            // Serializing 1000 batches/s per session for nobody cost ~30 % of a core at
-            // 100 sessions (issue 12); a subscriber that joins later sees `seq` go on
-            // from where the stream is, as it always did.
+            // The hub stops making frames for this feed once its switch is off; these
+            // are the few made before it was (serializing them would be for nobody).
             return None;
         }
         match serde_json::to_vec(&msg) {

@@ -81,18 +81,36 @@ async fn serve(
         .congestion_control(CongestionControl::Drop)
         .await
         .map_err(zerr("declaring the telemetry publisher"))?;
+    // Subscribed with frames off: until a subscriber matches …/telemetry, the loop hands
+    // this session's samples to nobody (events still come, for …/events).
+    let mut feed = super::feed::Feed::subscribe(&ctx, id);
+    let frames = feed.frames_switch();
+    if let Some(f) = &frames {
+        f.set(false);
+    }
     // Whether any subscriber matches …/telemetry: the listener is declared before the
     // first read, so no change between the two is lost.
     let watched = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let w = watched.clone();
+    let f = frames.clone();
     telemetry
         .matching_listener()
-        .callback(move |status| w.store(status.matching(), Ordering::Relaxed))
+        .callback(move |status| {
+            w.store(status.matching(), Ordering::Relaxed);
+            if let Some(f) = &f {
+                f.set(status.matching());
+            }
+        })
         .background()
         .await
         .map_err(zerr("declaring the telemetry matching listener"))?;
     if let Ok(status) = telemetry.matching_status().await {
-        watched.fetch_or(status.matching(), Ordering::Relaxed);
+        if status.matching() {
+            watched.store(true, Ordering::Relaxed);
+            if let Some(f) = &frames {
+                f.set(true);
+            }
+        }
     }
     let events = z
         .declare_publisher(keys::events(node, id))
@@ -170,8 +188,6 @@ async fn serve(
         id.to_string(),
         incoming,
     )));
-
-    let mut feed = super::feed::Feed::subscribe(&ctx, id);
 
     let token = z
         .liveliness()
