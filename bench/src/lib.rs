@@ -48,12 +48,18 @@
 //! - `fanout N` ([`scenarios::fanout`]): one session with no clients, then one with N
 //!   WebSocket clients (one child process, 50 batches/s) and N zenoh client sessions
 //!   (another); misses of the second over the first (goal ≤ 1.2×) and whether every
-//!   client got every sample (k without gaps, from the first to the last step).
-//! - `api` ([`scenarios::api`]): 20 running sessions; a quiet window, then a window with a
-//!   child process sending `GET /api/v1/sessions` at `--rate` (default 2000/s, 8
-//!   connections, bounded in count and time); goal: misses during the burst ≤ the empty
-//!   loop's + 0.05 pp. Then, sessions stopped, reads and creations (POST + DELETE) per
-//!   second as fast as answers come, with latency percentiles.
+//!   client got every sample (k without gaps, from the first to the last step). Misses
+//!   are a few per thousand periods: use `--seconds 60`, at 20 s the ratio is the host's
+//!   noise.
+//! - `api` ([`scenarios::api`]): 20 running sessions; [`scenarios::API_SLICES`] quiet
+//!   windows alternated with as many burst windows (a child process sending
+//!   `GET /api/v1/sessions` at `--rate`, default 2000/s, 8 connections, bounded in count
+//!   and time), `--seconds` of each in all: the host's stalls come in clumps of seconds,
+//!   so one quiet window followed by one burst window compares two moments rather than
+//!   two loads. Goal: misses during the bursts ≤ the quiet windows' + 0.05 pp
+//!   (`burst_excess_pp`; `burst_over_empty_loop_pp` is the same against the empty loop).
+//!   The burst's p99 is the worst slice's. Then, sessions stopped, reads and creations
+//!   (POST + DELETE) per second as fast as answers come, with latency percentiles.
 //! - `soak` ([`scenarios::soak`]): 20 sessions, a WebSocket client on each and a zenoh
 //!   subscriber, for `--minutes`; RSS every `--every` seconds; goal: every sample within
 //!   ±10 % of the first. The curve is in the JSON detail.

@@ -495,28 +495,63 @@ fn api_child(
     ])
 }
 
+/// Quiet and burst windows of the `api` scenario, alternated: the host's stalls come in
+/// clumps of seconds, so one quiet window then one burst window compares two moments,
+/// not two loads.
+pub const API_SLICES: usize = 5;
+
 /// `api`: REST throughput and latency from another process, and what a burst of
-/// `burst_rate` requests per second does to 20 running sessions.
+/// `burst_rate` requests per second does to 20 running sessions: [`API_SLICES`] quiet
+/// windows alternated with as many burst windows (`seconds` of each in all), the burst's
+/// misses against the quiet windows' in the same run.
 pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()> {
     let mut runs = Runs::default();
     let mut detail = Vec::new();
+    let slice = ctx.seconds / API_SLICES as f64;
     for _ in 0..ctx.runs {
         let server = ctx.server(report)?;
         let base = ctx.baseline(&server, report);
-        let ids = start_sessions(&server, 20, 2.0 * ctx.seconds + 20.0)?;
+        let ids = start_sessions(&server, 20, 2.0 * ctx.seconds + 20.0 + API_SLICES as f64)?;
         std::thread::sleep(Duration::from_secs(1));
-        let quiet = window(&server, &ids, ctx.seconds)?;
-        let max = (burst_rate * ctx.seconds) as u64;
-        let burst = api_child(
-            &server,
-            "GET:/api/v1/sessions",
-            8,
-            burst_rate,
-            ctx.seconds,
-            max,
-        )?;
-        let loaded = window(&server, &ids, ctx.seconds)?;
-        let burst: ApiReport = burst.finish()?;
+        let (mut quiet, mut loaded) = ((0u64, 0u64), (0u64, 0u64));
+        let mut bursts = Vec::new();
+        let mut quiet_cpu = Value::Null;
+        let mut burst_cpu = Value::Null;
+        for _ in 0..API_SLICES {
+            let q = window(&server, &ids, slice)?;
+            quiet = (quiet.0 + q.steps, quiet.1 + q.misses);
+            quiet_cpu = q.cpu_by_thread;
+            // The child runs a little longer than the window on both sides, so the window
+            // sees only burst.
+            let lead = 0.1;
+            let max = (burst_rate * (slice + 2.0 * lead)) as u64;
+            let child = api_child(
+                &server,
+                "GET:/api/v1/sessions",
+                8,
+                burst_rate,
+                slice + 2.0 * lead,
+                max,
+            )?;
+            std::thread::sleep(Duration::from_secs_f64(lead));
+            let l = window(&server, &ids, slice)?;
+            loaded = (loaded.0 + l.steps, loaded.1 + l.misses);
+            burst_cpu = l.cpu_by_thread;
+            bursts.push(child.finish::<ApiReport>()?);
+        }
+        let burst = ApiReport {
+            requests: bursts.iter().map(|b| b.requests).sum(),
+            errors: bursts.iter().map(|b| b.errors).sum(),
+            seconds: bursts.iter().map(|b| b.seconds).sum(),
+            latency_us: crate::pace::Pct {
+                p50: crate::report::median(
+                    &bursts.iter().map(|b| b.latency_us.p50).collect::<Vec<_>>(),
+                ),
+                p99: bursts.iter().map(|b| b.latency_us.p99).fold(0.0, f64::max),
+                max: bursts.iter().map(|b| b.latency_us.max).fold(0.0, f64::max),
+                n: bursts.iter().map(|b| b.latency_us.n).sum(),
+            },
+        };
         for id in &ids {
             server.stop_session(id);
         }
@@ -525,12 +560,13 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
         let reads: ApiReport =
             api_child(&server, "GET:/api/v1/sessions", 4, 0.0, 3.0, 200_000)?.finish()?;
         let creates: ApiReport = api_child(&server, "create", 2, 0.0, 3.0, 5_000)?.finish()?;
-        let bq = pct(quiet.misses, quiet.steps);
-        let bl = pct(loaded.misses, loaded.steps);
+        let bq = pct(quiet.1, quiet.0);
+        let bl = pct(loaded.1, loaded.0);
         runs.push("baseline_miss_pct", "%", base.miss_pct());
         runs.push("quiet_miss_pct", "%", bq);
         runs.push("burst_miss_pct", "%", bl);
-        runs.push("burst_excess_pp", "pp", bl - base.miss_pct());
+        runs.push("burst_excess_pp", "pp", bl - bq);
+        runs.push("burst_over_empty_loop_pp", "pp", bl - base.miss_pct());
         runs.push(
             "burst_req_per_s",
             "1/s",
@@ -553,15 +589,18 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
         runs.push("create_p99_us", "µs", creates.latency_us.p99);
         detail.push(json!({
             "burst": burst, "reads": reads, "creates": creates,
-            "quiet_cpu_by_thread_pct": quiet.cpu_by_thread,
-            "burst_cpu_by_thread_pct": loaded.cpu_by_thread,
+            "quiet": {"steps": quiet.0, "misses": quiet.1},
+            "loaded": {"steps": loaded.0, "misses": loaded.1},
+            "slices": API_SLICES,
+            "quiet_cpu_by_thread_pct": quiet_cpu,
+            "burst_cpu_by_thread_pct": burst_cpu,
         }));
         server.stop();
     }
     for f in runs.figures("api") {
         let f = if f.metric == "burst_excess_pp" {
             let ok = f.median <= MISS_GOAL_PP;
-            f.goal(format!("misses ≤ baseline + {MISS_GOAL_PP} pp"), ok)
+            f.goal(format!("misses ≤ quiet windows + {MISS_GOAL_PP} pp"), ok)
         } else {
             f
         };
