@@ -40,7 +40,10 @@
 //!   session (cumulative since its start); the server's CPU from `/proc/<pid>/stat`, per
 //!   session after the idle server's own; CPU by thread in the JSON detail. The goal:
 //!   misses ≤ the empty loop's + 0.05 percentage points. `--search` doubles N from
-//!   `--from` until a point fails, then bisects to `--step`.
+//!   `--from` until a point fails, then bisects to `--step`; a point whose runs fall on
+//!   both sides of the goal is run again and judged on the median of every run (one host
+//!   stall is the goal's whole allowance). Every window also records the time the host
+//!   stole from the CPUs (`host_steal_ms`, [`host`]), beside the misses.
 //! - `latency` ([`scenarios::latency`]): one session, one WebSocket client (1000
 //!   batches/s, decimation 1) and one zenoh subscriber, each in its own child process
 //!   (`pendulab-bench client …`); latency is receive time − the frame's `ns` stamp (see
@@ -72,6 +75,7 @@
 //! # Layout
 //! - [`report`]: figures (median, min, max), the machine, the table and the JSON.
 //! - [`pace`]: the empty-loop baseline and percentiles.
+//! - [`host`]: the time the hypervisor steals from each CPU.
 //! - [`core`]: the numerical core and its naive twins.
 //! - [`server`]: one real server process: start, REST, `/proc` figures, stop.
 //! - [`client`]: the child-process clients (WebSocket, zenoh, HTTP load).
@@ -79,6 +83,7 @@
 
 pub mod client;
 pub mod core;
+pub mod host;
 pub mod pace;
 pub mod report;
 pub mod scenarios;

@@ -44,6 +44,8 @@ pub struct Baseline {
     pub period_us: Pct,
     /// Whether the thread got SCHED_FIFO.
     pub fifo: bool,
+    /// What the host stole from all CPUs meanwhile (ms; see [`crate::host`]).
+    pub steal_ms: f64,
 }
 
 impl Baseline {
@@ -92,6 +94,7 @@ pub fn empty_loop(seconds: f64, priority: u8, spin_margin: Duration) -> Baseline
                 misses,
                 period_us: percentiles(&mut periods),
                 fifo,
+                steal_ms: 0.0,
             }
         });
     match handle {

@@ -120,8 +120,9 @@ pub struct Machine {
     pub load_start: [f64; 3],
     /// `/proc/loadavg` at the end.
     pub load_end: [f64; 3],
-    /// Whether the bench's own baseline thread got SCHED_FIFO.
-    pub fifo_granted: bool,
+    /// Whether the bench's own baseline thread got SCHED_FIFO (`None`: no baseline ran,
+    /// as in `soak` and `core`).
+    pub fifo_granted: Option<bool>,
     /// What the server reported under `/healthz` → `rt` (the last server started).
     pub server_rt: Value,
     /// `kernel.sched_rt_runtime_us` (RT throttling; -1: off).
@@ -167,7 +168,7 @@ impl Machine {
             kernel,
             load_start: load_average(),
             load_end: [0.0; 3],
-            fifo_granted: false,
+            fifo_granted: None,
             server_rt: Value::Null,
             sched_rt_runtime_us,
             started_unix_s: std::time::SystemTime::now()
@@ -218,7 +219,11 @@ impl Report {
             m.load_end[0],
             m.load_end[1],
             m.load_end[2],
-            if m.fifo_granted { "yes" } else { "no" },
+            match m.fifo_granted {
+                Some(true) => "yes",
+                Some(false) => "no",
+                None => "not run",
+            },
             m.server_rt
         );
         let w = self

@@ -8,12 +8,16 @@ use std::time::{Duration, Instant};
 use serde_json::{json, Value};
 
 use crate::client::{ApiReport, ChildClient, ClientReport};
+use crate::host;
 use crate::pace::{empty_loop, Baseline};
 use crate::report::{Figure, Report, Runs};
 use crate::server::Server;
 
 /// Extra percentage points of misses a loaded server may show over the empty loop.
 pub const MISS_GOAL_PP: f64 = 0.05;
+
+/// The server's default `--max-sessions`.
+const DEFAULT_MAX_SESSIONS: usize = 256;
 
 /// What every scenario needs.
 #[derive(Debug, Clone)]
@@ -32,14 +36,27 @@ pub struct Ctx {
 
 impl Ctx {
     fn server(&self, report: &mut Report) -> anyhow::Result<Server> {
-        let s = Server::start(&self.server_bin, &self.server_args)?;
+        self.server_for(0, report)
+    }
+
+    /// A server that admits `sessions` sessions (its default cap is 256), unless
+    /// `--server-arg` sets the cap itself.
+    fn server_for(&self, sessions: usize, report: &mut Report) -> anyhow::Result<Server> {
+        let mut args = self.server_args.clone();
+        if sessions > DEFAULT_MAX_SESSIONS && !args.iter().any(|a| a.starts_with("--max-sessions"))
+        {
+            args.push(format!("--max-sessions={sessions}"));
+        }
+        let s = Server::start(&self.server_bin, &args)?;
         report.machine.server_rt = s.rt.clone();
         Ok(s)
     }
 
     fn baseline(&self, server: &Server, report: &mut Report) -> Baseline {
-        let b = empty_loop(self.seconds, server.fifo_priority(), self.spin_margin);
-        report.machine.fifo_granted |= b.fifo;
+        let steal0 = host::steal_ms();
+        let mut b = empty_loop(self.seconds, server.fifo_priority(), self.spin_margin);
+        b.steal_ms = host::steal_delta(&steal0, &host::steal_ms()).iter().sum();
+        report.machine.fifo_granted = Some(report.machine.fifo_granted.unwrap_or(false) | b.fifo);
         b
     }
 }
@@ -67,6 +84,15 @@ struct Window {
     elapsed_s: f64,
     last: Vec<Value>,
     cpu_by_thread: Value,
+    /// What the host stole from each CPU over the window (ms).
+    steal_ms: Vec<f64>,
+}
+
+impl Window {
+    /// What the host stole from all CPUs over the window (ms).
+    fn steal(&self) -> f64 {
+        self.steal_ms.iter().sum()
+    }
 }
 
 fn window(server: &Server, ids: &[String], seconds: f64) -> anyhow::Result<Window> {
@@ -75,9 +101,11 @@ fn window(server: &Server, ids: &[String], seconds: f64) -> anyhow::Result<Windo
         .map(|id| server.stats(id).map(|v| snap(&v)))
         .collect::<anyhow::Result<_>>()?;
     let threads0 = server.cpu_by_thread();
+    let steal0 = host::steal_ms();
     let (cpu0, t0) = (server.cpu_s(), Instant::now());
     std::thread::sleep(Duration::from_secs_f64(seconds));
     let (cpu1, elapsed) = (server.cpu_s(), t0.elapsed().as_secs_f64());
+    let steal_ms = host::steal_delta(&steal0, &host::steal_ms());
     let threads1 = server.cpu_by_thread();
     let last: Vec<Value> = ids
         .iter()
@@ -103,6 +131,7 @@ fn window(server: &Server, ids: &[String], seconds: f64) -> anyhow::Result<Windo
         elapsed_s: elapsed,
         last,
         cpu_by_thread: Value::Object(by_thread),
+        steal_ms,
     })
 }
 
@@ -136,7 +165,7 @@ fn sessions_run(
     runs: &mut Runs,
     report: &mut Report,
 ) -> anyhow::Result<Value> {
-    let server = ctx.server(report)?;
+    let server = ctx.server_for(n, report)?;
     let idle0 = server.cpu_s();
     let t0 = Instant::now();
     let base = ctx.baseline(&server, report);
@@ -154,6 +183,8 @@ fn sessions_run(
     runs.push("miss_pct", "%", miss);
     runs.push("baseline_miss_pct", "%", base.miss_pct());
     runs.push("excess_pp", "pp", miss - base.miss_pct());
+    runs.push("host_steal_ms", "ms", w.steal());
+    runs.push("baseline_host_steal_ms", "ms", base.steal_ms);
     runs.push("period_p50_us", "µs", worst(&w.last, "p50"));
     runs.push("period_p99_us", "µs", worst(&w.last, "p99"));
     runs.push("period_max_us", "µs", worst(&w.last, "max"));
@@ -208,7 +239,8 @@ pub fn sessions(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<bool
 }
 
 /// `sessions --search`: the largest N whose misses stay within the goal: doubling from
-/// `from` until a point fails (or `max`), then bisecting to `step` sessions.
+/// `from` until a point fails (or `max`), then bisecting to `step` sessions. A point whose
+/// runs fall on both sides of the goal is measured again, judged on all its runs.
 pub fn search(
     ctx: &Ctx,
     from: usize,
@@ -218,21 +250,35 @@ pub fn search(
 ) -> anyhow::Result<usize> {
     let mut tried = Vec::new();
     let mut probe = |n: usize, report: &mut Report| -> anyhow::Result<bool> {
-        let mut sub = Report::new();
-        sub.machine = report.machine.clone();
-        let ok = sessions(ctx, n, &mut sub)?;
-        report.machine = sub.machine;
-        let excess = sub
-            .figures
-            .iter()
-            .find(|f| f.metric == "excess_pp")
-            .map(|f| f.median)
-            .unwrap_or(f64::NAN);
+        let mut runs = Vec::new();
+        let mut sets = 0;
+        // One host stall is the goal's size, so a point whose runs straddle the goal is
+        // measured once more and judged on the median of both sets (either way: a lucky
+        // pass is re-measured as much as an unlucky failure).
+        while sets < 2 {
+            let mut sub = Report::new();
+            sub.machine = report.machine.clone();
+            sessions(ctx, n, &mut sub)?;
+            report.machine = sub.machine;
+            runs.extend(
+                sub.figures
+                    .iter()
+                    .filter(|f| f.metric == "excess_pp")
+                    .flat_map(|f| f.runs.iter().copied()),
+            );
+            sets += 1;
+            if !straddles(&runs, MISS_GOAL_PP) {
+                break;
+            }
+        }
+        let excess = crate::report::median(&runs);
+        let ok = excess <= MISS_GOAL_PP;
         eprintln!(
-            "search: N={n} excess {excess:+.3} pp → {}",
+            "search: N={n} excess {excess:+.3} pp over {} runs → {}",
+            runs.len(),
             if ok { "ok" } else { "over" }
         );
-        tried.push(json!({"n": n, "excess_pp": excess, "ok": ok}));
+        tried.push(json!({"n": n, "excess_pp": excess, "runs": runs, "ok": ok}));
         Ok(ok)
     };
     let (mut good, mut bad) = (0usize, None::<usize>);
@@ -274,6 +320,11 @@ pub fn search(
         .detail
         .insert("sessions --search".into(), Value::Array(tried));
     Ok(good)
+}
+
+/// Whether some of `runs` are within `goal` and some over it.
+fn straddles(runs: &[f64], goal: f64) -> bool {
+    runs.iter().any(|&r| r <= goal) && runs.iter().any(|&r| r > goal)
 }
 
 fn ws_url(server: &Server, id: &str, query: &str) -> String {
@@ -392,12 +443,14 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
         let server = ctx.server(report)?;
         let base = ctx.baseline(&server, report);
         let quiet_id = server.create_session(ctx.seconds, 1)?;
+        let steal0 = host::steal_ms();
         server.start_session(&quiet_id)?;
         let quiet = wait_ended(
             &server,
             &quiet_id,
             Duration::from_secs_f64(ctx.seconds + 30.0),
         )?;
+        let quiet_steal: f64 = host::steal_delta(&steal0, &host::steal_ms()).iter().sum();
         let id = server.create_session(ctx.seconds, 2)?;
         let limit = ctx.seconds + 60.0;
         let url = ws_url(
@@ -408,8 +461,10 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
         let ws = ws_child(&server, &[url], n, limit)?;
         let z = zenoh_child(&server, &id, n, limit)?;
         std::thread::sleep(Duration::from_millis(1_000));
+        let steal0 = host::steal_ms();
         server.start_session(&id)?;
         let loaded = wait_ended(&server, &id, Duration::from_secs_f64(limit))?;
+        let loaded_steal: f64 = host::steal_delta(&steal0, &host::steal_ms()).iter().sum();
         let ws: ClientReport = ws.finish()?;
         let z: ClientReport = z.finish()?;
         let steps = loaded["steps"].as_u64().unwrap_or(0);
@@ -419,6 +474,8 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
         runs.push("loaded_miss_pct", "%", pct(l.misses, l.steps));
         runs.push("baseline_miss_pct", "%", base.miss_pct());
         runs.push("miss_ratio", "×", l.misses as f64 / q.misses.max(1) as f64);
+        runs.push("quiet_host_steal_ms", "ms", quiet_steal);
+        runs.push("loaded_host_steal_ms", "ms", loaded_steal);
         // The ratio is noise below a few tens of misses: the difference says the same
         // in percentage points.
         runs.push(
@@ -514,12 +571,14 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
         let ids = start_sessions(&server, 20, 2.0 * ctx.seconds + 20.0 + API_SLICES as f64)?;
         std::thread::sleep(Duration::from_secs(1));
         let (mut quiet, mut loaded) = ((0u64, 0u64), (0u64, 0u64));
+        let (mut quiet_steal, mut burst_steal) = (0.0, 0.0);
         let mut bursts = Vec::new();
         let mut quiet_cpu = Value::Null;
         let mut burst_cpu = Value::Null;
         for _ in 0..API_SLICES {
             let q = window(&server, &ids, slice)?;
             quiet = (quiet.0 + q.steps, quiet.1 + q.misses);
+            quiet_steal += q.steal();
             quiet_cpu = q.cpu_by_thread;
             // The child runs a little longer than the window on both sides, so the window
             // sees only burst.
@@ -536,6 +595,7 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
             std::thread::sleep(Duration::from_secs_f64(lead));
             let l = window(&server, &ids, slice)?;
             loaded = (loaded.0 + l.steps, loaded.1 + l.misses);
+            burst_steal += l.steal();
             burst_cpu = l.cpu_by_thread;
             bursts.push(child.finish::<ApiReport>()?);
         }
@@ -567,6 +627,8 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
         runs.push("burst_miss_pct", "%", bl);
         runs.push("burst_excess_pp", "pp", bl - bq);
         runs.push("burst_over_empty_loop_pp", "pp", bl - base.miss_pct());
+        runs.push("quiet_host_steal_ms", "ms", quiet_steal);
+        runs.push("burst_host_steal_ms", "ms", burst_steal);
         runs.push(
             "burst_req_per_s",
             "1/s",

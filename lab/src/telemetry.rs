@@ -446,6 +446,11 @@ impl Subscriber {
         self.shared.opts
     }
 
+    /// Whether this subscription's frames are on (see [`FramesSwitch`]).
+    pub fn frames_on(&self) -> bool {
+        self.shared.frames.load(Ordering::Relaxed)
+    }
+
     /// The switch that turns this subscription's frames on or off.
     pub fn frames_switch(&self) -> FramesSwitch {
         FramesSwitch {

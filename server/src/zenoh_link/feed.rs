@@ -53,9 +53,9 @@ impl Feed {
     }
 
     /// The next message (`None` for one that could not be serialized, or a frames message
-    /// nobody on zenoh subscribes to: `frames_wanted` false); pending forever once the hub
-    /// has closed.
-    pub async fn next(&mut self, frames_wanted: bool) -> Option<Out> {
+    /// that came after the switch went off: nobody on zenoh subscribes to it); pending
+    /// forever once the hub has closed.
+    pub async fn next(&mut self) -> Option<Out> {
         let Some(sub) = self.sub.as_mut() else {
             return std::future::pending().await;
         };
@@ -64,7 +64,7 @@ impl Feed {
             return None;
         };
         let is_frames = !matches!(msg, TelemetryMsg::Event(_));
-        if is_frames && !frames_wanted {
+        if is_frames && !sub.frames_on() {
             // The hub stops making frames for this feed once its switch is off; these
             // are the few made before it was (serializing them would be for nobody).
             return None;

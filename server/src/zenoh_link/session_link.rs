@@ -8,7 +8,6 @@
 //! is dropped, never blocks zenoh's receive thread); the task does the work, and a child
 //! task it owns applies the commands.
 
-use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -90,13 +89,10 @@ async fn serve(
     }
     // Whether any subscriber matches …/telemetry: the listener is declared before the
     // first read, so no change between the two is lost.
-    let watched = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let w = watched.clone();
     let f = frames.clone();
     telemetry
         .matching_listener()
         .callback(move |status| {
-            w.store(status.matching(), Ordering::Relaxed);
             if let Some(f) = &f {
                 f.set(status.matching());
             }
@@ -106,7 +102,6 @@ async fn serve(
         .map_err(zerr("declaring the telemetry matching listener"))?;
     if let Ok(status) = telemetry.matching_status().await {
         if status.matching() {
-            watched.store(true, Ordering::Relaxed);
             if let Some(f) = &frames {
                 f.set(true);
             }
@@ -199,7 +194,7 @@ async fn serve(
     loop {
         tokio::select! {
             _ = &mut stopped => break,
-            msg = feed.next(watched.load(Ordering::Relaxed)) => {
+            msg = feed.next() => {
                 let Some(out) = msg else { continue };
                 let publisher = if out.is_frames { &telemetry } else { &events };
                 if let Err(e) = publisher.put(out.json).await {

@@ -47,6 +47,13 @@ fn bench_sessions_and_core_write_a_report() {
         .unwrap();
     assert!((0.0..=100.0).contains(&miss), "{miss}");
     assert!(figure(&report, "sessions N=2", "excess_pp")["ok"].is_boolean());
+    // The host's steal beside the misses: a count of ms, never negative.
+    for metric in ["host_steal_ms", "baseline_host_steal_ms"] {
+        let steal = figure(&report, "sessions N=2", metric)["median"]
+            .as_f64()
+            .unwrap();
+        assert!(steal >= 0.0 && steal.is_finite(), "{metric} {steal}");
+    }
     assert!(
         figure(&report, "sessions N=2", "period_p50_us")["median"]
             .as_f64()
@@ -63,6 +70,8 @@ fn bench_sessions_and_core_write_a_report() {
         .unwrap();
     assert!(st.success(), "pendulab-bench core: {st}");
     let report: Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    // core runs no empty loop: whether it got FIFO is not known, not false.
+    assert!(report["machine"]["fifo_granted"].is_null(), "{report:#}");
     for metric in ["lqg_ratio", "dare_ratio", "linearize_zoh_ratio"] {
         let r = figure(&report, "core", metric)["median"].as_f64().unwrap();
         assert!(r.is_finite() && r > 0.0, "{metric} {r}");
