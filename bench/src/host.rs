@@ -38,6 +38,21 @@ pub fn steal_delta(before: &[f64], after: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// A stopwatch of the host's steal: what it took from all CPUs since [`Steal::start`].
+pub struct Steal(Vec<f64>);
+
+impl Steal {
+    /// Reads the steal so far.
+    pub fn start() -> Steal {
+        Steal(steal_ms())
+    }
+
+    /// Steal since the start, summed over the CPUs (ms).
+    pub fn total_ms(&self) -> f64 {
+        steal_delta(&self.0, &steal_ms()).iter().sum()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

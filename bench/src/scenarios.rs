@@ -53,9 +53,9 @@ impl Ctx {
     }
 
     fn baseline(&self, server: &Server, report: &mut Report) -> Baseline {
-        let steal0 = host::steal_ms();
+        let steal = host::Steal::start();
         let mut b = empty_loop(self.seconds, server.fifo_priority(), self.spin_margin);
-        b.steal_ms = host::steal_delta(&steal0, &host::steal_ms()).iter().sum();
+        b.steal_ms = steal.total_ms();
         report.machine.fifo_granted = Some(report.machine.fifo_granted.unwrap_or(false) | b.fifo);
         b
     }
@@ -84,15 +84,8 @@ struct Window {
     elapsed_s: f64,
     last: Vec<Value>,
     cpu_by_thread: Value,
-    /// What the host stole from each CPU over the window (ms).
-    steal_ms: Vec<f64>,
-}
-
-impl Window {
     /// What the host stole from all CPUs over the window (ms).
-    fn steal(&self) -> f64 {
-        self.steal_ms.iter().sum()
-    }
+    steal_ms: f64,
 }
 
 fn window(server: &Server, ids: &[String], seconds: f64) -> anyhow::Result<Window> {
@@ -101,11 +94,11 @@ fn window(server: &Server, ids: &[String], seconds: f64) -> anyhow::Result<Windo
         .map(|id| server.stats(id).map(|v| snap(&v)))
         .collect::<anyhow::Result<_>>()?;
     let threads0 = server.cpu_by_thread();
-    let steal0 = host::steal_ms();
+    let steal = host::Steal::start();
     let (cpu0, t0) = (server.cpu_s(), Instant::now());
     std::thread::sleep(Duration::from_secs_f64(seconds));
     let (cpu1, elapsed) = (server.cpu_s(), t0.elapsed().as_secs_f64());
-    let steal_ms = host::steal_delta(&steal0, &host::steal_ms());
+    let steal_ms = steal.total_ms();
     let threads1 = server.cpu_by_thread();
     let last: Vec<Value> = ids
         .iter()
@@ -183,7 +176,7 @@ fn sessions_run(
     runs.push("miss_pct", "%", miss);
     runs.push("baseline_miss_pct", "%", base.miss_pct());
     runs.push("excess_pp", "pp", miss - base.miss_pct());
-    runs.push("host_steal_ms", "ms", w.steal());
+    runs.push("host_steal_ms", "ms", w.steal_ms);
     runs.push("baseline_host_steal_ms", "ms", base.steal_ms);
     runs.push("period_p50_us", "µs", worst(&w.last, "p50"));
     runs.push("period_p99_us", "µs", worst(&w.last, "p99"));
@@ -443,14 +436,14 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
         let server = ctx.server(report)?;
         let base = ctx.baseline(&server, report);
         let quiet_id = server.create_session(ctx.seconds, 1)?;
-        let steal0 = host::steal_ms();
+        let steal = host::Steal::start();
         server.start_session(&quiet_id)?;
         let quiet = wait_ended(
             &server,
             &quiet_id,
             Duration::from_secs_f64(ctx.seconds + 30.0),
         )?;
-        let quiet_steal: f64 = host::steal_delta(&steal0, &host::steal_ms()).iter().sum();
+        let quiet_steal = steal.total_ms();
         let id = server.create_session(ctx.seconds, 2)?;
         let limit = ctx.seconds + 60.0;
         let url = ws_url(
@@ -461,10 +454,10 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
         let ws = ws_child(&server, &[url], n, limit)?;
         let z = zenoh_child(&server, &id, n, limit)?;
         std::thread::sleep(Duration::from_millis(1_000));
-        let steal0 = host::steal_ms();
+        let steal = host::Steal::start();
         server.start_session(&id)?;
         let loaded = wait_ended(&server, &id, Duration::from_secs_f64(limit))?;
-        let loaded_steal: f64 = host::steal_delta(&steal0, &host::steal_ms()).iter().sum();
+        let loaded_steal = steal.total_ms();
         let ws: ClientReport = ws.finish()?;
         let z: ClientReport = z.finish()?;
         let steps = loaded["steps"].as_u64().unwrap_or(0);
@@ -578,7 +571,7 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
         for _ in 0..API_SLICES {
             let q = window(&server, &ids, slice)?;
             quiet = (quiet.0 + q.steps, quiet.1 + q.misses);
-            quiet_steal += q.steal();
+            quiet_steal += q.steal_ms;
             quiet_cpu = q.cpu_by_thread;
             // The child runs a little longer than the window on both sides, so the window
             // sees only burst.
@@ -595,7 +588,7 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
             std::thread::sleep(Duration::from_secs_f64(lead));
             let l = window(&server, &ids, slice)?;
             loaded = (loaded.0 + l.steps, loaded.1 + l.misses);
-            burst_steal += l.steal();
+            burst_steal += l.steal_ms;
             burst_cpu = l.cpu_by_thread;
             bursts.push(child.finish::<ApiReport>()?);
         }
