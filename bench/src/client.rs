@@ -15,7 +15,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context as _};
-use pendulab_protocol::telemetry::TelemetryMsg;
+use pendulab_protocol::telemetry::EventKind;
 use serde::{Deserialize, Serialize};
 
 use crate::pace::{percentiles, Pct};
@@ -76,15 +76,59 @@ fn now_unix_ns() -> u64 {
         .unwrap_or(0)
 }
 
+/// What a bench client reads of a telemetry message ([`pendulab_protocol::telemetry::TelemetryMsg`]):
+/// the parts it checks, the rest skipped unparsed. The clients share the server's two
+/// cores here, so what they spend decoding is taken from the machine under test; a
+/// dashboard elsewhere decodes on its own.
+#[derive(Deserialize)]
+struct Wire {
+    #[serde(rename = "type")]
+    kind: WireKind,
+    /// frames: when the loop produced the last sample.
+    #[serde(default)]
+    ns: u64,
+    #[serde(default)]
+    k0: u64,
+    #[serde(default)]
+    samples: Vec<WireSample>,
+    /// dropped: how many.
+    #[serde(default)]
+    count: u64,
+    event: Option<EventKind>,
+}
+
+#[derive(Deserialize, PartialEq, Debug)]
+#[serde(rename_all = "snake_case")]
+enum WireKind {
+    Frames,
+    Event,
+    Dropped,
+    /// Replies (`subscribed`, `error`): not telemetry.
+    #[serde(other)]
+    Other,
+}
+
+#[derive(Deserialize)]
+struct WireSample {
+    k: Option<u64>,
+}
+
 impl Tracker {
-    fn message(&mut self, msg: &TelemetryMsg, recv_ns: u64) {
-        match msg {
-            TelemetryMsg::Frames(f) => {
+    /// Reads one message's text; anything that is not telemetry is skipped.
+    fn text(&mut self, text: &[u8], recv_ns: u64) {
+        if let Ok(msg) = serde_json::from_slice::<Wire>(text) {
+            self.message(&msg, recv_ns);
+        }
+    }
+
+    fn message(&mut self, msg: &Wire, recv_ns: u64) {
+        match msg.kind {
+            WireKind::Frames => {
                 self.seen.msgs += 1;
                 self.latencies
-                    .push(recv_ns.saturating_sub(f.ns) as f64 / 1_000.0);
-                for (i, s) in f.samples.iter().enumerate() {
-                    let k = s.k.unwrap_or(f.k0 + i as u64);
+                    .push(recv_ns.saturating_sub(msg.ns) as f64 / 1_000.0);
+                for (i, s) in msg.samples.iter().enumerate() {
+                    let k = s.k.unwrap_or(msg.k0 + i as u64);
                     if let Some(last) = self.seen.last_k {
                         if k != last + 1 {
                             self.seen.gaps += 1;
@@ -96,13 +140,16 @@ impl Tracker {
                     self.seen.samples += 1;
                 }
             }
-            TelemetryMsg::Dropped(d) => self.seen.dropped += d.count,
-            TelemetryMsg::Event(e) => {
-                use pendulab_protocol::telemetry::EventKind;
-                if matches!(e.event, EventKind::RunEnded | EventKind::SessionClosed) {
+            WireKind::Dropped => self.seen.dropped += msg.count,
+            WireKind::Event => {
+                if matches!(
+                    msg.event,
+                    Some(EventKind::RunEnded | EventKind::SessionClosed)
+                ) {
                     self.seen.ended = true;
                 }
             }
+            WireKind::Other => {}
         }
     }
 }
@@ -140,7 +187,10 @@ pub fn run_ws(
         let mut req = url.as_str().into_client_request()?;
         req.headers_mut()
             .insert("Authorization", format!("Bearer {token}").parse()?);
-        match tungstenite::connect(req) {
+        // tungstenite zero-fills its free read buffer before every read (128 KiB by
+        // default): at 50 messages/s on 100 sockets that is the clients' largest cost.
+        let config = tungstenite::protocol::WebSocketConfig::default().read_buffer_size(4096);
+        match tungstenite::client::connect_with_config(req, Some(config), 3) {
             Ok((ws, _)) => sockets.push(ws),
             Err(e) => errors.push(format!("connect: {e}")),
         }
@@ -163,13 +213,10 @@ pub fn run_ws(
                 match ws.read() {
                     Ok(tungstenite::Message::Text(text)) => {
                         let recv = now_unix_ns();
-                        // Replies (`subscribed`) are not telemetry; skip them.
-                        if let Ok(msg) = serde_json::from_str::<TelemetryMsg>(text.as_str()) {
-                            if let Ok(mut t) = t.lock() {
-                                t.message(&msg, recv);
-                                if t.seen.ended {
-                                    break;
-                                }
+                        if let Ok(mut t) = t.lock() {
+                            t.text(text.as_bytes(), recv);
+                            if t.seen.ended {
+                                break;
                             }
                         }
                     }
@@ -244,10 +291,8 @@ pub fn run_zenoh(
                 .callback(move |sample| {
                     let recv = now_unix_ns();
                     let bytes = sample.payload().to_bytes();
-                    if let Ok(msg) = serde_json::from_slice::<TelemetryMsg>(&bytes) {
-                        if let Ok(mut t) = t2.lock() {
-                            t.message(&msg, recv);
-                        }
+                    if let Ok(mut t) = t2.lock() {
+                        t.text(&bytes, recv);
                     }
                 })
                 .wait();
@@ -437,6 +482,11 @@ impl ChildClient {
         Ok(ChildClient { child, out })
     }
 
+    /// Its CPU time so far (user + system, s).
+    pub fn cpu_s(&self) -> f64 {
+        crate::server::proc_cpu_s(&format!("/proc/{}/stat", self.child.id()))
+    }
+
     /// Waits for its JSON report.
     pub fn finish<T: for<'de> Deserialize<'de>>(mut self) -> anyhow::Result<T> {
         let mut line = String::new();
@@ -452,5 +502,84 @@ impl Drop for ChildClient {
             let _ = self.child.kill();
             let _ = self.child.wait();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pendulab_protocol::telemetry::{
+        DroppedMsg, EventMsg, FrameSample, FramesMsg, ReplyMsg, TelemetryMsg,
+    };
+    use pendulab_protocol::{SessionState, SCHEMA_VERSION};
+
+    fn frames(seq: u64, ks: std::ops::Range<u64>, with_k: bool) -> String {
+        let samples = ks
+            .clone()
+            .map(|k| FrameSample {
+                k: with_k.then_some(k),
+                t: Some(k as f64 * 1e-3),
+                x: Some([0.1, -0.2, 1e-300, f64::MAX]),
+                x_hat: None,
+                y: None,
+                r: None,
+                u: Some(-1.0 / 3.0),
+                ns: Some(1_000 + k),
+            })
+            .collect();
+        serde_json::to_string(&TelemetryMsg::Frames(FramesMsg {
+            v: SCHEMA_VERSION,
+            seq,
+            session: "s1".into(),
+            run: "r1".into(),
+            t0: 0.0,
+            k0: ks.start,
+            ns: 5_000,
+            samples,
+        }))
+        .expect("json")
+    }
+
+    #[test]
+    fn the_lean_reader_sees_what_the_full_message_says() {
+        let mut t = Tracker::default();
+        let reply = serde_json::to_string(&ReplyMsg::Error {
+            v: SCHEMA_VERSION,
+            message: "not telemetry".into(),
+        })
+        .expect("json");
+        t.text(reply.as_bytes(), 0);
+        t.text(frames(0, 0..20, true).as_bytes(), 7_000);
+        // Without `k`, the samples count on from `k0`.
+        t.text(frames(1, 20..40, false).as_bytes(), 8_000);
+        assert!(t.seen.complete(), "{:?}", t.seen);
+        assert_eq!((t.seen.first_k, t.seen.last_k), (Some(0), Some(39)));
+        assert_eq!((t.seen.msgs, t.seen.samples), (2, 40));
+        assert_eq!(t.latencies, [2.0, 3.0], "receipt − ns, µs");
+        // A hole is a gap; a drop notice is counted; the end is seen.
+        t.text(frames(2, 41..45, true).as_bytes(), 9_000);
+        assert_eq!(t.seen.gaps, 1);
+        let dropped = TelemetryMsg::Dropped(DroppedMsg {
+            v: SCHEMA_VERSION,
+            seq: 3,
+            count: 4,
+        });
+        t.text(serde_json::to_string(&dropped).expect("json").as_bytes(), 0);
+        assert_eq!(t.seen.dropped, 4);
+        assert!(!t.seen.complete());
+        assert!(!t.seen.ended);
+        let ended = TelemetryMsg::Event(EventMsg {
+            v: SCHEMA_VERSION,
+            seq: 4,
+            session: "s1".into(),
+            event: EventKind::RunEnded,
+            run: Some("r1".into()),
+            state: SessionState::Finished,
+            reason: None,
+            steps: Some(45),
+            ns: 10_000,
+        });
+        t.text(serde_json::to_string(&ended).expect("json").as_bytes(), 0);
+        assert!(t.seen.ended);
     }
 }

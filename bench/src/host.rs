@@ -8,23 +8,45 @@
 /// on Linux; the kernel accumulates it in ns, so a difference is exact to one tick).
 /// Empty where `/proc/stat` is missing.
 pub fn steal_ms() -> Vec<f64> {
-    std::fs::read_to_string("/proc/stat")
-        .map(|t| parse_steal_ms(&t))
-        .unwrap_or_default()
+    cpu_times().into_iter().map(|c| c.steal_ms).collect()
 }
 
 /// USER_HZ: every Linux architecture pendulab runs on exports 100 ticks a second.
 const TICK_MS: f64 = 10.0;
 
-fn parse_steal_ms(stat: &str) -> Vec<f64> {
+/// One CPU's time so far (ms).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CpuTimes {
+    /// Idle or waiting for I/O. Measured exactly on a tickless kernel, where the busy
+    /// fields are sampled at the tick: a 1 kHz loop that sleeps between steps can be
+    /// asleep at every tick and look idle there.
+    pub idle_ms: f64,
+    /// Runnable but not run by the host.
+    pub steal_ms: f64,
+}
+
+/// Every CPU's times so far, from `/proc/stat` (empty where it is missing).
+pub fn cpu_times() -> Vec<CpuTimes> {
+    std::fs::read_to_string("/proc/stat")
+        .map(|t| parse_cpu_times(&t))
+        .unwrap_or_default()
+}
+
+fn parse_cpu_times(stat: &str) -> Vec<CpuTimes> {
     stat.lines()
         .filter(|l| l.starts_with("cpu") && l.as_bytes().get(3).is_some_and(u8::is_ascii_digit))
         .map(|l| {
-            l.split_whitespace()
-                .nth(8)
-                .and_then(|v| v.parse::<f64>().ok())
-                .unwrap_or(0.0)
-                * TICK_MS
+            let f: Vec<f64> = l
+                .split_whitespace()
+                .skip(1)
+                .map(|v| v.parse::<f64>().unwrap_or(0.0) * TICK_MS)
+                .collect();
+            let get = |i: usize| f.get(i).copied().unwrap_or(0.0);
+            // user nice system idle iowait irq softirq steal …
+            CpuTimes {
+                idle_ms: get(3) + get(4),
+                steal_ms: get(7),
+            }
         })
         .collect()
 }
@@ -38,18 +60,32 @@ pub fn steal_delta(before: &[f64], after: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-/// A stopwatch of the host's steal: what it took from all CPUs since [`Steal::start`].
-pub struct Steal(Vec<f64>);
+/// A stopwatch of the machine's CPUs: what the host stole from them, and how busy the
+/// guest kept them, since [`Steal::start`].
+pub struct Steal(Vec<CpuTimes>, std::time::Instant);
 
 impl Steal {
-    /// Reads the steal so far.
+    /// Reads the times so far.
     pub fn start() -> Steal {
-        Steal(steal_ms())
+        Steal(cpu_times(), std::time::Instant::now())
+    }
+
+    fn since(&self, f: impl Fn(&CpuTimes) -> f64) -> f64 {
+        let now: Vec<f64> = cpu_times().iter().map(&f).collect();
+        let then: Vec<f64> = self.0.iter().map(f).collect();
+        steal_delta(&then, &now).iter().sum()
     }
 
     /// Steal since the start, summed over the CPUs (ms).
     pub fn total_ms(&self) -> f64 {
-        steal_delta(&self.0, &steal_ms()).iter().sum()
+        self.since(|c| c.steal_ms)
+    }
+
+    /// The guest's busy time since the start, summed over the CPUs (ms): what was
+    /// neither idle nor stolen.
+    pub fn busy_ms(&self) -> f64 {
+        let wall_ms = 1e3 * self.1.elapsed().as_secs_f64() * self.0.len() as f64;
+        (wall_ms - self.since(|c| c.idle_ms) - self.total_ms()).max(0.0)
     }
 }
 
@@ -63,7 +99,12 @@ mod tests {
                     cpu0 1077 0 258 6279 13 0 7 3 0 0\n\
                     cpu1 1308 0 453 5798 81 0 12 4 0 0\n\
                     intr 1234 5 6\nctxt 999\n";
-        assert_eq!(parse_steal_ms(stat), vec![30.0, 40.0]);
+        let t = parse_cpu_times(stat);
+        let steal: Vec<f64> = t.iter().map(|c| c.steal_ms).collect();
+        assert_eq!(steal, vec![30.0, 40.0]);
+        // idle + iowait, ticks → ms
+        assert_eq!(t[0].idle_ms, (6279.0 + 13.0) * 10.0);
+        assert_eq!(t[1].idle_ms, (5798.0 + 81.0) * 10.0);
         assert_eq!(steal_delta(&[30.0, 40.0], &[50.0, 40.0]), vec![20.0, 0.0]);
     }
 

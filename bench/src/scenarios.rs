@@ -110,22 +110,78 @@ fn window(server: &Server, ids: &[String], seconds: f64) -> anyhow::Result<Windo
         steps += a.steps.saturating_sub(b.steps);
         misses += a.misses.saturating_sub(b.misses);
     }
-    let by_thread: serde_json::Map<String, Value> = threads1
-        .iter()
-        .map(|(name, c)| {
-            let pct = 100.0 * (c - threads0.get(name).copied().unwrap_or(0.0)) / elapsed;
-            (name.clone(), json!((pct * 10.0).round() / 10.0))
-        })
-        .collect();
     Ok(Window {
         steps,
         misses,
         cpu_s: cpu1 - cpu0,
         elapsed_s: elapsed,
         last,
-        cpu_by_thread: Value::Object(by_thread),
+        cpu_by_thread: thread_pct(&threads0, &threads1, elapsed),
         steal_ms,
     })
+}
+
+/// Each thread's CPU between two [`Server::cpu_by_thread`] readings, in % of one core.
+fn thread_pct(
+    before: &std::collections::BTreeMap<String, f64>,
+    after: &std::collections::BTreeMap<String, f64>,
+    elapsed_s: f64,
+) -> Value {
+    let by_thread: serde_json::Map<String, Value> = after
+        .iter()
+        .map(|(name, c)| {
+            let pct = 100.0 * (c - before.get(name).copied().unwrap_or(0.0)) / elapsed_s;
+            (name.clone(), json!((pct * 10.0).round() / 10.0))
+        })
+        .collect();
+    Value::Object(by_thread)
+}
+
+/// Where the machine's CPU went over one stretch of a run: the server (by thread), the
+/// client processes, the whole guest, and what the host stole.
+struct CpuWatch {
+    t0: Instant,
+    server0: f64,
+    threads0: std::collections::BTreeMap<String, f64>,
+    clients0: Vec<f64>,
+    host: host::Steal,
+}
+
+/// [`CpuWatch`]'s reading, in % of one core (ms for the steal).
+struct CpuSpent {
+    server_pct: f64,
+    by_thread: Value,
+    clients_pct: Vec<f64>,
+    guest_busy_pct: f64,
+    steal_ms: f64,
+}
+
+impl CpuWatch {
+    fn start(server: &Server, clients: &[&ChildClient]) -> CpuWatch {
+        CpuWatch {
+            t0: Instant::now(),
+            server0: server.cpu_s(),
+            threads0: server.cpu_by_thread(),
+            clients0: clients.iter().map(|c| c.cpu_s()).collect(),
+            host: host::Steal::start(),
+        }
+    }
+
+    fn stop(&self, server: &Server, clients: &[&ChildClient]) -> CpuSpent {
+        let elapsed = self.t0.elapsed().as_secs_f64().max(1e-9);
+        let pct = |s: f64| 100.0 * s / elapsed;
+        CpuSpent {
+            server_pct: pct(server.cpu_s() - self.server0),
+            by_thread: thread_pct(&self.threads0, &server.cpu_by_thread(), elapsed),
+            clients_pct: clients
+                .iter()
+                .zip(&self.clients0)
+                .map(|(c, c0)| pct(c.cpu_s() - c0))
+                .collect(),
+            guest_busy_pct: self.host.busy_ms() / (10.0 * elapsed),
+            steal_ms: self.host.total_ms(),
+        }
+    }
 }
 
 fn pct(misses: u64, steps: u64) -> f64 {
@@ -436,14 +492,14 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
         let server = ctx.server(report)?;
         let base = ctx.baseline(&server, report);
         let quiet_id = server.create_session(ctx.seconds, 1)?;
-        let steal = host::Steal::start();
+        let watch = CpuWatch::start(&server, &[]);
         server.start_session(&quiet_id)?;
         let quiet = wait_ended(
             &server,
             &quiet_id,
             Duration::from_secs_f64(ctx.seconds + 30.0),
         )?;
-        let quiet_steal = steal.total_ms();
+        let quiet_cpu = watch.stop(&server, &[]);
         let id = server.create_session(ctx.seconds, 2)?;
         let limit = ctx.seconds + 60.0;
         let url = ws_url(
@@ -454,10 +510,10 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
         let ws = ws_child(&server, &[url], n, limit)?;
         let z = zenoh_child(&server, &id, n, limit)?;
         std::thread::sleep(Duration::from_millis(1_000));
-        let steal = host::Steal::start();
+        let watch = CpuWatch::start(&server, &[&ws, &z]);
         server.start_session(&id)?;
         let loaded = wait_ended(&server, &id, Duration::from_secs_f64(limit))?;
-        let loaded_steal = steal.total_ms();
+        let loaded_cpu = watch.stop(&server, &[&ws, &z]);
         let ws: ClientReport = ws.finish()?;
         let z: ClientReport = z.finish()?;
         let steps = loaded["steps"].as_u64().unwrap_or(0);
@@ -467,8 +523,18 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
         runs.push("loaded_miss_pct", "%", pct(l.misses, l.steps));
         runs.push("baseline_miss_pct", "%", base.miss_pct());
         runs.push("miss_ratio", "×", l.misses as f64 / q.misses.max(1) as f64);
-        runs.push("quiet_host_steal_ms", "ms", quiet_steal);
-        runs.push("loaded_host_steal_ms", "ms", loaded_steal);
+        runs.push("quiet_host_steal_ms", "ms", quiet_cpu.steal_ms);
+        runs.push("loaded_host_steal_ms", "ms", loaded_cpu.steal_ms);
+        runs.push("quiet_server_cpu_pct", "%", quiet_cpu.server_pct);
+        runs.push("loaded_server_cpu_pct", "%", loaded_cpu.server_pct);
+        runs.push("loaded_ws_clients_cpu_pct", "%", loaded_cpu.clients_pct[0]);
+        runs.push(
+            "loaded_zenoh_clients_cpu_pct",
+            "%",
+            loaded_cpu.clients_pct[1],
+        );
+        runs.push("quiet_guest_busy_pct", "%", quiet_cpu.guest_busy_pct);
+        runs.push("loaded_guest_busy_pct", "%", loaded_cpu.guest_busy_pct);
         // The ratio is noise below a few tens of misses: the difference says the same
         // in percentage points.
         runs.push(
@@ -496,6 +562,8 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
             "ws_errors": ws.errors, "zenoh_errors": z.errors,
             "ws_dropped": ws.clients.iter().map(|c| c.dropped).sum::<u64>(),
             "zenoh_gaps": z.clients.iter().map(|c| c.gaps).sum::<u64>(),
+            "quiet_cpu_by_thread_pct": quiet_cpu.by_thread,
+            "loaded_cpu_by_thread_pct": loaded_cpu.by_thread,
         }));
         server.stop();
     }

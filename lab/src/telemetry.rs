@@ -6,10 +6,16 @@
 //!                                   │ full: the batch is dropped, counted in queue_drops
 //!                                   ▼
 //!                 hub task (one per session, async) ── decimate, pick fields, batch
-//!                                   │ per subscriber
+//!                                   │ once per set of options (FramesKey)
 //!                                   ▼
 //!              subscriber queue (bounded, drop-oldest, drop counter) ──▶ Subscriber::recv
 //! ```
+//!
+//! Subscribers that ask for the same rate, decimation and fields get the same messages:
+//! the hub builds each once and queues it to all of them behind an `Arc`, and its JSON is
+//! made once, by the first subscriber that asks ([`Outgoing::to_json`]), with each
+//! subscriber's own `seq` written into the text. A class of 100 browsers on one session
+//! costs one encoding per message, not 100.
 //!
 //! The loop never waits: it copies each sample into a fixed array ([`TapBatch`], no heap
 //! allocation) and hands the array over with `try_send` every few samples — as often as
@@ -24,8 +30,9 @@
 //! subscriber's `recv` then returns `None` after a final `session_closed` event.
 
 use std::collections::VecDeque;
+use std::fmt::Write as _;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 use pendulab_protocol::telemetry::{DroppedMsg, EventKind, EventMsg, FrameSample, FramesMsg};
@@ -129,21 +136,144 @@ impl Default for StreamBudget {
     }
 }
 
-/// The memory a queued message holds (its heap parts included).
-fn msg_cost(msg: &TelemetryMsg) -> usize {
+/// The memory a queued message holds (its heap parts included). A frames message shared
+/// by several subscribers is counted in full for each: the budget bounds memory from
+/// above, whoever else holds the message.
+fn msg_cost(msg: &Queued) -> usize {
     let base = std::mem::size_of::<TelemetryMsg>();
+    let frames = |m: &FramesMsg| {
+        base + m.session.len()
+            + m.run.len()
+            + m.samples.capacity() * std::mem::size_of::<FrameSample>()
+    };
     match msg {
-        TelemetryMsg::Frames(m) => {
-            base + m.session.len()
-                + m.run.len()
-                + m.samples.capacity() * std::mem::size_of::<FrameSample>()
-        }
-        TelemetryMsg::Event(m) => {
+        Queued::Frames(f) => frames(&f.msg),
+        Queued::Msg(TelemetryMsg::Frames(m)) => frames(m),
+        Queued::Msg(TelemetryMsg::Event(m)) => {
             base + m.session.len()
                 + m.run.as_ref().map_or(0, |r| r.len())
                 + m.reason.as_ref().map_or(0, |r| r.len())
         }
-        TelemetryMsg::Dropped(_) => base,
+        Queued::Msg(TelemetryMsg::Dropped(_)) => base,
+    }
+}
+
+/// What makes two subscribers' frames the same messages: they share one builder, and
+/// each message is encoded once for all of them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct FramesKey {
+    /// `batch_hz`'s bits (an exact match: rates that differ in the last digit still make
+    /// the same messages, but such a match is not worth a tolerance).
+    batch_hz: u64,
+    decimation: u32,
+    fields: Fields,
+}
+
+/// A frames message made once for every subscriber of one [`FramesKey`] (its `seq` is 0:
+/// each subscriber's own is written in on the way out).
+struct SharedFrames {
+    msg: FramesMsg,
+    /// The JSON with `seq` 0, and where that `0` is; `None` if it could not be made.
+    json: OnceLock<Option<(String, usize)>>,
+}
+
+impl SharedFrames {
+    fn new(msg: FramesMsg) -> Arc<SharedFrames> {
+        Arc::new(SharedFrames {
+            msg,
+            json: OnceLock::new(),
+        })
+    }
+
+    /// The JSON text and the offset of its `seq` digit, made on first use.
+    fn encoded(&self) -> Option<&(String, usize)> {
+        self.json
+            .get_or_init(|| {
+                // As `TelemetryMsg::Frames` serializes (internally tagged: the tag first,
+                // then the struct's fields), without cloning the samples into one.
+                let body = serde_json::to_string(&self.msg).ok()?;
+                let text = format!("{{\"type\":\"frames\",{}", body.strip_prefix('{')?);
+                // `v` comes before `seq` and is a number, so the first `"seq":0` is it.
+                let at = text.find("\"seq\":0")? + "\"seq\":".len();
+                Some((text, at))
+            })
+            .as_ref()
+    }
+
+    /// The message with `seq`.
+    fn with_seq(&self, seq: u64) -> FramesMsg {
+        FramesMsg {
+            seq,
+            ..self.msg.clone()
+        }
+    }
+}
+
+/// A queued message: a subscriber's own (events, drop notices) or frames shared with the
+/// other subscribers of its [`FramesKey`].
+enum Queued {
+    Msg(TelemetryMsg),
+    Frames(Arc<SharedFrames>),
+}
+
+impl Queued {
+    fn is_frames(&self) -> bool {
+        matches!(
+            self,
+            Queued::Frames(_) | Queued::Msg(TelemetryMsg::Frames(_))
+        )
+    }
+}
+
+/// A message as a subscriber receives it, numbered; [`Outgoing::to_json`] gives its wire
+/// text without serializing it again for each subscriber that shares it.
+pub struct Outgoing {
+    seq: u64,
+    item: Queued,
+}
+
+impl Outgoing {
+    /// Its `seq`.
+    pub fn seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Whether it is an event (the rest are frames and drop notices).
+    pub fn is_event(&self) -> bool {
+        matches!(self.item, Queued::Msg(TelemetryMsg::Event(_)))
+    }
+
+    /// The message as JSON text, exactly as `serde_json` writes the [`TelemetryMsg`].
+    pub fn to_json(&self) -> Result<String, serde_json::Error> {
+        match &self.item {
+            Queued::Msg(m) => serde_json::to_string(m),
+            Queued::Frames(f) => match f.encoded() {
+                Some((text, at)) => {
+                    let mut out = String::with_capacity(text.len() + 20);
+                    out.push_str(&text[..*at]);
+                    // Writing to a String cannot fail.
+                    let _ = write!(out, "{}", self.seq);
+                    out.push_str(&text[*at + 1..]);
+                    Ok(out)
+                }
+                None => serde_json::to_string(&TelemetryMsg::Frames(f.with_seq(self.seq))),
+            },
+        }
+    }
+
+    /// The message itself (a shared one is copied unless this subscriber holds the last
+    /// reference).
+    pub fn into_msg(self) -> TelemetryMsg {
+        match self.item {
+            Queued::Msg(m) => m,
+            Queued::Frames(f) => TelemetryMsg::Frames(match Arc::try_unwrap(f) {
+                Ok(f) => FramesMsg {
+                    seq: self.seq,
+                    ..f.msg
+                },
+                Err(f) => f.with_seq(self.seq),
+            }),
+        }
     }
 }
 
@@ -196,6 +326,14 @@ impl SubscribeOpts {
     fn steps_per_msg(&self, wall_period: Duration) -> u64 {
         let rate_hz = 1.0 / wall_period.as_secs_f64().max(1e-9);
         ((rate_hz / self.batch_hz).round() as u64).max(1)
+    }
+
+    fn frames_key(&self) -> FramesKey {
+        FramesKey {
+            batch_hz: self.batch_hz.to_bits(),
+            decimation: self.decimation,
+            fields: self.fields,
+        }
     }
 }
 
@@ -303,7 +441,7 @@ struct Attach {
 
 /// A subscriber's queue, shared by the hub task (pushes) and the [`Subscriber`] (pops).
 struct SubQueue {
-    msgs: VecDeque<TelemetryMsg>,
+    msgs: VecDeque<Queued>,
     /// The memory `msgs` holds ([`msg_cost`]), also counted in the budget.
     bytes: usize,
     /// Dropped since the last notice.
@@ -314,7 +452,7 @@ struct SubQueue {
     closed: bool,
 }
 
-/// The hub task's per-subscriber batching state.
+/// The hub task's batching state for one [`FramesKey`].
 #[derive(Default)]
 struct Builder {
     samples: Vec<FrameSample>,
@@ -335,12 +473,15 @@ struct SubShared {
     gone: AtomicBool,
     /// It wants frames (events always come): see [`FramesSwitch`].
     frames: AtomicBool,
-    /// Only the hub task touches it.
-    builder: Mutex<Builder>,
 }
 
 impl SubShared {
-    fn push(&self, msg: TelemetryMsg) {
+    /// Alive and wanting frames.
+    fn wants_frames(&self) -> bool {
+        !self.gone.load(Ordering::Relaxed) && self.frames.load(Ordering::Relaxed)
+    }
+
+    fn push(&self, msg: Queued) {
         let Ok(mut q) = self.queue.lock() else {
             return;
         };
@@ -360,7 +501,7 @@ impl SubShared {
                 .msgs
                 .iter()
                 .take(last)
-                .position(|m| matches!(m, TelemetryMsg::Frames(_)))
+                .position(Queued::is_frames)
                 .unwrap_or(0);
             if let Some(old) = q.msgs.remove(i) {
                 let c = msg_cost(&old);
@@ -375,18 +516,18 @@ impl SubShared {
         self.notify.notify_one();
     }
 
-    fn pop(&self) -> Result<TelemetryMsg, bool> {
+    fn pop(&self) -> Result<Outgoing, bool> {
         let Ok(mut q) = self.queue.lock() else {
             return Err(true);
         };
         let seq = q.seq;
-        let mut msg = if q.dropped > 0 {
+        let mut item = if q.dropped > 0 {
             let count = std::mem::take(&mut q.dropped);
-            TelemetryMsg::Dropped(DroppedMsg {
+            Queued::Msg(TelemetryMsg::Dropped(DroppedMsg {
                 v: SCHEMA_VERSION,
                 seq,
                 count,
-            })
+            }))
         } else {
             match q.msgs.pop_front() {
                 Some(m) => {
@@ -398,13 +539,15 @@ impl SubShared {
                 None => return Err(q.closed),
             }
         };
-        match &mut msg {
-            TelemetryMsg::Frames(m) => m.seq = seq,
-            TelemetryMsg::Event(m) => m.seq = seq,
-            TelemetryMsg::Dropped(m) => m.seq = seq,
+        match &mut item {
+            Queued::Msg(TelemetryMsg::Frames(m)) => m.seq = seq,
+            Queued::Msg(TelemetryMsg::Event(m)) => m.seq = seq,
+            Queued::Msg(TelemetryMsg::Dropped(m)) => m.seq = seq,
+            // Written in when it is encoded or taken out.
+            Queued::Frames(_) => {}
         }
         q.seq += 1;
-        Ok(msg)
+        Ok(Outgoing { seq, item })
     }
 
     fn close(&self) {
@@ -425,6 +568,12 @@ impl Subscriber {
     /// The next message: a `dropped` notice first if messages were lost; `None` once the
     /// hub is closed and the queue is empty. Cancel-safe.
     pub async fn recv(&mut self) -> Option<TelemetryMsg> {
+        self.recv_outgoing().await.map(Outgoing::into_msg)
+    }
+
+    /// As [`Subscriber::recv`], the message as it was queued: for a writer that wants its
+    /// JSON ([`Outgoing::to_json`] encodes a shared message once for all its subscribers).
+    pub async fn recv_outgoing(&mut self) -> Option<Outgoing> {
         loop {
             let notified = self.shared.notify.notified();
             match self.shared.pop() {
@@ -438,7 +587,7 @@ impl Subscriber {
     /// The next message if one is waiting; `Err(true)` once the stream has ended,
     /// `Err(false)` if nothing is waiting yet.
     pub fn try_recv(&mut self) -> Result<TelemetryMsg, bool> {
-        self.shared.pop()
+        self.shared.pop().map(Outgoing::into_msg)
     }
 
     /// The options in force.
@@ -497,7 +646,7 @@ impl Tuning {
         let wall = Duration::from_nanos(self.wall_period_ns.load(Ordering::Relaxed));
         let every = subs
             .iter()
-            .filter(|s| !s.gone.load(Ordering::Relaxed) && s.frames.load(Ordering::Relaxed))
+            .filter(|s| s.wants_frames())
             .map(|s| s.opts.steps_per_msg(wall).clamp(1, TAP_BATCH as u64))
             .min()
             .unwrap_or(0);
@@ -536,6 +685,9 @@ pub struct SessionHub {
     tuning: Arc<Tuning>,
     /// The current or last run.
     run: Mutex<Option<Arc<RunShared>>>,
+    /// One builder per [`FramesKey`] some subscriber wants frames with; only the hub
+    /// task touches it.
+    builders: Mutex<Vec<(FramesKey, Builder)>>,
     attach_tx: mpsc::Sender<Attach>,
     close_tx: watch::Sender<bool>,
     task: Mutex<Option<tokio::task::JoinHandle<()>>>,
@@ -556,6 +708,7 @@ impl SessionHub {
                 wall_period_ns: std::sync::atomic::AtomicU64::new(1_000_000),
             }),
             run: Mutex::new(None),
+            builders: Mutex::new(Vec::new()),
             attach_tx,
             close_tx,
             task: Mutex::new(None),
@@ -595,7 +748,6 @@ impl SessionHub {
             queue: opts.queue.clamp(1, MAX_QUEUE),
         };
         let closed = *self.close_tx.borrow();
-        let wall = Duration::from_nanos(self.tuning.wall_period_ns.load(Ordering::Relaxed));
         self.budget.subs.fetch_add(1, Ordering::Relaxed);
         let shared = Arc::new(SubShared {
             opts,
@@ -611,10 +763,6 @@ impl SessionHub {
             dropped_total: Default::default(),
             gone: AtomicBool::new(false),
             frames: AtomicBool::new(true),
-            builder: Mutex::new(Builder {
-                steps_per_msg: opts.steps_per_msg(wall),
-                ..Builder::default()
-            }),
         });
         if let Ok(mut subs) = self.tuning.subs.lock() {
             subs.push(shared.clone());
@@ -717,39 +865,87 @@ impl SessionHub {
             steps: run.map(|r| r.stats.steps.load(Ordering::Relaxed)),
             ns: unix_ns(Instant::now()),
         };
-        for s in self.live_subs() {
-            s.flush_frames(&self.session, run);
-            s.push(TelemetryMsg::Event(msg.clone()));
+        let subs = self.live_subs();
+        // The frames batched so far go before the event.
+        if let (Some(run), Ok(mut builders)) = (run, self.builders.lock()) {
+            keep_wanted(&mut builders, &subs);
+            for (key, b) in builders.iter_mut() {
+                if !b.samples.is_empty() {
+                    let frames = SharedFrames::new(take_frames(b, &self.session, &run.run_id));
+                    deliver(&subs, *key, &frames);
+                }
+            }
+        }
+        for s in &subs {
+            s.push(Queued::Msg(TelemetryMsg::Event(msg.clone())));
         }
     }
 
     fn frames(&self, run: &RunShared, wall_period: Duration, batch: &TapBatch) {
-        for s in self.live_subs() {
-            s.add(&self.session, run, wall_period, batch);
+        let subs = self.live_subs();
+        let Ok(mut builders) = self.builders.lock() else {
+            return;
+        };
+        keep_wanted(&mut builders, &subs);
+        for s in subs.iter().filter(|s| s.wants_frames()) {
+            let key = s.opts.frames_key();
+            if !builders.iter().any(|(k, _)| *k == key) {
+                let b = Builder {
+                    steps_per_msg: s.opts.steps_per_msg(wall_period),
+                    ..Builder::default()
+                };
+                builders.push((key, b));
+            }
+        }
+        for (key, b) in builders.iter_mut() {
+            let Some(member) = subs.iter().find(|s| s.opts.frames_key() == *key) else {
+                continue;
+            };
+            b.add(&member.opts, wall_period, batch, |b| {
+                let frames = SharedFrames::new(take_frames(b, &self.session, &run.run_id));
+                deliver(&subs, *key, &frames);
+            });
         }
     }
 }
 
-impl SubShared {
-    fn add(&self, session: &str, run: &RunShared, wall_period: Duration, batch: &TapBatch) {
-        let Ok(mut b) = self.builder.lock() else {
-            return;
-        };
-        if !self.frames.load(Ordering::Relaxed) {
-            // A partial message would join samples across the time frames were off.
-            b.samples.clear();
-            return;
+/// Forgets the builders no live subscriber wants frames from: a partial message would
+/// otherwise join samples across the time nobody wanted them.
+fn keep_wanted(builders: &mut Vec<(FramesKey, Builder)>, subs: &[Arc<SubShared>]) {
+    builders.retain(|(key, _)| {
+        subs.iter()
+            .any(|s| s.wants_frames() && s.opts.frames_key() == *key)
+    });
+}
+
+/// Queues `frames` to every subscriber of `key` that wants frames.
+fn deliver(subs: &[Arc<SubShared>], key: FramesKey, frames: &Arc<SharedFrames>) {
+    for s in subs {
+        if s.wants_frames() && s.opts.frames_key() == key {
+            s.push(Queued::Frames(frames.clone()));
         }
-        b.steps_per_msg = self.opts.steps_per_msg(wall_period);
-        let f = self.opts.fields;
+    }
+}
+
+impl Builder {
+    /// Batches `batch` as `opts` asks, calling `emit` for each message that is complete.
+    fn add(
+        &mut self,
+        opts: &SubscribeOpts,
+        wall_period: Duration,
+        batch: &TapBatch,
+        mut emit: impl FnMut(&mut Builder),
+    ) {
+        self.steps_per_msg = opts.steps_per_msg(wall_period);
+        let f = opts.fields;
         for (s, ns) in batch.iter() {
-            if s.k % u64::from(self.opts.decimation) == 0 {
-                if b.samples.is_empty() {
-                    b.k0 = s.k;
-                    b.t0 = s.t;
+            if s.k % u64::from(opts.decimation) == 0 {
+                if self.samples.is_empty() {
+                    self.k0 = s.k;
+                    self.t0 = s.t;
                 }
-                b.last_ns = ns;
-                b.samples.push(FrameSample {
+                self.last_ns = ns;
+                self.samples.push(FrameSample {
                     k: f.contains(Fields::K).then_some(s.k),
                     t: f.contains(Fields::T).then_some(s.t),
                     x: f.contains(Fields::X).then_some(s.x),
@@ -760,30 +956,17 @@ impl SubShared {
                     ns: f.contains(Fields::NS).then_some(ns),
                 });
             }
-            let boundary = (s.k + 1) % b.steps_per_msg == 0;
-            if !b.samples.is_empty() && (boundary || b.samples.len() >= MAX_SAMPLES_PER_MSG) {
-                let msg = take_frames(&mut b, session, &run.run_id);
-                self.push(msg);
+            let boundary = (s.k + 1) % self.steps_per_msg == 0;
+            if !self.samples.is_empty() && (boundary || self.samples.len() >= MAX_SAMPLES_PER_MSG) {
+                emit(self);
             }
-        }
-    }
-
-    fn flush_frames(&self, session: &str, run: Option<&RunShared>) {
-        let (Some(run), Ok(mut b)) = (run, self.builder.lock()) else {
-            return;
-        };
-        if !self.frames.load(Ordering::Relaxed) {
-            b.samples.clear();
-        } else if !b.samples.is_empty() {
-            let msg = take_frames(&mut b, session, &run.run_id);
-            self.push(msg);
         }
     }
 }
 
-fn take_frames(b: &mut Builder, session: &str, run: &str) -> TelemetryMsg {
+fn take_frames(b: &mut Builder, session: &str, run: &str) -> FramesMsg {
     let cap = b.samples.capacity();
-    TelemetryMsg::Frames(FramesMsg {
+    FramesMsg {
         v: SCHEMA_VERSION,
         seq: 0,
         session: session.to_string(),
@@ -792,7 +975,7 @@ fn take_frames(b: &mut Builder, session: &str, run: &str) -> TelemetryMsg {
         k0: b.k0,
         ns: b.last_ns,
         samples: std::mem::replace(&mut b.samples, Vec::with_capacity(cap)),
-    })
+    }
 }
 
 struct Current {
@@ -1126,6 +1309,100 @@ mod tests {
         );
         drop(stalled);
         assert_eq!(budget.subscribers(), 1);
+        hub.shutdown().await;
+    }
+
+    async fn next_out(sub: &mut Subscriber) -> Outgoing {
+        tokio::time::timeout(Duration::from_secs(5), sub.recv_outgoing())
+            .await
+            .expect("a message in time")
+            .expect("stream open")
+    }
+
+    fn shared(o: &Outgoing) -> &Arc<SharedFrames> {
+        match &o.item {
+            Queued::Frames(f) => f,
+            Queued::Msg(m) => panic!("not shared frames: {m:?}"),
+        }
+    }
+
+    #[tokio::test]
+    async fn subscribers_with_the_same_options_share_each_message_and_its_json() {
+        let hub = SessionHub::new("s1", Arc::new(StreamBudget::default()));
+        let opts = SubscribeOpts {
+            batch_hz: 100.0,
+            decimation: 1,
+            fields: Fields::parse("k,ns,x,u").expect("fields"),
+            queue: 1000,
+        };
+        let mut a = hub.subscribe(opts);
+        let mut other = hub.subscribe(SubscribeOpts {
+            decimation: 2,
+            ..opts
+        });
+        let run = Arc::new(RunShared::new("r1".into(), Duration::from_millis(1)));
+        let mut tap = hub.attach(run.clone(), Duration::from_millis(1));
+        assert!(next_out(&mut a).await.is_event(), "run_started");
+        assert!(next_out(&mut other).await.is_event());
+        // Joins after run_started, so its seq runs one behind a's: same messages, other
+        // numbers. Its queue length is its own business.
+        let mut late = hub.subscribe(SubscribeOpts { queue: 50, ..opts });
+        let stats = LoopStats::new(1_000_000);
+        for k in 0..100 {
+            let mut s = sample(k);
+            s.x = [0.1 * k as f64, -1.0 / 3.0, 1e-300, f64::MAX];
+            s.u = (k as f64).sin();
+            tap.push(&s, unix_ns(Instant::now()), &stats);
+        }
+        tap.flush(&stats);
+        let mut ks = Vec::new();
+        for i in 0..10u64 {
+            let (x, y, o) = (
+                next_out(&mut a).await,
+                next_out(&mut late).await,
+                next_out(&mut other).await,
+            );
+            assert_eq!((x.seq(), y.seq()), (i + 1, i));
+            assert!(Arc::ptr_eq(shared(&x), shared(&y)), "one message for both");
+            assert!(
+                !Arc::ptr_eq(shared(&x), shared(&o)),
+                "other options, other message"
+            );
+            let xj = x.to_json().expect("json");
+            assert!(shared(&y).json.get().is_some(), "encoded once, for both");
+            let yj = y.to_json().expect("json");
+            // Byte for byte what serde writes for each subscriber's own message.
+            for (j, m) in [(xj, x.into_msg()), (yj, y.into_msg())] {
+                assert_eq!(j, serde_json::to_string(&m).expect("serde"));
+                let back: TelemetryMsg = serde_json::from_str(&j).expect("parses");
+                assert_eq!(back, m);
+            }
+            match o.into_msg() {
+                TelemetryMsg::Frames(f) => {
+                    assert_eq!(f.samples.len(), 5);
+                    ks.extend(f.samples.iter().map(|s| s.k.expect("k")));
+                }
+                m => panic!("{m:?}"),
+            }
+        }
+        assert_eq!(ks, (0..100).step_by(2).collect::<Vec<_>>());
+        // A seq of any width is written in whole.
+        let big = Outgoing {
+            seq: 12_345_678_901,
+            item: Queued::Frames(SharedFrames::new(FramesMsg {
+                v: SCHEMA_VERSION,
+                seq: 0,
+                session: "s\"0".into(),
+                run: "seq:0".into(),
+                t0: 0.0,
+                k0: 0,
+                ns: 0,
+                samples: Vec::new(),
+            })),
+        };
+        let j = big.to_json().expect("json");
+        assert_eq!(j, serde_json::to_string(&big.into_msg()).expect("serde"));
+        drop(tap);
         hub.shutdown().await;
     }
 

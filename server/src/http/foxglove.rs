@@ -65,7 +65,8 @@ use super::auth::{Caller, StreamPlace};
 use super::problem::ApiError;
 use super::state::AppState;
 use super::ws::{
-    refuse_oversized, MAX_READ_MESSAGE, MAX_WRITE_BUFFER, PING_EVERY, PONG_TIMEOUT, SEND_TIMEOUT,
+    refuse_oversized, MAX_READ_MESSAGE, MAX_WRITE_BUFFER, PING_EVERY, PONG_TIMEOUT, READ_BUFFER,
+    SEND_TIMEOUT,
 };
 use pendulab_lab::telemetry::{unix_ns, Fields, SubscribeOpts};
 
@@ -306,6 +307,7 @@ pub async fn serve(
     };
     ws.set_selected_protocol(HeaderValue::from_static(SUBPROTOCOL));
     ws.write_buffer_size(0)
+        .read_buffer_size(READ_BUFFER)
         .max_write_buffer_size(MAX_WRITE_BUFFER)
         .max_message_size(MAX_READ_MESSAGE)
         .on_upgrade(move |socket| async move {

@@ -17,7 +17,7 @@ use serde::Deserialize;
 use super::auth::Caller;
 use super::problem::{ApiError, ApiJson, PathParam};
 use super::tokens::principal;
-use super::ws::{login, MAX_READ_MESSAGE, MAX_WRITE_BUFFER, SEND_TIMEOUT};
+use super::ws::{login, MAX_READ_MESSAGE, MAX_WRITE_BUFFER, READ_BUFFER, SEND_TIMEOUT};
 use super::{bad_query, Api, AppState};
 
 type ApiResult<T> = Result<T, ApiError>;
@@ -153,7 +153,8 @@ async fn events(
         },
         None => None,
     };
-    ws.max_write_buffer_size(MAX_WRITE_BUFFER)
+    ws.read_buffer_size(READ_BUFFER)
+        .max_write_buffer_size(MAX_WRITE_BUFFER)
         .max_message_size(MAX_READ_MESSAGE)
         .on_upgrade(move |mut socket| async move {
             let Some((_who, _place)) = login(&st, &mut socket, known, None).await else {

@@ -48,6 +48,12 @@ pub const PONG_TIMEOUT: Duration = Duration::from_secs(20);
 /// it): without it, autotuning lets several MB of stale telemetry queue in the kernel
 /// for a slow client before drop-oldest can act.
 pub const SOCKET_SEND_BUFFER: usize = 64 * 1024;
+/// The socket's read buffer. tungstenite zero-fills the free part of this buffer before
+/// every read attempt, and a socket that mostly sends is polled for reading each time it
+/// wakes to send: at the default 128 KiB, 100 sockets at 50 messages/s spent about a
+/// quarter of the server's HTTP threads in `memset` (perf, `fanout 100`). Clients send
+/// small commands; a larger message still arrives whole, in more reads.
+pub const READ_BUFFER: usize = 4 * 1024;
 /// Largest message a client may send.
 pub const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
 /// Largest message the socket reads at all: above [`MAX_CLIENT_MESSAGE`] and up to this, the
@@ -186,6 +192,7 @@ pub async fn stream(
         _ => None,
     };
     ws.write_buffer_size(0)
+        .read_buffer_size(READ_BUFFER)
         .max_write_buffer_size(MAX_WRITE_BUFFER)
         .max_message_size(MAX_READ_MESSAGE)
         .on_upgrade(move |mut socket| async move {
@@ -258,6 +265,10 @@ async fn next_observation(
 impl Conn {
     async fn send_json<T: Serialize>(&mut self, msg: &T) -> Result<(), &'static str> {
         let text = serde_json::to_string(msg).map_err(|_| "serialize")?;
+        self.send_text(text).await
+    }
+
+    async fn send_text(&mut self, text: String) -> Result<(), &'static str> {
         match tokio::time::timeout(SEND_TIMEOUT, self.socket.send(Message::text(text))).await {
             Ok(Ok(())) => Ok(()),
             Ok(Err(_)) => Err("send failed"),
@@ -301,8 +312,9 @@ impl Conn {
                     auth::close_policy(&mut self.socket, "unauthorized: the token was revoked or expired").await;
                     return Err("token revoked");
                 }
-                msg = self.sub.recv() => match msg {
-                    Some(m) => self.send_json(&m).await?,
+                msg = self.sub.recv_outgoing() => match msg {
+                    // Encoded once for every socket with the same options.
+                    Some(m) => self.send_text(m.to_json().map_err(|_| "serialize")?).await?,
                     None => {
                         // The hub closed (session deleted, server stopping).
                         let _ = tokio::time::timeout(Duration::from_secs(1), self.socket.send(Message::Close(None))).await;

@@ -11,7 +11,7 @@
 use pendulab_protocol::telemetry::Fields;
 
 use super::NodeCtx;
-use pendulab_lab::telemetry::{FramesSwitch, SubscribeOpts, Subscriber, TelemetryMsg};
+use pendulab_lab::telemetry::{FramesSwitch, SubscribeOpts, Subscriber};
 
 /// Messages kept for zenoh before the hub drops the oldest frames (1 s at 1 kHz batches).
 const QUEUE: usize = 1024;
@@ -59,18 +59,21 @@ impl Feed {
         let Some(sub) = self.sub.as_mut() else {
             return std::future::pending().await;
         };
-        let Some(msg) = sub.recv().await else {
+        let Some(msg) = sub.recv_outgoing().await else {
             self.sub = None;
             return None;
         };
-        let is_frames = !matches!(msg, TelemetryMsg::Event(_));
+        let is_frames = !msg.is_event();
         if is_frames && !sub.frames_on() {
             // The hub stops making frames for this feed once its switch is off; these
             // are the few made before it was (serializing them would be for nobody).
             return None;
         }
-        match serde_json::to_vec(&msg) {
-            Ok(json) => Some(Out { is_frames, json }),
+        match msg.to_json() {
+            Ok(json) => Some(Out {
+                is_frames,
+                json: json.into_bytes(),
+            }),
             Err(e) => {
                 tracing::error!(error = %e, "cannot serialize a telemetry message");
                 None
