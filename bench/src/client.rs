@@ -448,6 +448,14 @@ pub fn run_api(
     })
 }
 
+/// The CPUs client processes are started on (`--client-cpus`); empty: any.
+static CLIENT_CPUS: std::sync::OnceLock<Vec<usize>> = std::sync::OnceLock::new();
+
+/// Starts every later client process pinned to `cpus` (empty: not pinned).
+pub fn pin_clients(cpus: &[usize]) {
+    let _ = CLIENT_CPUS.set(cpus.to_vec());
+}
+
 /// A client process this bench started: `pendulab-bench client <args>`.
 pub struct ChildClient {
     child: Child,
@@ -462,9 +470,13 @@ impl ChildClient {
     }
 
     fn spawn_bin(exe: &Path, args: &[String]) -> anyhow::Result<ChildClient> {
-        let mut child = Command::new(exe)
-            .arg("client")
-            .args(args)
+        let mut cmd = Command::new(exe);
+        cmd.arg("client").args(args);
+        if let Some(cpus) = CLIENT_CPUS.get().filter(|c| !c.is_empty()) {
+            let list: Vec<String> = cpus.iter().map(ToString::to_string).collect();
+            cmd.arg(format!("--client-cpus={}", list.join(",")));
+        }
+        let mut child = cmd
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()

@@ -53,7 +53,11 @@
 //!   (another); misses of the second over the first (goal ≤ 1.2×) and whether every
 //!   client got every sample (k without gaps, from the first to the last step). Misses
 //!   are a few per thousand periods: use `--seconds 60`, at 20 s the ratio is the host's
-//!   noise.
+//!   noise. Beside the misses, where the two cores went in each window: the server's CPU
+//!   (by thread in the detail), each client process's, the whole guest's (what was
+//!   neither idle nor stolen) and the host's steal. The clients share the machine under
+//!   test, so they read of each message only what they check (`seq`, `k`, `ns`, the
+//!   events), skipping the rest unparsed, and ask tungstenite for a 4 KiB read buffer.
 //! - `api` ([`scenarios::api`]): 20 running sessions; [`scenarios::API_SLICES`] quiet
 //!   windows alternated with as many burst windows (a child process sending
 //!   `GET /api/v1/sessions` at `--rate`, default 2000/s, 8 connections, bounded in count

@@ -34,6 +34,10 @@ struct Args {
     /// The empty loop's spin margin, µs (the server's default is 150).
     #[arg(long, default_value_t = 150, global = true)]
     spin_margin_us: u64,
+    /// Pin the client processes to these CPUs (comma-separated) [default: not pinned];
+    /// with `--server-arg=--rt-cpus=0`, `--client-cpus=1` leaves CPU 0 to the shard.
+    #[arg(long, global = true, value_name = "CPU", value_delimiter = ',')]
+    client_cpus: Vec<usize>,
     #[command(subcommand)]
     scenario: Scenario,
 }
@@ -175,9 +179,17 @@ fn client_main(kind: ClientKind) -> anyhow::Result<()> {
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let scenario = match args.scenario {
-        Scenario::Client { kind } => return client_main(kind),
+        Scenario::Client { kind } => {
+            if !args.client_cpus.is_empty() {
+                // Before any thread starts: the client's threads inherit it.
+                pendulab_lab::rt::pin_current_thread(&args.client_cpus)
+                    .map_err(|e| anyhow::anyhow!("--client-cpus: {e}"))?;
+            }
+            return client_main(kind);
+        }
         s => s,
     };
+    client::pin_clients(&args.client_cpus);
     let name = match &scenario {
         Scenario::Core { .. } => "core",
         Scenario::Sessions { .. } => "sessions",

@@ -8,6 +8,10 @@
 //! "theta1":…}`, `{"type":"estop"}` and `{"type":"torque","k":…,"u":…}`. Anything it
 //! cannot carry out gets `{"type":"error","message":…}`; the socket stays open.
 //!
+//! Sockets of one session that ask for the same `batch_hz`, `decimation` and `fields`
+//! send the same frames: the hub builds each message once and its JSON is made once for
+//! all of them ([`pendulab_lab::telemetry::Outgoing`]), each socket's own `seq` written in.
+//!
 //! A stalled client cannot hold memory or the server: the socket's write buffer is bounded
 //! ([`MAX_WRITE_BUFFER`]), each send has [`SEND_TIMEOUT`], and while a send waits the
 //! client's hub queue drops its oldest frames. The server pings every [`PING_EVERY`]; a

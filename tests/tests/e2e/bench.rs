@@ -77,3 +77,58 @@ fn bench_sessions_and_core_write_a_report() {
         assert!(r.is_finite() && r > 0.0, "{metric} {r}");
     }
 }
+
+/// `fanout` with a few clients in their pinned processes: every client reads every sample
+/// through the lean reader, and the CPU figures are there.
+#[test]
+fn bench_fanout_clients_get_every_sample_and_the_cpu_is_counted() {
+    let _s = serial();
+    let dir = TempDir::new("bench-fanout").unwrap();
+    let out = dir.path().join("fanout.json");
+    // The first CPU this process may use (a container may not have CPU 0).
+    let status = std::fs::read_to_string("/proc/self/status").unwrap();
+    let cpu: String = status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .unwrap()
+        .trim()
+        .chars()
+        .take_while(char::is_ascii_digit)
+        .collect();
+    let st = Command::new(bench_binary().unwrap())
+        .args(["--runs", "1", "--seconds", "2"])
+        .arg(format!("--client-cpus={cpu}"))
+        .arg("--server-bin")
+        .arg(server_binary().unwrap())
+        .arg("--out")
+        .arg(&out)
+        .args(["fanout", "3"])
+        .status()
+        .unwrap();
+    assert!(st.success(), "pendulab-bench fanout 3: {st}");
+    let report: Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let s = "fanout N=3";
+    for metric in ["ws_clients_complete", "zenoh_clients_complete"] {
+        let n = figure(&report, s, metric)["median"].as_f64().unwrap();
+        assert_eq!(n, 3.0, "{metric}: {report:#}");
+    }
+    let all_cores = 100.0 * report["machine"]["cores"].as_f64().unwrap() * 1.05;
+    for metric in [
+        "loaded_server_cpu_pct",
+        "loaded_ws_clients_cpu_pct",
+        "loaded_zenoh_clients_cpu_pct",
+        "loaded_guest_busy_pct",
+    ] {
+        let v = figure(&report, s, metric)["median"].as_f64().unwrap();
+        assert!(v >= 0.0 && v <= all_cores, "{metric} {v}");
+    }
+    // The shard alone runs ~15 % of a core: 2 s of it cannot read as nothing.
+    let detail = &report["detail"][s][0];
+    assert!(
+        detail["loaded_cpu_by_thread_pct"]["pendulab-rt"]
+            .as_f64()
+            .unwrap()
+            > 0.0,
+        "{detail:#}"
+    );
+}
