@@ -17,21 +17,26 @@ fn figure<'a>(report: &'a Value, scenario: &str, metric: &str) -> &'a Value {
         .unwrap_or_else(|| panic!("no {scenario} {metric} in {report:#}"))
 }
 
+/// Runs `pendulab-bench <args> --out <out>` against the real server and reads its report.
+fn run_bench(args: &[&str], out: &std::path::Path) -> Value {
+    let st = Command::new(bench_binary().unwrap())
+        .args(args)
+        .arg("--server-bin")
+        .arg(server_binary().unwrap())
+        .arg("--out")
+        .arg(out)
+        .status()
+        .unwrap();
+    assert!(st.success(), "pendulab-bench {args:?}: {st}");
+    serde_json::from_slice(&std::fs::read(out).unwrap()).unwrap()
+}
+
 #[test]
 fn bench_sessions_and_core_write_a_report() {
     let _s = serial();
     let dir = TempDir::new("bench").unwrap();
     let out = dir.path().join("sessions.json");
-    let st = Command::new(bench_binary().unwrap())
-        .args(["--runs", "1", "--seconds", "1", "--server-bin"])
-        .arg(server_binary().unwrap())
-        .arg("--out")
-        .arg(&out)
-        .args(["sessions", "2"])
-        .status()
-        .unwrap();
-    assert!(st.success(), "pendulab-bench sessions 2: {st}");
-    let report: Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let report = run_bench(&["--runs", "1", "--seconds", "1", "sessions", "2"], &out);
     let m = &report["machine"];
     assert!(m["cores"].as_u64().unwrap() >= 1, "{m}");
     assert!(!m["kernel"].as_str().unwrap().is_empty(), "{m}");
@@ -62,14 +67,7 @@ fn bench_sessions_and_core_write_a_report() {
     );
 
     let out = dir.path().join("core.json");
-    let st = Command::new(bench_binary().unwrap())
-        .args(["--runs", "1", "--out"])
-        .arg(&out)
-        .args(["core", "--per", "0.05"])
-        .status()
-        .unwrap();
-    assert!(st.success(), "pendulab-bench core: {st}");
-    let report: Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let report = run_bench(&["--runs", "1", "core", "--per", "0.05"], &out);
     // core runs no empty loop: whether it got FIFO is not known, not false.
     assert!(report["machine"]["fifo_granted"].is_null(), "{report:#}");
     for metric in ["lqg_ratio", "dare_ratio", "linearize_zoh_ratio"] {
@@ -95,18 +93,9 @@ fn bench_fanout_clients_get_every_sample_and_the_cpu_is_counted() {
         .chars()
         .take_while(char::is_ascii_digit)
         .collect();
-    let st = Command::new(bench_binary().unwrap())
-        .args(["--runs", "1", "--seconds", "2"])
-        .arg(format!("--client-cpus={cpu}"))
-        .arg("--server-bin")
-        .arg(server_binary().unwrap())
-        .arg("--out")
-        .arg(&out)
-        .args(["fanout", "3"])
-        .status()
-        .unwrap();
-    assert!(st.success(), "pendulab-bench fanout 3: {st}");
-    let report: Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let pin = format!("--client-cpus={cpu}");
+    let args = ["--runs", "1", "--seconds", "2", pin.as_str(), "fanout", "3"];
+    let report = run_bench(&args, &out);
     let s = "fanout N=3";
     for metric in ["ws_clients_complete", "zenoh_clients_complete"] {
         let n = figure(&report, s, metric)["median"].as_f64().unwrap();
