@@ -80,12 +80,9 @@ fn snap(v: &Value) -> Snap {
 struct Window {
     steps: u64,
     misses: u64,
-    cpu_s: f64,
-    elapsed_s: f64,
     last: Vec<Value>,
-    cpu_by_thread: Value,
-    /// What the host stole from all CPUs over the window (ms).
-    steal_ms: f64,
+    /// The server's CPU (by thread) and the host's steal over the window.
+    cpu: CpuSpent,
 }
 
 fn window(server: &Server, ids: &[String], seconds: f64) -> anyhow::Result<Window> {
@@ -93,13 +90,9 @@ fn window(server: &Server, ids: &[String], seconds: f64) -> anyhow::Result<Windo
         .iter()
         .map(|id| server.stats(id).map(|v| snap(&v)))
         .collect::<anyhow::Result<_>>()?;
-    let threads0 = server.cpu_by_thread();
-    let steal = host::Steal::start();
-    let (cpu0, t0) = (server.cpu_s(), Instant::now());
+    let watch = CpuWatch::start(server, &[]);
     std::thread::sleep(Duration::from_secs_f64(seconds));
-    let (cpu1, elapsed) = (server.cpu_s(), t0.elapsed().as_secs_f64());
-    let steal_ms = steal.total_ms();
-    let threads1 = server.cpu_by_thread();
+    let cpu = watch.stop(server, &[]);
     let last: Vec<Value> = ids
         .iter()
         .map(|id| server.stats(id))
@@ -113,11 +106,8 @@ fn window(server: &Server, ids: &[String], seconds: f64) -> anyhow::Result<Windo
     Ok(Window {
         steps,
         misses,
-        cpu_s: cpu1 - cpu0,
-        elapsed_s: elapsed,
         last,
-        cpu_by_thread: thread_pct(&threads0, &threads1, elapsed),
-        steal_ms,
+        cpu,
     })
 }
 
@@ -149,6 +139,7 @@ struct CpuWatch {
 
 /// [`CpuWatch`]'s reading, in % of one core (ms for the steal).
 struct CpuSpent {
+    elapsed_s: f64,
     server_pct: f64,
     by_thread: Value,
     clients_pct: Vec<f64>,
@@ -171,6 +162,7 @@ impl CpuWatch {
         let elapsed = self.t0.elapsed().as_secs_f64().max(1e-9);
         let pct = |s: f64| 100.0 * s / elapsed;
         CpuSpent {
+            elapsed_s: elapsed,
             server_pct: pct(server.cpu_s() - self.server0),
             by_thread: thread_pct(&self.threads0, &server.cpu_by_thread(), elapsed),
             clients_pct: clients
@@ -227,19 +219,19 @@ fn sessions_run(
     for id in &ids {
         server.stop_session(id);
     }
-    let cpu_pct = 100.0 * w.cpu_s / w.elapsed_s;
+    let cpu_pct = w.cpu.server_pct;
     let miss = pct(w.misses, w.steps);
     runs.push("miss_pct", "%", miss);
     runs.push("baseline_miss_pct", "%", base.miss_pct());
     runs.push("excess_pp", "pp", miss - base.miss_pct());
-    runs.push("host_steal_ms", "ms", w.steal_ms);
+    runs.push("host_steal_ms", "ms", w.cpu.steal_ms);
     runs.push("baseline_host_steal_ms", "ms", base.steal_ms);
     runs.push("period_p50_us", "µs", worst(&w.last, "p50"));
     runs.push("period_p99_us", "µs", worst(&w.last, "p99"));
     runs.push("period_max_us", "µs", worst(&w.last, "max"));
     runs.push("baseline_period_p99_us", "µs", base.period_us.p99);
     runs.push("baseline_period_max_us", "µs", base.period_us.max);
-    runs.push("steps_per_s", "1/s", w.steps as f64 / w.elapsed_s);
+    runs.push("steps_per_s", "1/s", w.steps as f64 / w.cpu.elapsed_s);
     runs.push("server_cpu_pct", "%", cpu_pct);
     runs.push(
         "cpu_per_session_pct",
@@ -260,7 +252,7 @@ fn sessions_run(
         "misses": w.misses,
         "baseline": base,
         "idle_cpu_pct": idle_cpu_pct,
-        "cpu_by_thread_pct": w.cpu_by_thread,
+        "cpu_by_thread_pct": w.cpu.by_thread,
         "max_recorder_backlog": backlog,
         "server_warnings": log.lines().filter(|l| l.contains("WARN") || l.contains("ERROR")).take(5).collect::<Vec<_>>(),
     }))
@@ -639,8 +631,8 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
         for _ in 0..API_SLICES {
             let q = window(&server, &ids, slice)?;
             quiet = (quiet.0 + q.steps, quiet.1 + q.misses);
-            quiet_steal += q.steal_ms;
-            quiet_cpu = q.cpu_by_thread;
+            quiet_steal += q.cpu.steal_ms;
+            quiet_cpu = q.cpu.by_thread;
             // The child runs a little longer than the window on both sides, so the window
             // sees only burst.
             let lead = 0.1;
@@ -656,8 +648,8 @@ pub fn api(ctx: &Ctx, burst_rate: f64, report: &mut Report) -> anyhow::Result<()
             std::thread::sleep(Duration::from_secs_f64(lead));
             let l = window(&server, &ids, slice)?;
             loaded = (loaded.0 + l.steps, loaded.1 + l.misses);
-            burst_steal += l.steal_ms;
-            burst_cpu = l.cpu_by_thread;
+            burst_steal += l.cpu.steal_ms;
+            burst_cpu = l.cpu.by_thread;
             bursts.push(child.finish::<ApiReport>()?);
         }
         let burst = ApiReport {
