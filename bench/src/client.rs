@@ -448,12 +448,68 @@ pub fn run_api(
     })
 }
 
-/// The CPUs client processes are started on (`--client-cpus`); empty: any.
-static CLIENT_CPUS: std::sync::OnceLock<Vec<usize>> = std::sync::OnceLock::new();
+/// Where the bench's client processes run (`--client-cpus`).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub enum ClientCpus {
+    /// Off the CPUs the last server started pinned its shards to, as clients on other
+    /// machines would be; anywhere when it pinned none.
+    #[default]
+    OffTheShards,
+    /// Anywhere: the scheduler places them, beside the shards too.
+    Any,
+    /// On these CPUs.
+    List(Vec<usize>),
+}
 
-/// Starts every later client process pinned to `cpus` (empty: not pinned).
-pub fn pin_clients(cpus: &[usize]) {
-    let _ = CLIENT_CPUS.set(cpus.to_vec());
+impl std::str::FromStr for ClientCpus {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<ClientCpus, String> {
+        match s.trim() {
+            "auto" => Ok(ClientCpus::OffTheShards),
+            "any" => Ok(ClientCpus::Any),
+            list => pendulab_lab::rt::parse_cpus(list)
+                .map(ClientCpus::List)
+                .ok_or_else(|| format!("`{s}`: give `auto`, `any` or CPU numbers (1 or 0,1)")),
+        }
+    }
+}
+
+/// Where client processes go (`--client-cpus`), set once at start.
+static CLIENT_CPUS: std::sync::OnceLock<ClientCpus> = std::sync::OnceLock::new();
+
+/// The shard CPUs of the last server started (its `/healthz` → `rt.shard_cpus`).
+static SHARD_CPUS: std::sync::Mutex<Vec<usize>> = std::sync::Mutex::new(Vec::new());
+
+/// Starts every later client process as `cpus` says.
+pub fn pin_clients(cpus: ClientCpus) {
+    let _ = CLIENT_CPUS.set(cpus);
+}
+
+/// Tells the placement of later clients where the server's shards run.
+pub fn note_shard_cpus(cpus: &[usize]) {
+    if let Ok(mut s) = SHARD_CPUS.lock() {
+        *s = cpus.to_vec();
+    }
+}
+
+/// The CPUs the next client process is pinned to (empty: not pinned).
+pub fn client_cpus() -> Vec<usize> {
+    match CLIENT_CPUS.get().cloned().unwrap_or_default() {
+        ClientCpus::List(cpus) => cpus,
+        ClientCpus::Any => Vec::new(),
+        ClientCpus::OffTheShards => {
+            let shard = SHARD_CPUS.lock().map(|s| s.clone()).unwrap_or_default();
+            if shard.is_empty() {
+                return Vec::new();
+            }
+            let rest: Vec<usize> = pendulab_lab::rt::current_cpus()
+                .into_iter()
+                .filter(|c| !shard.contains(c))
+                .collect();
+            rest
+        }
+    }
 }
 
 /// A client process this bench started: `pendulab-bench client <args>`.
@@ -472,7 +528,8 @@ impl ChildClient {
     fn spawn_bin(exe: &Path, args: &[String]) -> anyhow::Result<ChildClient> {
         let mut cmd = Command::new(exe);
         cmd.arg("client").args(args);
-        if let Some(cpus) = CLIENT_CPUS.get().filter(|c| !c.is_empty()) {
+        let cpus = client_cpus();
+        if !cpus.is_empty() {
             let list: Vec<String> = cpus.iter().map(ToString::to_string).collect();
             cmd.arg(format!("--client-cpus={}", list.join(",")));
         }

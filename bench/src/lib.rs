@@ -19,8 +19,11 @@
 //! Common flags: `--runs R` (default 3: each figure is the median of R runs, with min and
 //! max), `--seconds S` (measurement window, default 10), `--server-arg=FLAG` (repeatable,
 //! passed to every server: `--server-arg=--rt-threads=2 --server-arg=--no-rt`),
-//! `--server-bin FILE` (default: `pendulab-server` beside this binary) and `--out FILE`
-//! (the JSON report; default `bench-<scenario>.json`). The table goes to stdout.
+//! `--server-bin FILE` (default: `pendulab-server` beside this binary), `--out FILE`
+//! (the JSON report; default `bench-<scenario>.json`) and `--client-cpus` (where the
+//! client processes run: `auto`, the default, keeps them off the CPUs the server pinned
+//! its shards to, as clients on other machines would be; `any`; or a list). The table
+//! goes to stdout.
 //!
 //! # What each scenario does
 //!
@@ -33,7 +36,8 @@
 //!   matrices) timed in the same run; the ratios are the stable figures.
 //! - `sessions N` ([`scenarios::sessions`]): first the **empty loop** (a thread of this
 //!   process pacing itself to 1 ms deadlines like a shard: sleep to 150 µs before, spin,
-//!   same miss rule, at the SCHED_FIFO priority the server's shards got) for one window
+//!   same miss rule, at the SCHED_FIFO priority the server's shards got, on the CPUs they
+//!   were pinned to) for one window
 //!   while the server idles; then N Table 1 LQG sessions created and started over REST
 //!   (every run is recorded to SQLite), 1 s of warm-up, and one window: misses and steps
 //!   from each session's `/stats` before and after; period p50/p99/max of the worst

@@ -34,10 +34,16 @@ struct Args {
     /// The empty loop's spin margin, µs (the server's default is 150).
     #[arg(long, default_value_t = 150, global = true)]
     spin_margin_us: u64,
-    /// Pin the client processes to these CPUs (comma-separated) [default: not pinned];
-    /// with `--server-arg=--rt-cpus=0`, `--client-cpus=1` leaves CPU 0 to the shard.
-    #[arg(long, global = true, value_name = "CPU", value_delimiter = ',')]
-    client_cpus: Vec<usize>,
+    /// Where the client processes run: `auto`, off the CPUs the server pinned its shards
+    /// to (as clients on other machines would be); `any`; or CPUs, comma-separated
+    /// [default: auto].
+    #[arg(
+        long,
+        global = true,
+        value_name = "CPUS|auto|any",
+        default_value = "auto"
+    )]
+    client_cpus: client::ClientCpus,
     #[command(subcommand)]
     scenario: Scenario,
 }
@@ -180,16 +186,16 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let scenario = match args.scenario {
         Scenario::Client { kind } => {
-            if !args.client_cpus.is_empty() {
+            if let client::ClientCpus::List(cpus) = &args.client_cpus {
                 // Before any thread starts: the client's threads inherit it.
-                pendulab_lab::rt::pin_current_thread(&args.client_cpus)
+                pendulab_lab::rt::pin_current_thread(cpus)
                     .map_err(|e| anyhow::anyhow!("--client-cpus: {e}"))?;
             }
             return client_main(kind);
         }
         s => s,
     };
-    client::pin_clients(&args.client_cpus);
+    client::pin_clients(args.client_cpus.clone());
     let name = match &scenario {
         Scenario::Core { .. } => "core",
         Scenario::Sessions { .. } => "sessions",

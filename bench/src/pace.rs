@@ -44,6 +44,8 @@ pub struct Baseline {
     pub period_us: Pct,
     /// Whether the thread got SCHED_FIFO.
     pub fifo: bool,
+    /// Whether it ran where it was asked to (always, when asked for no CPU).
+    pub pinned: bool,
     /// What the host stole from all CPUs meanwhile (ms; see [`crate::host`]).
     pub steal_ms: f64,
 }
@@ -57,11 +59,15 @@ impl Baseline {
 
 /// Paces an empty loop at 1 kHz for `seconds` like a shard does (sleep until
 /// `spin_margin` before the deadline, then spin; a late loop catches up) at SCHED_FIFO
-/// `priority` (0: normal), in its own thread, and counts the periods it overran.
-pub fn empty_loop(seconds: f64, priority: u8, spin_margin: Duration) -> Baseline {
+/// `priority` (0: normal), in its own thread on `cpus` (empty: anywhere; the server's
+/// shard CPUs, so both loops meet the same CPU), and counts the periods it overran.
+pub fn empty_loop(seconds: f64, priority: u8, spin_margin: Duration, cpus: &[usize]) -> Baseline {
+    let cpus = cpus.to_vec();
     let handle = std::thread::Builder::new()
         .name("bench-empty-loop".into())
         .spawn(move || {
+            // Pinned first, so FIFO applies where the loop will run.
+            let pinned = cpus.is_empty() || pendulab_lab::rt::pin_current_thread(&cpus).is_ok();
             let fifo = priority > 0 && pendulab_lab::rt::set_fifo(priority).is_ok();
             let period = Duration::from_millis(1);
             let start = Instant::now();
@@ -94,6 +100,7 @@ pub fn empty_loop(seconds: f64, priority: u8, spin_margin: Duration) -> Baseline
                 misses,
                 period_us: percentiles(&mut periods),
                 fifo,
+                pinned,
                 steal_ms: 0.0,
             }
         });
@@ -116,7 +123,7 @@ mod tests {
 
     #[test]
     fn an_empty_loop_paces() {
-        let b = empty_loop(0.05, 0, Duration::from_micros(150));
+        let b = empty_loop(0.05, 0, Duration::from_micros(150), &[]);
         assert!(b.steps >= 40, "{b:?}");
     }
 }

@@ -54,7 +54,12 @@ impl Ctx {
 
     fn baseline(&self, server: &Server, report: &mut Report) -> Baseline {
         let steal = host::Steal::start();
-        let mut b = empty_loop(self.seconds, server.fifo_priority(), self.spin_margin);
+        let mut b = empty_loop(
+            self.seconds,
+            server.fifo_priority(),
+            self.spin_margin,
+            &server.shard_cpus(),
+        );
         b.steal_ms = steal.total_ms();
         report.machine.fifo_granted = Some(report.machine.fifo_granted.unwrap_or(false) | b.fifo);
         b
@@ -111,28 +116,35 @@ fn window(server: &Server, ids: &[String], seconds: f64) -> anyhow::Result<Windo
     })
 }
 
-/// Each thread's CPU between two [`Server::cpu_by_thread`] readings, in % of one core.
-fn thread_pct(
-    before: &std::collections::BTreeMap<String, f64>,
-    after: &std::collections::BTreeMap<String, f64>,
-    elapsed_s: f64,
-) -> Value {
-    let by_thread: serde_json::Map<String, Value> = after
-        .iter()
-        .map(|(name, c)| {
-            let pct = 100.0 * (c - before.get(name).copied().unwrap_or(0.0)) / elapsed_s;
-            (name.clone(), json!((pct * 10.0).round() / 10.0))
+/// Each thread's CPU between two [`Server::cpu_by_thread`] readings, in % of one core,
+/// summed by name. A thread is compared with itself (by id): one that ended between the
+/// readings drops out (its last slice uncounted) instead of taking its whole past CPU
+/// time off its pool's figure, as a sum by name did (a blocking-pool thread that exits).
+fn thread_pct(before: &ThreadCpu, after: &ThreadCpu, elapsed_s: f64) -> Value {
+    let mut by_name = std::collections::BTreeMap::<String, f64>::new();
+    for (tid, (name, c)) in after {
+        let was = before.get(tid).map_or(0.0, |(_, c)| *c);
+        *by_name.entry(name.clone()).or_insert(0.0) += c - was;
+    }
+    let by_thread: serde_json::Map<String, Value> = by_name
+        .into_iter()
+        .map(|(name, s)| {
+            let pct = 100.0 * s / elapsed_s;
+            (name, json!((pct * 10.0).round() / 10.0))
         })
         .collect();
     Value::Object(by_thread)
 }
+
+/// [`Server::cpu_by_thread`]: each thread's name and CPU seconds, by thread id.
+type ThreadCpu = std::collections::BTreeMap<u32, (String, f64)>;
 
 /// Where the machine's CPU went over one stretch of a run: the server (by thread), the
 /// client processes, the whole guest, and what the host stole.
 struct CpuWatch {
     t0: Instant,
     server0: f64,
-    threads0: std::collections::BTreeMap<String, f64>,
+    threads0: ThreadCpu,
     clients0: Vec<f64>,
     host: host::Steal,
 }
@@ -554,6 +566,8 @@ pub fn fanout(ctx: &Ctx, n: usize, report: &mut Report) -> anyhow::Result<()> {
             "ws_errors": ws.errors, "zenoh_errors": z.errors,
             "ws_dropped": ws.clients.iter().map(|c| c.dropped).sum::<u64>(),
             "zenoh_gaps": z.clients.iter().map(|c| c.gaps).sum::<u64>(),
+            "shard_cpus": server.shard_cpus(),
+            "client_cpus": crate::client::client_cpus(),
             "quiet_cpu_by_thread_pct": quiet_cpu.by_thread,
             "loaded_cpu_by_thread_pct": loaded_cpu.by_thread,
         }));
@@ -805,4 +819,32 @@ pub fn soak(ctx: &Ctx, minutes: f64, every_s: f64, report: &mut Report) -> anyho
     );
     server.stop();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pool_s_cpu_counts_each_thread_against_itself() {
+        let t = |v: &[(u32, &str, f64)]| -> ThreadCpu {
+            v.iter()
+                .map(|&(id, n, c)| (id, (n.to_string(), c)))
+                .collect()
+        };
+        // Thread 3 (a blocking-pool thread with 5 s behind it) ended; thread 4 started.
+        let before = t(&[
+            (1, "pendulab-rt", 10.0),
+            (2, "pendulab-http", 1.0),
+            (3, "pendulab-http", 5.0),
+        ]);
+        let after = t(&[
+            (1, "pendulab-rt", 10.5),
+            (2, "pendulab-http", 1.2),
+            (4, "pendulab-http", 0.1),
+        ]);
+        let pct = thread_pct(&before, &after, 2.0);
+        assert_eq!(pct["pendulab-rt"], json!(25.0));
+        assert_eq!(pct["pendulab-http"], json!(15.0));
+    }
 }

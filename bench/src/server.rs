@@ -128,6 +128,7 @@ impl Server {
         let h = s.get("/healthz")?;
         s.node = h["node"].as_str().unwrap_or("bench").to_string();
         s.rt = h["rt"].clone();
+        crate::client::note_shard_cpus(&s.shard_cpus());
         Ok(s)
     }
 
@@ -143,6 +144,19 @@ impl Server {
         } else {
             0
         }
+    }
+
+    /// The CPUs the server pinned its shards to (empty: not pinned).
+    pub fn shard_cpus(&self) -> Vec<usize> {
+        self.rt["shard_cpus"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|c| c.as_u64())
+                    .map(|c| c as usize)
+                    .collect()
+            })
+            .unwrap_or_default()
     }
 
     /// An HTTP client with no proxy and the bench's timeout.
@@ -217,14 +231,17 @@ impl Server {
         proc_cpu_s(&format!("/proc/{}/stat", self.pid()))
     }
 
-    /// CPU time so far by thread name (s), from `/proc/<pid>/task/*/stat`; threads of one
-    /// pool are summed under their name with a trailing number dropped.
-    pub fn cpu_by_thread(&self) -> BTreeMap<String, f64> {
+    /// CPU time so far of each thread (s), by thread id, with its name (a pool's trailing
+    /// number dropped), from `/proc/<pid>/task/*/stat`.
+    pub fn cpu_by_thread(&self) -> BTreeMap<u32, (String, f64)> {
         let mut out = BTreeMap::new();
         let Ok(tasks) = std::fs::read_dir(format!("/proc/{}/task", self.pid())) else {
             return out;
         };
         for t in tasks.flatten() {
+            let Some(tid) = t.file_name().to_str().and_then(|n| n.parse::<u32>().ok()) else {
+                continue;
+            };
             let stat = t.path().join("stat");
             let Ok(text) = std::fs::read_to_string(&stat) else {
                 continue;
@@ -235,7 +252,7 @@ impl Server {
                 .map(|(n, _)| n.trim_end_matches(|c: char| c.is_ascii_digit() || c == '-'))
                 .unwrap_or("?")
                 .to_string();
-            *out.entry(name).or_insert(0.0) += proc_cpu_s(&stat.to_string_lossy());
+            out.insert(tid, (name, proc_cpu_s(&stat.to_string_lossy())));
         }
         out
     }

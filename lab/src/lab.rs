@@ -232,13 +232,11 @@ impl Lab {
             scheduler,
             rt_status,
             max_run_steps: cfg.max_run_steps,
-            // One per core, not per shard: fewer shards than cores is a real-time choice
-            // (issue 12) that should not halve batch throughput.
+            // One per core of the process, not per shard and not per CPU left to the
+            // rest: fewer shards than cores, pinned or not, is a real-time choice (issue
+            // 12) that should not halve batch throughput.
             batch_permits: Arc::new(Semaphore::new(
-                std::thread::available_parallelism()
-                    .map(|n| n.get())
-                    .unwrap_or(1)
-                    .max(cfg.shards),
+                crate::rt::process_cpus().len().max(1).max(cfg.shards),
             )),
             batch_runs: Default::default(),
             batch_steps: Default::default(),
@@ -332,10 +330,12 @@ impl Lab {
             .await
             .map_err(|_| LabError::Unavailable("shutting down".into()))?;
         let store = self.store.clone();
-        let (run_id, summary, ack) =
-            tokio::task::spawn_blocking(move || batch(&store, cfg, session_id))
-                .await
-                .map_err(|e| LabError::Internal(format!("batch task: {e}")))??;
+        let (run_id, summary, ack) = tokio::task::spawn_blocking(move || {
+            let _wide = crate::rt::widen_current_thread();
+            batch(&store, cfg, session_id)
+        })
+        .await
+        .map_err(|e| LabError::Internal(format!("batch task: {e}")))??;
         match tokio::time::timeout(CONFIRM_WAIT, ack).await {
             Ok(Ok(Ok(()))) => {}
             Ok(Ok(Err(e))) => return Err(LabError::Internal(format!("recording the run: {e}"))),

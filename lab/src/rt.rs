@@ -16,7 +16,11 @@
 //!   `MCL_FUTURE` would turn the first allocation past the limit into an out-of-memory
 //!   abort, so the server does not ask.
 //! - **Affinity** ([`pin_current_thread`]): the shard threads may be pinned to a set of
-//!   CPUs and everything else (the async runtime, the recorder, zenoh) kept off them.
+//!   CPUs and everything else (the async runtime, the recorder, zenoh) kept off them
+//!   ([`keep_off`]). By default the server does so where SCHED_FIFO is granted on two or
+//!   more CPUs ([`auto_shard_cpus`]: the first CPU of two). Throughput work, design
+//!   studies and batch runs, still uses every CPU of the process ([`process_cpus`],
+//!   [`widen_current_thread`]): the shard preempts it on its own CPU.
 //!
 //! The syscalls go through `rustix`'s safe wrappers: the workspace forbids `unsafe`.
 
@@ -107,6 +111,25 @@ pub fn set_fifo(_priority: u8) -> Result<(), String> {
     Err("real-time priority is only supported on unix".into())
 }
 
+/// Whether a thread of this process would be granted SCHED_FIFO at `priority`: asked in a
+/// throwaway thread, so the caller's own scheduling is left as it is.
+pub fn fifo_allowed(priority: u8) -> bool {
+    std::thread::Builder::new()
+        .name("pendulab-rt-probe".into())
+        .spawn(move || set_fifo(priority).is_ok())
+        .ok()
+        .and_then(|t| t.join().ok())
+        .unwrap_or(false)
+}
+
+/// CPU numbers separated by commas (`0` or `0, 2`), as `--rt-cpus` and the bench's
+/// `--client-cpus` take them; `None` unless every item is a number.
+pub fn parse_cpus(list: &str) -> Option<Vec<usize>> {
+    list.split(',')
+        .map(|c| c.trim().parse::<usize>().ok())
+        .collect()
+}
+
 /// The CPUs this thread may run on now.
 #[cfg(target_os = "linux")]
 pub fn current_cpus() -> Vec<usize> {
@@ -141,10 +164,45 @@ pub fn pin_current_thread(_cpus: &[usize]) -> Result<(), String> {
     Err("CPU affinity is only used on Linux".into())
 }
 
+/// The CPUs the process was started with, read before [`keep_off`] narrowed them.
+static PROCESS_CPUS: std::sync::OnceLock<Vec<usize>> = std::sync::OnceLock::new();
+
+/// Every CPU the process may use, the shards' included: where throughput work (design
+/// studies, batch runs) may go. The calling thread's CPUs when [`keep_off`] never ran.
+pub fn process_cpus() -> Vec<usize> {
+    PROCESS_CPUS.get().cloned().unwrap_or_else(current_cpus)
+}
+
+/// A thread let onto every CPU of the process for a while; dropping it puts the thread
+/// back on the CPUs it had.
+#[derive(Debug)]
+pub struct Widened(Option<Vec<usize>>);
+
+/// Lets the calling thread (a blocking-pool thread running a batch run) onto the shards'
+/// CPUs too: a SCHED_FIFO shard preempts it there at once, and a batch run on a 2-core
+/// host keeps both cores, as it did before the shards were pinned.
+pub fn widen_current_thread() -> Widened {
+    let now = current_cpus();
+    let all = process_cpus();
+    if all.is_empty() || now == all || pin_current_thread(&all).is_err() {
+        return Widened(None);
+    }
+    Widened(Some(now))
+}
+
+impl Drop for Widened {
+    fn drop(&mut self) {
+        if let Some(cpus) = self.0.take() {
+            let _ = pin_current_thread(&cpus);
+        }
+    }
+}
+
 /// Keeps the calling thread, and every thread it starts from now on, off `shard_cpus`
 /// (the async runtime, the recorder and zenoh are started after this in `main`). Nothing
 /// is changed when that would leave no CPU. Returns the CPUs left to it.
 pub fn keep_off(shard_cpus: &[usize]) -> Result<Vec<usize>, String> {
+    let _ = PROCESS_CPUS.get_or_init(current_cpus);
     if shard_cpus.is_empty() {
         return Ok(current_cpus());
     }
@@ -159,6 +217,24 @@ pub fn keep_off(shard_cpus: &[usize]) -> Result<Vec<usize>, String> {
     }
     pin_current_thread(&rest)?;
     Ok(rest)
+}
+
+/// The CPUs the shard threads are pinned to when nothing is said (`--rt-cpus auto`): the
+/// first `shards` of the CPUs this process may use, at most half of them, so the rest of
+/// the server keeps at least as many; none on a single CPU.
+///
+/// Measured on a 2-core VM (issue 12): the host steals a vCPU only while both are busy,
+/// and a stolen vCPU stalls its SCHED_FIFO shard too. With the shard alone on its CPU
+/// and the runtime, the recorder and zenoh on the other, no 60 s run with 200 streaming
+/// clients missed more than 4 of its 60,000 periods; unpinned, runs missed 39, 63 and
+/// 149 while the host stole 100–290 ms. The first CPU, not the last: this VM's block
+/// device interrupts the second.
+pub fn auto_shard_cpus(allowed: &[usize], shards: usize) -> Vec<usize> {
+    if allowed.len() < 2 {
+        return Vec::new();
+    }
+    let n = shards.clamp(1, allowed.len() / 2);
+    allowed[..n].to_vec()
 }
 
 /// What each shard thread got at start.
@@ -255,6 +331,20 @@ pub fn summarize(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_default_pins_the_shards_to_at_most_half_of_the_cpus_and_never_the_only_one() {
+        assert_eq!(auto_shard_cpus(&[], 1), Vec::<usize>::new());
+        assert_eq!(auto_shard_cpus(&[3], 1), Vec::<usize>::new());
+        assert_eq!(auto_shard_cpus(&[0, 1], 1), vec![0]);
+        // A process under taskset keeps to its own CPUs.
+        assert_eq!(auto_shard_cpus(&[2, 5], 1), vec![2]);
+        assert_eq!(auto_shard_cpus(&[0, 1, 2], 1), vec![0]);
+        assert_eq!(auto_shard_cpus(&[0, 1, 2, 3], 2), vec![0, 1]);
+        // More shards than half the CPUs share that half; the rest keeps the other.
+        assert_eq!(auto_shard_cpus(&[0, 1, 2, 3], 4), vec![0, 1]);
+        assert_eq!(auto_shard_cpus(&[0, 1], 2), vec![0]);
+    }
 
     #[test]
     fn one_status_names_what_was_refused() {

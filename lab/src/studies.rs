@@ -215,10 +215,11 @@ impl Studies {
                 "studies of an earlier process marked cancelled (server exited)"
             );
         }
+        // Every CPU of the process, the shards' too (at the lowest priority a SCHED_FIFO
+        // shard preempts a worker at once): pinning the shards must not halve a study.
+        let cpus = crate::rt::process_cpus();
         let threads = if opts.threads == 0 {
-            std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1)
+            cpus.len().max(1)
         } else {
             opts.threads
         };
@@ -227,6 +228,9 @@ impl Studies {
             .num_threads(threads)
             .thread_name(|i| format!("pendulab-study-{i}"))
             .start_handler(move |i| {
+                if !cpus.is_empty() {
+                    let _ = crate::rt::pin_current_thread(&cpus);
+                }
                 if low {
                     if let Err(e) = lower_priority() {
                         tracing::warn!(worker = i, error = %e, "study worker keeps normal priority");

@@ -12,6 +12,69 @@ use serde::Deserialize;
 /// default; above every normal thread, below the kernel's own RT threads' usual 99.
 pub const DEFAULT_RT_PRIORITY: u8 = 50;
 
+/// Where the shard threads run (`--rt-cpus`, `rt_cpus` in the file).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Deserialize)]
+#[serde(try_from = "RtCpusInFile")]
+pub enum RtCpus {
+    /// Pinned to [`pendulab_lab::rt::auto_shard_cpus`] (the first CPU of two) when the
+    /// process may use two or more CPUs and SCHED_FIFO is granted; otherwise not pinned.
+    #[default]
+    Auto,
+    /// Not pinned: the scheduler places every thread.
+    Unpinned,
+    /// Pinned to these CPUs.
+    List(Vec<usize>),
+}
+
+impl RtCpus {
+    /// `List`, or `Unpinned` for no CPU.
+    pub fn from_cpus(cpus: Vec<usize>) -> RtCpus {
+        if cpus.is_empty() {
+            RtCpus::Unpinned
+        } else {
+            RtCpus::List(cpus)
+        }
+    }
+}
+
+impl std::str::FromStr for RtCpus {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<RtCpus, String> {
+        match s.trim() {
+            "auto" => Ok(RtCpus::Auto),
+            "none" => Ok(RtCpus::Unpinned),
+            list => pendulab_lab::rt::parse_cpus(list)
+                .map(RtCpus::from_cpus)
+                .ok_or_else(|| {
+                    format!("`{s}`: give `auto`, `none` or CPU numbers separated by commas (0,1)")
+                }),
+        }
+    }
+}
+
+/// `rt_cpus` as a TOML file may spell it: `"auto"`, `"none"` or `[0]`.
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum RtCpusInFile {
+    Word(String),
+    Cpus(Vec<usize>),
+}
+
+impl TryFrom<RtCpusInFile> for RtCpus {
+    type Error = String;
+
+    fn try_from(v: RtCpusInFile) -> Result<RtCpus, String> {
+        match v {
+            RtCpusInFile::Word(w) if w == "auto" || w == "none" => w.parse(),
+            RtCpusInFile::Word(w) => Err(format!(
+                "rt_cpus `{w}`: give \"auto\", \"none\" or a list of CPU numbers ([0])"
+            )),
+            RtCpusInFile::Cpus(cpus) => Ok(RtCpus::from_cpus(cpus)),
+        }
+    }
+}
+
 /// Everything [`crate::run`] needs to know.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -40,9 +103,10 @@ pub struct Config {
     /// Lock the process's memory (`mlockall`) where that cannot make allocations fail
     /// (CAP_IPC_LOCK or an unlimited RLIMIT_MEMLOCK), so no page fault lands in a period.
     pub mlockall: bool,
-    /// CPUs to pin the shard threads to; the rest of the server (HTTP, telemetry
-    /// encoding, the recorder, zenoh) then runs on the other CPUs. Empty: not pinned.
-    pub rt_cpus: Vec<usize>,
+    /// Where the shard threads run: `auto` (pinned where SCHED_FIFO is granted on two or
+    /// more CPUs), `none`, or a list of CPUs; the rest of the server (HTTP, telemetry
+    /// encoding, the recorder, zenoh) then runs on the other CPUs.
+    pub rt_cpus: RtCpus,
     /// Capacity of the recorder's queue, in sample batches (a full queue backs up in the
     /// loop's own buffer; samples are never dropped).
     pub recorder_queue_batches: usize,
@@ -103,7 +167,7 @@ impl Default for Config {
             spin_margin_us: 150,
             rt_priority: DEFAULT_RT_PRIORITY,
             mlockall: true,
-            rt_cpus: Vec::new(),
+            rt_cpus: RtCpus::Auto,
             recorder_queue_batches: 16_384,
             zenoh: crate::zenoh_link::ZenohOptions::default(),
             no_auth: false,
@@ -194,6 +258,20 @@ impl Config {
         if self.recorder_queue_batches == 0 {
             return bad("recorder_queue_batches", "must be at least 1");
         }
+        if let RtCpus::List(cpus) = &self.rt_cpus {
+            let allowed = pendulab_lab::rt::current_cpus();
+            if !allowed.is_empty() {
+                if cpus.iter().any(|c| !allowed.contains(c)) {
+                    return bad("rt_cpus", "each must be a CPU this process may use");
+                }
+                if allowed.iter().all(|c| cpus.contains(c)) {
+                    return bad(
+                        "rt_cpus",
+                        "must leave at least one CPU to the rest of the server",
+                    );
+                }
+            }
+        }
         if self.zenoh.enabled && !pendulab_protocol::keys::is_valid_chunk(&self.node) {
             return bad(
                 "node",
@@ -252,7 +330,27 @@ impl Config {
         pendulab_lab::rt::RtOptions {
             priority: self.rt_priority,
             lock_memory: self.mlockall,
-            shard_cpus: self.rt_cpus.clone(),
+            shard_cpus: self.shard_cpus(),
+        }
+    }
+
+    /// The CPUs the shard threads are pinned to (empty: not pinned). `auto` reads the CPUs
+    /// the calling thread may use and tries SCHED_FIFO in a throwaway thread: a shard at
+    /// normal priority gains nothing from a CPU it does not have to itself, and loses the
+    /// scheduler's freedom to move it to an idle one.
+    pub fn shard_cpus(&self) -> Vec<usize> {
+        match &self.rt_cpus {
+            RtCpus::Unpinned => Vec::new(),
+            RtCpus::List(cpus) => cpus.clone(),
+            RtCpus::Auto => {
+                if self.rt_priority == 0 || !pendulab_lab::rt::fifo_allowed(self.rt_priority) {
+                    return Vec::new();
+                }
+                pendulab_lab::rt::auto_shard_cpus(
+                    &pendulab_lab::rt::current_cpus(),
+                    self.shard_count(),
+                )
+            }
         }
     }
 
@@ -323,15 +421,11 @@ pub struct Args {
     /// No real-time scheduling: no SCHED_FIFO and no mlockall (e.g. on a shared laptop).
     #[arg(long, env = "PENDULAB_NO_RT", conflicts_with = "rt_priority")]
     pub no_rt: bool,
-    /// Pin the real-time shard threads to these CPUs (comma-separated), and keep the rest
-    /// of the server off them [default: not pinned].
-    #[arg(
-        long,
-        env = "PENDULAB_RT_CPUS",
-        value_name = "CPU",
-        value_delimiter = ','
-    )]
-    pub rt_cpus: Vec<usize>,
+    /// Pin the real-time shard threads to these CPUs (comma-separated) and keep the rest of
+    /// the server off them; `auto`: the first CPU of two when SCHED_FIFO is granted on two
+    /// or more CPUs; `none`: not pinned [default: auto].
+    #[arg(long, env = "PENDULAB_RT_CPUS", value_name = "CPUS|auto|none")]
+    pub rt_cpus: Option<RtCpus>,
     /// Recorder queue capacity in sample batches [default: 16384].
     #[arg(long, env = "PENDULAB_RECORDER_QUEUE_BATCHES", value_name = "N")]
     pub recorder_queue_batches: Option<usize>,
@@ -474,8 +568,8 @@ impl Args {
             c.rt_priority = 0;
             c.mlockall = false;
         }
-        if !self.rt_cpus.is_empty() {
-            c.rt_cpus = self.rt_cpus.clone();
+        if let Some(v) = &self.rt_cpus {
+            c.rt_cpus = v.clone();
         }
         if let Some(v) = self.recorder_queue_batches {
             c.recorder_queue_batches = v;
@@ -554,6 +648,69 @@ impl Args {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::Parser as _;
+
+    #[test]
+    fn rt_cpus_is_auto_none_or_a_list_on_the_command_line_and_in_the_file() {
+        assert_eq!(Config::default().rt_cpus, RtCpus::Auto);
+        assert_eq!("auto".parse::<RtCpus>(), Ok(RtCpus::Auto));
+        assert_eq!("none".parse::<RtCpus>(), Ok(RtCpus::Unpinned));
+        assert_eq!("0".parse::<RtCpus>(), Ok(RtCpus::List(vec![0])));
+        assert_eq!("0, 1".parse::<RtCpus>(), Ok(RtCpus::List(vec![0, 1])));
+        for bad in ["", "one", "0,", "-1", "0;1"] {
+            let e = bad.parse::<RtCpus>().unwrap_err();
+            assert!(e.contains("auto") && e.contains("none"), "{bad}: {e}");
+        }
+        let args = Args::try_parse_from(["pendulab-server", "--rt-cpus", "none"]).unwrap();
+        assert_eq!(args.resolve().unwrap().rt_cpus, RtCpus::Unpinned);
+        assert!(Args::try_parse_from(["pendulab-server", "--rt-cpus", "first"]).is_err());
+        let file = |text: &str| toml::from_str::<Config>(text).map(|c| c.rt_cpus);
+        assert_eq!(file("rt_cpus = \"auto\"").unwrap(), RtCpus::Auto);
+        assert_eq!(file("rt_cpus = \"none\"").unwrap(), RtCpus::Unpinned);
+        assert_eq!(file("rt_cpus = []").unwrap(), RtCpus::Unpinned);
+        assert_eq!(file("rt_cpus = [1]").unwrap(), RtCpus::List(vec![1]));
+        assert!(file("rt_cpus = \"0\"").is_err());
+        assert!(file("rt_cpus = 0").is_err());
+    }
+
+    #[test]
+    fn a_cpu_list_must_name_usable_cpus_and_leave_one_to_the_rest() {
+        let allowed = pendulab_lab::rt::current_cpus();
+        let with = |cpus: Vec<usize>| Config {
+            rt_cpus: RtCpus::List(cpus),
+            ..Config::default()
+        };
+        let named = |r: Result<(), ConfigError>| match r {
+            Err(ConfigError::Invalid { name, .. }) => Some(name),
+            _ => None,
+        };
+        assert_eq!(named(with(vec![100_000]).check()), Some("rt_cpus"));
+        assert_eq!(named(with(allowed.clone()).check()), Some("rt_cpus"));
+        if allowed.len() >= 2 {
+            assert!(with(vec![allowed[0]]).check().is_ok());
+        }
+    }
+
+    #[test]
+    fn auto_pins_only_under_fifo() {
+        let off = Config {
+            rt_priority: 0,
+            ..Config::default()
+        };
+        assert_eq!(off.shard_cpus(), Vec::<usize>::new());
+        let none = Config {
+            rt_cpus: RtCpus::Unpinned,
+            ..Config::default()
+        };
+        assert_eq!(none.shard_cpus(), Vec::<usize>::new());
+        let auto = Config::default();
+        let expected = if pendulab_lab::rt::fifo_allowed(auto.rt_priority) {
+            pendulab_lab::rt::auto_shard_cpus(&pendulab_lab::rt::current_cpus(), auto.shard_count())
+        } else {
+            Vec::new()
+        };
+        assert_eq!(auto.shard_cpus(), expected);
+    }
 
     #[test]
     fn file_then_flags() {

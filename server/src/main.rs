@@ -29,10 +29,15 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let args = pendulab_server::config::Args::parse();
-    let config = args.resolve()?;
+    let mut config = args.resolve()?;
+    // Decided once, here: the shard count and `auto` read the CPUs this thread may use,
+    // which keep_off narrows.
+    config.rt_threads = config.shard_count();
+    let shard_cpus = config.shard_cpus();
+    config.rt_cpus = pendulab_server::config::RtCpus::from_cpus(shard_cpus.clone());
     // Before any other thread starts, so the runtime, the recorder and zenoh inherit it:
     // off the shards' CPUs (the shards pin themselves onto them).
-    if let Err(e) = pendulab_lab::rt::keep_off(&config.rt_cpus) {
+    if let Err(e) = pendulab_lab::rt::keep_off(&shard_cpus) {
         tracing::warn!("real-time: cannot keep the server off the shard CPUs: {e}");
     }
     let runtime = tokio::runtime::Builder::new_multi_thread()

@@ -119,6 +119,82 @@ fn no_rt_turns_real_time_off() {
     assert_eq!(rt["requested_priority"], 0, "{rt}");
     assert_eq!(rt["mlockall"], false, "{rt}");
     assert!(rt.get("warning").is_none(), "nothing was refused: {rt}");
+    // `auto` pins only under FIFO.
+    assert_eq!(rt["shard_cpus"], json!([]), "{rt}");
+}
+
+/// The CPUs a thread may run on, from its `status` under `/proc`.
+fn allowed_cpus(status: &str) -> Vec<usize> {
+    let list = status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .unwrap_or("")
+        .trim()
+        .to_string();
+    let mut cpus = Vec::new();
+    for part in list.split(',').filter(|p| !p.is_empty()) {
+        let (a, b) = part.split_once('-').unwrap_or((part, part));
+        cpus.extend(a.parse::<usize>().unwrap()..=b.parse::<usize>().unwrap());
+    }
+    cpus
+}
+
+#[test]
+fn the_shard_gets_a_cpu_of_its_own_by_default_and_none_says_unpinned() {
+    let _s = serial();
+    let mine = allowed_cpus(&std::fs::read_to_string("/proc/self/status").unwrap());
+    let dir = TempDir::new("rt-cpus").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    let rt = json_of(srv.get("/healthz").unwrap()).unwrap().1["rt"].clone();
+    let text = srv.get("/metrics").unwrap().text().unwrap();
+    if rt["policy"] == "fifo" && mine.len() >= 2 {
+        // Under FIFO on two or more CPUs: the shard on the first, the rest of the server
+        // (the async runtime among it) on the others.
+        assert_eq!(rt["shard_cpus"], json!([mine[0]]), "{rt}");
+        assert!(
+            text.lines()
+                .any(|l| l.starts_with("pendulab_rt_pinned{") && l.ends_with(" 1")),
+            "{text}"
+        );
+        let pid = srv.pid().unwrap();
+        let mut http = 0;
+        for task in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+            let task = task.unwrap().path();
+            let comm = std::fs::read_to_string(task.join("comm")).unwrap_or_default();
+            if comm.trim() == "pendulab-http" {
+                let status = std::fs::read_to_string(task.join("status")).unwrap();
+                let cpus = allowed_cpus(&status);
+                assert!(!cpus.contains(&mine[0]), "{comm}: {cpus:?}");
+                http += 1;
+            }
+        }
+        assert!(http > 0, "no pendulab-http thread in /proc/{pid}/task");
+    } else {
+        assert_eq!(rt["shard_cpus"], json!([]), "{rt}");
+    }
+    drop(srv);
+    let dir = TempDir::new("rt-cpus-none").unwrap();
+    let srv = Server::start_with(dir.path(), &["--rt-cpus", "none"]).unwrap();
+    let rt = json_of(srv.get("/healthz").unwrap()).unwrap().1["rt"].clone();
+    assert_eq!(rt["shard_cpus"], json!([]), "{rt}");
+    drop(srv);
+    // A CPU the process may not use: refused at start, naming the option.
+    let dir = TempDir::new("rt-cpus-bad").unwrap();
+    let out = std::process::Command::new(pendulab_tests::server_binary().unwrap())
+        .args([
+            "--listen",
+            "127.0.0.1:0",
+            "--no-zenoh",
+            "--rt-cpus",
+            "4000",
+            "--data-dir",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("rt_cpus"), "{err}");
 }
 
 #[test]

@@ -76,25 +76,15 @@ fn bench_sessions_and_core_write_a_report() {
     }
 }
 
-/// `fanout` with a few clients in their pinned processes: every client reads every sample
+/// `fanout` with a few clients in their own processes, placed off the shard's CPU: every client reads every sample
 /// through the lean reader, and the CPU figures are there.
 #[test]
 fn bench_fanout_clients_get_every_sample_and_the_cpu_is_counted() {
     let _s = serial();
     let dir = TempDir::new("bench-fanout").unwrap();
     let out = dir.path().join("fanout.json");
-    // The first CPU this process may use (a container may not have CPU 0).
-    let status = std::fs::read_to_string("/proc/self/status").unwrap();
-    let cpu: String = status
-        .lines()
-        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
-        .unwrap()
-        .trim()
-        .chars()
-        .take_while(char::is_ascii_digit)
-        .collect();
-    let pin = format!("--client-cpus={cpu}");
-    let args = ["--runs", "1", "--seconds", "2", pin.as_str(), "fanout", "3"];
+    // The default placement: clients off the CPUs the server pinned its shard to.
+    let args = ["--runs", "1", "--seconds", "2", "fanout", "3"];
     let report = run_bench(&args, &out);
     let s = "fanout N=3";
     for metric in ["ws_clients_complete", "zenoh_clients_complete"] {
@@ -113,6 +103,17 @@ fn bench_fanout_clients_get_every_sample_and_the_cpu_is_counted() {
     }
     // The shard alone runs ~15 % of a core: 2 s of it cannot read as nothing.
     let detail = &report["detail"][s][0];
+    let cpus = |k: &str| -> Vec<u64> {
+        detail[k]
+            .as_array()
+            .unwrap_or_else(|| panic!("{k}: {detail:#}"))
+            .iter()
+            .map(|c| c.as_u64().unwrap())
+            .collect()
+    };
+    let (shard, clients) = (cpus("shard_cpus"), cpus("client_cpus"));
+    assert!(clients.iter().all(|c| !shard.contains(c)), "{detail:#}");
+    assert_eq!(shard.is_empty(), clients.is_empty(), "{detail:#}");
     assert!(
         detail["loaded_cpu_by_thread_pct"]["pendulab-rt"]
             .as_f64()
