@@ -76,8 +76,8 @@ fn bench_sessions_and_core_write_a_report() {
     }
 }
 
-/// `fanout` with a few clients in their own processes, placed off the shard's CPU: every client reads every sample
-/// through the lean reader, and the CPU figures are there.
+/// `fanout` with a few clients in their own processes, placed off the shard's CPU: every
+/// client reads every sample through the lean reader, and the CPU figures are there.
 #[test]
 fn bench_fanout_clients_get_every_sample_and_the_cpu_is_counted() {
     let _s = serial();
