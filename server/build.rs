@@ -5,7 +5,7 @@
 //! A build script rather than `include_dir`/`rust-embed`: those macros cannot tell cargo
 //! about files added to the folder on stable Rust, so a new asset would be missing until a
 //! clean build. Here `rerun-if-changed` on `web/assets` makes cargo rescan the whole folder
-//! (additions, removals, edits), and `web/tests/` (node_modules) is never looked at.
+//! (additions, removals, edits), and `web/tests/` is never looked at.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

@@ -133,11 +133,14 @@ pub struct ConfigArgs {
     /// the true state) or `place` (pole placement, default poles). Default: the preset's (lqg).
     #[arg(long, value_enum)]
     pub controller: Option<ControllerChoice>,
-    /// Change one setting, applied in order after the preset and --controller: m1, m2 (kg),
-    /// l1, l2 (m), d1, d2 (N·m·s/rad), g (m/s²), i_o1, i_g2 (kg·m²), rho, eta, ts (s),
-    /// u_max (N·m), theta2_limit (rad), duration (s), seed, noise_std (rad). Repeatable.
-    #[arg(long = "set", value_name = "NAME=VALUE", value_parser = crate::config::parse_assignment)]
-    pub set: Vec<(String, f64)>,
+    /// Change one setting, applied in order after the preset and --controller: a dotted
+    /// path of the configuration document (params.m2=0.4, controller.rho=5, loop.u_max=1.2,
+    /// maneuver.duration_s=3, the same paths `run` and `session` take) or a short name:
+    /// m1, m2 (kg), l1, l2 (m), d1, d2 (N·m·s/rad), g (m/s²), i_o1, i_g2 (kg·m²), rho, eta,
+    /// ts (s), u_max (N·m), theta2_limit, theta1_min, theta1_max (rad), omega1_limit,
+    /// omega2_limit (rad/s), duration (s), seed, noise_std (rad). Repeatable.
+    #[arg(long = "set", value_name = "PATH=VALUE", value_parser = crate::assign::parse)]
+    pub set: Vec<crate::assign::Assignment>,
 }
 
 /// `pendulab analyze`.
@@ -300,9 +303,10 @@ pub struct EmulateArgs {
     /// until the first Enable (and put back there by each HelloRequest).
     #[arg(long, default_value = "table1", value_name = "NAME")]
     pub preset: String,
-    /// Change one physical setting (as `simulate --set`: m1, m2, l1, l2, d1, d2, g, ts, …).
-    #[arg(long = "set", value_name = "NAME=VALUE", value_parser = crate::config::parse_assignment)]
-    pub set: Vec<(String, f64)>,
+    /// Change one setting of the emulated pendulum, as `simulate --set` takes it
+    /// (params.m2=0.4, or a short name: m1, m2, l1, l2, d1, d2, g, ts, …). Repeatable.
+    #[arg(long = "set", value_name = "PATH=VALUE", value_parser = crate::assign::parse)]
+    pub set: Vec<crate::assign::Assignment>,
     /// Encoder counts per revolution, both joints (the quantization).
     #[arg(long, default_value_t = 4096, value_name = "N")]
     pub counts_per_rev: u32,

@@ -1,5 +1,6 @@
 //! From the command line to a validated [`RunConfig`]: preset, then controller, then every
-//! `--set` in order, then the explicit flags; validation last, before anything is written.
+//! `--set` in order (one merge patch, as the server applies it), then the explicit flags;
+//! validation last, before anything is written.
 
 use pendulab_protocol::swing_up::SwingUpSpec;
 use pendulab_protocol::{
@@ -7,24 +8,8 @@ use pendulab_protocol::{
 };
 
 use crate::args::{ConfigArgs, ControllerChoice, EstimatorChoice};
+use crate::assign::{self, Assignment, Document};
 use crate::CliError;
-
-/// Parses one `--set NAME=VALUE` (clap's value parser): the name as given, the value as a
-/// number. Whether the name exists is checked by [`RunConfig::set`], which knows them all.
-pub fn parse_assignment(s: &str) -> Result<(String, f64), String> {
-    let Some((name, value)) = s.split_once('=') else {
-        return Err(format!("expected NAME=VALUE, got '{s}'"));
-    };
-    let name = name.trim();
-    if name.is_empty() {
-        return Err(format!("missing the name before '=' in '{s}'"));
-    }
-    let value: f64 = value
-        .trim()
-        .parse()
-        .map_err(|_| format!("'{}' is not a number (setting '{name}')", value.trim()))?;
-    Ok((name.to_string(), value))
-}
 
 /// The command-line choices that shape a configuration beyond the shared [`ConfigArgs`].
 #[derive(Debug, Clone, Copy, Default)]
@@ -48,10 +33,7 @@ pub fn build(args: &ConfigArgs, overrides: Overrides) -> Result<RunConfig, CliEr
         )));
     };
     cfg.controller = controller(&cfg.controller, args.controller, overrides.estimator)?;
-    for (name, value) in &args.set {
-        cfg.set(name, *value)
-            .map_err(|e| CliError::usage(format!("--set {name}={value}: {e}")))?;
-    }
+    let mut cfg = apply(cfg, &args.set)?;
     if let Some(d) = overrides.duration_s {
         cfg.maneuver.duration_s = d;
     }
@@ -60,6 +42,42 @@ pub fn build(args: &ConfigArgs, overrides: Overrides) -> Result<RunConfig, CliEr
     }
     cfg.validate()?;
     Ok(cfg)
+}
+
+/// Applies the `--set` assignments to `cfg` as the server applies them to a preset: one
+/// partial document, merged (RFC 7396) over the configuration, read back with the path of
+/// any member that does not fit. A swing-up's own limit follows the `u_max` short name,
+/// since its torque is bounded by the smaller of the two.
+pub fn apply(cfg: RunConfig, sets: &[Assignment]) -> Result<RunConfig, CliError> {
+    if sets.is_empty() {
+        return Ok(cfg);
+    }
+    let mut patch = assign::build(Document::BatchConfig, sets)?;
+    if matches!(cfg.controller, ControllerSpec::SwingUp(_)) {
+        if let Some(u) = sets.iter().rev().find(|a| a.alias == Some("u_max")) {
+            let controller = patch
+                .entry("controller")
+                .or_insert_with(|| serde_json::Value::Object(Default::default()));
+            if let Some(c) = controller.as_object_mut() {
+                c.insert("u_max_nm".into(), u.value.clone());
+            }
+        }
+    }
+    let mut doc = serde_json::to_value(&cfg)
+        .map_err(|e| CliError::Failed(anyhow::anyhow!("the configuration as JSON: {e}")))?;
+    pendulab_protocol::merge_patch::merge_patch(&mut doc, &serde_json::Value::Object(patch));
+    serde_path_to_error::deserialize(doc).map_err(|e| {
+        let what: Vec<String> = sets
+            .iter()
+            .map(|a| format!("{}={}", a.dotted(), a.value))
+            .collect();
+        CliError::usage(format!(
+            "--set {}: {}: {}",
+            what.join(" "),
+            e.path(),
+            e.inner()
+        ))
+    })
 }
 
 /// The controller for `--controller` and `--estimator`, keeping the preset's LQR weights.
@@ -132,24 +150,11 @@ mod tests {
         ConfigArgs {
             preset: preset.into(),
             controller,
-            set: set.iter().map(|(n, v)| (n.to_string(), *v)).collect(),
+            set: set
+                .iter()
+                .map(|(n, v)| assign::parse(&format!("{n}={v}")).unwrap())
+                .collect(),
         }
-    }
-
-    #[test]
-    fn assignments_parse_or_name_the_problem() {
-        assert_eq!(parse_assignment("m1=-1").unwrap(), ("m1".into(), -1.0));
-        assert_eq!(
-            parse_assignment(" rho = 1e1").unwrap(),
-            ("rho".into(), 10.0)
-        );
-        assert!(parse_assignment("m1").unwrap_err().contains("NAME=VALUE"));
-        assert!(parse_assignment("m1=heavy")
-            .unwrap_err()
-            .contains("'heavy' is not a number"));
-        assert!(parse_assignment("=3")
-            .unwrap_err()
-            .contains("missing the name"));
     }
 
     #[test]
@@ -246,7 +251,10 @@ mod tests {
             Overrides::default(),
         )
         .unwrap_err();
-        assert!(e.to_string().contains("unknown name 'mass'"), "{e}");
+        assert!(
+            e.to_string().contains("the document has no member 'mass'"),
+            "{e}"
+        );
         let e = build(
             &args("table1", None, &[("m1", -1.0), ("l2", 0.0)]),
             Overrides::default(),

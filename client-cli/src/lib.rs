@@ -4,7 +4,9 @@
 //! # Layout
 //! - [`args`]: the clap command line (every subcommand; the server ones' types are in
 //!   [`remote::args`]).
-//! - [`config`]: preset + `--controller` + `--set NAME=VALUE` → a validated [`RunConfig`].
+//! - [`assign`]: `--set PATH=VALUE` (or a short name), one vocabulary for every command,
+//!   checked against the wire types' JSON Schema.
+//! - [`config`]: preset + `--controller` + `--set` → a validated [`RunConfig`], offline.
 //! - [`analyze`]: `pendulab analyze`: the linear analysis at an equilibrium, as JSON or a table.
 //! - [`control`]: `pendulab control SESSION --lqr`: a client-side LQR as a session's
 //!   external controller, over the WebSocket stream.
@@ -21,7 +23,7 @@
 //! - [`plot`]: the three-panel PNG of θ1 with its reference, θ2 and u (the paper's Figs. 5, 6).
 //! - [`output`]: files that appear only when complete (temporary file, then rename).
 //! - [`remote`]: the commands against a server (`session`, `run`, `runs`): the HTTP client
-//!   with its token, `--set PATH=VALUE` checked against the wire types' JSON Schema, tables,
+//!   with its token, tables,
 //!   the progress bar of a real-time run, exports.
 //!
 //! `main.rs` only parses the command line and maps a [`CliError`] to an exit code (one
@@ -32,6 +34,7 @@
 
 pub mod analyze;
 pub mod args;
+pub mod assign;
 pub mod config;
 pub mod control;
 pub mod csv;
@@ -47,7 +50,8 @@ pub mod zlink;
 
 use std::fmt;
 
-/// Exit code: something failed that is not the input's fault (I/O, network, a 5xx).
+/// Exit code: something failed that is not the input's fault (I/O, network, a 5xx), or the
+/// run itself failed: it diverged or faulted (its summary and files are still written).
 pub const EXIT_FAILED: u8 = 1;
 /// Exit code: bad input, found here or by the server (400, 413, 415, 422).
 pub const EXIT_USAGE: u8 = 2;
@@ -69,6 +73,9 @@ pub enum CliError {
     Failed(anyhow::Error),
     /// The server refused a request: its status picks the exit code.
     Server(remote::problem::ServerError),
+    /// The command did its work, but the run it made diverged or faulted: the reason.
+    /// Exit 1, so a script notices without parsing the summary.
+    RunFailed(String),
 }
 
 impl CliError {
@@ -81,7 +88,7 @@ impl CliError {
     pub fn exit_code(&self) -> u8 {
         match self {
             CliError::Usage(_) => EXIT_USAGE,
-            CliError::Failed(_) => EXIT_FAILED,
+            CliError::Failed(_) | CliError::RunFailed(_) => EXIT_FAILED,
             CliError::Server(e) => e.exit_code(),
         }
     }
@@ -93,7 +100,22 @@ impl fmt::Display for CliError {
             CliError::Usage(lines) => write!(f, "{}", lines.join("\n")),
             CliError::Failed(e) => write!(f, "{e:#}"),
             CliError::Server(e) => write!(f, "{e}"),
+            CliError::RunFailed(why) => write!(f, "the run failed: {why}"),
         }
+    }
+}
+
+impl CliError {
+    /// Whether this is a write to a closed pipe (`pendulab … | head`): the reader has all it
+    /// wanted, which is no error to report.
+    pub fn is_broken_pipe(&self) -> bool {
+        let CliError::Failed(e) = self else {
+            return false;
+        };
+        e.chain().any(|c| {
+            c.downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+        })
     }
 }
 

@@ -8,6 +8,7 @@ fn main() -> ExitCode {
     let cli = pendulab_cli::args::Cli::parse();
     match pendulab_cli::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.is_broken_pipe() => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("pendulab: error: {e}");
             ExitCode::from(e.exit_code())

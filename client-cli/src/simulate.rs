@@ -102,6 +102,14 @@ pub fn run(args: &SimulateArgs, out: &mut impl Write) -> Result<(), CliError> {
         );
         write_summary(out, &heading, &cfg, &summary).context("writing the summary")?;
     }
+    if summary.diverged {
+        return Err(CliError::RunFailed(
+            summary
+                .divergence
+                .clone()
+                .unwrap_or_else(|| "diverged".into()),
+        ));
+    }
     Ok(())
 }
 

@@ -354,12 +354,49 @@ fn fails_cleanly(name: &str, extra: &[&str], code: i32, needle: &str) {
 }
 
 #[test]
+fn set_takes_the_servers_paths_and_the_short_names_alike() {
+    let by_path = pendulab(&[
+        "simulate",
+        "--set",
+        "params.m2=0.4",
+        "--set",
+        "loop.u_max=1.2",
+        "--duration",
+        "2",
+        "--json",
+    ]);
+    let by_name = pendulab(&[
+        "simulate",
+        "--set",
+        "m2=0.4",
+        "--set",
+        "u_max=1.2",
+        "--duration",
+        "2",
+        "--json",
+    ]);
+    assert!(
+        by_path.status.success(),
+        "{}",
+        String::from_utf8_lossy(&by_path.stderr)
+    );
+    assert_eq!(by_path.stdout, by_name.stdout);
+    let nominal = pendulab(&["simulate", "--duration", "2", "--json"]);
+    assert_ne!(
+        by_path.stdout, nominal.stdout,
+        "the settings changed the run"
+    );
+    let summary = stdout_json(&by_path);
+    assert!(summary["max_abs_u"].as_f64().unwrap() <= 1.2, "{summary}");
+}
+
+#[test]
 fn bad_input_names_the_field_and_writes_nothing() {
     fails_cleanly(
         "unknown-name",
         &["--set", "mass=1"],
         2,
-        "unknown name 'mass'",
+        "--set mass: the document has no member 'mass'",
     );
     fails_cleanly(
         "negative-mass",
@@ -371,14 +408,14 @@ fn bad_input_names_the_field_and_writes_nothing() {
         "not-a-number",
         &["--set", "m1=heavy"],
         2,
-        "'heavy' is not a number",
+        "params.m1: invalid type: string \"heavy\"",
     );
-    fails_cleanly("no-equals", &["--set", "m1"], 2, "NAME=VALUE");
+    fails_cleanly("no-equals", &["--set", "m1"], 2, "PATH=VALUE");
     fails_cleanly(
         "nan",
         &["--set", "l1=nan"],
         2,
-        "params.l1: must be a finite number",
+        "params.l1: invalid type: string \"nan\"",
     );
     fails_cleanly(
         "preset",
@@ -429,4 +466,53 @@ fn unwritable_outputs_fail_before_the_run_and_leave_nothing() {
     assert_eq!(out.status.code(), Some(2));
     assert!(entries(&dir).is_empty());
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_diverged_run_exits_1_with_its_summary_still_printed() {
+    // Table 1 with link 2 this light cannot be held by the scheduled LQG.
+    let out = pendulab(&["simulate", "--set", "m2=0.05", "--json"]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("the run failed: "), "{stderr}");
+    let summary: Value = serde_json::from_slice(&out.stdout).expect("the summary, as JSON");
+    assert_eq!(summary["diverged"], true, "{summary}");
+    let ok = pendulab(&["simulate", "--duration", "1", "--json"]);
+    assert_eq!(ok.status.code(), Some(0));
+}
+
+#[test]
+fn a_reader_that_stops_early_is_no_error() {
+    // `true` exits at once; the CLI writes after it has, into a pipe nobody reads.
+    let out = Command::new("bash")
+        .arg("-c")
+        .arg(format!(
+            "set -o pipefail; (sleep 0.5; exec '{}' analyze) | true",
+            env!("CARGO_BIN_EXE_pendulab")
+        ))
+        .output()
+        .expect("run bash");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("Broken pipe"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+}
+
+#[test]
+fn an_unreachable_server_is_named_with_the_cause() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    // The listener is gone: nothing accepts on that port now.
+    let url = format!("http://127.0.0.1:{port}");
+    let out = pendulab(&["--server", &url, "--token", "plb_x", "session", "list"]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(&format!("cannot reach the server at {url}"))
+            && stderr.to_lowercase().contains("connection refused"),
+        "{stderr}"
+    );
 }

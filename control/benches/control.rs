@@ -1,6 +1,6 @@
 //! Micro-benchmarks of the mathematics: `cargo bench -p pendulab-control`.
 //!
-//! Goals (issue 2): ≥ 1 M closed-loop LQG steps per second per core, a DARE solve well
+//! Goals: ≥ 1 M closed-loop LQG steps per second per core, a DARE solve well
 //! under 50 µs.
 
 // A benchmark that cannot build its fixture should stop loudly.

@@ -2,8 +2,7 @@
 //! (about 100 ms of a 1 kHz run), not a row per sample.
 //!
 //! A row per sample made SQLite bind 18 values and walk a B-tree once per sample; at 300
-//! sessions that is 300 k inserts a second and the writer fell behind (issue 14, finding
-//! 5). A batch row is one insert per 100 samples, and the encoding is a straight copy of
+//! sessions that is 300 k inserts a second, more than one writer keeps up with. A batch row is one insert per 100 samples, and the encoding is a straight copy of
 //! the bits, so every value reads back exactly as the loop produced it.
 //!
 //! Layout, little-endian throughout (version 1):

@@ -28,6 +28,18 @@ pub enum LabError {
         /// The id asked for.
         id: String,
     },
+    /// A shortened id names more than one resource.
+    #[error("{what} id '{prefix}' is ambiguous: it starts {}{}", candidates.join(", "), if *more { ", …" } else { "" })]
+    Ambiguous {
+        /// `session`, `run`, …
+        what: &'static str,
+        /// The prefix given.
+        prefix: String,
+        /// The ids it starts, sorted (the first [`crate::ids::MAX_CANDIDATES`]).
+        candidates: Vec<String>,
+        /// Whether there are more than those.
+        more: bool,
+    },
     /// The session's state does not allow this.
     #[error("{detail}")]
     Conflict {

@@ -18,10 +18,11 @@ use crate::body::preset_config;
 use crate::device::LinkOptions;
 use crate::devices::Devices;
 use crate::error::LabError;
+use crate::ids::{self, IdKind};
 use crate::plant::PlantKind;
 use crate::session::{check_config, Sessions};
 use crate::shard::Scheduler;
-use crate::store::{now_ms, Reader, RunKind, Store, StoreError, StoreMsg};
+use crate::store::{now_ms, PrefixTable, Reader, RunKind, Store, StoreError, StoreMsg};
 use crate::studies::Studies;
 use crate::tokens::Tokens;
 
@@ -364,6 +365,30 @@ impl Lab {
     ) -> Result<RunList, LabError> {
         self.read(move |r| r.list_runs(session.as_deref(), limit, offset))
             .await
+    }
+
+    /// The full id that `text` shortens, when it is a prefix of exactly one `kind`'s id
+    /// ([`crate::ids`]); `None` when it is not a prefix or names nothing, so the exact
+    /// lookup answers as it would; a conflict naming the candidates when it names several.
+    pub async fn resolve_id(&self, kind: IdKind, text: &str) -> Result<Option<String>, LabError> {
+        if !ids::is_prefix(text) {
+            return Ok(None);
+        }
+        let limit = ids::MAX_CANDIDATES + 1;
+        let candidates = match kind {
+            IdKind::Session => self.sessions.ids(),
+            IdKind::Device => self.devices.list()?.into_iter().map(|d| d.id).collect(),
+            IdKind::Run | IdKind::Study => {
+                let table = match kind {
+                    IdKind::Run => PrefixTable::Runs,
+                    _ => PrefixTable::Studies,
+                };
+                let prefix = text.to_string();
+                self.read(move |r| r.ids_with_prefix(table, &prefix, limit))
+                    .await?
+            }
+        };
+        ids::pick(kind, text, candidates)
     }
 
     /// One recorded run.

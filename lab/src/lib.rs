@@ -6,6 +6,7 @@
 //! # Layout
 //! Each module imports only from those listed above it.
 //! - [`error`]: [`LabError`], the lab's own errors (not found, conflict, invalid, …).
+//! - [`ids`]: resources by a unique prefix of their id.
 //! - [`access`]: the [`access::Principal`] a transport identified, and the one rule of
 //!   who may read or drive a session.
 //! - [`body`]: transport-neutral JSON decoding that names the field of every error, and
@@ -49,6 +50,7 @@ pub mod devices;
 pub mod error;
 pub mod export;
 pub mod external;
+pub mod ids;
 pub mod lab;
 pub mod lease;
 pub mod pacer;

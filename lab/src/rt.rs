@@ -223,12 +223,11 @@ pub fn keep_off(shard_cpus: &[usize]) -> Result<Vec<usize>, String> {
 /// first `shards` of the CPUs this process may use, at most half of them, so the rest of
 /// the server keeps at least as many; none on a single CPU.
 ///
-/// Measured on a 2-core VM (issue 12): the host steals a vCPU only while both are busy,
-/// and a stolen vCPU stalls its SCHED_FIFO shard too. With the shard alone on its CPU
-/// and the runtime, the recorder and zenoh on the other, no 60 s run with 200 streaming
-/// clients missed more than 4 of its 60,000 periods; unpinned, runs missed 39, 63 and
-/// 149 while the host stole 100–290 ms. The first CPU, not the last: this VM's block
-/// device interrupts the second.
+/// Why pin: a VM's host may steal a vCPU whenever both are busy, and a stolen vCPU stalls
+/// its SCHED_FIFO shard too; a shard alone on its CPU, with the runtime, the recorder and
+/// zenoh on the others, keeps the guest from filling every CPU under client load (the
+/// bench's fan-out scenario measures it; docs/performance.md has the figures). The first
+/// CPU, not the last: the second is the one a VM's block device usually interrupts.
 pub fn auto_shard_cpus(allowed: &[usize], shards: usize) -> Vec<usize> {
     if allowed.len() < 2 {
         return Vec::new();

@@ -800,6 +800,15 @@ pub struct Reader {
     conn: Connection,
 }
 
+/// The stored tables whose ids [`Reader::ids_with_prefix`] looks up.
+#[derive(Debug, Clone, Copy)]
+pub enum PrefixTable {
+    /// Recorded runs.
+    Runs,
+    /// Design studies.
+    Studies,
+}
+
 /// The columns [`run_from_row`] reads (a live run's count is counted: `samples` is set at
 /// its end).
 fn run_columns() -> String {
@@ -837,6 +846,24 @@ fn finish_run(
 }
 
 impl Reader {
+    /// The ids of `table` (`runs` or `studies`) that start with `prefix`, at most `limit`
+    /// (through the id's unique index: GLOB is case-sensitive, and a prefix of hex and
+    /// hyphens holds no wildcard).
+    pub fn ids_with_prefix(
+        &self,
+        table: PrefixTable,
+        prefix: &str,
+        limit: usize,
+    ) -> Result<Vec<String>, StoreError> {
+        let sql = match table {
+            PrefixTable::Runs => "SELECT id FROM runs WHERE id GLOB ?1 || '*' LIMIT ?2",
+            PrefixTable::Studies => "SELECT id FROM studies WHERE id GLOB ?1 || '*' LIMIT ?2",
+        };
+        let mut stmt = self.conn.prepare_cached(sql)?;
+        let rows = stmt.query_map(params![prefix, limit as i64], |r| r.get(0))?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
     /// Runs, newest first, optionally of one session.
     pub fn list_runs(
         &self,

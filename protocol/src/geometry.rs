@@ -1,5 +1,5 @@
 //! A rig described by what it is built from: links of a material and a cross-section, and
-//! point masses at the joint and the tip (issue 11). `pendulab_control::inertia` resolves
+//! point masses at the joint and the tip. `pendulab_control::inertia` resolves
 //! it to the model's [`PendulumParams`](crate::PendulumParams).
 //!
 //! Frames: each link lies along its own x axis (from its joint), swings in the x–y plane

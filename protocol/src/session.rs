@@ -406,6 +406,9 @@ pub struct Problem {
     /// For state conflicts: the session's current state.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state: Option<SessionState>,
+    /// For an ambiguous shortened id: the ids it starts.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub candidates: Vec<String>,
 }
 
 #[cfg(test)]

@@ -92,7 +92,7 @@ pub struct Config {
     /// Control periods a single run may have (batch or real time); more is a 422.
     pub max_run_steps: u64,
     /// Real-time shard threads that drive the sessions; 0 picks one per two cores (at least
-    /// one), so a core is left to HTTP, telemetry and the recorder (measured, issue 12).
+    /// one), so a core is left to HTTP, telemetry and the recorder.
     pub rt_threads: usize,
     /// How long before a deadline the loop stops sleeping and starts spinning (µs).
     pub spin_margin_us: u64,

@@ -2,6 +2,7 @@
 
 use anyhow::Context as _;
 use clap::Parser as _;
+use std::io::IsTerminal as _;
 
 /// mimalloc, when built with `--features mimalloc` (glibc malloc otherwise).
 #[cfg(feature = "mimalloc")]
@@ -26,6 +27,8 @@ fn main() -> anyhow::Result<()> {
                 // that target stays at info whatever PENDULAB_LOG asks.
                 .add_directive(SESSION_CONFIG_LOG.parse().context("log directive")?),
         )
+        // Colour codes are for a person at a terminal; in a log file or a journal they are noise.
+        .with_ansi(std::io::stderr().is_terminal())
         .with_writer(std::io::stderr)
         .init();
     let args = pendulab_server::config::Args::parse();
@@ -51,7 +54,20 @@ fn main() -> anyhow::Result<()> {
             .with_context(|| format!("binding {}", config.listen))?;
         // On stdout, one line, for scripts and tests that started us with port 0: printed
         // once the admin token file exists, so whoever reads the line can read the token.
-        let ready = |addr| println!("listening on http://{addr}");
+        let token_file =
+            (!config.no_auth).then(|| config.data_dir.join(pendulab_lab::tokens::ADMIN_FILE));
+        let ready = move |addr: std::net::SocketAddr| {
+            println!("listening on http://{addr}");
+            // For the person who just started it: where to point a browser and what to
+            // log in with (the path, never the token itself).
+            match &token_file {
+                Some(file) => eprintln!(
+                    "dashboard: http://{addr}/  (log in with the admin token in {})",
+                    file.display()
+                ),
+                None => eprintln!("dashboard: http://{addr}/  (auth is off)"),
+            }
+        };
         pendulab_server::serve(listener, config, pendulab_server::shutdown::signal(), ready)
             .await?;
         Ok(())

@@ -1,4 +1,4 @@
-//! Hostile input through the real router (issue 9, "Hostile input"): random bytes, random
+//! Hostile input through the real router: random bytes, random
 //! JSON and mutations of valid bodies under every served route and every method, from
 //! every kind of caller (admin, operator, observer, revoked, unknown and malformed
 //! tokens, none), with every kind of `Content-Type` and `Origin`. The router runs in

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::{Args, Subcommand, ValueEnum};
 
-use super::assign::{self, Assignment};
+use crate::assign::{self, Assignment};
 
 /// A session or run id as the server gave it: not empty, not `.` or `..` (which a URL
 /// would read as a move up the path, whatever the encoding).

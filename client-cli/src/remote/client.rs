@@ -132,8 +132,9 @@ impl Remote {
         };
         let resp = rb.send().map_err(|e| {
             CliError::Failed(anyhow!(
-                "{what}: cannot reach the server at {}: {e}",
-                self.base
+                "{what}: cannot reach the server at {}: {}",
+                self.base,
+                cause(&e)
             ))
         })?;
         let status = resp.status();
@@ -320,6 +321,21 @@ fn resolve_token(flag: Option<&str>) -> Option<String> {
             None
         }
     }
+}
+
+/// The whole chain of an error, innermost last: reqwest's own text ("error sending
+/// request") says nothing a person can act on, its sources ("Connection refused") do.
+pub fn cause(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut parts = vec![e.to_string()];
+    let mut source = e.source();
+    while let Some(s) = source {
+        let text = s.to_string();
+        if !parts.iter().any(|p| p.contains(&text)) {
+            parts.push(text);
+        }
+        source = s.source();
+    }
+    parts.join(": ")
 }
 
 #[cfg(test)]

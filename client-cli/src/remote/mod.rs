@@ -6,7 +6,6 @@
 //! - [`problem`]: a refused request (status, problem detail) and the exit code it means.
 //! - [`args`]: the clap types of these commands and the global `--server` / `--token`.
 //! - [`client`]: [`client::Remote`]: requests with the bearer token, the WebSocket upgrade.
-//! - [`assign`]: `--set PATH=VALUE`, checked against the wire types' JSON Schema.
 //! - [`table`]: aligned tables, key/value blocks, ages and UTC times.
 //! - [`progress`]: following a real-time run's stream with an `indicatif` bar.
 //! - [`session`]: `pendulab session …`.
@@ -18,7 +17,6 @@ pub mod problem;
 pub mod args;
 pub mod client;
 
-pub mod assign;
 pub mod table;
 
 pub mod progress;

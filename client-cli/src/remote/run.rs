@@ -17,11 +17,11 @@ use anyhow::{anyhow, Context as _};
 use serde_json::{Map, Value};
 
 use super::args::{ExportFormat, RunArgs, ServerArgs};
-use super::assign::{self, Document};
 use super::client::Remote;
 use super::progress;
 use super::runs::{report, run_path, write_run, Output, Outputs};
 use super::session::{create_body, session_path};
+use crate::assign::{self, Document};
 use crate::CliError;
 
 /// How long a run may take to appear as ended in the store after its `run_ended` event
@@ -63,7 +63,20 @@ pub fn run(a: &RunArgs, server: &ServerArgs, out: &mut impl Write) -> Result<(),
             eprintln!("pendulab: deleted session {id}");
         }
     }
-    Ok(())
+    failed(&run).map_or(Ok(()), |why| Err(CliError::RunFailed(why)))
+}
+
+/// Why a recorded run failed, if it did: it faulted, or its summary says it diverged.
+pub fn failed(run: &Value) -> Option<String> {
+    let reason = run["reason"].as_str().unwrap_or("no reason recorded");
+    if run["state"] == "faulted" {
+        return Some(format!("faulted: {reason}"));
+    }
+    if run["summary"]["diverged"] == true {
+        let why = run["summary"]["divergence"].as_str().unwrap_or(reason);
+        return Some(format!("diverged: {why}"));
+    }
+    None
 }
 
 /// The batch request: `{"preset":…,"config":{…}}`.

@@ -10,9 +10,9 @@ use pendulab_protocol::RunConfig;
 use serde_json::{Map, Value};
 
 use super::args::{RemoteConfigArgs, ServerArgs, SessionArgs, SessionCommand, SessionId};
-use super::assign::{self, Document};
 use super::client::{seg, Remote, Reply};
 use super::table::{age, now_ms, utc, write_pairs, Table};
+use crate::assign::{self, Document};
 use crate::simulate::describe_controller;
 use crate::CliError;
 

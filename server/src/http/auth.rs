@@ -333,6 +333,16 @@ fn session_id(path: &str) -> Option<&str> {
         .map(|rest| rest.split('/').next().unwrap_or(rest))
 }
 
+/// Whether the request's sender may read at all (auth off, public reads, or a live
+/// token): what the lab tells a reader, such as the ids a shortened one could mean, it
+/// tells no one else. The route's own rule is still checked later by [`check`].
+pub fn may_read(auth: &Auth, lab: &Lab, headers: &HeaderMap) -> bool {
+    if !auth.opts.enabled || auth.opts.public_read {
+        return true;
+    }
+    matches!(bearer(headers), Ok(Some(token)) if lab.tokens.verify(token).is_ok())
+}
+
 /// Decides whether `req` may proceed, and who sends it.
 pub fn check(auth: &Auth, lab: &Lab, req: &Request) -> Result<Caller, ApiError> {
     let route = req.extensions().get::<MatchedPath>().map(|m| m.as_str());

@@ -14,6 +14,7 @@
 //! - [`listen`]: the accept loop: a connection cap, a header-read (and idle) deadline,
 //!   back-off on `EMFILE`.
 //! - [`state`]: [`AppState`], what every handler sees.
+//! - [`prefix`]: shortened ids in paths, rewritten to the full id before routing.
 //! - [`ws`]: the WebSocket stream of a session (`/api/v1/sessions/{id}/stream`).
 //! - [`foxglove`]: the Foxglove WebSocket protocol at `/foxglove`.
 //! - [`tokens`]: token management (`/api/v1/tokens`) and `/api/v1/whoami`.
@@ -31,6 +32,7 @@ pub mod foxglove;
 pub mod listen;
 pub mod metrics;
 pub mod openapi;
+pub mod prefix;
 pub mod problem;
 pub mod state;
 pub mod studies;
@@ -175,6 +177,7 @@ pub fn router_with(state: AppState, max_body_bytes: usize, test_hooks: bool) -> 
     } else {
         routes()
     };
+    let resolve_ids = axum::middleware::from_fn_with_state(state.clone(), prefix::resolve);
     let api = routes
         .router
         .fallback(|| async {
@@ -197,6 +200,9 @@ pub fn router_with(state: AppState, max_body_bytes: usize, test_hooks: bool) -> 
         // After the layers: the page loads before any token is given.
         .merge(web::router())
         .method_not_allowed_fallback(not_allowed);
+    // Around the routed app, so routing sees the rewritten path (a layer on the router
+    // itself runs after routing).
+    let api = Router::new().fallback_service(api).layer(resolve_ids);
     // No CORS layer at all unless origins are allowed: it would answer every OPTIONS.
     match cors {
         Some(layer) => api.layer(layer),

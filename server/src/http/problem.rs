@@ -73,6 +73,14 @@ pub enum ApiError {
     /// Something on our side (500); the detail is logged, not sent.
     #[error("internal error: {0}")]
     Internal(String),
+    /// A shortened id names several resources (409): they are listed.
+    #[error("{detail}")]
+    Ambiguous {
+        /// What was asked and the ids it starts.
+        detail: String,
+        /// Those ids.
+        candidates: Vec<String>,
+    },
     /// The server is shutting down or a queue is full (503).
     #[error("{0}")]
     Unavailable(String),
@@ -98,7 +106,7 @@ impl ApiError {
             ApiError::BadBody { status, .. } | ApiError::Denied { status, .. } => *status,
             ApiError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
-            ApiError::Conflict { .. } => StatusCode::CONFLICT,
+            ApiError::Conflict { .. } | ApiError::Ambiguous { .. } => StatusCode::CONFLICT,
             ApiError::Limit(_) | ApiError::RateLimited { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
@@ -117,6 +125,7 @@ impl ApiError {
             ApiError::TooLarge { .. } => ("too-large", "Request body too large"),
             ApiError::NotFound { .. } => ("not-found", "Not found"),
             ApiError::Conflict { .. } => ("conflict", "Invalid in the current state"),
+            ApiError::Ambiguous { .. } => ("ambiguous-id", "Ambiguous id"),
             ApiError::Limit(_) => ("limit", "Limit reached"),
             ApiError::RateLimited { .. } => ("rate-limited", "Too many requests"),
             ApiError::Denied { .. } => ("denied", "Not allowed"),
@@ -157,6 +166,10 @@ impl ApiError {
             state: match self {
                 ApiError::Conflict { state, .. } => Some(*state),
                 _ => None,
+            },
+            candidates: match self {
+                ApiError::Ambiguous { candidates, .. } => candidates.clone(),
+                _ => Vec::new(),
             },
         }
     }
@@ -359,6 +372,13 @@ impl From<LabError> for ApiError {
             },
             LabError::NotFound { what, id } => ApiError::NotFound { what, id },
             LabError::Conflict { state, detail } => ApiError::Conflict { state, detail },
+            e @ LabError::Ambiguous { .. } => {
+                let detail = e.to_string();
+                let LabError::Ambiguous { candidates, .. } = e else {
+                    unreachable!("matched above")
+                };
+                ApiError::Ambiguous { detail, candidates }
+            }
             LabError::Limit(m) => ApiError::Limit(m),
             LabError::Unauthorized(detail) => ApiError::Denied {
                 status: StatusCode::UNAUTHORIZED,

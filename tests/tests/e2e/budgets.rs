@@ -1,4 +1,4 @@
-//! Memory that clients control is bounded (issue 14, finding 6): stream WebSockets are
+//! Memory that clients control is bounded: stream WebSockets are
 //! limited per session and in all (429 beyond, whoever asks), and a client that does not
 //! read holds at most its byte share of queued telemetry, which is freed when it goes.
 

@@ -578,3 +578,74 @@ fn tokens_come_from_the_flag_the_environment_or_the_data_dir() {
     cli(&srv, &cwd, &["--token", token, "session", "list"]).ok();
     assert!(!err.contains(token), "never printed");
 }
+
+#[test]
+fn shortened_ids_name_sessions_and_runs_as_the_tables_show_them() {
+    let _s = serial();
+    let dir = TempDir::new("cli-prefix").unwrap();
+    let srv = Server::start(&dir.path().join("data")).unwrap();
+    let cwd = scratch(&dir, "cwd");
+    let c = |args: &[&str]| cli(&srv, &cwd, args);
+
+    // Short names and dotted paths are one vocabulary, here as offline.
+    let id = c(&[
+        "session",
+        "create",
+        "--set",
+        "m2=0.25",
+        "--set",
+        "duration=0.2",
+    ])
+    .ok()
+    .trim()
+    .to_string();
+    let info = get(&srv, &format!("/api/v1/sessions/{}", &id[..8]));
+    assert_eq!(
+        info["id"],
+        id.as_str(),
+        "the 8 characters the dashboard shows"
+    );
+    assert_eq!(info["config"]["params"]["m2"], 0.25);
+    assert_eq!(info["config"]["maneuver"]["duration_s"], 0.2);
+
+    c(&["session", "start", &id[..6]]).ok();
+    let run_id = wait_for(Duration::from_secs(30), || {
+        let s = get(&srv, &format!("/api/v1/sessions/{id}"));
+        Ok((s["state"] == "finished")
+            .then(|| s["run_id"].as_str().map(str::to_string))
+            .flatten())
+    })
+    .unwrap();
+    let shown = c(&["runs", "show", &run_id[..8], "--json"]).json();
+    assert_eq!(shown["id"], run_id.as_str());
+    let (status, body) = json_of(
+        srv.get(&format!(
+            "/api/v1/runs/{}/samples?format=json",
+            &run_id[..8]
+        ))
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(status, StatusCode::OK, "{body}");
+
+    // Too short to be safe, or naming nothing: not found, as before.
+    let (status, _) = json_of(srv.get(&format!("/api/v1/runs/{}", &run_id[..3])).unwrap()).unwrap();
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    let other = if run_id.starts_with("0000") {
+        "ffff"
+    } else {
+        "0000"
+    };
+    let (status, _) = json_of(srv.get(&format!("/api/v1/runs/{other}")).unwrap()).unwrap();
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    // Without a token the lab says nothing of what a prefix could mean.
+    let anon = srv.as_token(None);
+    let (status, _) =
+        json_of(anon.get(&format!("/api/v1/runs/{}", &run_id[..8])).unwrap()).unwrap();
+    assert_eq!(status, StatusCode::UNAUTHORIZED);
+    c(&["session", "delete", &id[..8]]).ok();
+    assert_eq!(
+        get(&srv, "/api/v1/sessions")["sessions"],
+        Value::Array(vec![])
+    );
+}

@@ -1,5 +1,6 @@
-//! `--set PATH=VALUE` against a server: a dotted path into the configuration document and
-//! a JSON value, checked against the wire types' JSON Schema before anything is sent.
+//! `--set PATH=VALUE`, one vocabulary for every command, offline or against a server: a
+//! dotted path into the configuration document and a JSON value, checked against the wire
+//! types' JSON Schema before anything is simulated or sent.
 //!
 //! The schema is the one the server's OpenAPI document is assembled from (`schemars` on the
 //! protocol crate's types), so the paths the CLI accepts are the members the server knows:
@@ -7,8 +8,12 @@
 //! `real_time_factor`. A value is JSON when it parses as JSON (`0.2`, `null`, `[1,2]`,
 //! `{"kind":"lqr"}`), else a string (`lqr`). The assignments, in order, make one partial
 //! document that the server merges (RFC 7396) over the preset or the session: `null`
-//! removes a member (back to its default). Types and ranges are the server's to check (a
+//! removes a member (back to its default). Types and ranges are checked where the document
+//! is resolved: offline by the same validation the server runs, online by the server (a
 //! 422 naming the field).
+//!
+//! The short names of the paper's symbols are aliases of their paths, the same everywhere
+//! ([`ALIASES`]): `m2=0.4` is `params.m2=0.4`, `u_max=1.2` is `loop.u_max=1.2`.
 
 use pendulab_protocol::session::{CreateSession, SessionConfig};
 use pendulab_protocol::RunConfig;
@@ -24,6 +29,8 @@ pub struct Assignment {
     pub path: Vec<String>,
     /// The value to put there.
     pub value: Value,
+    /// The short name it was written as (`m2`), if any.
+    pub alias: Option<&'static str>,
 }
 
 impl Assignment {
@@ -33,7 +40,33 @@ impl Assignment {
     }
 }
 
-/// Parses `PATH=VALUE` (clap's value parser): non-empty dotted members, then the value.
+/// The short names and the paths they stand for. `noise_std` sets both angles' σ.
+pub const ALIASES: &[(&str, &str)] = &[
+    ("m1", "params.m1"),
+    ("m2", "params.m2"),
+    ("l1", "params.l1"),
+    ("l2", "params.l2"),
+    ("d1", "params.d1"),
+    ("d2", "params.d2"),
+    ("g", "params.g"),
+    ("i_o1", "params.i_o1"),
+    ("i_g2", "params.i_g2"),
+    ("rho", "controller.rho"),
+    ("eta", "controller.eta"),
+    ("ts", "loop.ts"),
+    ("u_max", "loop.u_max"),
+    ("theta2_limit", "loop.theta2_limit_rad"),
+    ("theta1_min", "loop.theta1_min_rad"),
+    ("theta1_max", "loop.theta1_max_rad"),
+    ("omega1_limit", "loop.omega1_limit_rad_s"),
+    ("omega2_limit", "loop.omega2_limit_rad_s"),
+    ("duration", "maneuver.duration_s"),
+    ("seed", "sensor.seed"),
+    ("noise_std", "sensor.noise_std_rad"),
+];
+
+/// Parses `PATH=VALUE` (clap's value parser): non-empty dotted members, or a short name of
+/// [`ALIASES`], then the value.
 pub fn parse(s: &str) -> Result<Assignment, String> {
     let Some((path, value)) = s.split_once('=') else {
         return Err(format!(
@@ -50,11 +83,24 @@ pub fn parse(s: &str) -> Result<Assignment, String> {
             "'{path}' has an empty member (a dotted path is a.b.c)"
         ));
     }
-    let value =
+    let mut value =
         serde_json::from_str(value.trim()).unwrap_or_else(|_| Value::String(value.to_string()));
+    if let [name] = members.as_slice() {
+        if let Some((short, dotted)) = ALIASES.iter().find(|(a, _)| a == name) {
+            if *short == "noise_std" && value.is_number() {
+                value = Value::Array(vec![value.clone(), value]);
+            }
+            return Ok(Assignment {
+                path: dotted.split('.').map(str::to_string).collect(),
+                value,
+                alias: Some(short),
+            });
+        }
+    }
     Ok(Assignment {
         path: members,
         value,
+        alias: None,
     })
 }
 
@@ -94,6 +140,7 @@ pub fn build(doc: Document, assignments: &[Assignment]) -> Result<Map<String, Va
                 (Document::BatchConfig, "real_time_factor" | "plant") => {
                     " (a batch run has no wall clock or rig: add --real-time)"
                 }
+                _ if a.path.len() == 1 => " (or a short name: m1, m2, rho, u_max, … see --help)",
                 _ => "",
             };
             problems.push(format!("--set {}: {why}{hint}", a.dotted()));
@@ -316,6 +363,31 @@ mod tests {
     }
 
     #[test]
+    fn short_names_are_their_paths_in_every_document() {
+        for (short, dotted) in ALIASES {
+            let a = parse(&format!("{short}=0.5")).unwrap();
+            assert_eq!(a.dotted(), *dotted);
+            assert_eq!(a.alias, Some(*short));
+            for doc in [
+                Document::CreateSession,
+                Document::SessionPatch,
+                Document::BatchConfig,
+            ] {
+                assert!(
+                    build(doc, std::slice::from_ref(&a)).is_ok(),
+                    "{short} in {doc:?}"
+                );
+            }
+        }
+        assert_eq!(parse("noise_std=0.01").unwrap().value, json!([0.01, 0.01]));
+        assert_eq!(parse("params.m2=0.4").unwrap().alias, None);
+        assert_eq!(
+            Value::Object(build(Document::BatchConfig, &sets(&["m2=0.4", "u_max=1.2"])).unwrap()),
+            json!({"params": {"m2": 0.4}, "loop": {"u_max": 1.2}})
+        );
+    }
+
+    #[test]
     fn known_paths_build_one_partial_document_in_order() {
         let doc = build(
             Document::CreateSession,
@@ -363,11 +435,11 @@ mod tests {
                 && text.contains("m2"),
             "{text}"
         );
-        let text = build(Document::SessionPatch, &sets(&["m2=0.1", "loop.ts.x=1"]))
+        let text = build(Document::SessionPatch, &sets(&["mass=0.1", "loop.ts.x=1"]))
             .unwrap_err()
             .to_string();
         assert!(
-            text.contains("--set m2: the document has no member 'm2' (known: commands, controller, loop, maneuver, params, real_time_factor, sensor)"),
+            text.contains("--set mass: the document has no member 'mass' (known: commands, controller, loop, maneuver, params, real_time_factor, sensor)"),
             "{text}"
         );
         assert!(
