@@ -26,7 +26,7 @@
 //! - [`closed_loop`]: one control period, whole runs and their summary.
 //! - [`analysis`]: the linear analysis at an equilibrium, as a wire document.
 //! - [`benchmark`]: RealAIGym's pendubot leaderboards: trajectory, metrics, RealAI scores,
-//!   their CSV.
+//!   robustness runs, the four boards, their CSV.
 //!
 //! State x = [θ1, ω1, θ2, ω2] (absolute angles from the horizontal, rad and rad/s),
 //! input u = torque at joint O (N·m), output y = [θ1, θ2] (eq. 18).
