@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use crate::metric::Metric;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 /// What `pendulab --help` ends with: the exit codes and the environment.
@@ -89,37 +90,13 @@ pub struct StudyArgs {
     pub metric: Metric,
     /// How --heatmap and --line combine the seeds and other axes [default: mean].
     #[arg(long, value_enum)]
-    pub agg: Option<crate::study_plot::Agg>,
+    pub agg: Option<crate::metric::Agg>,
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
-}
-
-/// A per-point quantity to plot.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Metric {
-    /// The torque a point needs: its bisected min u_max, else the max |u| of a success;
-    /// none for a failure.
-    Torque,
-    /// Largest |u| applied (any point that ran).
-    MaxAbsU,
-    /// RMS of u.
-    RmsU,
-    /// Largest controllability condition number along the path.
-    Cond,
-    /// 1 for a success, 0 otherwise (as a mean: the success fraction).
-    Success,
-    /// 1 for a run that faulted (left the envelope, or could not be designed), else 0 (as a
-    /// mean: the divergence fraction).
-    Diverged,
-    /// θ1 settling time.
-    Settling,
-    /// ∫|u ω1| dt, the work the motor moves either way.
-    AbsWork,
 }
 
 /// What `analyze` and `simulate` use to build a configuration offline.

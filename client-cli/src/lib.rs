@@ -16,6 +16,7 @@
 //!   samples, prints the [`pendulab_protocol::RunSummary`].
 //! - [`emulate`]: `pendulab emulate-device`: a rig speaking the device protocol over UDP or a
 //!   pty, the nonlinear model behind it, fault injection; its engine is I/O-free.
+//! - [`metric`]: the per-point quantities of a design study, and their aggregation.
 //! - [`study`]: `pendulab study FILE.toml`: a design study on a local `rayon` pool or on a
 //!   server, its CSV, summary and plots.
 //! - [`study_plot`]: a study's heatmap (two axes, infeasible cells crossed) and line plot.
@@ -39,6 +40,7 @@ pub mod config;
 pub mod control;
 pub mod csv;
 pub mod emulate;
+pub mod metric;
 pub mod output;
 pub mod plot;
 pub mod remote;

@@ -38,10 +38,11 @@ use rayon::prelude::*;
 use serde::Deserialize;
 use serde_json::Value;
 
-use crate::args::{Metric, StudyArgs};
+use crate::args::StudyArgs;
+use crate::metric::Agg;
 use crate::output::PendingFile;
 use crate::remote::args::ServerArgs;
-use crate::study_plot::{self, Agg, PlotKind, PlotSpec};
+use crate::study_plot::{self, PlotKind, PlotSpec};
 use crate::CliError;
 
 /// How often a remote study's progress is read.
@@ -329,36 +330,4 @@ fn describe(req: &StudyRequest, r: &PointResult) -> String {
         .collect();
     parts.push(format!("seed {}", r.seed));
     parts.join(", ")
-}
-
-/// The metric's value at one point (`None`: infeasible or not measured).
-pub fn metric_of(m: Metric, r: &PointResult) -> Option<f64> {
-    match m {
-        Metric::Success => {
-            return Some(
-                r.metrics
-                    .as_ref()
-                    .map_or(0.0, |x| f64::from(u8::from(x.success))),
-            )
-        }
-        // A point that could not be designed counts as diverged: it never balanced.
-        Metric::Diverged => {
-            return Some(
-                r.metrics
-                    .as_ref()
-                    .map_or(1.0, |x| f64::from(u8::from(x.diverged))),
-            )
-        }
-        _ => {}
-    }
-    let x = r.metrics.as_ref()?;
-    match m {
-        Metric::Torque => needed_torque(x),
-        Metric::MaxAbsU => Some(x.max_abs_u_nm),
-        Metric::RmsU => Some(x.rms_u_nm),
-        Metric::Cond => Some(x.max_controllability_cond).filter(|c| c.is_finite()),
-        Metric::Settling => x.settling_time_s,
-        Metric::AbsWork => Some(x.motor_abs_work_j),
-        Metric::Success | Metric::Diverged => None,
-    }
 }

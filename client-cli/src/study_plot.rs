@@ -10,10 +10,9 @@ use serde::Deserialize;
 
 use pendulab_protocol::study::{AxisValue, PointResult, StudyRequest};
 
-use crate::args::Metric;
+use crate::metric::{metric_of, Agg, Metric};
 use crate::output::PendingFile;
 use crate::plot::{draw_error, ensure_font, tick_label, y_range, FONT};
-use crate::study::metric_of;
 
 /// Which picture.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -23,18 +22,6 @@ pub enum PlotKind {
     Heatmap,
     /// Metric against axis `x`, one line per value of axis `series`.
     Line,
-}
-
-/// How the points of one cell (or one x of one line) become one number.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum Agg {
-    /// The mean over the points that have the metric.
-    Mean,
-    /// The largest.
-    Max,
-    /// The smallest.
-    Min,
 }
 
 /// One plot of a study file's `[[output.plot]]` (or of `--heatmap` / `--line`).

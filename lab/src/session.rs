@@ -472,8 +472,32 @@ impl Sessions {
 
     /// `PUT /sessions/{id}/{part}`: validated in place of the current part; refused unless
     /// idle, except a maneuver change that only moves the final θ1 of a running or paused
-    /// session, which reaches the loop as a new target (see [`Sessions::set_target`]).
-    pub fn put(&self, id: &str, part: Part) -> Result<PutOutcome, LabError> {
+    /// session, which reaches the loop as a new target and is recorded once the loop has
+    /// taken it.
+    pub async fn put(&self, id: &str, part: Part) -> Result<SessionInfo, LabError> {
+        let committed = self.put_now(id, part)?;
+        self.finish(id, committed).await
+    }
+
+    /// `PATCH /sessions/{id}`: an RFC 7396 merge patch over the session's configuration
+    /// and pacing ([`SessionConfig`]), validated whole; the same state rules as
+    /// [`Sessions::put`] (while running only the final θ1 may change). Nothing changes on
+    /// error.
+    pub async fn patch(&self, id: &str, patch: &[u8]) -> Result<SessionInfo, LabError> {
+        let committed = self.patch_now(id, patch)?;
+        self.finish(id, committed).await
+    }
+
+    /// Completes a change: a new target goes to the running loop (the table's lock is not
+    /// held across the wait).
+    async fn finish(&self, id: &str, committed: Committed) -> Result<SessionInfo, LabError> {
+        match committed {
+            Committed::Done(info) => Ok(info),
+            Committed::Target { commands, config } => self.set_target(id, commands, *config).await,
+        }
+    }
+
+    fn put_now(&self, id: &str, part: Part) -> Result<Committed, LabError> {
         let mut t = self.lock()?;
         let s = t.get_mut(id).ok_or_else(|| LabError::NotFound {
             what: "session",
@@ -501,11 +525,7 @@ impl Sessions {
         self.commit(s, cfg, rtf, what)
     }
 
-    /// `PATCH /sessions/{id}`: an RFC 7396 merge patch over the session's configuration
-    /// and pacing ([`SessionConfig`]), validated whole; the same state rules as
-    /// [`Sessions::put`] (while running only the final θ1 may change). Nothing changes on
-    /// error.
-    pub fn patch(&self, id: &str, patch: &[u8]) -> Result<PutOutcome, LabError> {
+    fn patch_now(&self, id: &str, patch: &[u8]) -> Result<Committed, LabError> {
         let mut t = self.lock()?;
         let s = t.get_mut(id).ok_or_else(|| LabError::NotFound {
             what: "session",
@@ -529,7 +549,7 @@ impl Sessions {
         let out = self.commit(s, cfg, next.real_time_factor, "change the configuration");
         match &out {
             Err(_) => s.commands = before,
-            Ok(PutOutcome::Done(_)) if before != s.commands => self.persist(s),
+            Ok(Committed::Done(_)) if before != s.commands => self.persist(s),
             Ok(_) => {}
         }
         s.external.set_zenoh_commands(s.commands.zenoh);
@@ -543,7 +563,7 @@ impl Sessions {
         cfg: RunConfig,
         rtf: f64,
         what: &str,
-    ) -> Result<PutOutcome, LabError> {
+    ) -> Result<Committed, LabError> {
         let state = s.state();
         if s.starting || !(state == SessionState::Idle || state.is_terminal()) {
             if rtf != s.real_time_factor {
@@ -555,7 +575,7 @@ impl Sessions {
             }
             if s.starting || cfg == s.config {
                 return if cfg == s.config && !s.starting {
-                    Ok(PutOutcome::Done(s.info()))
+                    Ok(Committed::Done(s.info()))
                 } else {
                     Err(s.conflict(what))
                 };
@@ -567,7 +587,7 @@ impl Sessions {
                 let Some(run) = s.run.clone() else {
                     return Err(s.conflict(what));
                 };
-                return Ok(PutOutcome::Target {
+                return Ok(Committed::Target {
                     commands: run.commands,
                     config: Box::new(cfg),
                 });
@@ -584,11 +604,11 @@ impl Sessions {
         s.config = cfg;
         s.real_time_factor = rtf;
         self.persist(s);
-        Ok(PutOutcome::Done(s.info()))
+        Ok(Committed::Done(s.info()))
     }
 
     /// Applies a new final reference to a running loop, then records it in the session.
-    pub async fn set_target(
+    async fn set_target(
         &self,
         id: &str,
         commands: std::sync::mpsc::SyncSender<Command>,
@@ -896,10 +916,7 @@ impl Sessions {
     pub async fn set_reference(&self, id: &str, theta1: f64) -> Result<SessionInfo, LabError> {
         let mut m = self.config(id)?.maneuver;
         m.final_state[0] = theta1;
-        match self.put(id, Part::Maneuver(m))? {
-            PutOutcome::Done(info) => Ok(info),
-            PutOutcome::Target { commands, config } => self.set_target(id, commands, *config).await,
-        }
+        self.put(id, Part::Maneuver(m)).await
     }
 
     /// An external controller's torque `u` (N·m) for step `k` of the session's run (the
@@ -990,12 +1007,12 @@ impl Sessions {
     }
 }
 
-/// What a `PUT` did, or still has to do with the loop.
+/// What a change did under the table's lock, or still has to do with the loop.
 #[allow(clippy::large_enum_variant)] // short-lived, moved once per request
-pub enum PutOutcome {
+enum Committed {
     /// Changed (or unchanged) in the session.
     Done(SessionInfo),
-    /// A new target for the running loop; [`Sessions::set_target`] completes it.
+    /// A new target for the running loop; [`Sessions::finish`] completes it.
     Target {
         /// The loop's command channel.
         commands: std::sync::mpsc::SyncSender<Command>,

@@ -13,8 +13,9 @@ use pendulab_protocol::rig::{CreateDevice, DeviceList, LeaseInfo, LeaseRequest};
 
 use super::auth::Caller;
 use super::problem::{ApiError, ApiJson, OptionalJson, PathParam};
+use super::routes::Api;
+use super::state::AppState;
 use super::tokens::principal;
-use super::{Api, AppState};
 
 type ApiResult<T> = Result<T, ApiError>;
 

@@ -15,6 +15,7 @@
 //!   back-off on `EMFILE`.
 //! - [`state`]: [`AppState`], what every handler sees.
 //! - [`prefix`]: shortened ids in paths, rewritten to the full id before routing.
+//! - [`routes`]: [`routes::Api`], the route table the handlers' modules add to.
 //! - [`ws`]: the WebSocket stream of a session (`/api/v1/sessions/{id}/stream`).
 //! - [`foxglove`]: the Foxglove WebSocket protocol at `/foxglove`.
 //! - [`tokens`]: token management (`/api/v1/tokens`) and `/api/v1/whoami`.
@@ -34,6 +35,7 @@ pub mod metrics;
 pub mod openapi;
 pub mod prefix;
 pub mod problem;
+pub mod routes;
 pub mod state;
 pub mod studies;
 pub mod tokens;
@@ -43,89 +45,68 @@ pub mod ws;
 use axum::extract::{DefaultBodyLimit, Query, State};
 use axum::http::{header, Method, StatusCode};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{delete, get, patch, post, put, MethodRouter};
+use axum::routing::{delete, get, patch, post, put};
 use axum::{Extension, Json, Router};
 use pendulab_lab::export::Format;
-use pendulab_lab::session::{Part, PutOutcome};
+use pendulab_lab::session::Part;
 use pendulab_protocol::session::{AnalysisRequest, CreateSession, SessionList, SimulateRequest};
 use pendulab_protocol::{ControllerSpec, LoopSpec, Maneuver, PendulumParams, SensorSpec};
 use serde::Deserialize;
 
-use problem::{ApiError, ApiJson, BodyLimit, MergePatch, PathParam};
+use problem::{bad_query, ApiError, ApiJson, BodyLimit, MergePatch, PathParam};
+use routes::Api;
 pub use state::AppState;
-
-/// The router plus the list of (method, path) it registered, for the OpenAPI check.
-pub struct Api {
-    router: Router<AppState>,
-    /// Every registered route, as `METHOD path`.
-    pub routes: Vec<(String, String)>,
-}
-
-impl Api {
-    fn add(mut self, method: Method, path: &str, handler: MethodRouter<AppState>) -> Self {
-        self.routes.push((method.to_string(), path.to_string()));
-        self.router = self.router.route(path, handler);
-        self
-    }
-
-    fn with(self, more: impl FnOnce(Api) -> Api) -> Self {
-        more(self)
-    }
-}
 
 fn routes() -> Api {
     let s = "/api/v1/sessions/{id}";
-    Api {
-        router: Router::new(),
-        routes: Vec::new(),
-    }
-    .add(Method::GET, "/healthz", get(healthz))
-    .add(Method::GET, "/metrics", get(metrics))
-    .add(Method::GET, "/api/v1/openapi.json", get(openapi))
-    .add(Method::POST, "/api/v1/sessions", post(create_session))
-    .add(Method::GET, "/api/v1/sessions", get(list_sessions))
-    .add(Method::GET, s, get(get_session))
-    .add(Method::DELETE, s, delete(delete_session))
-    .add(Method::PATCH, s, patch(patch_session))
-    .add(Method::PUT, "/api/v1/sessions/{id}/params", put(put_params))
-    .add(
-        Method::PUT,
-        "/api/v1/sessions/{id}/controller",
-        put(put_controller),
-    )
-    .add(
-        Method::PUT,
-        "/api/v1/sessions/{id}/maneuver",
-        put(put_maneuver),
-    )
-    .add(Method::PUT, "/api/v1/sessions/{id}/sensor", put(put_sensor))
-    .add(Method::PUT, "/api/v1/sessions/{id}/loop", put(put_loop))
-    .add(Method::POST, "/api/v1/sessions/{id}/start", post(start))
-    .add(Method::POST, "/api/v1/sessions/{id}/stop", post(stop))
-    .add(Method::POST, "/api/v1/sessions/{id}/pause", post(pause))
-    .add(Method::POST, "/api/v1/sessions/{id}/resume", post(resume))
-    .add(Method::POST, "/api/v1/sessions/{id}/reset", post(reset))
-    .add(Method::GET, "/api/v1/sessions/{id}/state", get(frame))
-    .add(Method::GET, "/api/v1/sessions/{id}/stats", get(stats))
-    .add(
-        Method::GET,
-        "/api/v1/sessions/{id}/analysis",
-        get(session_analysis),
-    )
-    .add(Method::GET, "/api/v1/presets", get(list_presets))
-    .add(Method::GET, "/api/v1/presets/{name}", get(get_preset))
-    .add(Method::POST, "/api/v1/analysis", post(analysis))
-    .add(Method::POST, "/api/v1/runs/simulate", post(simulate_run))
-    .add(Method::GET, "/api/v1/runs", get(list_runs))
-    .add(Method::GET, "/api/v1/runs/{id}", get(get_run))
-    .add(Method::GET, "/api/v1/runs/{id}/samples", get(run_samples))
-    // telemetry: WebSocket streams.
-    .add(Method::GET, "/api/v1/sessions/{id}/stream", get(ws::stream))
-    // foxglove: the Foxglove WebSocket protocol.
-    .add(Method::GET, "/foxglove", get(foxglove::serve))
-    .with(devices::routes)
-    .with(tokens::routes)
-    .with(studies::routes)
+    Api::new()
+        .add(Method::GET, "/healthz", get(healthz))
+        .add(Method::GET, "/metrics", get(metrics))
+        .add(Method::GET, "/api/v1/openapi.json", get(openapi))
+        .add(Method::POST, "/api/v1/sessions", post(create_session))
+        .add(Method::GET, "/api/v1/sessions", get(list_sessions))
+        .add(Method::GET, s, get(get_session))
+        .add(Method::DELETE, s, delete(delete_session))
+        .add(Method::PATCH, s, patch(patch_session))
+        .add(Method::PUT, "/api/v1/sessions/{id}/params", put(put_params))
+        .add(
+            Method::PUT,
+            "/api/v1/sessions/{id}/controller",
+            put(put_controller),
+        )
+        .add(
+            Method::PUT,
+            "/api/v1/sessions/{id}/maneuver",
+            put(put_maneuver),
+        )
+        .add(Method::PUT, "/api/v1/sessions/{id}/sensor", put(put_sensor))
+        .add(Method::PUT, "/api/v1/sessions/{id}/loop", put(put_loop))
+        .add(Method::POST, "/api/v1/sessions/{id}/start", post(start))
+        .add(Method::POST, "/api/v1/sessions/{id}/stop", post(stop))
+        .add(Method::POST, "/api/v1/sessions/{id}/pause", post(pause))
+        .add(Method::POST, "/api/v1/sessions/{id}/resume", post(resume))
+        .add(Method::POST, "/api/v1/sessions/{id}/reset", post(reset))
+        .add(Method::GET, "/api/v1/sessions/{id}/state", get(frame))
+        .add(Method::GET, "/api/v1/sessions/{id}/stats", get(stats))
+        .add(
+            Method::GET,
+            "/api/v1/sessions/{id}/analysis",
+            get(session_analysis),
+        )
+        .add(Method::GET, "/api/v1/presets", get(list_presets))
+        .add(Method::GET, "/api/v1/presets/{name}", get(get_preset))
+        .add(Method::POST, "/api/v1/analysis", post(analysis))
+        .add(Method::POST, "/api/v1/runs/simulate", post(simulate_run))
+        .add(Method::GET, "/api/v1/runs", get(list_runs))
+        .add(Method::GET, "/api/v1/runs/{id}", get(get_run))
+        .add(Method::GET, "/api/v1/runs/{id}/samples", get(run_samples))
+        // telemetry: WebSocket streams.
+        .add(Method::GET, "/api/v1/sessions/{id}/stream", get(ws::stream))
+        // foxglove: the Foxglove WebSocket protocol.
+        .add(Method::GET, "/foxglove", get(foxglove::serve))
+        .with(devices::routes)
+        .with(tokens::routes)
+        .with(studies::routes)
 }
 
 /// Every (method, path) the router serves.
@@ -179,7 +160,7 @@ pub fn router_with(state: AppState, max_body_bytes: usize, test_hooks: bool) -> 
     };
     let resolve_ids = axum::middleware::from_fn_with_state(state.clone(), prefix::resolve);
     let api = routes
-        .router
+        .into_router()
         .fallback(|| async {
             ApiError::NotFound {
                 what: "route",
@@ -356,12 +337,7 @@ async fn delete_session(
 }
 
 async fn put_part(st: AppState, id: String, part: Part) -> ApiResult<Response> {
-    match st.lab.sessions.put(&id, part)? {
-        PutOutcome::Done(info) => Ok(Json(info).into_response()),
-        PutOutcome::Target { commands, config } => {
-            Ok(Json(st.lab.sessions.set_target(&id, commands, *config).await?).into_response())
-        }
-    }
+    Ok(Json(st.lab.sessions.put(&id, part).await?).into_response())
 }
 
 async fn patch_session(
@@ -369,12 +345,7 @@ async fn patch_session(
     PathParam(id): PathParam,
     MergePatch(body): MergePatch,
 ) -> ApiResult<Response> {
-    match st.lab.sessions.patch(&id, &body)? {
-        PutOutcome::Done(info) => Ok(Json(info).into_response()),
-        PutOutcome::Target { commands, config } => {
-            Ok(Json(st.lab.sessions.set_target(&id, commands, *config).await?).into_response())
-        }
-    }
+    Ok(Json(st.lab.sessions.patch(&id, &body).await?).into_response())
 }
 
 async fn list_presets() -> Json<pendulab_protocol::presets::PresetList> {
@@ -486,14 +457,6 @@ struct RunsQuery {
     session: Option<String>,
     limit: Option<u64>,
     offset: Option<u64>,
-}
-
-fn bad_query(e: impl std::fmt::Display) -> ApiError {
-    ApiError::BadBody {
-        status: StatusCode::BAD_REQUEST,
-        detail: e.to_string(),
-        field: None,
-    }
 }
 
 async fn list_runs(

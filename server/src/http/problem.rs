@@ -175,6 +175,15 @@ impl ApiError {
     }
 }
 
+/// A query string that does not parse, or breaks a rule (400).
+pub fn bad_query(e: impl std::fmt::Display) -> ApiError {
+    ApiError::BadBody {
+        status: StatusCode::BAD_REQUEST,
+        detail: e.to_string(),
+        field: None,
+    }
+}
+
 impl From<ValidationErrors> for ApiError {
     fn from(v: ValidationErrors) -> Self {
         ApiError::Validation(v)

@@ -15,10 +15,12 @@ use pendulab_protocol::study::{StudyList, StudyRequest};
 use serde::Deserialize;
 
 use super::auth::Caller;
+use super::problem::bad_query;
 use super::problem::{ApiError, ApiJson, PathParam};
+use super::routes::Api;
+use super::state::AppState;
 use super::tokens::principal;
 use super::ws::{login, MAX_READ_MESSAGE, MAX_WRITE_BUFFER, READ_BUFFER, SEND_TIMEOUT};
-use super::{bad_query, Api, AppState};
 
 type ApiResult<T> = Result<T, ApiError>;
 

@@ -11,7 +11,8 @@ use pendulab_protocol::access::{CreateToken, TokenList, WhoAmI};
 
 use super::auth::Caller;
 use super::problem::{ApiError, ApiJson, PathParam};
-use super::{Api, AppState};
+use super::routes::Api;
+use super::state::AppState;
 
 type ApiResult<T> = Result<T, ApiError>;
 

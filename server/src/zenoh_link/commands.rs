@@ -11,12 +11,12 @@ use std::time::{Duration, Instant};
 use pendulab_protocol::access::log_safe;
 use pendulab_protocol::external::TorqueCmd;
 use pendulab_protocol::keys::Cmd;
-use pendulab_protocol::ValidationErrors;
+use pendulab_protocol::{SessionState, ValidationErrors};
 use serde::Deserialize;
 
 use pendulab_lab::body::{decode as parse_body, BodyPrefix};
 use pendulab_lab::external::ExternalPort;
-use pendulab_lab::session::{Part, PutOutcome, Sessions};
+use pendulab_lab::session::Sessions;
 use pendulab_lab::LabError;
 
 /// `cmd/reference`: a new final θ1 for the running controller.
@@ -70,15 +70,14 @@ pub(super) async fn apply(
             let mut e = ValidationErrors::new();
             e.finite("theta1", &[r.theta1]);
             e.into_result()?;
-            let mut maneuver = sessions.config(id)?.maneuver;
-            maneuver.final_state[0] = r.theta1;
-            match sessions.put(id, Part::Maneuver(maneuver))? {
-                PutOutcome::Done(_) => Ok(format!("reference θ1 = {} set (not running)", r.theta1)),
-                PutOutcome::Target { commands, config } => {
-                    sessions.set_target(id, commands, *config).await?;
-                    Ok(format!("reference θ1 = {} applied to the loop", r.theta1))
-                }
-            }
+            let info = sessions.set_reference(id, r.theta1).await?;
+            Ok(
+                if info.state == SessionState::Running || info.state == SessionState::Paused {
+                    format!("reference θ1 = {} applied to the loop", r.theta1)
+                } else {
+                    format!("reference θ1 = {} set (not running)", r.theta1)
+                },
+            )
         }
         Cmd::Estop => {
             let e: EstopCmd = if payload.iter().all(u8::is_ascii_whitespace) {
@@ -172,6 +171,7 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use pendulab_lab::access::Principal;
+    use pendulab_lab::session::Part;
     use pendulab_protocol::session::{CreateSession, SessionCommands, SessionState};
     use proptest::prelude::*;
     use proptest::test_runner::{Config, RngAlgorithm, TestCaseError, TestRng, TestRunner};
@@ -364,8 +364,7 @@ mod tests {
                             sessions.reset(id).unwrap();
                             pause(id);
                         } else if now.state == SessionState::Idle {
-                            sessions
-                                .put(id, Part::Maneuver(config.maneuver.clone()))
+                            rt.block_on(sessions.put(id, Part::Maneuver(config.maneuver.clone())))
                                 .unwrap();
                         } else {
                             prop_assert_eq!(now.state, SessionState::Paused);
