@@ -20,13 +20,14 @@ import tempfile
 import threading
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from playwright.sync_api import BrowserContext, ConsoleMessage, Page, Playwright
+from playwright.sync_api import BrowserContext, ConsoleMessage, Page, Playwright, Route
 
 #: The repository root.
 ROOT = Path(__file__).resolve().parents[2]
@@ -77,19 +78,23 @@ class Server:
         self.token = token
 
     @classmethod
-    def start(cls, extra: list[str] | None = None) -> Server:
+    def start(
+        cls, extra: list[str] | None = None, *, listen: str = "127.0.0.1:0", data_dir: Path | None = None
+    ) -> Server:
+        """A server on `listen` with `data_dir` (default: a new one, removed by `stop`)."""
         binary = server_binary()
         if not binary.is_file():
             raise RuntimeError(
                 f"no server binary at {binary}: cargo build --workspace --bins, or set PENDULAB_SERVER_BIN"
             )
-        data_dir = Path(tempfile.mkdtemp(prefix="pendulab-web-"))
+        fresh = data_dir is None
+        data_dir = Path(tempfile.mkdtemp(prefix="pendulab-web-")) if data_dir is None else data_dir
         # stderr is inherited: pytest captures it and shows it with a failing test.
         proc = subprocess.Popen(
             [
                 str(binary),
                 "--listen",
-                "127.0.0.1:0",
+                listen,
                 "--data-dir",
                 str(data_dir),
                 "--zenoh-listen",
@@ -131,12 +136,18 @@ class Server:
                     base = m.group(1)
         except BaseException:
             _end(proc)
-            shutil.rmtree(data_dir, ignore_errors=True)
+            if fresh:
+                shutil.rmtree(data_dir, ignore_errors=True)
             raise
         # The server writes its admin token before it prints its address (auth on).
         token_file = data_dir / "admin.token"
         token = token_file.read_text().strip() if token_file.exists() else None
         return cls(proc, base, data_dir, token or None)
+
+    @property
+    def listen(self) -> str:
+        """The address it listens on (`127.0.0.1:PORT`), to start a successor on."""
+        return urllib.parse.urlsplit(self.base).netloc
 
     def api(self, method: str, path: str, body: Any = None, token: str | None = ADMIN) -> Response:
         """A REST call, as the admin unless `token` says otherwise (None: no token)."""
@@ -163,6 +174,10 @@ class Server:
         except ValueError:
             parsed = text
         return Response(status, parsed, hdrs)
+
+    def halt(self) -> None:
+        """Ends the process and keeps the data directory (a successor may open it)."""
+        _end(self.proc)
 
     def stop(self) -> None:
         _end(self.proc)
@@ -192,6 +207,42 @@ CHROMIUM_FLAGS = [
 ]
 
 
+#: The dashboard's own files (`/` and `/assets/…`) on this machine, whatever the port.
+_PAGE_URL = re.compile(r"^http://127\.0\.0\.1:\d+/(assets/[^?#]*)?([?#].*)?$")
+_MEDIA_TYPES = {
+    ".html": "text/html; charset=utf-8",
+    ".js": "text/javascript; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".json": "application/json",
+    ".svg": "image/svg+xml",
+    ".png": "image/png",
+}
+
+
+def _serve_page_from(context: BrowserContext, web: Path) -> None:
+    """Answers the page and its assets from the folder `web` instead of the server's
+    embedded copy, with the server's own headers (its CSP), so an edit to `web/` is tried
+    without rebuilding the server (PENDULAB_WEB_DIR)."""
+
+    def handle(route: Route) -> None:
+        path = urllib.parse.urlsplit(route.request.url).path
+        file = web / ("index.html" if path == "/" else path.lstrip("/"))
+        if not file.is_file():
+            route.continue_()
+            return
+        served = route.fetch()
+        headers = {
+            k: v
+            for k, v in served.headers.items()
+            if k.lower() not in ("etag", "content-length", "content-type", "cache-control")
+        }
+        headers["content-type"] = _MEDIA_TYPES.get(file.suffix, "application/octet-stream")
+        headers["cache-control"] = "no-store"
+        route.fulfill(status=200, headers=headers, body=file.read_bytes())
+
+    context.route(_PAGE_URL, handle)
+
+
 @dataclass
 class Browser:
     context: BrowserContext
@@ -206,18 +257,24 @@ def browser(pw: Playwright, width: int = 1280, height: int = 800) -> Iterator[Br
     exe = os.environ.get("CHROMIUM", "/usr/bin/chromium")
     if not Path(exe).exists():
         raise RuntimeError(f"{exe} is missing: apt-get install -y chromium")
+    web_dir = os.environ.get("PENDULAB_WEB_DIR")
+    # A page answered by the test (not by a server on the loopback) is not known to live on
+    # the loopback: chromium would refuse its WebSocket to 127.0.0.1 as a local-network access.
+    flags = [*CHROMIUM_FLAGS, "--disable-features=LocalNetworkAccessChecks"] if web_dir else CHROMIUM_FLAGS
     profile = tempfile.mkdtemp(prefix="pendulab-chromium-")
     try:
         context = pw.chromium.launch_persistent_context(
             profile,
             executable_path=exe,
             headless=True,
-            args=CHROMIUM_FLAGS,
+            args=flags,
             viewport={"width": width, "height": height},
             accept_downloads=True,
             timeout=BROWSER_START_TIMEOUT_MS,
         )
         try:
+            if web_dir:
+                _serve_page_from(context, Path(web_dir).resolve())
             page = context.pages[0] if context.pages else context.new_page()
             page.set_default_timeout(PAGE_TIMEOUT_MS)
             b = Browser(context, page)

@@ -424,3 +424,404 @@ def test_the_page_fits_a_tablet_and_1280x800_without_sideways_scrolling(pw: Play
             # The form's table of symbols and units names only fields the served schema has.
             assert page.get_attribute("form.config", "data-schema-drift") is None, name
             screenshot(page, f"session-{name}")
+
+
+#: A phone in portrait (an iPhone 12–15's CSS viewport).
+PHONE = (390, 844)
+#: The smallest touch target (WCAG 2.5.5, Apple's HIG) in CSS px.
+MIN_TOUCH_PX = 44
+
+# Everything on screen must fit the viewport's width, and every control must be big enough
+# to hit with a finger: buttons and inputs in both dimensions, a link used as a button and a
+# disclosure in height; a checkbox is hit through its label, so the label is measured.
+_LAYOUT_JS = """(minTouch) => {
+  const vw = window.innerWidth;
+  // Rendered: not inside a closed <details> (whose content keeps its boxes), not hidden.
+  const shown = (el) => {
+    const r = el.getBoundingClientRect();
+    return r.width > 0 && r.height > 0 && el.checkVisibility({ contentVisibilityAuto: true, visibilityProperty: true });
+  };
+  const name = (el) => {
+    const cls = typeof el.className === 'string' && el.className.trim() ? '.' + el.className.trim().split(/\\s+/).join('.') : '';
+    const text = (el.getAttribute('aria-label') || el.textContent || el.value || '').trim().replace(/\\s+/g, ' ').slice(0, 40);
+    return `${el.tagName.toLowerCase()}${el.id ? '#' + el.id : ''}${cls} "${text}"`;
+  };
+  const beyond = [];
+  for (const el of document.body.querySelectorAll('*')) {
+    if (!shown(el)) continue;
+    const r = el.getBoundingClientRect();
+    if (r.right > vw + 0.5) beyond.push(`${name(el)} ends at ${r.right.toFixed(0)} px`);
+  }
+  const small = [];
+  const controls = 'button, input, select, textarea, a.button, nav a, summary';
+  for (const el of document.querySelectorAll(controls)) {
+    if (!shown(el)) continue;
+    const check = el.type === 'checkbox' || el.type === 'radio';
+    const target = check ? (el.closest('label') || el) : el;
+    const r = target.getBoundingClientRect();
+    const both = !check && ['BUTTON', 'INPUT', 'SELECT', 'TEXTAREA'].includes(el.tagName);
+    if (r.height < minTouch - 0.5 || (both && r.width < minTouch - 0.5)) {
+      small.push(`${name(el)} is ${r.width.toFixed(0)}×${r.height.toFixed(0)} px`);
+    }
+  }
+  return { scrollWidth: document.scrollingElement.scrollWidth, innerWidth: vw, beyond, small };
+}"""
+
+
+def assert_fits_a_phone(page: Page, where: str) -> None:
+    # Layout settles after the last data arrives (plots size themselves on a resize observer).
+    page.wait_for_timeout(400)
+    got = page.evaluate(_LAYOUT_JS, MIN_TOUCH_PX)
+    problems = []
+    if got["scrollWidth"] > got["innerWidth"]:
+        problems.append(f"the page scrolls sideways: {got['scrollWidth']} px in {got['innerWidth']} px")
+    problems += got["beyond"][:12]
+    problems += got["small"][:12]
+    assert problems == [], f"{where} on a {PHONE[0]} px phone:\n  " + "\n  ".join(problems)
+
+
+def wait_for_state(server: Server, sid: str, states: set[str], timeout_s: float = 60.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        info = server.api("GET", f"/api/v1/sessions/{sid}").body
+        if info["state"] in states:
+            return info
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout_s} s: session {sid} reaching {states} (is {info['state']})")
+        time.sleep(0.2)
+
+
+def test_every_tab_fits_a_390px_phone_with_44px_touch_targets(pw: Playwright) -> None:
+    """Every tab fits a 390 px phone: nothing beyond the right edge, no sideways scrolling,
+    and every control at least 44 px to touch."""
+    with lab(pw, *PHONE) as (server, b):
+        page = b.page
+        s = create_session(server)
+        sid = s["id"]
+        simulated = server.api("POST", "/api/v1/runs/simulate", {"session": sid})
+        assert simulated.status in (200, 201), json.dumps(simulated.body)
+        assert server.api("POST", "/api/v1/devices", {"url": "udp://127.0.0.1:9", "name": "rig-a"}).status == 201
+
+        open_dashboard(page, server)
+        page.wait_for_selector(f'tr[data-session="{sid}"]')
+        assert_fits_a_phone(page, "sessions")
+        screenshot(page, "phone-sessions", full_page=True)
+        page.click("#scratch")
+        page.wait_for_selector(".scratch form.config")
+        assert_fits_a_phone(page, "sessions, configuring a new one")
+
+        page.goto(f"{server.base}/#/s/{sid}")
+        page.wait_for_selector(".run-layout")
+        assert_fits_a_phone(page, "configure & run")
+        screenshot(page, "phone-configure", full_page=True)
+
+        # Live: a run going on, with the reference control shown.
+        assert server.api("PATCH", f"/api/v1/sessions/{sid}", {"maneuver": {"duration_s": 3}}).status == 200
+        page.reload()
+        page.wait_for_selector(".run-layout")
+        page.click('button[data-action="start"]')
+        page.wait_for_selector("#live-ref:visible")
+        page.wait_for_function("() => Number(document.querySelector('[data-live=\"t\"]').textContent) > 0.5")
+        page.click("details.stats-help summary")
+        assert_fits_a_phone(page, "live, with the counters explained")
+        screenshot(page, "phone-live", full_page=True)
+        wait_for_state(server, sid, {"finished", "stopped", "faulted"})
+        page.wait_for_selector('body[data-session-state="finished"]')
+        assert_fits_a_phone(page, "configure & run after the run")
+        screenshot(page, "phone-ended", full_page=True)
+
+        page.goto(f"{server.base}/#/s/{sid}/analysis")
+        page.wait_for_selector(".path-plot canvas", timeout=60_000)
+        page.click(".path details summary")
+        assert_fits_a_phone(page, "analysis, with the values along the path")
+        screenshot(page, "phone-analysis", full_page=True)
+
+        page.goto(f"{server.base}/#/s/{sid}/runs")
+        page.wait_for_selector(".run-plot[data-samples]", timeout=60_000)
+        assert_fits_a_phone(page, "runs")
+        screenshot(page, "phone-runs", full_page=True)
+
+        page.goto(f"{server.base}/#/devices")
+        page.wait_for_selector("tr[data-device]")
+        assert_fits_a_phone(page, "devices")
+        screenshot(page, "phone-devices", full_page=True)
+
+
+def login_state(page: Page) -> dict[str, Any]:
+    return page.evaluate(
+        """() => ({
+          tokenShown: !!document.querySelector('#token') && document.querySelector('#token').offsetParent !== null,
+          logoutShown: document.querySelector('#logout').offsetParent !== null,
+          who: document.querySelector('#who').textContent.trim(),
+          role: document.body.dataset.role,
+          banner: document.querySelector('#banner').hidden ? '' : document.querySelector('#banner').textContent,
+        })"""
+    )
+
+
+def test_a_refused_token_shows_the_login_form_with_the_servers_message_and_no_logout(pw: Playwright) -> None:
+    """A bad token, a stored token that was revoked, and a token revoked while the page is
+    open: each ends on the login form with the server's own message, no "Log out", no role."""
+    with lab(pw) as (server, b):
+        page = b.page
+        who = server.api("GET", "/api/v1/whoami")
+        if who.status == 404 or (isinstance(who.body, dict) and who.body.get("auth") is False):
+            pytest.skip("the server runs without auth: no token is ever refused")
+        bad = server.api("GET", "/api/v1/whoami", token="plb_not-a-token")
+        assert bad.status == 401
+        refused_detail = bad.body["detail"]
+
+        page.goto(f"{server.base}/#/sessions")
+        page.wait_for_selector('body[data-ready="true"]')
+        page.fill("#token", "plb_not-a-token")
+        page.click('#login button[type="submit"]')
+        page.wait_for_function("() => !document.querySelector('#banner').hidden")
+        state = login_state(page)
+        assert state["tokenShown"], f"the login form is offered again: {state}"
+        assert not state["logoutShown"], f"no Log out for a refused token: {state}"
+        assert state["who"] == "" and state["role"] == "none", state
+        assert refused_detail in state["banner"], f"the server's message {refused_detail!r}: {state}"
+
+        minted = server.api("POST", "/api/v1/tokens", {"name": "student", "role": "operator"})
+        assert minted.status == 201, json.dumps(minted.body)
+        open_dashboard(page, server, minted.body["token"])
+        assert page.get_attribute("body", "data-role") == "operator"
+        assert server.api("DELETE", f"/api/v1/tokens/{minted.body['id']}").status in (200, 204)
+        # Revoked under an open page: its next request is refused (the list refreshes).
+        page.wait_for_function("() => document.body.dataset.role === 'none'", timeout=10_000)
+        state = login_state(page)
+        assert state["tokenShown"] and not state["logoutShown"] and state["who"] == "", state
+        assert "revoked" in state["banner"] or refused_detail in state["banner"], state
+        # And a fresh load of the tab that still held it.
+        page.evaluate(f"() => sessionStorage.setItem('pendulab.token', {json.dumps(minted.body['token'])})")
+        page.reload()
+        page.wait_for_selector('body[data-ready="true"]')
+        state = login_state(page)
+        assert state["tokenShown"] and not state["logoutShown"], state
+        assert state["who"] == "" and state["role"] == "none", state
+        assert refused_detail in state["banner"], state
+        screenshot(page, "token-refused")
+
+
+def test_values_typed_for_rho_and_eta_survive_switching_the_controller_and_back(pw: Playwright) -> None:
+    """ρ and η typed for LQG are kept through LQR and back, and through a controller that
+    has no such fields (open loop) and back; pole-placement poles likewise."""
+    with lab(pw) as (server, b):
+        page = b.page
+        s = create_session(server)
+        assert s["config"]["controller"]["kind"] == "lqg"
+        open_dashboard(page, server, hash=f"#/s/{s['id']}")
+        page.wait_for_selector("#cfg-controller-rho")
+        page.fill("#cfg-controller-rho", "3")
+        page.fill("#cfg-controller-eta", "7")
+        for kind in ["lqr", "lqg", "open_loop", "lqg", "lqr"]:
+            page.select_option("#cfg-controller-kind", kind)
+            if kind == "open_loop":
+                assert page.query_selector("#cfg-controller-rho") is None
+                continue
+            got = (page.input_value("#cfg-controller-rho"), page.input_value("#cfg-controller-eta"))
+            assert got == ("3", "7"), f"after switching to {kind}: ρ, η = {got}"
+        page.select_option("#cfg-controller-kind", "pole_placement")
+        page.fill("#cfg-controller-poles-0-re", "-7")
+        page.select_option("#cfg-controller-kind", "lqr")
+        page.select_option("#cfg-controller-kind", "pole_placement")
+        assert page.input_value("#cfg-controller-poles-0-re") == "-7"
+        # What is sent is what is shown.
+        page.select_option("#cfg-controller-kind", "lqr")
+        page.click('form.config button[type="submit"]')
+        page.wait_for_function("() => document.querySelector('.form-status').textContent === 'Saved.'")
+        ctrl = server.api("GET", f"/api/v1/sessions/{s['id']}").body["config"]["controller"]
+        assert ctrl["kind"] == "lqr" and object_is(ctrl["rho"], 3) and object_is(ctrl["eta"], 7), ctrl
+
+
+def test_configure_and_run_shows_the_last_runs_plots_on_return(pw: Playwright) -> None:
+    """Back on "Configure & run" after a run (from another tab, or on a fresh load), the
+    plots show the last run, not empty axes."""
+    with lab(pw) as (server, b):
+        page = b.page
+        s = create_session(server, {"preset": "table1", "maneuver": {"duration_s": 2}})
+        open_dashboard(page, server, hash=f"#/s/{s['id']}")
+        page.wait_for_selector(".run-layout")
+        page.click('button[data-action="start"]')
+        page.wait_for_selector('body[data-session-state="finished"]', timeout=30_000)
+        page.click('nav.tabs a[href$="/analysis"]')
+        page.wait_for_selector(".analysis")
+        page.click('nav.tabs a:has-text("Configure")')
+        page.wait_for_selector(".run-layout")
+        page.wait_for_function("() => Number(document.querySelector('.plot-box').dataset.held || 0) > 100", timeout=15_000)
+        t = live_number(page, "t")
+        assert 1.9 <= t <= 2.0, f"the readout shows the run's end (t = {t})"
+        page.reload()
+        page.wait_for_selector(".run-layout")
+        page.wait_for_function("() => Number(document.querySelector('.plot-box').dataset.held || 0) > 100", timeout=15_000)
+        held = js_number(page.get_attribute(".plot-box", "data-held"))
+        # 2 s at the display's 100 samples per second.
+        assert 190 <= held <= 201, held
+        screenshot(page, "configure-after-run")
+
+
+def test_a_lost_server_is_said_plainly_and_the_page_recovers_when_it_is_back(pw: Playwright) -> None:
+    """With the server gone the page says so ("cannot reach the server at …, retrying") and
+    the disabled buttons say why; a new server on the same port and data directory brings
+    the page back by itself."""
+    server = Server.start()
+    successor: Server | None = None
+    try:
+        s = create_session(server)
+        with browser(pw) as b:
+            page = b.page
+            open_dashboard(page, server, hash=f"#/s/{s['id']}")
+            page.wait_for_selector('button[data-action="start"]:enabled')
+            server.halt()
+            page.wait_for_selector("#offline:visible", timeout=15_000)
+            text = page.text_content("#offline") or ""
+            assert re.search(rf"cannot reach the server at {re.escape(server.base)}", text, re.I), text
+            assert re.search(r"retrying", text, re.I), text
+            start = page.locator('button[data-action="start"]')
+            assert start.is_disabled(), "the run controls cannot act on a server that is gone"
+            assert re.search(r"cannot reach the server", start.get_attribute("title") or "", re.I)
+            screenshot(page, "server-lost")
+
+            successor = Server.start(listen=server.listen, data_dir=server.data_dir)
+            page.wait_for_selector("#offline", state="hidden", timeout=30_000)
+            page.wait_for_selector('button[data-action="start"]:enabled', timeout=15_000)
+            assert not re.search(r"cannot reach", page.get_attribute('button[data-action="start"]', "title") or "", re.I)
+            page.click('button[data-action="start"]')
+            page.wait_for_selector('body[data-session-state="running"]', timeout=15_000)
+            page.wait_for_function(
+                "() => Number(document.querySelector('[data-live=\"t\"]').textContent) > 0.3", timeout=20_000
+            )
+            successor.api("POST", f"/api/v1/sessions/{s['id']}/stop")
+            # The page's failed requests while the server was gone are expected here.
+            assert [p for p in b.problems if not re.search(r"ERR_CONNECTION_REFUSED|WebSocket|Failed to fetch|net::", p)] == []
+    finally:
+        if successor is not None:
+            successor.stop()
+        server.stop()
+
+
+def test_a_run_shows_its_progress_and_ends_with_an_outcome_banner_linked_to_analysis_and_runs(
+    pw: Playwright,
+) -> None:
+    """While a run goes on the page shows t / duration and a progress bar; when it ends, a
+    banner says how (finished and did not settle; faulted: why) and links to the Analysis
+    tab and to the run in Runs."""
+    with lab(pw) as (server, b):
+        page = b.page
+        s = create_session(server, {"preset": "table1", "maneuver": {"duration_s": 3}})
+        sid = s["id"]
+        open_dashboard(page, server, hash=f"#/s/{sid}")
+        page.wait_for_selector(".run-layout")
+        assert page.query_selector(".outcome:visible") is None, "no outcome before the first run"
+        page.click('button[data-action="start"]')
+        page.wait_for_function("() => Number(document.querySelector('[data-live=\"t\"]').textContent) > 1.0")
+        text = page.text_content("[data-progress]") or ""
+        m = re.search(r"([\d.]+)\s*/\s*3\s*s", text)
+        assert m, f"t / duration while running: {text!r}"
+        bar = page.eval_on_selector("progress.run-progress", "p => ({ value: p.value, max: p.max })")
+        assert bar["max"] == 3 and 0 < bar["value"] <= 3, bar
+        page.wait_for_selector('body[data-session-state="finished"]', timeout=30_000)
+        info = server.api("GET", f"/api/v1/sessions/{sid}").body
+        run = server.api("GET", f"/api/v1/runs/{info['run_id']}").body
+        assert run["summary"]["settling_time_s"] is None, "3 s of the 25 s maneuver does not settle"
+        page.wait_for_selector(".outcome:visible")
+        outcome = page.text_content(".outcome") or ""
+        assert re.search(r"finished", outcome, re.I) and re.search(r"did not settle", outcome, re.I), outcome
+        assert page.get_attribute(".outcome a.to-analysis", "href") == f"#/s/{urllib.parse.quote(sid)}/analysis"
+        assert page.get_attribute(".outcome a.to-run", "href") == f"#/s/{urllib.parse.quote(sid)}/runs/{urllib.parse.quote(run['id'])}"
+        bar = page.eval_on_selector("progress.run-progress", "p => ({ value: p.value, max: p.max })")
+        assert bar["value"] >= 2.9, f"the bar is full at the end: {bar}"
+        screenshot(page, "outcome-finished")
+        page.click(".outcome a.to-run")
+        page.wait_for_selector(f'section.run[data-run="{run["id"]}"]')
+
+        # A run the envelope ends: open loop, no torque, link 2 falls over.
+        page.goto(f"{server.base}/#/s/{sid}")
+        page.wait_for_selector(".run-layout")
+        page.click('button[data-action="reset"]')
+        page.wait_for_selector('body[data-session-state="idle"]')
+        assert page.query_selector(".outcome:visible") is None, "a reset session shows no outcome"
+        patched = server.api(
+            "PATCH", f"/api/v1/sessions/{sid}",
+            {"controller": {"kind": "open_loop", "u": 0}, "maneuver": {"duration_s": 10, "initial": [0.8, 0, 1.4, 0]}},
+        )
+        assert patched.status == 200, json.dumps(patched.body)
+        page.reload()
+        page.wait_for_selector(".run-layout")
+        page.click('button[data-action="start"]')
+        page.wait_for_selector('body[data-session-state="faulted"]', timeout=30_000)
+        reason = server.api("GET", f"/api/v1/sessions/{sid}").body["reason"]
+        page.wait_for_selector(".outcome:visible")
+        outcome = page.text_content(".outcome") or ""
+        assert re.search(r"faulted", outcome, re.I) and reason in outcome, f"{outcome!r} names {reason!r}"
+        screenshot(page, "outcome-faulted")
+
+
+def test_loop_counters_are_named_in_plain_words_and_analysis_says_u0(pw: Playwright) -> None:
+    """No "drops" for a student to decode: the loop's counters carry plain names and say
+    what they count; the Analysis tab writes the equilibrium torque u₀ as the API's u0 does."""
+    with lab(pw) as (server, b):
+        page = b.page
+        s = create_session(server)
+        open_dashboard(page, server)
+        page.wait_for_selector(f'tr[data-session="{s["id"]}"]')
+        headers = page.eval_on_selector_all("table.sessions th", "ths => ths.map((t) => t.textContent.trim())")
+        assert not any(re.search(r"drop", h, re.I) for h in headers), headers
+        lost = page.locator("table.sessions th[title]")
+        assert lost.count() >= 1, "the counter's column explains itself"
+        assert re.search(r"live", lost.first.get_attribute("title") or "", re.I)
+
+        page.goto(f"{server.base}/#/s/{s['id']}")
+        page.wait_for_selector("dl.stats")
+        labels = page.eval_on_selector_all(
+            "dl.stats dt", "dts => dts.map((d) => ({ text: d.textContent.trim(), title: d.title }))"
+        )
+        assert not any(re.search(r"drop", x["text"], re.I) for x in labels), labels
+        assert all(x["title"] for x in labels), f"every counter says what it counts: {labels}"
+        page.click("details.stats-help summary")
+        assert page.is_visible("details.stats-help dl")
+
+        page.goto(f"{server.base}/#/s/{s['id']}/analysis")
+        page.wait_for_selector(".analysis h3")
+        text = page.text_content(".analysis") or ""
+        assert "u_ss" not in text and "uss" not in text, "one name for the equilibrium torque"
+        gain = page.text_content(".analysis h3") or ""
+        assert "u₀" in gain, gain
+
+
+def test_help_texts_show_no_raw_markup(pw: Playwright) -> None:
+    """The help under each field comes from the OpenAPI descriptions: their `code` spans
+    and x_{j+1}, e^{s Ts} render as code, subscripts and superscripts, never as raw
+    backticks or braces, for every controller and every choice of every menu."""
+    raw = re.compile(r"`|_\{|\^\{")
+    with lab(pw) as (server, b):
+        page = b.page
+        s = create_session(server)
+        open_dashboard(page, server, hash=f"#/s/{s['id']}")
+        page.wait_for_selector("form.config")
+        scan = """() => {
+          const seen = [];
+          for (const el of document.querySelectorAll('form.config .help, form.config [title], form.config option')) {
+            if (el.matches('.help') && el.offsetParent !== null) seen.push(el.textContent);
+            if (el.title) seen.push(el.title);
+          }
+          return seen;
+        }"""
+        kinds = page.eval_on_selector_all("#cfg-controller-kind option", "os => os.map((o) => o.value)")
+        seen: list[str] = []
+        codes = 0
+        for kind in kinds:
+            page.select_option("#cfg-controller-kind", kind)
+            menus = page.eval_on_selector_all("form.config select", "ss => ss.map((s) => s.id)")
+            for sel in [m for m in menus if m != "cfg-controller-kind"]:
+                for value in page.eval_on_selector_all(f"#{sel} option", "os => os.map((o) => o.value)"):
+                    page.select_option(f"#{sel}", value)
+                    seen += page.evaluate(scan)
+                    codes += page.eval_on_selector_all("form.config .help code", "cs => cs.length")
+        shown_raw = sorted({t for t in seen if raw.search(t)})
+        assert shown_raw == [], "raw markup in help:\n  " + "\n  ".join(shown_raw)
+        assert codes > 0, "code spans render as code elements"
+        page.select_option("#cfg-controller-kind", "lqg")
+        page.select_option("#cfg-maneuver-schedule-rule", "stair")
+        assert page.eval_on_selector("#cfg-maneuver-schedule-rule-help", "h => !!h.querySelector('sub')")
+        screenshot(page, "help-rendered")

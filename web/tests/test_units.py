@@ -1,5 +1,6 @@
 """The page's pure modules, imported in chromium from the server that serves them: the
-rings, the display decimation, number entry. The browser is the modules' only runtime, so
+rings, the display decimation, number entry, the help texts' markup, a run's outcome and
+the recorded window of the live plots. The browser is the modules' only runtime, so
 no node is needed; each test runs its module in the page and hands back plain values."""
 
 from __future__ import annotations
@@ -126,3 +127,86 @@ def test_numbers_are_entered_as_people_write_angles_and_shown_back_exactly(page:
         assert r["same"] is True, f"{r['v']} → {r['form']} (in the page)"
     assert got["threeQuarters"] == "3π/4"
     assert got["pointThree"] == "0.3"
+
+
+def test_help_markup_renders_code_and_scripts_and_reads_plainly_in_a_tooltip(page: Page) -> None:
+    """The OpenAPI descriptions' markup: code spans become <code>, p_{j+1} and e^{s Ts} become
+    <sub> and <sup>, a one-letter y_k a subscript (but not an identifier like i_g2); a
+    tooltip gets plain text."""
+    got = page.evaluate(
+        """async () => {
+          const { rich, plain } = await import('/assets/js/markup.js');
+          const html = (text) => {
+            const p = document.createElement('p');
+            p.append(...rich(text));
+            return p.innerHTML;
+          };
+          const cases = [
+            'during stage j (`dwell_s` long) the model is linearized at p_j and the reference is p_{j+1}',
+            'mapped to z = e^{s Ts}.',
+            'default [`SwingUpSpec::EKF_P0`].',
+            '0 < i_g2 <= 1e6; `None` means a uniform rod',
+            'publishes y_k (and x̂_k) and waits',
+          ];
+          return { html: cases.map(html), plain: cases.map(plain) };
+        }"""
+    )
+    assert got["html"] == [
+        "during stage j (<code>dwell_s</code> long) the model is linearized at p<sub>j</sub> and the reference is p<sub>j+1</sub>",
+        "mapped to z = e<sup>s Ts</sup>.",
+        "default <code>SwingUpSpec::EKF_P0</code>.",
+        "0 &lt; i_g2 &lt;= 1e6; <code>None</code> means a uniform rod",
+        "publishes y<sub>k</sub> (and x̂<sub>k</sub>) and waits",
+    ]
+    assert got["plain"] == [
+        "during stage j (dwell_s long) the model is linearized at pⱼ and the reference is pⱼ₊₁",
+        "mapped to z = e^(s Ts).",
+        "default SwingUpSpec::EKF_P0.",
+        "0 < i_g2 <= 1e6; None means a uniform rod",
+        "publishes yₖ (and x̂ₖ) and waits",
+    ]
+
+
+def test_a_runs_outcome_says_finished_settled_or_not_stopped_or_faulted_and_why(page: Page) -> None:
+    """A run's outcome in words: finished and settled (from when), finished but not
+    settled, stopped by whom, faulted and why; nothing while it goes on."""
+    got = page.evaluate(
+        """async () => {
+          const { outcome } = await import('/assets/js/outcome.js');
+          const summary = (settling) => ({ duration_s: 25, settling_time_s: settling });
+          const lqg = { controller: { kind: 'lqg' } };
+          return [
+            outcome({ state: 'finished', summary: summary(17.75), config: lqg }),
+            outcome({ state: 'finished', summary: summary(null), config: lqg }),
+            outcome({ state: 'stopped', reason: 'e-stop', summary: summary(null), config: lqg }),
+            outcome({ state: 'faulted', reason: 'theta2 left the safety envelope', summary: summary(null), config: lqg }),
+            outcome({ state: 'running', summary: null, config: lqg }),
+          ];
+        }"""
+    )
+    settled, unsettled, stopped, faulted, running = got
+    assert settled["kind"] == "settled" and "17.75 s" in settled["detail"], settled
+    assert unsettled["kind"] == "unsettled" and "did not settle" in unsettled["title"], unsettled
+    assert stopped["kind"] == "stopped" and stopped["title"] == "Stopped: e-stop", stopped
+    assert faulted["kind"] == "faulted" and faulted["title"] == "Faulted: theta2 left the safety envelope", faulted
+    assert running is None
+
+
+def test_the_live_window_from_a_recording_is_its_last_30_s_at_the_display_rate(page: Page) -> None:
+    """The rows a recording gives the live window: the last 30 s, every 10th step at 1 kHz,
+    oldest first, in the ring's column order (t, θ1, r1, θ2, u, k)."""
+    got = page.evaluate(
+        """async () => {
+          const { recordedWindow } = await import('/assets/js/views/live.js');
+          const head = 'k,t,theta1,omega1,theta2,omega2,theta1_hat,omega1_hat,theta2_hat,omega2_hat,y1,y2,r_theta1,r_omega1,r_theta2,r_omega2,u';
+          const lines = [head];
+          for (let k = 0; k < 40000; k++) {
+            lines.push([k, k / 1000, 1 + k, 0, 2 + k, 0, 0, 0, 0, 0, 0, 0, 3 + k, 0, 0, 0, 4 + k].join(','));
+          }
+          const rows = recordedWindow(lines.join('\\n') + '\\n', 10, 30);
+          return { n: rows.length, first: [...rows[0]], last: [...rows[rows.length - 1]] };
+        }"""
+    )
+    assert got["n"] == 3000, got["n"]
+    assert got["first"] == [10.0, 10001, 10003, 10002, 10004, 10000], got["first"]
+    assert got["last"] == [39.99, 39991, 39993, 39992, 39994, 39990], got["last"]

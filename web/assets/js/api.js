@@ -1,6 +1,10 @@
 // The REST client: every request carries `Authorization: Bearer` when a token is set, and
 // every error comes back as an ApiError holding the server's RFC 9457 problem (status,
 // detail, and for a 422 the broken rules by field).
+//
+// Two facts about every request are told to whoever listens, so the page can say them in
+// one place whatever view made the request: whether the server answered at all
+// (`onReachable`), and whether it refused the token it was sent (`onRefused`).
 
 const TOKEN_KEY = 'pendulab.token';
 
@@ -12,6 +16,35 @@ export function token() {
 export function setToken(t) {
   if (t) sessionStorage.setItem(TOKEN_KEY, t);
   else sessionStorage.removeItem(TOKEN_KEY);
+}
+
+const reachableListeners = new Set();
+const refusedListeners = new Set();
+let lastAnswerMs = 0;
+
+/** `fn(true)` after any answer from the server, `fn(false, message)` when a request could
+ *  not reach it; returns the unsubscriber. */
+export function onReachable(fn) {
+  reachableListeners.add(fn);
+  return () => reachableListeners.delete(fn);
+}
+
+/** `fn(detail)` when the server answers 401 to a request that carried a token (unknown,
+ *  revoked or expired); returns the unsubscriber. */
+export function onRefused(fn) {
+  refusedListeners.add(fn);
+  return () => refusedListeners.delete(fn);
+}
+
+/** When the server last answered (ms since the epoch; 0: never). */
+export function lastAnswerAt() {
+  return lastAnswerMs;
+}
+
+function tell(listeners, ...args) {
+  for (const fn of listeners) {
+    try { fn(...args); } catch (e) { console.error(e); }
+  }
 }
 
 /** A failed request: `status`, `problem` (the server's document, when it sent one). */
@@ -46,15 +79,21 @@ export async function raw(method, path, { body, contentType, accept } = {}) {
   try {
     resp = await fetch(path, init);
   } catch (e) {
-    throw new ApiError(0, null, `the server cannot be reached (${e.message})`);
+    const err = new ApiError(0, null, `the server cannot be reached (${e.message})`);
+    tell(reachableListeners, false, err.message);
+    throw err;
   }
+  lastAnswerMs = Date.now();
+  tell(reachableListeners, true);
   if (!resp.ok) {
     let problem = null;
     const ct = resp.headers.get('Content-Type') || '';
     if (ct.includes('json')) {
       try { problem = await resp.json(); } catch { /* a body that is not JSON: status only */ }
     }
-    throw new ApiError(resp.status, problem, `${method} ${path}: HTTP ${resp.status}`);
+    const err = new ApiError(resp.status, problem, `${method} ${path}: HTTP ${resp.status}`);
+    if (resp.status === 401 && init.headers.Authorization) tell(refusedListeners, err.message);
+    throw err;
   }
   return resp;
 }
@@ -83,6 +122,11 @@ export async function whoami() {
     if (e.status === 404) return { name: 'anonymous', role: 'admin', auth: false };
     throw e;
   }
+}
+
+/** The server's liveness probe (no token needed): resolves when it answers. */
+export async function health() {
+  await raw('GET', '/healthz');
 }
 
 const RANK = { observer: 0, operator: 1, admin: 2 };

@@ -41,6 +41,17 @@ export function mount(el, ...children) {
   return el;
 }
 
+/** Writes each column's heading on its cells (`data-label`): a narrow screen stacks a
+ *  row's cells and shows the heading beside each value instead of in a heading row. */
+export function labelCells(table) {
+  const heads = [...table.querySelectorAll('thead th')].map((th) => th.textContent.trim());
+  for (const tr of table.querySelectorAll('tbody tr')) {
+    [...tr.children].forEach((td, i) => {
+      if (heads[i]) td.dataset.label = heads[i];
+    });
+  }
+}
+
 /** A number for people: `digits` significant digits, no exponent for ordinary sizes. */
 export function fmt(v, digits = 4) {
   if (v === null || v === undefined) return '—';

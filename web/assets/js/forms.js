@@ -9,9 +9,11 @@
 // `maneuver.initial[0]`, `controller.poles[2]`).
 
 import { h, fmt } from './dom.js';
+import { rich, plain } from './markup.js';
 import * as schema from './schema.js';
 
-/** Labels, units and order; everything else comes from the schema. */
+/** Labels, units and order; everything else comes from the schema. Symbols and texts are
+ *  written as the server's descriptions are (`code`, x_{sub}) and rendered alike. */
 const PARAMS = {
   m1: { sym: 'm₁', unit: 'kg', text: 'mass of link 1' },
   m2: { sym: 'm₂', unit: 'kg', text: 'mass of link 2' },
@@ -20,8 +22,8 @@ const PARAMS = {
   d1: { sym: 'd₁', unit: 'N·m·s', text: 'damping at joint O' },
   d2: { sym: 'd₂', unit: 'N·m·s', text: 'damping at joint A' },
   g: { sym: 'g', unit: 'm/s²', text: 'gravity' },
-  i_o1: { sym: 'I_O1', unit: 'kg·m²', text: 'inertia of link 1 about O', placeholder: 'uniform rod' },
-  i_g2: { sym: 'I_G2', unit: 'kg·m²', text: 'inertia of link 2 about its centre', placeholder: 'uniform rod' },
+  i_o1: { sym: 'I_{O1}', unit: 'kg·m²', text: 'inertia of link 1 about O', placeholder: 'uniform rod' },
+  i_g2: { sym: 'I_{G2}', unit: 'kg·m²', text: 'inertia of link 2 about its centre', placeholder: 'uniform rod' },
 };
 
 const CONTROLLER = {
@@ -34,13 +36,13 @@ const CONTROLLER = {
   fallback: { sym: 'fallback', text: 'when the external torque is late' },
   send_estimate: { sym: 'send x̂', text: 'publish the EKF estimate with each measurement' },
   u: { sym: 'u', unit: 'N·m', text: 'constant torque' },
-  k_e: { sym: 'kₑ', text: 'swing-up energy gain, u = −kₑ(E − E_top)ω₁' },
+  k_e: { sym: 'kₑ', text: 'swing-up energy gain, u = −kₑ(E − E_{top})ω₁' },
   k_p: { sym: 'kₚ', unit: 'N·m/rad', text: 'weak spring of link 1 toward upright' },
   k_v: { sym: 'kᵥ', unit: 'N·m·s/rad', text: 'damping on ω₁ while pumping' },
   speed_weight: { sym: 'w', text: 'speed weight added to the balance LQR’s Q₁' },
-  catch_level: { sym: 'c_in', text: 'catch when the LQR cost-to-go falls below this' },
-  release_level: { sym: 'c_out', text: 'swing up again above this (> c_in)' },
-  u_max_nm: { sym: 'u_max', unit: 'N·m', text: 'swing-up torque limit' },
+  catch_level: { sym: 'c_{in}', text: 'catch when the LQR cost-to-go falls below this' },
+  release_level: { sym: 'c_{out}', text: 'swing up again above this (> c_{in})' },
+  u_max_nm: { sym: 'u_{max}', unit: 'N·m', text: 'swing-up torque limit' },
   start: { sym: 'start', text: 'hanging at rest, or the maneuver’s initial state' },
 };
 
@@ -77,7 +79,7 @@ const SENSOR = {
 const LOOP = {
   ts: { sym: 'Tₛ', unit: 's', text: 'sampling period' },
   substeps: { sym: 'sub-steps', text: 'RK4 steps per period' },
-  u_max: { sym: 'u_max', unit: 'N·m', text: 'torque limit (saturation)', placeholder: 'none' },
+  u_max: { sym: 'u_{max}', unit: 'N·m', text: 'torque limit (saturation)', placeholder: 'none' },
   theta2_limit_rad: { sym: '|θ₂−π/2| max', unit: 'rad', text: 'safety envelope' },
   theta1_min_rad: { sym: 'θ₁ min', unit: 'rad', text: 'safety envelope: θ₁ range', placeholder: 'none' },
   theta1_max_rad: { sym: 'θ₁ max', unit: 'rad', text: 'safety envelope: θ₁ range', placeholder: 'none' },
@@ -169,6 +171,10 @@ export class ConfigForm {
     this.drift = [];
     this.config = null;
     this.kind = null;
+    /** What was last in each controller field (`controller.rho`, `controller.poles[0].re`),
+     *  across controller switches: a kind with the same field shows it again, and one
+     *  without it keeps it for the way back. */
+    this.typed = new Map();
     this.errorList = h('ul.form-errors', { role: 'alert', 'aria-live': 'assertive' });
     this.status = h('p.form-status', { role: 'status', 'aria-live': 'polite' });
     this.controllerBox = h('div.controller-fields');
@@ -220,7 +226,7 @@ export class ConfigForm {
       variants.map((v) => h('option', { value: v.kind }, KIND_LABELS[v.kind] || v.kind)));
     sel.addEventListener('change', () => {
       this.renderController(sel.value, null);
-      help.textContent = this.variants.get(sel.value).description;
+      help.replaceChildren(...rich(this.variants.get(sel.value).description));
     });
     this.kindSelect = sel;
     this.kindHelp = help;
@@ -229,10 +235,13 @@ export class ConfigForm {
     return h('div.field.field-kind', h('label', { for: id }, 'Controller'), sel, help, err);
   }
 
-  /** The fields of the chosen controller variant, filled from `spec` or the schema defaults. */
+  /** The fields of the chosen controller variant, filled from `spec`, else from what was
+   *  typed in a field of the same name before, else from the schema defaults. */
   renderController(kind, spec) {
-    for (const p of [...this.fields.keys()]) {
-      if (p.startsWith('controller.') && p !== 'controller.kind') this.fields.delete(p);
+    for (const [p, f] of [...this.fields]) {
+      if (!p.startsWith('controller.') || p === 'controller.kind') continue;
+      if (f.input) this.typed.set(p, f.input.type === 'checkbox' ? f.input.checked : f.input.value);
+      this.fields.delete(p);
     }
     this.kind = kind;
     this.controllerBox.replaceChildren();
@@ -241,6 +250,16 @@ export class ConfigForm {
     const props = { ...v.schema.properties };
     delete props.kind;
     this.addProperties(this.controllerBox, 'controller', { properties: props }, CONTROLLER, spec || {});
+    if (!spec) {
+      for (const [p, f] of this.fields) {
+        if (!f.input || !this.typed.has(p)) continue;
+        const v = this.typed.get(p);
+        if (f.input.type === 'checkbox') f.input.checked = v;
+        else f.input.value = v;
+        // The field's own listeners redo its hint (degrees, range) or its help.
+        f.input.dispatchEvent(new Event(f.input.tagName === 'SELECT' ? 'change' : 'input'));
+      }
+    }
     this.applyDisabled();
   }
 
@@ -303,8 +322,8 @@ export class ConfigForm {
     });
     const err = h('p.field-error', { id: `${id}-err` });
     const hint = h('span.hint');
-    const help = h('p.help', { id: `${id}-help`, title: d.description || '' },
-      [m.text, rangeText && ` · ${rangeText}${m.unit ? ' ' + m.unit : ''}`].filter(Boolean).join(''), ' ', hint);
+    const help = h('p.help', { id: `${id}-help`, title: plain(d.description || '') },
+      rich([m.text, rangeText && ` · ${rangeText}${m.unit ? ' ' + m.unit : ''}`].filter(Boolean).join('')), ' ', hint);
     const nullOk = schema.nullable(d);
     const get = () => {
       const v = parseNumber(input.value);
@@ -328,7 +347,7 @@ export class ConfigForm {
     const set = (v) => { input.value = v === null || v === undefined ? '' : (angular ? piForm(v) : String(v)); update(); };
     this.fields.set(path, { input, errEl: err, get, set, wrap: null });
     const wrap = h('div.field', { dataset: { path } },
-      h('label', { for: id }, h('span.sym', m.sym), m.unit ? h('span.unit', ` (${m.unit})`) : null),
+      h('label', { for: id }, h('span.sym', rich(m.sym)), m.unit ? h('span.unit', ` (${m.unit})`) : null),
       input, help, err);
     this.fields.get(path).wrap = wrap;
     return wrap;
@@ -338,7 +357,7 @@ export class ConfigForm {
   arrayField(path, d, m) {
     const n = d.minItems || (m.items ? m.items.length : 0);
     const shown = m.only || [...Array(n).keys()];
-    const group = h('fieldset.field.array', { dataset: { path } }, h('legend', m.text || m.sym));
+    const group = h('fieldset.field.array', { dataset: { path } }, h('legend', rich(m.text || m.sym)));
     const parts = [];
     for (const i of shown) {
       const [sym, unit] = (m.items && m.items[m.only ? m.only.indexOf(i) : i]) || [`${m.sym}[${i}]`, ''];
@@ -370,7 +389,7 @@ export class ConfigForm {
     const input = h('input', { id, name: path, type: 'checkbox', 'aria-describedby': `${id}-err`, dataset: { field: path } });
     const err = h('p.field-error', { id: `${id}-err` });
     const wrap = h('div.field.field-bool', { dataset: { path } },
-      h('label', { for: id }, input, ' ', m.text || m.sym), err);
+      h('label', { for: id }, input, ' ', rich(m.text || m.sym)), err);
     this.fields.set(path, { input, errEl: err, wrap, get: () => input.checked, set: (v) => { input.checked = !!v; } });
     return wrap;
   }
@@ -380,21 +399,21 @@ export class ConfigForm {
     const values = schema.enumValues(d);
     const help = h('p.help', { id: `${id}-help` });
     const input = h('select', { id, name: path, 'aria-describedby': `${id}-help ${id}-err`, dataset: { field: path } },
-      values.map((v) => h('option', { value: v.value, title: v.description }, v.value)));
+      values.map((v) => h('option', { value: v.value, title: plain(v.description.split('\n').join(' ')) }, v.value)));
     const sync = () => {
       const v = values.find((x) => x.value === input.value);
-      help.textContent = v ? v.description.split('\n').join(' ') : '';
+      help.replaceChildren(...(v ? rich(v.description.split('\n').join(' ')) : []));
     };
     input.addEventListener('change', sync);
     const err = h('p.field-error', { id: `${id}-err` });
-    const wrap = h('div.field', { dataset: { path } }, h('label', { for: id }, m.sym), input, help, err);
+    const wrap = h('div.field', { dataset: { path } }, h('label', { for: id }, rich(m.sym)), input, help, err);
     this.fields.set(path, { input, errEl: err, wrap, get: () => input.value, set: (v) => { input.value = v; sync(); } });
     return wrap;
   }
 
   /** Pole placement: four poles, re and im each. */
   polesField(path, d, m) {
-    const group = h('fieldset.field.poles', { dataset: { path } }, h('legend', m.text));
+    const group = h('fieldset.field.poles', { dataset: { path } }, h('legend', rich(m.text)));
     const rows = [];
     const poleSchema = schema.deref(d.items);
     for (let i = 0; i < 4; i++) {
@@ -427,7 +446,7 @@ export class ConfigForm {
     this.config = structuredClone(config);
     this.clearErrors();
     this.kindSelect.value = config.controller.kind;
-    this.kindHelp.textContent = (this.variants.get(config.controller.kind) || {}).description || '';
+    this.kindHelp.replaceChildren(...rich((this.variants.get(config.controller.kind) || {}).description || ''));
     this.renderController(config.controller.kind, config.controller);
     for (const [path, f] of this.fields) {
       if (path.startsWith('controller.') || f.skipFill) continue;

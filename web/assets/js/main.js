@@ -1,5 +1,6 @@
 // The dashboard's entry: who the caller is (GET /api/v1/whoami decides what the page offers),
-// the login form, the hash router, and the e-stop that is always one key away.
+// the login form, the hash router, the e-stop that is always one key away, and what the
+// page says when the server refuses its token or cannot be reached.
 //
 // Views: #/sessions · #/s/ID (configure and run) · #/s/ID/analysis · #/s/ID/runs[/RUN] ·
 // #/devices.
@@ -16,6 +17,7 @@ const banner = document.getElementById('banner');
 const estopBar = document.getElementById('estop-bar');
 const estopBtn = document.getElementById('estop');
 const estopTarget = document.getElementById('estop-target');
+const offlineEl = document.getElementById('offline');
 
 /** What every view gets. */
 const ctx = {
@@ -74,9 +76,10 @@ function renderWho() {
   const tokenInput = document.getElementById('token');
   const auth = who && who.auth !== false;
   mount(el, who ? [h('span.name', who.name), ' ', h(`span.role.role-${who.role}`, who.role), auth ? null : h('span.noauth', ' (auth off)')] : '');
-  logout.hidden = !api.token();
   // Logged in: only the way out is offered; a refused or missing token: the way in.
-  document.getElementById('login-fields').hidden = !!who && !!api.token();
+  const loggedIn = !!who && !!api.token();
+  logout.hidden = !loggedIn;
+  document.getElementById('login-fields').hidden = loggedIn;
   // With auth off there is nothing to log in with; a failed whoami keeps the form.
   document.getElementById('login').hidden = !!who && who.auth === false;
   tokenInput.value = '';
@@ -84,10 +87,25 @@ function renderWho() {
   estopBar.hidden = !ctx.canOperate;
 }
 
+/** The token was refused (bad, revoked, expired): forget it and offer the login again,
+ *  with the server's reason. */
+function refused(detail) {
+  api.setToken('');
+  ctx.who = null;
+  ctx.canOperate = false;
+  renderWho();
+  ctx.banner(`The server refused the token: ${detail}. Log in with a valid token.`);
+}
+
 async function identify() {
+  const sent = !!api.token();
   try {
     ctx.who = await api.whoami();
   } catch (e) {
+    if (e.status === 401 && sent) {
+      refused(e.message);
+      return false;
+    }
     ctx.who = null;
     ctx.canOperate = false;
     renderWho();
@@ -106,12 +124,107 @@ document.getElementById('login').addEventListener('submit', async (e) => {
   api.setToken(t);
   ctx.banner(null);
   if (!(await identify())) {
+    // identify() said why (the server's refusal, or that it cannot be reached).
     api.setToken('');
-    ctx.banner('That token was refused.');
+    renderWho();
     return;
   }
   route();
 });
+
+// A token revoked (or expired) while the page is open: the next request is refused.
+api.onRefused((detail) => {
+  if (!ctx.who) return;
+  refused(detail);
+  route();
+});
+
+// --- the server out of reach: said once, plainly, for every view; retried until it answers
+const RETRY_MIN_MS = 1000;
+const RETRY_MAX_MS = 5000;
+/** With no answer for this long, the page asks the server itself (views that do not poll). */
+const HEARTBEAT_MS = 5000;
+const OFFLINE_TITLE = 'Disabled: cannot reach the server (retrying)';
+let offline = false;
+/** The last view could not be made (the server did not answer): make it again when it does. */
+let viewFailed = false;
+let retryMs = RETRY_MIN_MS;
+let retryTimer = 0;
+
+function showOffline() {
+  offlineEl.hidden = false;
+  offlineEl.textContent = `Cannot reach the server at ${location.origin}, retrying every ${Math.round(retryMs / 1000)} s. `
+    + 'The buttons are disabled until it answers; the page comes back by itself.';
+}
+
+/** Disables every enabled button of the view and says why on each (restored by online()). */
+function holdButtons() {
+  for (const b of main.querySelectorAll('button')) {
+    if (b.dataset.offline) continue;
+    b.dataset.offline = b.disabled ? 'was-disabled' : 'disabled';
+    b.dataset.titleBefore = b.title || '';
+    b.disabled = true;
+    b.title = OFFLINE_TITLE;
+  }
+}
+
+function releaseButtons() {
+  for (const b of main.querySelectorAll('button[data-offline]')) {
+    if (b.dataset.offline === 'disabled') b.disabled = false;
+    b.title = b.dataset.titleBefore || '';
+    if (!b.title) b.removeAttribute('title');
+    delete b.dataset.offline;
+    delete b.dataset.titleBefore;
+  }
+}
+
+function probeLater() {
+  clearTimeout(retryTimer);
+  retryTimer = setTimeout(() => {
+    retryMs = Math.min(RETRY_MAX_MS, retryMs * 2);
+    if (offline) showOffline();
+    api.health().catch(() => probeLater());
+  }, retryMs);
+}
+
+async function online() {
+  offline = false;
+  retryMs = RETRY_MIN_MS;
+  clearTimeout(retryTimer);
+  offlineEl.hidden = true;
+  delete document.body.dataset.offline;
+  releaseButtons();
+  // A page that could not even start (no schema, no whoami) starts now; a view that is up
+  // refreshes itself.
+  if (!ctx.who || !schema.document_()) {
+    ctx.banner(null);
+    if (!schema.document_()) await schema.load().catch(() => {});
+    if (await identify()) await route();
+  } else if (viewFailed) {
+    await route();
+  } else {
+    window.dispatchEvent(new CustomEvent('pendulab:online'));
+  }
+}
+
+api.onReachable((up) => {
+  if (up) {
+    if (offline) online();
+    return;
+  }
+  if (offline) return;
+  offline = true;
+  document.body.dataset.offline = 'true';
+  showOffline();
+  holdButtons();
+  probeLater();
+});
+
+setInterval(() => {
+  if (!offline && document.visibilityState === 'visible' && Date.now() - api.lastAnswerAt() > HEARTBEAT_MS) {
+    api.health().catch(() => {});
+  }
+}, HEARTBEAT_MS);
 
 document.getElementById('logout').addEventListener('click', async () => {
   api.setToken('');
@@ -132,13 +245,16 @@ async function route() {
     mount(main, h('section.card', h('h1', 'pendulab'), h('p', 'A remote lab for rotary inverted pendulums. Enter a token above to continue.')));
     return;
   }
+  viewFailed = false;
   try {
     if (!schema.document_()) await schema.load();
     if (parts[0] === 's' && parts[1]) await renderSession(main, ctx, parts[1], parts[2] || 'run', parts[3]);
     else if (parts[0] === 'devices') await renderDevices(main, ctx);
     else await renderSessions(main, ctx);
   } catch (e) {
-    console.error(e);
+    viewFailed = true;
+    // Out of reach is said by the offline notice, and the view is made again when it answers.
+    if (e.status !== 0) console.error(e);
     mount(main, h('section.card', h('h1', 'Something went wrong'), h('p.error', e.message)));
   }
   document.body.dataset.view = parts[0];

@@ -90,6 +90,14 @@ export class Stream {
     return true;
   }
 
+  /** Skips the wait of a pending retry (the server answers again). */
+  reconnectNow() {
+    if (this.closed || this.ws) return;
+    clearTimeout(this.timer);
+    this.retry = 0;
+    this.open();
+  }
+
   close() {
     this.closed = true;
     clearTimeout(this.timer);

@@ -5,7 +5,7 @@
 
 import * as api from '../api.js';
 import uPlot from '../../vendor/uplot/uPlot.esm.js';
-import { h, mount, fmt } from '../dom.js';
+import { h, mount, fmt, labelCells } from '../dom.js';
 import { polePlot } from '../poles.js';
 
 /** At most this many schedule points are analysed for the path plots. */
@@ -56,7 +56,7 @@ export async function renderAnalysis(body, ctx, info) {
         h('dt', 'controllability'), h('dd', { dataset: { an: 'ctrb' } }, `rank ${an.controllability_rank} of 4, condition ${fmt(an.controllability_condition, 4)}`),
         h('dt', 'observability'), h('dd', { dataset: { an: 'obsv' } }, `rank ${an.observability_rank} of 4, condition ${fmt(an.observability_condition, 4)}`),
         an.riccati_residual !== undefined ? [h('dt', 'Riccati residual'), h('dd', fmt(an.riccati_residual, 3))] : null),
-      h('h3', 'Gain K (u = u_ss − K(x̂ − r))'),
+      h('h3', 'Gain K (u = u₀ − K(x̂ − r))'),
       an.K.length
         ? h('table.matrix.gain', { 'aria-label': 'Gain K' },
           h('thead', h('tr', kNames.map((n) => h('th', { scope: 'col' }, `K ${n}`)))),
@@ -96,10 +96,11 @@ export async function renderAnalysis(body, ctx, info) {
     { poles: an.closed_loop_poles, cls: 'now' },
   ]));
   const plotBox = h('div.path-plot');
-  const table = h('table.path-table', { 'aria-label': 'u0 and K along the path' },
+  const table = h('table.path-table.stack', { 'aria-label': 'u0 and K along the path' },
     h('thead', h('tr', h('th', 'θ₁ (rad)'), h('th', 'u₀ (N·m)'), kNames.map((n) => h('th', `K ${n}`)), h('th', 'ctrb cond.'))),
     h('tbody', results.map((r) => h('tr', { dataset: { theta1: r.theta1 } }, h('td.num', fmt(r.theta1, 5)), h('td.num', fmt(r.u0, 5)),
       r.K.map((v) => h('td.num', fmt(v, 4))), h('td.num', fmt(r.controllability_condition, 3))))));
+  labelCells(table);
   mount(pathCard, h('h2', `u₀ along the path (${results.length} schedule points)`), plotBox, h('details', h('summary', 'Values'), table));
   const width = Math.max(320, plotBox.clientWidth || 600);
   const xs = results.map((r) => r.theta1);

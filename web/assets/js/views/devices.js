@@ -3,17 +3,17 @@
 // Operators lease (or queue for) a rig and give it back here. Refreshed every two seconds.
 
 import * as api from '../api.js';
-import { h, mount, fmt, shortId, when } from '../dom.js';
+import { h, mount, fmt, shortId, when, labelCells } from '../dom.js';
 
 export async function renderDevices(main, ctx) {
   const box = h('section.card', h('h1', 'Devices'));
   const tbody = h('tbody');
-  const empty = h('p.empty', 'No rigs are registered (POST /api/v1/devices, or `pendulab device add`).');
-  const table = h('div.table-scroll', h('table.devices', { 'aria-label': 'Devices' },
+  const empty = h('p.empty', 'No rigs are registered (', h('code', 'POST /api/v1/devices'), ', or ', h('code', 'pendulab device add'), ').');
+  const devicesTable = h('table.devices.stack', { 'aria-label': 'Devices' },
     h('thead', h('tr', ['Device', 'URL', 'Link', 'Session', 'Lease', 'Queue', ...(ctx.canOperate ? ['Booking'] : []), 'Firmware', 'Counts/rev', 'Torque limit (N·m)', 'Meas. rate (Hz)', 'Heartbeat RTT (µs)', 'CRC errors', 'Last seen (ms)']
       .map((c) => h('th', { scope: 'col' }, c)))),
-    tbody));
-  box.append(table, empty, h('p.help', 'A rig is leased to one operator at a time (15 minutes, renewable); only the holder may create or start a session on it. Others queue; the rig passes to the next when the lease ends, and a run still going then is stopped with zero torque.'));
+    tbody);
+  box.append(h('div.table-scroll', devicesTable), empty, h('p.help', 'A rig is leased to one operator at a time (15 minutes, renewable); only the holder may create or start a session on it. Others queue; the rig passes to the next when the lease ends, and a run still going then is stopped with zero torque.'));
   mount(main, box);
 
   async function refresh() {
@@ -38,6 +38,7 @@ export async function renderDevices(main, ctx) {
         h('td.num', String(d.stats.crc_errors)),
         h('td.num', d.last_seen_ms == null ? '—' : fmt(d.last_seen_ms, 4)));
     }));
+    labelCells(devicesTable);
   }
   function booking(d) {
     const path = `/api/v1/devices/${encodeURIComponent(d.id)}/lease`;

@@ -1,5 +1,7 @@
 // The live view of a session: the three panels fed by the WebSocket stream, the drawing
-// of the links, and the loop's statistics.
+// of the links, the run's progress, and the loop's statistics. On opening, the recorded
+// samples of the session's current or last run fill the plots, so coming back to the view
+// shows that run rather than empty axes (the stream only carries what happens from then on).
 //
 // Bounded by construction: the server decimates to about DISPLAY_HZ samples per simulated
 // second, each sample goes into preallocated rings of WINDOW_S × DISPLAY_HZ rows, and the
@@ -22,20 +24,37 @@ export const DISPLAY_HZ = 100;
 const REDRAW_HZ = 20;
 /** Messages per second the server batches the stream into. */
 const BATCH_HZ = 25;
+/** Longest run whose recording is fetched to fill the window on opening (2 min at 1 kHz,
+ *  about 32 MB of CSV: the samples route has no time range, so the whole run comes). */
+const MAX_RECORDED_SAMPLES = 120_000;
 
 const T = 0;
 const TH1 = 1;
 const R1 = 2;
 const TH2 = 3;
 const U = 4;
+/** The step index k, to merge recorded samples with streamed ones. */
+const K = 5;
+const COLUMNS = 6;
+
+/** The loop's counters (GET …/stats) as a student reads them: label, unit, what it counts. */
+const STATS = [
+  ['steps', 'control steps', '', 'Control periods the loop has run in this run.'],
+  ['misses', 'late steps', '', 'Steps that ended after their period was over, plus periods skipped when the loop fell too far behind.'],
+  ['p99', 'step period, p99', 'µs', '99 % of the times between two step starts are at most this; the target is Tₛ divided by the real-time factor.'],
+  ['late', 'start delay, p99', 'µs', '99 % of the steps started at most this long after their deadline.'],
+  ['drops', 'live samples lost', '', 'Samples the control loop could not hand to the live feeds (these plots, zenoh, Foxglove) because their queue was full. The recording keeps every sample.'],
+  ['stream', 'plot updates skipped', '', 'Updates the server skipped for this page because the page (or its network) did not read them fast enough: the plots have a gap there; the recording has none.'],
+  ['backlog', 'waiting to be saved', '', 'Batches of samples the recorder has still to write to disk; none is ever dropped.'],
+];
 
 export class LivePanel {
   constructor(ctx, info, { onEvent }) {
     this.ctx = ctx;
     this.info = info;
     this.onEvent = onEvent;
-    this.ring = new Ring(WINDOW_S * DISPLAY_HZ, 5);
-    this.row = new Float64Array(5);
+    this.ring = new Ring(WINDOW_S * DISPLAY_HZ, COLUMNS);
+    this.row = new Float64Array(COLUMNS);
     this.dirty = false;
     this.lastDraw = 0;
     this.raf = 0;
@@ -53,12 +72,15 @@ export class LivePanel {
     };
     this.streamState = h('p.stream-state', { role: 'status' }, 'connecting…');
     this.stats = {};
-    const stat = (key, label, unit) => {
-      this.stats[key] = h('dd', { dataset: { stat: key } }, '—');
-      return [h('dt', label, unit ? h('span.unit', ` (${unit})`) : null), this.stats[key]];
+    const stat = ([key, label, unit, what]) => {
+      this.stats[key] = h('dd', { dataset: { stat: key }, title: what }, '—');
+      return [h('dt', { title: what }, label, unit ? h('span.unit', ` (${unit})`) : null), this.stats[key]];
     };
     const refControl = ctx.canOperate ? this.referenceControl() : null;
+    this.progress = h('progress.run-progress', { max: info.config.maneuver.duration_s, value: 0, 'aria-label': 'Run time' });
+    this.progressText = h('span.progress-text', { dataset: { progress: '' } });
     this.el.append(
+      h('div.progress-row', h('span.progress-label', 'Run time'), this.progress, this.progressText),
       this.plotBox,
       h('div.side',
         h('figure.drawing', this.drawing.canvas, h('figcaption', 'Links 1 (blue) and 2 (orange); dashed: reference θ₁')),
@@ -66,11 +88,12 @@ export class LivePanel {
           h('dl.readout', cell('t', 't', 's'), cell('theta1', 'θ₁', 'rad'), cell('r1', 'r₁', 'rad'), cell('theta2', 'θ₂', 'rad'), cell('u', 'u', 'N·m')),
           refControl,
           h('h3', 'Loop'),
-          h('dl.stats',
-            stat('steps', 'steps'), stat('misses', 'deadline misses'), stat('p99', 'period p99', 'µs'),
-            stat('late', 'lateness p99', 'µs'), stat('drops', 'queue drops'), stat('stream', 'stream drops'),
-            stat('backlog', 'recorder backlog')),
+          h('dl.stats', STATS.map(stat)),
+          // A tooltip needs a mouse; on a touch screen this is where the words are.
+          h('details.stats-help', h('summary', 'What do these count?'),
+            h('dl', STATS.map(([, label, , what]) => [h('dt', label), h('dd', what)]))),
           this.streamState)));
+    this.showProgress(NaN);
     this.drawing.draw(info.config.maneuver.initial[0], info.config.maneuver.initial[2], info.config.maneuver.final[0], 0);
   }
 
@@ -94,6 +117,17 @@ export class LivePanel {
   configure(info) {
     this.info = info;
     this.drawing.setLengths(info.config.params.l1, info.config.params.l2);
+    this.progress.max = info.config.maneuver.duration_s;
+    this.showProgress(this.ring.last(T));
+  }
+
+  /** Simulated time against the maneuver's duration (NaN: no sample yet). */
+  showProgress(t) {
+    const duration = this.info.config.maneuver.duration_s;
+    const now = Number.isFinite(t) ? t : 0;
+    this.progress.max = duration;
+    this.progress.value = Math.min(now, duration);
+    this.progressText.textContent = `${now.toFixed(1)} / ${fmt(duration, 4)} s`;
   }
 
   state(info) {
@@ -105,10 +139,14 @@ export class LivePanel {
     this.plots = threePanels(this.plotBox, { windowS: WINDOW_S, height: 165, label: 'Live' });
     const ts = this.info.config.loop.ts;
     const decimation = Math.max(1, Math.round(1 / (ts * DISPLAY_HZ)));
+    this.decimation = decimation;
     this.stream = new Stream(this.info.id, { batchHz: BATCH_HZ, decimation, fields: 'k,t,x,r,u' }, {
       frames: (m) => this.frames_(m),
       event: (m) => {
-        if (m.event === 'run_started') this.reset();
+        if (m.event === 'run_started') {
+          this.runId = m.run || null;
+          this.reset();
+        }
         this.onEvent(m);
       },
       dropped: (n) => { this.stats.stream.textContent = String(n); },
@@ -136,7 +174,47 @@ export class LivePanel {
     this.raf = requestAnimationFrame(tick);
     this.statsTimer = setInterval(() => this.pollStats(), 1000);
     this.pollStats();
-    // The last frame of the previous run, if any, so an ended run still shows where it was.
+    this.online = () => { if (this.stream) this.stream.reconnectNow(); };
+    window.addEventListener('pendulab:online', this.online);
+    this.runId = this.info.run_id || null;
+    if (this.runId) this.loadRecorded(this.runId);
+  }
+
+  /** Fills the window with the last WINDOW_S seconds recorded of run `runId`, before what
+   *  the stream has brought meanwhile. */
+  async loadRecorded(runId) {
+    let text;
+    try {
+      const run = await api.get(`/api/v1/runs/${api.seg(runId)}`);
+      if (run.samples > MAX_RECORDED_SAMPLES) {
+        this.drawLastFrame();
+        return;
+      }
+      const resp = await api.raw('GET', `/api/v1/runs/${api.seg(runId)}/samples?format=csv`, { accept: 'text/csv' });
+      text = await resp.text();
+    } catch {
+      return; // no recording (yet): the stream fills the plots as before
+    }
+    if (this.runId !== runId || !this.plots) return; // another run started, or the view left
+    const recorded = recordedWindow(text, this.decimation, WINDOW_S);
+    if (recorded.length === 0) return;
+    const ring = this.ring;
+    const streamed = ring.len ? ring.ordered() : null;
+    const firstStreamedK = streamed ? streamed[K][0] : Infinity;
+    ring.clear();
+    for (const row of recorded) if (row[K] < firstStreamedK) ring.push(row);
+    if (streamed) {
+      for (let i = 0; i < streamed[0].length; i++) {
+        for (let c = 0; c < COLUMNS; c++) this.row[c] = streamed[c][i];
+        ring.push(this.row);
+      }
+    }
+    this.lastK = ring.last(K);
+    this.dirty = true;
+  }
+
+  /** Only where the run was last: the drawing, from GET …/state. */
+  drawLastFrame() {
     api.get(`/api/v1/sessions/${api.seg(this.info.id)}/state`).then((f) => {
       if (f.x && this.ring.len === 0) {
         this.drawing.draw(f.x[0], f.x[2], f.r ? f.r[0] : NaN, f.u || 0);
@@ -171,6 +249,7 @@ export class LivePanel {
       row[R1] = s.r ? s.r[0] : NaN;
       row[TH2] = s.x[2];
       row[U] = s.u;
+      row[K] = s.k === undefined ? NaN : s.k;
       ring.push(row);
       this.samples++;
     }
@@ -194,8 +273,10 @@ export class LivePanel {
       this.readout.r1.textContent = ring.last(R1).toFixed(4);
       this.readout.theta2.textContent = ring.last(TH2).toFixed(4);
       this.readout.u.textContent = ring.last(U).toFixed(4);
+      this.showProgress(lt);
     } else {
       this.empty();
+      this.showProgress(NaN);
     }
   }
 
@@ -215,9 +296,44 @@ export class LivePanel {
   }
 
   stop() {
+    window.removeEventListener('pendulab:online', this.online);
     cancelAnimationFrame(this.raf);
     clearInterval(this.statsTimer);
     if (this.stream) this.stream.close();
     if (this.plots) this.plots.destroy();
+    this.plots = null;
   }
+}
+
+/**
+ * The rows [t, θ1, r1, θ2, u, k] of a run's CSV (`k,t,theta1,…,r_theta1,…,u`) that the live
+ * window shows: the last `windowS` seconds, every `decimation`-th step, oldest first.
+ */
+export function recordedWindow(csv, decimation, windowS) {
+  const lines = csv.split('\n');
+  const head = lines[0].split(',');
+  const col = (name) => head.indexOf(name);
+  const at = { k: col('k'), t: col('t'), th1: col('theta1'), r1: col('r_theta1'), th2: col('theta2'), u: col('u') };
+  if (Object.values(at).some((i) => i < 0)) return [];
+  let end = lines.length - 1;
+  while (end > 0 && lines[end].trim() === '') end--;
+  if (end < 1) return [];
+  const tEnd = Number(lines[end].split(',')[at.t]);
+  const rows = [];
+  for (let i = end; i >= 1; i--) {
+    const f = lines[i].split(',');
+    const t = Number(f[at.t]);
+    if (t < tEnd - windowS) break;
+    const k = Number(f[at.k]);
+    if (k % decimation !== 0) continue;
+    const row = new Float64Array(COLUMNS);
+    row[T] = t;
+    row[TH1] = Number(f[at.th1]);
+    row[R1] = Number(f[at.r1]);
+    row[TH2] = Number(f[at.th2]);
+    row[U] = Number(f[at.u]);
+    row[K] = k;
+    rows.push(row);
+  }
+  return rows.reverse();
 }

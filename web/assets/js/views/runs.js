@@ -3,7 +3,7 @@
 // panels of one finished run drawn from its recorded samples.
 
 import * as api from '../api.js';
-import { h, mount, fmt, shortId, when } from '../dom.js';
+import { h, mount, fmt, shortId, when, labelCells } from '../dom.js';
 import { threePanels } from '../plots.js';
 import { decimateMinMax } from '../decimate.js';
 
@@ -40,15 +40,19 @@ export async function renderRuns(body, ctx, info, runId, base) {
       h('td.num', s ? fmt(s.max_theta2_dev, 4) : '—'),
       h('td', s ? (s.diverged ? `yes: ${s.divergence || ''}` : 'no') : '—'));
   });
+  const table = list.runs.length
+    ? h('table.runs.stack', { 'aria-label': 'Runs of this session' },
+      h('thead', h('tr', ['Run', 'Kind', 'State', 'Started', 'Samples', 'max |u| (N·m)', 'RMS u (N·m)', 'Saturated steps', 'Settling (s)', 'max |θ₂−π/2| (rad)', 'Diverged']
+        .map((c) => h('th', { scope: 'col' }, c)))),
+      h('tbody', rows))
+    : null;
+  if (table) labelCells(table);
   mount(body,
     h('section.card.runs',
       h('h2', `Runs (${list.total})`),
       simulate,
-      list.runs.length
-        ? h('div.table-scroll', h('table.runs', { 'aria-label': 'Runs of this session' },
-          h('thead', h('tr', ['Run', 'Kind', 'State', 'Started', 'Samples', 'max |u| (N·m)', 'RMS u (N·m)', 'Saturated steps', 'Settling (s)', 'max |θ₂−π/2| (rad)', 'Diverged']
-            .map((c) => h('th', { scope: 'col' }, c)))),
-          h('tbody', rows)))
+      table
+        ? h('div.table-scroll', table)
         : h('p.empty', 'No runs yet: start the session, or simulate its configuration.')),
     detail);
   const chosen = runId || (list.runs.find((r) => r.state !== 'running' && r.state !== 'paused') || {}).id;

@@ -1,14 +1,19 @@
-// One session: its header and run controls, and three tabs — Run (configure, live plots,
-// the drawing, loop statistics), Analysis, Runs.
+// One session: its header and run controls, how its last run ended, and three tabs — Run
+// (configure, live plots, the drawing, loop statistics), Analysis, Runs.
 
 import * as api from '../api.js';
 import { h, mount, shortId } from '../dom.js';
 import { ConfigForm } from '../forms.js';
+import { outcome } from '../outcome.js';
 import { renderAnalysis } from './analysis.js';
 import { renderRuns } from './runs.js';
 import { LivePanel } from './live.js';
 
 const LIVE = new Set(['running', 'paused']);
+const ENDED = new Set(['finished', 'stopped', 'faulted']);
+/** A run's summary is written as it ends; asked again this often until it is there. */
+const SUMMARY_RETRY_MS = 500;
+const SUMMARY_TRIES = 10;
 
 export async function renderSession(main, ctx, id, tab, runId) {
   let info = await api.get(`/api/v1/sessions/${api.seg(id)}`);
@@ -48,6 +53,42 @@ export async function renderSession(main, ctx, id, tab, runId) {
     }, 'danger');
   }
 
+  // How the last run ended, with the way to look into it; hidden while none has ended.
+  const outcomeEl = h('section.outcome', { role: 'status', 'aria-live': 'polite', hidden: true });
+  let outcomeOf = null; // the run id the banner is about (or being fetched for)
+  async function showOutcome(i) {
+    if (!ENDED.has(i.state) || !i.run_id) {
+      outcomeOf = null;
+      outcomeEl.hidden = true;
+      return;
+    }
+    if (outcomeOf === i.run_id) return;
+    const runId = i.run_id;
+    outcomeOf = runId;
+    let run = null;
+    for (let tries = 0; tries < SUMMARY_TRIES; tries++) {
+      try {
+        run = await api.get(`/api/v1/runs/${api.seg(runId)}`);
+      } catch {
+        run = null;
+      }
+      if (outcomeOf !== runId) return;
+      if (run && ENDED.has(run.state) && run.summary) break;
+      await new Promise((r) => setTimeout(r, SUMMARY_RETRY_MS));
+    }
+    if (outcomeOf !== runId) return;
+    const o = outcome(run || { state: i.state, reason: i.reason, summary: null });
+    if (!o) return;
+    outcomeEl.className = `outcome outcome-${o.kind}`;
+    outcomeEl.dataset.outcome = o.kind;
+    mount(outcomeEl,
+      h('p.outcome-text', h('strong', `Run ${shortId(runId)}: ${o.title}.`), ' ', o.detail),
+      h('p.outcome-links',
+        h('a.button.to-analysis', { href: `${base}/analysis` }, 'Analysis of this configuration'),
+        h('a.button.to-run', { href: `${base}/runs/${encodeURIComponent(runId)}` }, `Run ${shortId(runId)} in Runs`)));
+    outcomeEl.hidden = false;
+  }
+
   const listeners = new Set();
   function show(i) {
     info = i;
@@ -70,6 +111,7 @@ export async function renderSession(main, ctx, id, tab, runId) {
       b.hidden = !vis[k];
       b.disabled = false;
     }
+    showOutcome(i);
     for (const fn of listeners) fn(i);
   }
 
@@ -89,8 +131,11 @@ export async function renderSession(main, ctx, id, tab, runId) {
       h('span.plant', info.plant), info.owner ? h('span.owner', `owner: ${info.owner}`) : null, runEl),
     controls, tabs);
   const body = h('div.session-body');
-  mount(main, head, body);
+  mount(main, head, outcomeEl, body);
   show(info);
+  // Back from an outage: the state may have moved on, and the buttons wait for it.
+  window.addEventListener('pendulab:online', refresh);
+  ctx.onLeave(() => window.removeEventListener('pendulab:online', refresh));
 
   if (tab === 'analysis') {
     await renderAnalysis(body, ctx, info);

@@ -1,9 +1,10 @@
-// The sessions list (state, plant, owner, live drops) and creation from a preset or from
-// a configuration written in the form.
+// The sessions list (state, plant, owner, live samples lost) and creation from a preset or
+// from a configuration written in the form.
 
 import * as api from '../api.js';
-import { h, mount, shortId, when } from '../dom.js';
+import { h, mount, shortId, when, labelCells } from '../dom.js';
 import { ConfigForm } from '../forms.js';
+import { rich } from '../markup.js';
 
 const LIVE = new Set(['running', 'paused']);
 
@@ -14,8 +15,13 @@ export async function renderSessions(main, ctx) {
     api.get('/api/v1/devices').catch(() => ({ devices: [] })),
   ]);
   const tbody = h('tbody');
-  const table = h('table.sessions', { 'aria-label': 'Sessions' },
-    h('thead', h('tr', ['Session', 'State', 'Plant', 'Owner', 'Controller', 'Created', 'Drops', ''].map((c) => h('th', { scope: 'col' }, c)))),
+  // queue_drops of GET …/stats: samples of the current or last run that the loop could not
+  // hand to the live feeds; the recording is never short of one.
+  const lostHelp = 'Samples of the current or last run that the control loop could not hand to the live feeds '
+    + '(plots, zenoh, Foxglove) because their queue was full. The recording keeps every sample.';
+  const table = h('table.sessions.stack', { 'aria-label': 'Sessions' },
+    h('thead', h('tr', ['Session', 'State', 'Plant', 'Owner', 'Controller', 'Created', 'Live samples lost', ''].map((c) =>
+      h('th', { scope: 'col', title: c === 'Live samples lost' ? lostHelp : null }, c)))),
     tbody);
   const empty = h('p.empty', 'No sessions yet.');
   const drops = new Map(); // id -> td
@@ -25,7 +31,7 @@ export async function renderSessions(main, ctx) {
     empty.hidden = sessions.length > 0;
     drops.clear();
     mount(tbody, sessions.map((s) => {
-      const dropCell = h('td.num', { dataset: { drops: s.id } }, '—');
+      const dropCell = h('td.num', { dataset: { drops: s.id }, title: lostHelp }, '—');
       drops.set(s.id, dropCell);
       const actions = h('td.actions',
         h('a.button', { href: `#/s/${encodeURIComponent(s.id)}` }, 'Open'),
@@ -40,6 +46,7 @@ export async function renderSessions(main, ctx) {
         dropCell,
         actions);
     }));
+    labelCells(table);
   }
 
   async function refresh() {
@@ -48,7 +55,7 @@ export async function renderSessions(main, ctx) {
     await statsOf(l.sessions);
   }
 
-  // The loop's drop counter of each session (stats), refreshed while the list is open.
+  // Each session's live samples lost (stats), refreshed while the list is open.
   async function statsOf(sessions) {
     await Promise.all(sessions.map(async (s) => {
       try {
@@ -84,7 +91,7 @@ export async function renderSessions(main, ctx) {
 function createPanel(ctx, presets, devices) {
   const presetSel = h('select#new-preset', { name: 'preset' }, presets.map((p) => h('option', { value: p.name }, p.name)));
   const presetHelp = h('p.help#new-preset-help');
-  const syncHelp = () => { presetHelp.textContent = (presets.find((p) => p.name === presetSel.value) || {}).description || ''; };
+  const syncHelp = () => { presetHelp.replaceChildren(...rich((presets.find((p) => p.name === presetSel.value) || {}).description || '')); };
   presetSel.addEventListener('change', () => { syncHelp(); if (!formBox.hidden) form.fill(presetConfig(), 1); });
   presetSel.setAttribute('aria-describedby', 'new-preset-help');
   syncHelp();
