@@ -74,11 +74,47 @@ impl From<ValidationErrors> for LabError {
     }
 }
 
+/// A design that could not be made keeps what it knows: a broken rule stays a validation
+/// error naming its field (a 422 that names `params.m2`, not a sentence), anything else
+/// (Riccati, controllability) is the design's own failure.
+impl From<pendulab_control::ControlError> for LabError {
+    fn from(e: pendulab_control::ControlError) -> Self {
+        match e {
+            pendulab_control::ControlError::Invalid(v) => LabError::Invalid(v),
+            other => LabError::Control(other.to_string()),
+        }
+    }
+}
+
 impl LabError {
     /// One validation error naming `field` and its rule.
     pub fn invalid(field: &str, message: impl Into<String>) -> Self {
         let mut e = ValidationErrors::new();
         e.push(field, message);
         LabError::Invalid(e)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pendulab_control::ControlError;
+
+    #[test]
+    fn a_design_error_keeps_the_field_it_names() {
+        let mut v = ValidationErrors::new();
+        v.push("params.m2", "must satisfy 0 < value <= 1000");
+        let LabError::Invalid(kept) = LabError::from(ControlError::Invalid(v)) else {
+            panic!("a broken rule must stay a validation error")
+        };
+        assert_eq!(kept.errors[0].field, "params.m2");
+        let riccati = LabError::from(ControlError::Uncontrollable {
+            theta1: 0.5,
+            rank: 3,
+        });
+        assert!(
+            matches!(&riccati, LabError::Control(m) if m.contains("rank 3")),
+            "{riccati:?}"
+        );
     }
 }

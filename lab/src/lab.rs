@@ -589,7 +589,7 @@ async fn analyze(cfg: RunConfig, theta1: Option<f64>) -> Result<Analysis, LabErr
     tokio::task::spawn_blocking(move || pendulab_control::analysis::analyze(&cfg, theta1))
         .await
         .map_err(|e| LabError::Internal(format!("analysis task: {e}")))?
-        .map_err(|e| LabError::Control(e.to_string()))
+        .map_err(LabError::from)
 }
 
 type BatchResult = (
@@ -621,7 +621,7 @@ fn batch(
     cfg: RunConfig,
     session_id: Option<String>,
 ) -> Result<BatchResult, LabError> {
-    LoopCore::new(&cfg).map_err(|e| LabError::Control(e.to_string()))?;
+    LoopCore::new(&cfg).map_err(LabError::from)?;
     let tx = store
         .handle()
         .map_err(|e| LabError::Unavailable(e.to_string()))?;
@@ -657,7 +657,7 @@ fn batch(
             "the run store closed during the run".into(),
         ));
     }
-    let summary = result.map_err(|e| LabError::Control(e.to_string()))?;
+    let summary = result.map_err(LabError::from)?;
     let state = if summary.diverged {
         SessionState::Faulted
     } else {

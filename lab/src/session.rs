@@ -673,8 +673,7 @@ impl Sessions {
             tokio::task::spawn_blocking(move || {
                 check_config(&cfg, max)?;
                 plant.check(&cfg, rtf)?;
-                let design =
-                    LoopDesign::try_from(&cfg).map_err(|e| LabError::Control(e.to_string()))?;
+                let design = LoopDesign::try_from(&cfg).map_err(LabError::from)?;
                 Ok::<_, LabError>((design, plant.build(&cfg, &devices)?))
             })
             .await

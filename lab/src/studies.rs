@@ -282,10 +282,7 @@ impl Studies {
     pub fn create(&self, req: StudyRequest, who: &Principal) -> Result<StudyInfo, LabError> {
         who.require(Role::Operator)?;
         req.validate()?;
-        let expansion = Expansion::new(&req).map_err(|e| match e {
-            pendulab_control::ControlError::Invalid(v) => LabError::Invalid(v),
-            other => LabError::Control(other.to_string()),
-        })?;
+        let expansion = Expansion::new(&req)?;
         let mut q = self
             .shared
             .queue
@@ -474,7 +471,7 @@ impl Studies {
     pub fn points(&self, id: &str) -> Result<Vec<PointResult>, LabError> {
         let conn = self.reader()?;
         let (seq, req) = study_key(&conn, id)?.ok_or_else(|| not_found(id))?;
-        let exp = Expansion::new(&req).map_err(|e| LabError::Control(e.to_string()))?;
+        let exp = Expansion::new(&req).map_err(LabError::from)?;
         read_points(&conn, seq, &exp, 0, usize::MAX)
     }
 
@@ -483,7 +480,7 @@ impl Studies {
     pub fn export(&self, id: &str, format: ResultFormat) -> Result<ResultStream, LabError> {
         let conn = self.reader()?;
         let (seq, req) = study_key(&conn, id)?.ok_or_else(|| not_found(id))?;
-        let exp = Expansion::new(&req).map_err(|e| LabError::Control(e.to_string()))?;
+        let exp = Expansion::new(&req).map_err(LabError::from)?;
         let (tx, rx) = tokio::sync::mpsc::channel(4);
         let id = id.to_string();
         tokio::task::spawn_blocking(move || {

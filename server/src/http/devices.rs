@@ -81,7 +81,7 @@ async fn create(
     // Opening a link binds a socket or opens a serial port: a blocking call.
     let info = tokio::task::spawn_blocking(move || lab.devices.add(req))
         .await
-        .map_err(|e| ApiError::Internal(format!("device task: {e}")))??;
+        .map_err(|e| ApiError::internal(format!("device task: {e}")))??;
     Ok((StatusCode::CREATED, Json(info)).into_response())
 }
 

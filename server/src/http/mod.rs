@@ -161,12 +161,7 @@ pub fn router_with(state: AppState, max_body_bytes: usize, test_hooks: bool) -> 
     let resolve_ids = axum::middleware::from_fn_with_state(state.clone(), prefix::resolve);
     let api = routes
         .into_router()
-        .fallback(|| async {
-            ApiError::NotFound {
-                what: "route",
-                id: "(no such route)".into(),
-            }
-        })
+        .fallback(|| async { ApiError::not_found("route", "(no such route)") })
         // After every route: axum sets it on the routes registered so far. Its own 405
         // has an empty body; every refusal here is a problem document (`Allow` is kept).
         .method_not_allowed_fallback(not_allowed)

@@ -635,7 +635,7 @@ fn error_text(status: u16) -> &'static str {
         404 => "no such session, run, preset, device or study",
         409 => "invalid in the current state (the body names it)",
         413 => "body over the size limit",
-        415 => "wrong Content-Type (PATCH takes application/merge-patch+json)",
+        415 => "a missing or wrong Content-Type (bodies are application/json; PATCH takes application/merge-patch+json)",
         422 => "validation failed; `errors` names each field",
         426 => "not a WebSocket upgrade request",
         401 => "no token, or a bad, expired or revoked one (`WWW-Authenticate: Bearer`)",
@@ -853,7 +853,10 @@ pub fn document() -> Value {
         }
         let public = is_public(o);
         let access: &[u16] = if public { &[] } else { &[401, 403, 429] };
-        for e in o.errors.iter().chain(access) {
+        // Every body is read by one extractor, which answers 415 to a missing or foreign
+        // Content-Type before it reads a byte, whatever the operation.
+        let media: &[u16] = if o.body.is_some() { &[415] } else { &[] };
+        for e in o.errors.iter().chain(media).chain(access) {
             responses.insert(
                 e.to_string(),
                 json!({"description": error_text(*e), "content": {"application/problem+json": {"schema": reference("Problem")}}}),

@@ -51,7 +51,7 @@ pub async fn resolve(State(st): State<AppState>, mut req: Request, next: Next) -
             match rewritten.parse::<Uri>() {
                 Ok(u) => *req.uri_mut() = u,
                 Err(e) => {
-                    return ApiError::Internal(format!("rewriting {path}: {e}")).into_response()
+                    return ApiError::internal(format!("rewriting {path}: {e}")).into_response()
                 }
             }
             next.run(req).await

@@ -7,21 +7,23 @@ use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 pub use pendulab_lab::body::BodyPrefix;
 use pendulab_lab::LabError;
-use pendulab_protocol::{FieldError, Problem, SessionState, ValidationErrors};
+use pendulab_protocol::{FieldError, Problem, ValidationErrors};
 use serde::de::DeserializeOwned;
 
-/// Every way a request can fail, each with its status and problem type.
+/// Every way a request can fail, each with its status and problem type: what the lab
+/// refused ([`ApiError::Lab`], mapped once, in [`lab_status`] and [`lab_kind`]), and what
+/// only HTTP can get wrong.
 #[derive(Debug, thiserror::Error)]
 pub enum ApiError {
-    /// The body broke validation rules (422).
+    /// The lab's own refusal: not found, a conflict, a broken rule naming its field, …
     #[error("{0}")]
-    Validation(ValidationErrors),
-    /// The body is not the document expected (422 with the field when known, or 400).
+    Lab(#[from] LabError),
+    /// The request's body or query could not be read at all (the extractor's status).
     #[error("{detail}")]
     BadBody {
-        /// The status: 400 for syntax, 422 for a structural mismatch.
+        /// The status: 400 for a query or a body that cannot be read.
         status: StatusCode,
-        /// The serde message.
+        /// What was wrong.
         detail: String,
         /// The field it concerns, when known.
         field: Option<String>,
@@ -32,25 +34,6 @@ pub enum ApiError {
         /// The limit.
         limit: usize,
     },
-    /// No such session or run (404).
-    #[error("{what} {id} not found")]
-    NotFound {
-        /// `session` or `run`.
-        what: &'static str,
-        /// The id asked for.
-        id: String,
-    },
-    /// The session's state does not allow this (409).
-    #[error("{detail}")]
-    Conflict {
-        /// The current state.
-        state: SessionState,
-        /// What was refused and why.
-        detail: String,
-    },
-    /// A resource limit (429).
-    #[error("{0}")]
-    Limit(String),
     /// A caller over their request rate (429 with `Retry-After`).
     #[error("{detail}; retry after {retry_after_s} s")]
     RateLimited {
@@ -67,23 +50,6 @@ pub enum ApiError {
         /// Why.
         detail: String,
     },
-    /// The controller or analysis could not be built for a valid configuration (422).
-    #[error("{0}")]
-    Control(String),
-    /// Something on our side (500); the detail is logged, not sent.
-    #[error("internal error: {0}")]
-    Internal(String),
-    /// A shortened id names several resources (409): they are listed.
-    #[error("{detail}")]
-    Ambiguous {
-        /// What was asked and the ids it starts.
-        detail: String,
-        /// Those ids.
-        candidates: Vec<String>,
-    },
-    /// The server is shutting down or a queue is full (503).
-    #[error("{0}")]
-    Unavailable(String),
     /// The body's `Content-Type` is not the one the operation takes (415).
     #[error("{0}")]
     UnsupportedMediaType(String),
@@ -98,18 +64,59 @@ pub enum ApiError {
     MethodNotAllowed(String),
 }
 
+/// The HTTP status of a lab refusal: the one place it is decided.
+pub fn lab_status(e: &LabError) -> StatusCode {
+    match e {
+        LabError::Invalid(_) | LabError::Control(_) => StatusCode::UNPROCESSABLE_ENTITY,
+        LabError::BadBody { syntax: true, .. } => StatusCode::BAD_REQUEST,
+        LabError::BadBody { syntax: false, .. } => StatusCode::UNPROCESSABLE_ENTITY,
+        LabError::NotFound { .. } => StatusCode::NOT_FOUND,
+        LabError::Conflict { .. } | LabError::Ambiguous { .. } => StatusCode::CONFLICT,
+        LabError::Limit(_) => StatusCode::TOO_MANY_REQUESTS,
+        LabError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+        LabError::Unauthorized(_) => StatusCode::UNAUTHORIZED,
+        LabError::Forbidden(_) => StatusCode::FORBIDDEN,
+        LabError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+    }
+}
+
+/// The problem type and title of a lab refusal.
+pub fn lab_kind(e: &LabError) -> (&'static str, &'static str) {
+    match e {
+        LabError::Invalid(_) => ("validation", "Invalid configuration"),
+        LabError::BadBody { .. } => ("bad-body", "Malformed request body"),
+        LabError::NotFound { .. } => ("not-found", "Not found"),
+        LabError::Conflict { .. } => ("conflict", "Invalid in the current state"),
+        LabError::Ambiguous { .. } => ("ambiguous-id", "Ambiguous id"),
+        LabError::Limit(_) => ("limit", "Limit reached"),
+        LabError::Unauthorized(_) | LabError::Forbidden(_) => ("denied", "Not allowed"),
+        LabError::Control(_) => ("control", "Controller design failed"),
+        LabError::Unavailable(_) => ("unavailable", "Unavailable"),
+        LabError::Internal(_) => ("internal", "Internal error"),
+    }
+}
+
 impl ApiError {
+    /// No such `what` with that id (404).
+    pub fn not_found(what: &'static str, id: impl Into<String>) -> Self {
+        ApiError::Lab(LabError::NotFound {
+            what,
+            id: id.into(),
+        })
+    }
+
+    /// A fault on our side (500); the detail is logged, not sent.
+    pub fn internal(detail: impl Into<String>) -> Self {
+        ApiError::Lab(LabError::Internal(detail.into()))
+    }
+
     /// The HTTP status of this error.
     pub fn status(&self) -> StatusCode {
         match self {
-            ApiError::Validation(_) | ApiError::Control(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::Lab(e) => lab_status(e),
             ApiError::BadBody { status, .. } | ApiError::Denied { status, .. } => *status,
             ApiError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
-            ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
-            ApiError::Conflict { .. } | ApiError::Ambiguous { .. } => StatusCode::CONFLICT,
-            ApiError::Limit(_) | ApiError::RateLimited { .. } => StatusCode::TOO_MANY_REQUESTS,
-            ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
-            ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::RateLimited { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::UpgradeRequired(_) => StatusCode::UPGRADE_REQUIRED,
             ApiError::MethodNotAllowed(_) => StatusCode::METHOD_NOT_ALLOWED,
@@ -120,18 +127,11 @@ impl ApiError {
     /// The problem document.
     pub fn problem(&self) -> Problem {
         let (kind, title) = match self {
-            ApiError::Validation(_) => ("validation", "Invalid configuration"),
+            ApiError::Lab(e) => lab_kind(e),
             ApiError::BadBody { .. } => ("bad-body", "Malformed request body"),
             ApiError::TooLarge { .. } => ("too-large", "Request body too large"),
-            ApiError::NotFound { .. } => ("not-found", "Not found"),
-            ApiError::Conflict { .. } => ("conflict", "Invalid in the current state"),
-            ApiError::Ambiguous { .. } => ("ambiguous-id", "Ambiguous id"),
-            ApiError::Limit(_) => ("limit", "Limit reached"),
             ApiError::RateLimited { .. } => ("rate-limited", "Too many requests"),
             ApiError::Denied { .. } => ("denied", "Not allowed"),
-            ApiError::Control(_) => ("control", "Controller design failed"),
-            ApiError::Internal(_) => ("internal", "Internal error"),
-            ApiError::Unavailable(_) => ("unavailable", "Unavailable"),
             ApiError::UnsupportedMediaType(_) => {
                 ("unsupported-media-type", "Unsupported media type")
             }
@@ -139,22 +139,23 @@ impl ApiError {
             ApiError::MethodNotAllowed(_) => ("method-not-allowed", "Method not allowed"),
             ApiError::BadPath(_) => ("bad-path", "Malformed path"),
         };
+        let one_field = |field: &Option<String>, detail: &String| match field {
+            Some(f) => vec![FieldError {
+                field: f.clone(),
+                message: detail.clone(),
+            }],
+            None => Vec::new(),
+        };
         let errors = match self {
-            ApiError::Validation(v) => v.errors.clone(),
-            ApiError::BadBody {
-                field: Some(f),
-                detail,
-                ..
-            } => {
-                vec![FieldError {
-                    field: f.clone(),
-                    message: detail.clone(),
-                }]
-            }
+            ApiError::Lab(LabError::Invalid(v)) => v.errors.clone(),
+            ApiError::Lab(LabError::BadBody { field, detail, .. })
+            | ApiError::BadBody { field, detail, .. } => one_field(field, detail),
             _ => Vec::new(),
         };
         let detail = match self {
-            ApiError::Internal(_) => "internal error; see the server log".to_string(),
+            ApiError::Lab(LabError::Internal(_)) => {
+                "internal error; see the server log".to_string()
+            }
             other => other.to_string(),
         };
         Problem {
@@ -164,11 +165,11 @@ impl ApiError {
             detail,
             errors,
             state: match self {
-                ApiError::Conflict { state, .. } => Some(*state),
+                ApiError::Lab(LabError::Conflict { state, .. }) => Some(*state),
                 _ => None,
             },
             candidates: match self {
-                ApiError::Ambiguous { candidates, .. } => candidates.clone(),
+                ApiError::Lab(LabError::Ambiguous { candidates, .. }) => candidates.clone(),
                 _ => Vec::new(),
             },
         }
@@ -186,13 +187,13 @@ pub fn bad_query(e: impl std::fmt::Display) -> ApiError {
 
 impl From<ValidationErrors> for ApiError {
     fn from(v: ValidationErrors) -> Self {
-        ApiError::Validation(v)
+        ApiError::Lab(LabError::Invalid(v))
     }
 }
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        if let ApiError::Internal(detail) = &self {
+        if let ApiError::Lab(LabError::Internal(detail)) = &self {
             tracing::error!(%detail, "request failed");
         }
         let status = self.status();
@@ -209,8 +210,14 @@ impl IntoResponse for ApiError {
                 h.insert(header::RETRY_AFTER, (*retry_after_s).into());
             }
             // Busy, not broken (the recorder catching up, a full queue): worth a retry.
-            ApiError::Unavailable(_) => {
+            ApiError::Lab(LabError::Unavailable(_)) => {
                 h.insert(header::RETRY_AFTER, 1.into());
+            }
+            ApiError::Lab(LabError::Unauthorized(_)) => {
+                h.insert(
+                    header::WWW_AUTHENTICATE,
+                    header::HeaderValue::from_static("Bearer realm=\"pendulab\""),
+                );
             }
             ApiError::Denied { status, .. } if *status == StatusCode::UNAUTHORIZED => {
                 h.insert(
@@ -362,52 +369,11 @@ pub fn parse_body<T: DeserializeOwned + BodyPrefix>(bytes: &[u8]) -> Result<T, A
     pendulab_lab::body::decode(bytes).map_err(ApiError::from)
 }
 
-impl From<LabError> for ApiError {
-    fn from(e: LabError) -> Self {
-        match e {
-            LabError::Invalid(v) => ApiError::Validation(v),
-            LabError::BadBody {
-                syntax,
-                detail,
-                field,
-            } => ApiError::BadBody {
-                status: if syntax {
-                    StatusCode::BAD_REQUEST
-                } else {
-                    StatusCode::UNPROCESSABLE_ENTITY
-                },
-                detail,
-                field,
-            },
-            LabError::NotFound { what, id } => ApiError::NotFound { what, id },
-            LabError::Conflict { state, detail } => ApiError::Conflict { state, detail },
-            e @ LabError::Ambiguous { .. } => {
-                let detail = e.to_string();
-                let LabError::Ambiguous { candidates, .. } = e else {
-                    unreachable!("matched above")
-                };
-                ApiError::Ambiguous { detail, candidates }
-            }
-            LabError::Limit(m) => ApiError::Limit(m),
-            LabError::Unauthorized(detail) => ApiError::Denied {
-                status: StatusCode::UNAUTHORIZED,
-                detail,
-            },
-            LabError::Forbidden(detail) => ApiError::Denied {
-                status: StatusCode::FORBIDDEN,
-                detail,
-            },
-            LabError::Control(m) => ApiError::Control(m),
-            LabError::Unavailable(m) => ApiError::Unavailable(m),
-            LabError::Internal(m) => ApiError::Internal(m),
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use pendulab_protocol::RunConfig;
+    use pendulab_protocol::SessionState;
 
     #[test]
     fn lab_errors_become_problems_naming_the_field() {

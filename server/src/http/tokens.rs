@@ -40,7 +40,7 @@ async fn create(
     // One SQLite write.
     let created = tokio::task::spawn_blocking(move || lab.tokens.create(&req))
         .await
-        .map_err(|e| ApiError::Internal(format!("token task: {e}")))??;
+        .map_err(|e| ApiError::internal(format!("token task: {e}")))??;
     Ok((StatusCode::CREATED, Json(created)).into_response())
 }
 
@@ -54,7 +54,7 @@ async fn revoke(State(st): State<AppState>, PathParam(id): PathParam) -> ApiResu
     let lab = st.lab.clone();
     tokio::task::spawn_blocking(move || lab.tokens.revoke(&id))
         .await
-        .map_err(|e| ApiError::Internal(format!("token task: {e}")))??;
+        .map_err(|e| ApiError::internal(format!("token task: {e}")))??;
     Ok(StatusCode::NO_CONTENT)
 }
 

@@ -144,11 +144,7 @@ pub async fn stream(
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Response {
     let Some(hub) = st.lab.sessions.hub(&id) else {
-        return ApiError::NotFound {
-            what: "session",
-            id,
-        }
-        .into_response();
+        return ApiError::not_found("session", id).into_response();
     };
     let q = match q {
         Ok(Query(q)) => q,

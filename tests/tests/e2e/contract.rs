@@ -801,3 +801,43 @@ fn patch_changes_one_field_and_nothing_on_error() {
         pendulab_tests::json_of(srv.post(&format!("{one}/stop"), &json!({})).unwrap()).unwrap();
     assert_eq!(st, StatusCode::OK);
 }
+
+#[test]
+fn every_operation_with_a_body_documents_the_415_a_missing_content_type_gets() {
+    let _s = serial();
+    let dir = TempDir::new("contract-415").unwrap();
+    let srv = Server::start(&dir.path().join("data")).unwrap();
+    let doc: Value = srv.get("/api/v1/openapi.json").unwrap().json().unwrap();
+    let mut with_body = 0;
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for (method, op) in item.as_object().unwrap() {
+            if op.get("requestBody").is_some() {
+                with_body += 1;
+                assert!(
+                    op["responses"].get("415").is_some(),
+                    "{method} {path} takes a body but does not list 415"
+                );
+            }
+        }
+    }
+    assert!(with_body > 10, "only {with_body} operations with a body");
+    // As a client that forgot the header would send them.
+    for path in [
+        "/api/v1/sessions",
+        "/api/v1/runs/simulate",
+        "/api/v1/devices",
+    ] {
+        let resp = srv.request("POST", path).unwrap();
+        assert_eq!(
+            resp.status(),
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "POST {path}"
+        );
+        let problem: Value = resp.json().unwrap();
+        assert_eq!(problem["status"], 415, "{problem}");
+        assert!(
+            problem["detail"].as_str().unwrap().contains("Content-Type"),
+            "{problem}"
+        );
+    }
+}
