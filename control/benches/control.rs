@@ -11,10 +11,11 @@ use std::f64::consts::FRAC_PI_4;
 use divan::{black_box, Bencher};
 use pendulab_control::closed_loop::{simulate, LoopCore};
 use pendulab_control::ekf::Ekf;
+use pendulab_control::integrate::rk4_step;
 use pendulab_control::linear::linearize;
 use pendulab_control::lqr::{lqr, q1_from_rho};
 use pendulab_control::plant::SimPlant;
-use pendulab_control::{Model, Vec2};
+use pendulab_control::{Model, Vec2, Vec4};
 use pendulab_protocol::{presets, EkfSpec};
 
 fn main() {
@@ -28,6 +29,58 @@ fn closed_loop_lqg_step(b: Bencher) {
     let mut core = LoopCore::new(&cfg).expect("table1 designs");
     let mut plant = SimPlant::new(&cfg);
     b.bench_local(|| black_box(core.step(black_box(&mut plant)).expect("sim plant")));
+}
+
+/// The state derivative f(x, u) (eqs. 1–5) on a spread of states.
+#[divan::bench]
+fn model_f(b: Bencher) {
+    let m = Model::new(&presets::table1().params);
+    let xs = states();
+    b.bench_local(|| {
+        for x in &xs {
+            black_box(m.f(black_box(x), black_box(0.4)));
+        }
+    });
+}
+
+/// The analytic Jacobians (∂f/∂x, ∂f/∂u) on the same states.
+#[divan::bench]
+fn model_jacobians(b: Bencher) {
+    let m = Model::new(&presets::table1().params);
+    let xs = states();
+    b.bench_local(|| {
+        for x in &xs {
+            black_box(m.jacobians(black_box(x), black_box(0.4)));
+        }
+    });
+}
+
+/// One RK4 period of the plant (four evaluations of f).
+#[divan::bench]
+fn rk4_period(b: Bencher) {
+    let m = Model::new(&presets::table1().params);
+    let xs = states();
+    b.bench_local(|| {
+        for x in &xs {
+            black_box(rk4_step(&m, black_box(x), black_box(0.4), 1e-3));
+        }
+    });
+}
+
+/// 64 states spread over the angles and speeds a run visits (the per-state time is the
+/// bench's time / 64).
+fn states() -> Vec<Vec4> {
+    (0..64)
+        .map(|i| {
+            let a = f64::from(i) * 0.1;
+            Vec4::new(
+                a.sin() * 3.0,
+                a.cos() * 4.0,
+                (1.3 * a).cos() * 3.0,
+                (0.7 * a).sin() * 5.0,
+            )
+        })
+        .collect()
 }
 
 /// The EKF alone (predict + correct).
