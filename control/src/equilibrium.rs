@@ -10,10 +10,11 @@ pub fn upright(theta1: f64) -> Vec4 {
 }
 
 /// The torque that holds [θ1, 0, π/2, 0]: u0 = (m1/2 + m2) g l1 cos θ1, from N1 = 0
-/// (eq. 3 with g restored); N2 = 0 holds by θ2 = π/2.
+/// (eq. 3 with g restored); N2 = 0 holds by θ2 = π/2. In the general model the gravity
+/// factor is (m1 r1 + m2 l1) g ([`Model::gravity_o`]); at rest neither friction nor the
+/// rotors exert a torque, so the equilibria are the same.
 pub fn u0(model: &Model, theta1: f64) -> f64 {
-    let p = &model.params;
-    (0.5 * p.m1 + p.m2) * p.g * p.l1 * theta1.cos()
+    model.gravity_o() * theta1.cos()
 }
 
 #[cfg(test)]

@@ -147,6 +147,7 @@ pub fn resolve(rig: &RigSpec) -> Result<ResolvedRig, ControlError> {
         g: rig.g,
         i_o1: Some(link1.i_joint_kg_m2 + rig.joint_mass_kg * l1 * l1),
         i_g2: Some(link2.i_com_kg_m2),
+        ..PendulumParams::default()
     };
     params.validate()?;
     Ok(ResolvedRig {

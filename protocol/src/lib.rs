@@ -3,7 +3,8 @@
 //! # Layout
 //! - [`validate`]: field errors that name the field and the rule broken.
 //! - [`access`]: roles, API tokens, the caller's identity, log-safe client text.
-//! - [`params`]: the pendulum's physical parameters (masses, lengths, damping, inertias).
+//! - [`params`]: the pendulum's physical parameters (masses, lengths, damping, inertias,
+//!   centres of mass, Coulomb friction, rotor inertia), as designed on and as integrated.
 //! - [`geometry`]: a rig by materials and sections (links, joint and tip masses), resolved
 //!   to parameters by `pendulab_control::inertia`.
 //! - [`controller`]: which controller runs, with its tuning (LQR, LQG, pole placement, open loop).
@@ -58,7 +59,7 @@ pub use controller::{
     PolePlacementSpec, PolePlane,
 };
 pub use maneuver::{Maneuver, ScheduleRule, ScheduleSpec};
-pub use params::PendulumParams;
+pub use params::{PendulumParams, PlantParams};
 pub use run::{LoopSpec, RunConfig, RunSummary, Sample};
 pub use sensor::SensorSpec;
 pub use session::{Problem, SessionState};
