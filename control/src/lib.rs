@@ -48,6 +48,8 @@ pub mod study;
 pub mod swing_up;
 
 mod error;
+#[cfg(test)]
+mod realaigym_check;
 
 pub use error::ControlError;
 pub use model::Model;
