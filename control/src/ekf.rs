@@ -170,6 +170,66 @@ mod tests {
     }
 
     #[test]
+    fn on_the_general_model_it_tracks_a_plant_with_friction_rotors_and_moved_centres() {
+        // The same swing as above on a rig with Coulomb friction, rotor inertia and its
+        // centres of mass off the middle: the filter designed on that model tracks the
+        // speeds; the same filter on the ideal rods does not.
+        let truth = PendulumParams {
+            r1: Some(0.2),
+            r2: Some(0.1),
+            cf1: 0.05,
+            cf2: 0.03,
+            ir: 5e-5,
+            gr: 6.0,
+            ..PendulumParams::default()
+        };
+        let ideal = PendulumParams {
+            r1: None,
+            r2: None,
+            cf1: 0.0,
+            cf2: 0.0,
+            ir: 0.0,
+            ..truth
+        };
+        let plant = Model::new(&truth);
+        let ts = 1e-3;
+        let sigma = std::f64::consts::PI / 1620.0;
+        let spec = EkfSpec {
+            q: [
+                [1e-8, 0.0, 0.0, 0.0],
+                [0.0, 1e-4, 0.0, 0.0],
+                [0.0, 0.0, 1e-8, 0.0],
+                [0.0, 0.0, 0.0, 1e-4],
+            ],
+            r: [[sigma * sigma, 0.0], [0.0, sigma * sigma]],
+            ..EkfSpec::default()
+        };
+        let rms = |design: &Model| {
+            let mut x = Vec4::new(-1.2, 0.0, -1.9, 0.0);
+            let mut ekf = Ekf::new(x, &spec, ts);
+            let mut rng = Rng::new(5);
+            let (mut err2, mut n) = (0.0, 0);
+            for k in 0..5000 {
+                let y = Vec2::new(x[0] + sigma * rng.gaussian(), x[2] + sigma * rng.gaussian());
+                let est = ekf.step(design, 0.0, &y);
+                if k >= 2000 {
+                    err2 += (est[1] - x[1]).powi(2) + (est[3] - x[3]).powi(2);
+                    n += 2;
+                }
+                x = crate::integrate::advance(&plant, &x, 0.0, ts, 1);
+            }
+            (err2 / f64::from(n)).sqrt()
+        };
+        let (general, rods) = (rms(&plant), rms(&Model::new(&ideal)));
+        eprintln!("speed RMS error: general {general:.2e}, ideal rods {rods:.2e} rad/s");
+        assert!(general < 0.05, "speed RMS error {general} rad/s");
+        assert!(
+            rods > 3.0 * general,
+            "ideal rods {rods} vs general {general}"
+        );
+    }
+
+    #[test]
     fn paper_tuning_tracks_the_equilibrium() {
         let m = Model::new(&PendulumParams::default());
         let x0 = upright(1.0);

@@ -113,7 +113,7 @@ pub fn observability_rank(o: &SMatrix<f64, 8, 4>) -> (usize, f64) {
 mod tests {
     use super::*;
     use pendulab_protocol::PendulumParams;
-    use std::f64::consts::FRAC_PI_4;
+    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
 
     #[test]
     fn zoh_matches_a_fine_euler_integral_and_the_series() {
@@ -177,6 +177,67 @@ mod tests {
         let ratio = r2 / r3;
         assert!((80.0..120.0).contains(&ratio), "ratio {ratio}");
         assert!(r2 < 5e-2 * step2, "{r2:e} vs step {step2:e}");
+    }
+
+    /// RealAIGym's design_C.1/model_1.0 (`realaigym.md` §1) with its friction and rotors.
+    fn realaigym_c1() -> PendulumParams {
+        let (m2, r2) = (0.62557, 0.25569);
+        PendulumParams {
+            m1: 0.52346,
+            m2,
+            l1: 0.2,
+            l2: 0.3,
+            d1: 0.001,
+            d2: 0.001,
+            i_o1: Some(0.031887),
+            i_g2: Some(0.050870 - m2 * r2 * r2),
+            r1: Some(0.2),
+            r2: Some(r2),
+            cf1: 0.16,
+            cf2: 0.12,
+            ir: 6.29e-5,
+            gr: 6.0,
+            ..PendulumParams::default()
+        }
+    }
+
+    #[test]
+    fn zoh_of_the_general_model_is_the_flow_jacobian_of_the_plant() {
+        // (Φ, Γ) of eq. (20) is ∂x_{k+1}/∂(x_k, u_k) of the nonlinear plant at the
+        // equilibrium: check it by central differences of a finely sub-stepped RK4 period.
+        let m = Model::new(&realaigym_c1());
+        let ts = 2e-3;
+        for theta1 in [FRAC_PI_2, FRAC_PI_4] {
+            let lin = linearize(&m, theta1, ts).unwrap();
+            let flow = |x: &Vec4, u: f64| crate::integrate::advance(&m, x, u, ts, 64);
+            let mut phi_fd = Mat4::zeros();
+            for j in 0..4 {
+                let eps = if j % 2 == 1 { 1e-7 } else { 1e-6 };
+                let mut e = Vec4::zeros();
+                e[j] = eps;
+                let col = (flow(&(lin.x0 + e), lin.u0) - flow(&(lin.x0 - e), lin.u0)) / (2.0 * eps);
+                phi_fd.set_column(j, &col);
+            }
+            let du = 1e-5;
+            let gamma_fd = (flow(&lin.x0, lin.u0 + du) - flow(&lin.x0, lin.u0 - du)) / (2.0 * du);
+            let e_phi = (lin.phi - phi_fd).amax();
+            let e_gamma = (lin.gamma - gamma_fd).amax();
+            eprintln!("θ1 {theta1}: Φ {e_phi:.1e}, Γ {e_gamma:.1e} off the flow Jacobian");
+            assert!(e_phi < 1e-6, "θ1 {theta1}: Φ off by {e_phi:e}");
+            assert!(
+                e_gamma < 1e-5 * lin.gamma.amax(),
+                "θ1 {theta1}: Γ off by {e_gamma:e}"
+            );
+            // The friction's slope cf·k at rest is in Φ: a model without it is far off.
+            let ideal = Model::new(&PendulumParams {
+                cf1: 0.0,
+                cf2: 0.0,
+                ir: 0.0,
+                ..realaigym_c1()
+            });
+            let lin_ideal = linearize(&ideal, theta1, ts).unwrap();
+            assert!((lin_ideal.phi - phi_fd).amax() > 1e3 * e_phi.max(1e-9));
+        }
     }
 
     #[test]
