@@ -986,3 +986,99 @@ mod swing_up_tests {
         assert!(core.set_target(1.0).is_err());
     }
 }
+
+#[cfg(test)]
+mod plant_tests {
+    use super::*;
+    use pendulab_protocol::{presets, PlantParams};
+
+    fn samples(cfg: &RunConfig) -> (Vec<Sample>, RunSummary) {
+        let mut v = Vec::new();
+        let s = simulate(cfg, |smp| v.push(*smp)).unwrap();
+        (v, s)
+    }
+
+    fn bits(samples: &[Sample]) -> Vec<[u64; 12]> {
+        samples
+            .iter()
+            .map(|s| {
+                let mut b = [0; 12];
+                for (i, v) in
+                    s.x.iter()
+                        .chain(&s.x_hat)
+                        .chain(&s.y)
+                        .chain([&s.u, &s.t])
+                        .enumerate()
+                {
+                    b[i] = v.to_bits();
+                }
+                b
+            })
+            .collect()
+    }
+
+    #[test]
+    fn no_plant_block_and_a_plant_equal_to_the_design_are_the_same_run_bit_for_bit() {
+        for base in [presets::table1(), presets::figure6()] {
+            let mut same = base.clone();
+            same.plant = Some(PlantParams(base.params));
+            let (a, sa) = samples(&base);
+            let (b, sb) = samples(&same);
+            assert_eq!(sa, sb);
+            assert_eq!(bits(&a), bits(&b));
+        }
+    }
+
+    #[test]
+    fn the_simulator_integrates_the_plant_and_the_controller_keeps_the_design() {
+        // Link 2 30 % heavier than the design says: the loop designed on Table 1 holds
+        // u_ss = u0 of the wrong mass and falls; designed on the truth, the same maneuver
+        // settles. So the plant really is apart from the design, on both sides.
+        let nominal = presets::table1();
+        let mut heavy = nominal.clone();
+        heavy.set("plant.m2", 0.65).unwrap();
+        pendulab_protocol::Validate::validate(&heavy).unwrap();
+
+        let design = LoopCore::new(&nominal).unwrap();
+        let core = LoopCore::new(&heavy).unwrap();
+        let gains = |c: &LoopCore| {
+            let pts = c.schedule().unwrap().points();
+            pts.iter().map(|p| (p.theta1, p.k)).collect::<Vec<_>>()
+        };
+        assert_eq!(gains(&core), gains(&design), "the design reads params only");
+
+        let mut plant = SimPlant::new(&heavy);
+        let truth = Model::new(&heavy.plant_params());
+        assert_eq!(plant.model(), &truth);
+        let x0 = plant.state();
+        plant.apply(0.3).unwrap();
+        let step = crate::integrate::advance(&truth, &x0, 0.3, heavy.loop_.ts, 1);
+        assert_eq!(plant.state(), step);
+
+        let (_, off) = samples(&heavy);
+        assert!(off.diverged, "{off:?}");
+        let mut on_truth = heavy.clone();
+        on_truth.params = heavy.plant_params();
+        on_truth.plant = None;
+        let (_, good) = samples(&on_truth);
+        assert!(!good.diverged && good.settling_time_s.is_some(), "{good:?}");
+    }
+
+    #[test]
+    fn a_plant_may_feed_energy_in_where_a_design_may_not() {
+        let mut cfg = presets::table1();
+        cfg.set("plant.d1", -0.05).unwrap();
+        cfg.set("plant.cf2", -0.01).unwrap();
+        assert!(LoopCore::new(&cfg).is_ok());
+        let (_, s) = samples(&cfg);
+        let (_, nominal) = samples(&presets::table1());
+        assert_ne!(s, nominal);
+        let mut design = cfg.clone();
+        design.params = cfg.plant_params();
+        let Err(ControlError::Invalid(e)) = LoopCore::new(&design) else {
+            panic!("a design with negative damping is refused")
+        };
+        let fields: Vec<_> = e.errors.iter().map(|e| e.field.as_str()).collect();
+        assert_eq!(fields, ["params.d1", "params.cf2"]);
+    }
+}

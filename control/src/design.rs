@@ -40,7 +40,9 @@ pub struct ExternalTiming {
 /// A run configuration, validated and designed: built once per run, before the loop starts.
 #[derive(Debug, Clone)]
 pub struct LoopDesign {
-    /// The nonlinear model of the configured pendulum (eqs. 1–5).
+    /// The design model (eqs. 1–5) of the run's `params`: what the schedule, the EKF and
+    /// the laws are built on. A simulation integrates its own truth, the run's `plant`
+    /// when it has one ([`crate::plant::SimPlant::new`]).
     pub model: Model,
     /// The sampling period Ts (s).
     pub ts: f64,

@@ -49,6 +49,7 @@ pub trait Plant: Send {
 /// The nonlinear model integrated by RK4, with seeded Gaussian angle noise.
 #[derive(Debug, Clone)]
 pub struct SimPlant {
+    /// The truth: the run's `plant` block when it has one, else the design's `params`.
     model: Model,
     x: Vec4,
     ts: f64,
@@ -59,10 +60,11 @@ pub struct SimPlant {
 
 impl SimPlant {
     /// A plant at the run's initial state ([`RunConfig::initial_state`]: the maneuver's,
-    /// or hanging for a swing-up); the configuration is assumed valid.
+    /// or hanging for a swing-up), integrating [`RunConfig::plant_params`]; the
+    /// configuration is assumed valid. The one place a run's truth is read.
     pub fn new(cfg: &RunConfig) -> Self {
         Self {
-            model: Model::new(&cfg.params),
+            model: Model::new(&cfg.plant_params()),
             x: Vec4::from(cfg.initial_state()),
             ts: cfg.loop_.ts,
             substeps: cfg.loop_.substeps,
@@ -74,6 +76,11 @@ impl SimPlant {
     /// The true state now.
     pub fn state(&self) -> Vec4 {
         self.x
+    }
+
+    /// The model it integrates (the truth).
+    pub fn model(&self) -> &Model {
+        &self.model
     }
 }
 

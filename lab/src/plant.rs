@@ -114,6 +114,13 @@ impl PlantKind {
                     "must be 1 for a device session: a rig runs in real time",
                 );
             }
+            if cfg.plant.is_some() {
+                e.push(
+                    "plant",
+                    "must be absent for a device session: a rig is its own truth (a plant \
+                     block is what a simulation integrates)",
+                );
+            }
             e.into_result()?;
         }
         Ok(())
@@ -177,5 +184,18 @@ mod tests {
         assert_eq!(e.errors[0].field, "controller");
         assert!(e.errors[0].message.contains("no true state"));
         PlantKind::Simulated.check(&cfg, 2.0).unwrap();
+    }
+
+    #[test]
+    fn a_rig_is_its_own_truth_and_refuses_a_plant_block() {
+        let mut cfg = pendulab_protocol::presets::table1();
+        cfg.set("plant.d1", -0.05).unwrap();
+        let rig = PlantKind::Device("d1".into());
+        let LabError::Invalid(e) = rig.check(&cfg, 1.0).unwrap_err() else {
+            panic!("not a validation error")
+        };
+        let fields: Vec<_> = e.errors.iter().map(|e| e.field.as_str()).collect();
+        assert_eq!(fields, ["plant"]);
+        PlantKind::Simulated.check(&cfg, 1.0).unwrap();
     }
 }

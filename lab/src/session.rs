@@ -327,6 +327,9 @@ impl Sessions {
             maneuver: req.maneuver.unwrap_or(base.maneuver),
             sensor: req.sensor.unwrap_or(base.sensor),
             loop_: req.loop_.unwrap_or(base.loop_),
+            // The creation body's `plant` names the rig; a simulated truth apart from the
+            // design is set by a PATCH of the configuration.
+            plant: base.plant,
         };
         let rtf = req.real_time_factor.unwrap_or(1.0);
         let mut errs = ValidationErrors::new();

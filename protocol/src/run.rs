@@ -3,6 +3,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::params::PlantParams;
 use crate::swing_up::{SwingUpSpec, SwingUpStart};
 use crate::validate::{join, Bound, Validate, ValidationErrors};
 use crate::{ControllerSpec, EkfSpec, Maneuver, PendulumParams, SensorSpec, State};
@@ -142,6 +143,11 @@ pub struct RunConfig {
     /// Sampling period, sub-steps, torque limit, safety envelope.
     #[serde(rename = "loop", default)]
     pub loop_: LoopSpec,
+    /// The truth a simulation integrates, when it is not `params` (the model the controller
+    /// and the estimator are designed on): absent, the plant is `params` itself. A device
+    /// plant is its own truth and never reads it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant: Option<PlantParams>,
 }
 
 impl Validate for RunConfig {
@@ -152,6 +158,9 @@ impl Validate for RunConfig {
         self.maneuver.validate_into(&join(prefix, "maneuver"), e);
         self.sensor.validate_into(&join(prefix, "sensor"), e);
         self.loop_.validate_into(&join(prefix, "loop"), e);
+        if let Some(plant) = &self.plant {
+            plant.validate_into(&join(prefix, "plant"), e);
+        }
         if let ControllerSpec::External(s) = &self.controller {
             let period_us = self.loop_.ts * 1e6;
             if e.is_empty() && f64::from(s.deadline_us) >= period_us {
@@ -178,6 +187,11 @@ impl RunConfig {
             ControllerSpec::SwingUp(s) if s.start == SwingUpStart::Hanging => SwingUpSpec::HANGING,
             _ => self.maneuver.initial,
         }
+    }
+
+    /// The parameters a simulation integrates: the `plant` block, or `params`.
+    pub fn plant_params(&self) -> PendulumParams {
+        self.plant.map_or(self.params, |p| p.0)
     }
 
     /// The EKF's covariances with every default resolved; a swing-up's R defaults to the
@@ -238,13 +252,22 @@ impl RunConfig {
             }
             "noise_std" => self.sensor.noise_std_rad = [value; 2],
             _ => {
-                return self.params.set(name, value).map_err(|_| {
+                let unknown = || {
                     format!(
-                        "unknown name '{name}' (known: m1, m2, l1, l2, d1, d2, g, i_o1, i_g2, \
-                         rho, eta, ts, u_max, theta2_limit, theta1_min, theta1_max, \
-                         omega1_limit, omega2_limit, duration, seed, noise_std)"
+                        "unknown name '{name}' (known: {}, rho, eta, ts, u_max, theta2_limit, \
+                         theta1_min, theta1_max, omega1_limit, omega2_limit, duration, seed, \
+                         noise_std, and plant.NAME for any parameter NAME)",
+                        PendulumParams::NAMES.join(", ")
                     )
-                })
+                };
+                // The truth starts as a copy of the design, so one `plant.*` changes one thing.
+                if let Some(param) = name.strip_prefix("plant.") {
+                    let mut plant = self.plant_params();
+                    plant.set(param, value).map_err(|_| unknown())?;
+                    self.plant = Some(PlantParams(plant));
+                    return Ok(());
+                }
+                return self.params.set(name, value).map_err(|_| unknown());
             }
         }
         Ok(())
@@ -327,6 +350,54 @@ mod tests {
         c.set("ts", 0.0).unwrap();
         let err = c.validate().unwrap_err();
         assert_eq!(err.errors[0].field, "loop.ts");
+    }
+
+    #[test]
+    fn a_plant_block_is_the_truth_apart_from_the_design() {
+        let c = RunConfig::default();
+        assert_eq!(c.plant, None);
+        assert_eq!(c.plant_params(), c.params);
+        assert!(!serde_json::to_string(&c).unwrap().contains("plant"));
+        // Negative damping and friction: refused as the design, accepted as the plant.
+        let doc =
+            r#"{"plant":{"m1":0.3,"m2":0.5,"l1":0.3,"l2":0.3,"d1":-0.1,"d2":0.01,"cf2":-0.2}}"#;
+        let c: RunConfig = serde_json::from_str(doc).unwrap();
+        assert!(c.validate().is_ok(), "{:?}", c.validate());
+        assert_eq!(c.plant_params().d1, -0.1);
+        assert_eq!(c.params, PendulumParams::default());
+        let mut design = c.clone();
+        design.params = c.plant_params();
+        let err = design.validate().unwrap_err();
+        let fields: Vec<_> = err.errors.iter().map(|e| e.field.as_str()).collect();
+        assert_eq!(fields, ["params.d1", "params.cf2"]);
+        let mut bad = c.clone();
+        bad.set("plant.m2", -1.0).unwrap();
+        assert_eq!(bad.validate().unwrap_err().errors[0].field, "plant.m2");
+        // A whole parameter object: a misspelt field is named.
+        let e = serde_json::from_str::<RunConfig>(r#"{"plant":{"m1":1,"mass":2}}"#).unwrap_err();
+        assert!(e.to_string().contains("unknown field `mass`"), "{e}");
+    }
+
+    #[test]
+    fn plant_names_set_the_truth_from_a_copy_of_the_design() {
+        let mut c = RunConfig::default();
+        c.set("m2", 0.2).unwrap();
+        c.set("plant.d1", -0.05).unwrap();
+        c.set("plant.ir", 7.66e-5).unwrap();
+        let plant = c.plant.unwrap().0;
+        assert_eq!((plant.m2, plant.d1, plant.ir), (0.2, -0.05, 7.66e-5));
+        assert_eq!(
+            (c.params.d1, c.params.ir),
+            (0.01, 0.0),
+            "the design is untouched"
+        );
+        let before = c.clone();
+        let err = c.set("plant.mass", 1.0).unwrap_err();
+        assert!(
+            err.contains("unknown name 'plant.mass'") && err.contains("cf_k"),
+            "{err}"
+        );
+        assert_eq!(c, before);
     }
 
     #[test]

@@ -6,8 +6,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::validate::FieldError;
 use crate::{
-    Analysis, ControllerSpec, LoopSpec, Maneuver, PendulumParams, RunConfig, RunSummary,
-    SensorSpec, State,
+    Analysis, ControllerSpec, LoopSpec, Maneuver, PendulumParams, PlantParams, RunConfig,
+    RunSummary, SensorSpec, State,
 };
 
 /// Where a session is in its life: idle → running ⇄ paused → finished | stopped | faulted.
@@ -138,6 +138,9 @@ pub struct SessionConfig {
     /// Loop timing and safety.
     #[serde(rename = "loop")]
     pub loop_: LoopSpec,
+    /// The truth a simulated plant integrates, when it is not `params`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant: Option<PlantParams>,
     /// Wall-clock pacing, 0.01..=100.
     #[schemars(range(min = 0.01, max = 100.0))]
     pub real_time_factor: f64,
@@ -155,6 +158,7 @@ impl SessionConfig {
             maneuver: self.maneuver.clone(),
             sensor: self.sensor.clone(),
             loop_: self.loop_.clone(),
+            plant: self.plant,
         }
     }
 
@@ -166,6 +170,7 @@ impl SessionConfig {
             maneuver: config.maneuver,
             sensor: config.sensor,
             loop_: config.loop_,
+            plant: config.plant,
             real_time_factor,
             commands,
         }
