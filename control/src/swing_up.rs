@@ -294,6 +294,7 @@ pub fn run_swing_up(
         sensor: SensorSpec {
             noise_std_rad: [noise_std_rad.unwrap_or(0.0); 2],
             seed,
+            ..SensorSpec::default()
         },
         loop_: LoopSpec {
             ts,

@@ -193,6 +193,8 @@ impl BodyPrefix for CreateSession {
             maneuver: Some(cfg.maneuver),
             sensor: Some(cfg.sensor),
             loop_: Some(cfg.loop_),
+            actuator: Some(cfg.actuator),
+            disturbance: Some(cfg.disturbance),
             ..CreateSession::default()
         })
         .map(Some)

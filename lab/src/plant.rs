@@ -121,6 +121,13 @@ impl PlantKind {
                      block is what a simulation integrates)",
                 );
             }
+            if !cfg.disturbance.is_empty() {
+                e.push(
+                    "disturbance",
+                    "must be empty for a device session: only a simulated plant applies \
+                     torque pulses",
+                );
+            }
             e.into_result()?;
         }
         Ok(())
@@ -187,7 +194,7 @@ mod tests {
     }
 
     #[test]
-    fn a_rig_is_its_own_truth_and_refuses_a_plant_block() {
+    fn a_rig_is_its_own_truth_and_refuses_a_plant_block_and_pulses() {
         let mut cfg = pendulab_protocol::presets::table1();
         cfg.set("plant.d1", -0.05).unwrap();
         let rig = PlantKind::Device("d1".into());
@@ -196,6 +203,18 @@ mod tests {
         };
         let fields: Vec<_> = e.errors.iter().map(|e| e.field.as_str()).collect();
         assert_eq!(fields, ["plant"]);
+        PlantKind::Simulated.check(&cfg, 1.0).unwrap();
+        cfg.plant = None;
+        cfg.disturbance.pulses.push(pendulab_protocol::TorquePulse {
+            joint: pendulab_protocol::Joint::A,
+            amplitude_nm: 1.0,
+            center_s: 1.0,
+            width_s: 0.1,
+        });
+        let LabError::Invalid(e) = rig.check(&cfg, 1.0).unwrap_err() else {
+            panic!("not a validation error")
+        };
+        assert_eq!(e.errors[0].field, "disturbance");
         PlantKind::Simulated.check(&cfg, 1.0).unwrap();
     }
 }

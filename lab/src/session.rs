@@ -330,6 +330,8 @@ impl Sessions {
             // The creation body's `plant` names the rig; a simulated truth apart from the
             // design is set by a PATCH of the configuration.
             plant: base.plant,
+            actuator: req.actuator.unwrap_or(base.actuator),
+            disturbance: req.disturbance.unwrap_or(base.disturbance),
         };
         let rtf = req.real_time_factor.unwrap_or(1.0);
         let mut errs = ValidationErrors::new();

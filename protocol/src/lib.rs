@@ -11,7 +11,9 @@
 //! - [`maneuver`]: where the pendulum goes: initial and final state, gain-schedule rule, duration.
 //! - [`study`]: design-study requests (a base run, axes, seeds, bisection) and results.
 //! - [`swing_up`]: the swing-up controller's tuning (energy law gains, catch levels, u_max).
-//! - [`sensor`]: the simulated angle sensors (noise, seed).
+//! - [`sensor`]: the simulated sensors (angle noise, speed noise, delay, seed).
+//! - [`actuator`]: the motor's response and torque noise, and the torque pulses the world
+//!   adds (on either joint) to a simulated plant.
 //! - [`run`]: a whole experiment ([`run::RunConfig`]), its samples and its summary.
 //! - [`columns`]: the one table of a sample's columns (name, unit, accessor) behind the
 //!   CSV, Foxglove's flat payload and schema, and MCAP exports.
@@ -32,6 +34,7 @@
 //! generated from these types (the crate knows no HTTP). No async, no I/O.
 
 pub mod access;
+pub mod actuator;
 pub mod analysis;
 pub mod columns;
 pub mod controller;
@@ -53,6 +56,7 @@ pub mod swing_up;
 pub mod telemetry;
 pub mod validate;
 
+pub use actuator::{ActuatorSpec, DisturbanceSpec, Joint, TorquePulse};
 pub use analysis::Analysis;
 pub use controller::{
     ControllerSpec, EkfSpec, ExternalSpec, Fallback, LqgSpec, LqrSpec, OpenLoopSpec, Pole,

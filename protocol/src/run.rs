@@ -3,6 +3,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::actuator::{ActuatorSpec, DisturbanceSpec};
 use crate::params::PlantParams;
 use crate::swing_up::{SwingUpSpec, SwingUpStart};
 use crate::validate::{join, Bound, Validate, ValidationErrors};
@@ -148,6 +149,13 @@ pub struct RunConfig {
     /// plant is its own truth and never reads it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plant: Option<PlantParams>,
+    /// The motor between the loop and the plant: response and torque noise (ideal by
+    /// default).
+    #[serde(default, skip_serializing_if = "ActuatorSpec::is_ideal")]
+    pub actuator: ActuatorSpec,
+    /// Torque pulses the world adds to a simulated plant, on either joint (none by default).
+    #[serde(default, skip_serializing_if = "DisturbanceSpec::is_empty")]
+    pub disturbance: DisturbanceSpec,
 }
 
 impl Validate for RunConfig {
@@ -161,6 +169,9 @@ impl Validate for RunConfig {
         if let Some(plant) = &self.plant {
             plant.validate_into(&join(prefix, "plant"), e);
         }
+        self.actuator.validate_into(&join(prefix, "actuator"), e);
+        self.disturbance
+            .validate_into(&join(prefix, "disturbance"), e);
         if let ControllerSpec::External(s) = &self.controller {
             let period_us = self.loop_.ts * 1e6;
             if e.is_empty() && f64::from(s.deadline_us) >= period_us {
@@ -251,12 +262,22 @@ impl RunConfig {
                 self.sensor.seed = value as u64
             }
             "noise_std" => self.sensor.noise_std_rad = [value; 2],
+            "velocity_noise_std" => self.sensor.velocity_noise_std_rad_s = value,
+            "delay_steps" => {
+                if value < 0.0 || value.fract() != 0.0 || value > f64::from(u32::MAX) {
+                    return Err("'delay_steps' must be a non-negative integer".into());
+                }
+                self.sensor.delay_steps = value as u32
+            }
+            "torque_noise_std" => self.actuator.noise_std_nm = value,
+            "torque_response" => self.actuator.response = value,
             _ => {
                 let unknown = || {
                     format!(
                         "unknown name '{name}' (known: {}, rho, eta, ts, u_max, theta2_limit, \
                          theta1_min, theta1_max, omega1_limit, omega2_limit, duration, seed, \
-                         noise_std, and plant.NAME for any parameter NAME)",
+                         noise_std, velocity_noise_std, delay_steps, torque_noise_std, \
+                         torque_response, and plant.NAME for any parameter NAME)",
                         PendulumParams::NAMES.join(", ")
                     )
                 };
@@ -287,11 +308,13 @@ pub struct Sample {
     /// The EKF's estimate x̂_k (always computed; it steers unless the controller reads the
     /// true state).
     pub x_hat: State,
-    /// Measured angles y_k = Hx_k + v_k (eq. 33).
+    /// Measured angles y_k = Hx_k + v_k (eq. 33), as the loop saw them: y_{k−n} under a
+    /// sensor delay of n periods.
     pub y: [f64; 2],
     /// Reference r_k.
     pub r: State,
-    /// Torque u_k applied over [t, t + Ts), after saturation (N·m).
+    /// Torque u_k applied at O over [t, t + Ts), after the motor's response and noise and
+    /// the saturation (N·m); a disturbance pulse is not in it.
     pub u: f64,
 }
 

@@ -4,6 +4,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::actuator::{ActuatorSpec, DisturbanceSpec};
 use crate::validate::FieldError;
 use crate::{
     Analysis, ControllerSpec, LoopSpec, Maneuver, PendulumParams, PlantParams, RunConfig,
@@ -102,6 +103,12 @@ pub struct CreateSession {
     /// Loop timing and safety.
     #[serde(rename = "loop", default, skip_serializing_if = "Option::is_none")]
     pub loop_: Option<LoopSpec>,
+    /// The motor's response and torque noise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actuator: Option<ActuatorSpec>,
+    /// Torque pulses on the simulated plant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbance: Option<DisturbanceSpec>,
     /// Wall-clock pacing, 0.01..=100: 1.0 runs in real time, 2.0 twice as fast.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schemars(range(min = 0.01, max = 100.0))]
@@ -141,6 +148,12 @@ pub struct SessionConfig {
     /// The truth a simulated plant integrates, when it is not `params`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plant: Option<PlantParams>,
+    /// The motor's response and torque noise.
+    #[serde(default, skip_serializing_if = "ActuatorSpec::is_ideal")]
+    pub actuator: ActuatorSpec,
+    /// Torque pulses on a simulated plant.
+    #[serde(default, skip_serializing_if = "DisturbanceSpec::is_empty")]
+    pub disturbance: DisturbanceSpec,
     /// Wall-clock pacing, 0.01..=100.
     #[schemars(range(min = 0.01, max = 100.0))]
     pub real_time_factor: f64,
@@ -159,6 +172,8 @@ impl SessionConfig {
             sensor: self.sensor.clone(),
             loop_: self.loop_.clone(),
             plant: self.plant,
+            actuator: self.actuator.clone(),
+            disturbance: self.disturbance.clone(),
         }
     }
 
@@ -171,6 +186,8 @@ impl SessionConfig {
             sensor: config.sensor,
             loop_: config.loop_,
             plant: config.plant,
+            actuator: config.actuator,
+            disturbance: config.disturbance,
             real_time_factor,
             commands,
         }
