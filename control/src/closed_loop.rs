@@ -2,11 +2,14 @@
 //!
 //! ```text
 //! y_k = plant.measure()          (RK4 state + seeded noise, or a device's encoders)
-//! x̂_k = EKF(x̂_{k−1}, u_{k−1}, y_k)
+//!       seen n periods late      (crate::sensing: a sensor delay; speed noise on the
+//!                                 true state a true-state controller reads)
+//! x̂_k = EKF(x̂_{k−1}, u_{k−1}, y_k)   (u_{k−1}: the command, limited)
 //! r_k, u_ss, K = schedule(t_k)
-//! u_k = sat(u_ss − K(x_c − r_k))  x_c = x̂_k, or the true state if asked (eq. 24)
+//! u_k = sat(motor(u_ss − K(x_c − r_k)))  x_c = x̂_k, or the true state if asked (eq. 24);
+//!                                 motor: response and noise (crate::actuator)
 //! envelope check -> fault: u_k = 0   (crate::envelope, the same for every plant)
-//! plant.apply(u_k)
+//! plant.apply(u_k)               (a simulation adds the run's torque pulses)
 //! ```
 //!
 //! A swing-up (`Law::SwingUp`) has no schedule: r = upright, and u_k comes from
@@ -19,11 +22,13 @@ use pendulab_protocol::{Fallback, RunConfig, RunSummary, Sample};
 
 use pendulab_protocol::ControllerSpec;
 
+use crate::actuator::Motor;
 use crate::design::{Law, LoopDesign};
 use crate::ekf::Ekf;
 use crate::envelope::{Breach, Envelope, Theta2Check};
 use crate::plant::{Plant, PlantError, SimPlant};
 use crate::schedule::{Command, Schedule};
+use crate::sensing::Sensing;
 use crate::swing_up::{upright_error, Mode, SwingUp, BALANCED_ANGLE_RAD, BALANCED_SPEED_RAD_S};
 use crate::{ControlError, Model, Row4, Vec2, Vec4};
 
@@ -59,7 +64,13 @@ pub struct LoopCore {
     /// The first half of the current period, between `begin_step` and `finish_step`.
     pending: Option<Pending>,
     k: u64,
+    /// The last period's command, limited (zero after a fault): what the EKF predicts with
+    /// and a `hold` fallback holds. With an ideal motor it is the torque applied.
     u_prev: f64,
+    /// The motor between the law and the limit.
+    motor: Motor,
+    /// The measurement's delay and the true state's speed noise.
+    sensing: Sensing,
     /// A swing-up's balance has converged (within the balanced band of upright) since the
     /// last catch: from then on the θ2 envelope guards it. Before, a catch that fails is
     /// left through the release level and pumping resumes, as the module designs it.
@@ -88,6 +99,8 @@ impl LoopCore {
             pending: None,
             k: 0,
             u_prev: 0.0,
+            motor: d.motor,
+            sensing: d.sensing,
             envelope_armed: false,
         }
     }
@@ -162,12 +175,15 @@ impl LoopCore {
     #[inline]
     pub fn begin_step(&mut self, plant: &mut dyn Plant) -> Result<Observation, PlantError> {
         let t = self.t();
-        let m = plant.measure()?;
+        let fresh = plant.measure()?;
+        let m = self.sensing.see(fresh);
         let y = Vec2::new(m.y[0], m.y[1]);
         let x_hat = self.ekf.step(&self.model, self.u_prev, &y);
-        let x_true = m.x_true.map(Vec4::from);
-        let x_ctrl = match (self.use_true_state, x_true) {
-            (true, Some(x)) => x,
+        // The record and the envelope keep the current truth; the law sees what the
+        // sensors delivered.
+        let x_true = fresh.x_true.map(Vec4::from);
+        let x_ctrl = match (self.use_true_state, m.x_true) {
+            (true, Some(x)) => self.sensing.read_state(Vec4::from(x)),
             _ => x_hat,
         };
         let cmd = self.command(t, &x_ctrl);
@@ -227,10 +243,14 @@ impl LoopCore {
                 }
             }
         };
-        let (mut u, saturated) = match self.u_max {
-            Some(lim) if u_raw.abs() > lim => (lim.copysign(u_raw), true),
-            _ => (u_raw, false),
+        let limit = |u: f64| match self.u_max {
+            Some(lim) if u.abs() > lim => (lim.copysign(u), true),
+            _ => (u, false),
         };
+        let ideal_motor = self.motor.is_ideal();
+        let (mut u, saturated) = limit(self.motor.drive(u_raw));
+        // The estimator knows the command, not the motor's lag or noise.
+        let mut u_cmd = if ideal_motor { u } else { limit(u_raw).0 };
         let x_seen = p.x_true.unwrap_or(p.x_hat);
         // A swing-up passes θ2 through every angle: the θ2 limit guards the converged
         // balance, on θ2 wrapped (a full turn is the same pose); pumping is bounded by
@@ -259,8 +279,10 @@ impl LoopCore {
         };
         if fault.is_some() {
             u = 0.0;
+            u_cmd = 0.0;
         }
         plant.apply(u)?;
+        self.motor.applied(u);
         let sample = Sample {
             k: self.k,
             t: self.t(),
@@ -271,7 +293,7 @@ impl LoopCore {
             u,
         };
         self.k += 1;
-        self.u_prev = u;
+        self.u_prev = u_cmd;
         Ok(StepOutcome {
             sample,
             saturated,
@@ -1080,5 +1102,266 @@ mod plant_tests {
         };
         let fields: Vec<_> = e.errors.iter().map(|e| e.field.as_str()).collect();
         assert_eq!(fields, ["params.d1", "params.cf2"]);
+    }
+}
+
+#[cfg(test)]
+mod actuator_sensor_tests {
+    use super::*;
+    use crate::plant::Measurement;
+    use pendulab_protocol::{presets, Joint, LqrSpec, OpenLoopSpec, TorquePulse};
+
+    /// A plant that stays where it is and records every torque it is given.
+    struct Still {
+        x: Vec4,
+        applied: Vec<f64>,
+    }
+
+    impl Plant for Still {
+        fn measure(&mut self) -> Result<Measurement, PlantError> {
+            Ok(Measurement {
+                y: [self.x[0], self.x[2]],
+                x_true: Some(self.x.into()),
+            })
+        }
+        fn apply(&mut self, u_nm: f64) -> Result<(), PlantError> {
+            self.applied.push(u_nm);
+            Ok(())
+        }
+        fn kind(&self) -> &'static str {
+            "still"
+        }
+    }
+
+    fn open_loop(u: f64) -> RunConfig {
+        RunConfig {
+            controller: ControllerSpec::OpenLoop(OpenLoopSpec { u }),
+            ..presets::table1()
+        }
+    }
+
+    /// Runs `steps` periods against a [`Still`] plant: the samples and the applied torques.
+    fn still_run(cfg: &RunConfig, steps: usize) -> (Vec<StepOutcome>, Vec<f64>) {
+        let mut core = LoopCore::new(cfg).unwrap();
+        let mut plant = Still {
+            x: Vec4::from(cfg.initial_state()),
+            applied: Vec::new(),
+        };
+        let out = (0..steps).map(|_| core.step(&mut plant).unwrap()).collect();
+        (out, plant.applied)
+    }
+
+    fn run(cfg: &RunConfig) -> (Vec<Sample>, RunSummary) {
+        let mut v = Vec::new();
+        let s = simulate(cfg, |smp| v.push(*smp)).unwrap();
+        (v, s)
+    }
+
+    fn u_bits(samples: &[Sample]) -> Vec<u64> {
+        samples.iter().map(|s| s.u.to_bits()).collect()
+    }
+
+    #[test]
+    fn torque_noise_is_drawn_before_the_limit_and_the_estimator_sees_the_command() {
+        let n = 20_000;
+        let mut cfg = open_loop(0.3);
+        cfg.actuator.noise_std_nm = 0.1;
+        let (out, applied) = still_run(&cfg, n);
+        let us: Vec<f64> = out.iter().map(|o| o.sample.u).collect();
+        assert_eq!(us, applied, "the recorded torque is the applied one");
+        let mean = us.iter().sum::<f64>() / n as f64;
+        let sd = (us.iter().map(|u| (u - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+        assert!((mean - 0.3).abs() < 4.0 * 0.1 / (n as f64).sqrt(), "{mean}");
+        assert!((sd / 0.1 - 1.0).abs() < 0.03, "{sd}");
+        // The limit clips the noisy torque: above 0.35 N·m is 0.5σ, 31 % of draws.
+        cfg.loop_.u_max = Some(0.35);
+        let (out, _) = still_run(&cfg, n);
+        assert!(out.iter().all(|o| o.sample.u.abs() <= 0.35));
+        let clipped = out.iter().filter(|o| o.saturated).count() as f64 / n as f64;
+        assert!((clipped - 0.3085).abs() < 0.02, "{clipped}");
+        // The EKF predicted with the command throughout: x̂ is the ideal motor's, bit for bit.
+        let (ideal, _) = still_run(&open_loop(0.3), n);
+        assert!(out
+            .iter()
+            .zip(&ideal)
+            .all(|(a, b)| a.sample.x_hat.map(f64::to_bits) == b.sample.x_hat.map(f64::to_bits)));
+    }
+
+    #[test]
+    fn the_response_lags_the_command_from_the_torque_last_applied() {
+        for k in [0.1, 0.6, 1.7] {
+            let mut cfg = open_loop(0.3);
+            cfg.actuator.response = k;
+            let (out, _) = still_run(&cfg, 50);
+            for (i, o) in out.iter().enumerate() {
+                let expected = 0.3 * (1.0 - (1.0 - k).powi(i as i32 + 1));
+                assert!((o.sample.u - expected).abs() < 1e-15, "k {k}, period {i}");
+            }
+        }
+        // It starts from the limited torque: with u_max 0.2 an overshooting response
+        // climbs from 0.2, not from what it asked for.
+        let mut cfg = open_loop(0.3);
+        cfg.actuator.response = 1.5;
+        cfg.loop_.u_max = Some(0.2);
+        let (out, _) = still_run(&cfg, 3);
+        let us: Vec<f64> = out.iter().map(|o| o.sample.u).collect();
+        // 0 + 1.5·0.3 = 0.45 → 0.2; 0.2 + 1.5·0.1 = 0.35 → 0.2.
+        assert_eq!(us, [0.2, 0.2, 0.2]);
+        assert!(out.iter().all(|o| o.saturated));
+    }
+
+    /// The simulated plant, its measurements handed out `n` periods late.
+    struct Late {
+        inner: SimPlant,
+        n: usize,
+        past: Vec<Measurement>,
+    }
+
+    impl Plant for Late {
+        fn measure(&mut self) -> Result<Measurement, PlantError> {
+            self.past.push(self.inner.measure()?);
+            let k = self.past.len() - 1;
+            Ok(self.past[k.saturating_sub(self.n)])
+        }
+        fn apply(&mut self, u_nm: f64) -> Result<(), PlantError> {
+            self.inner.apply(u_nm)
+        }
+        fn kind(&self) -> &'static str {
+            "late"
+        }
+    }
+
+    #[test]
+    fn a_sensor_delay_is_the_plant_seen_n_periods_late() {
+        // LQG (angles into the EKF) and LQR on the true state, both with angle noise: the
+        // delayed loop commands what the loop fed by a late plant commands, bit for bit.
+        for (controller, n) in [
+            (ControllerSpec::Lqg(Default::default()), 4),
+            (ControllerSpec::Lqr(LqrSpec::default()), 7),
+        ] {
+            let base = RunConfig {
+                controller,
+                ..presets::table1()
+            };
+            let mut delayed = base.clone();
+            delayed.sensor.delay_steps = n;
+            let mut core = LoopCore::new(&delayed).unwrap();
+            let mut plant = SimPlant::new(&delayed);
+            let mut reference = LoopCore::new(&base).unwrap();
+            let mut late = Late {
+                inner: SimPlant::new(&base),
+                n: n as usize,
+                past: Vec::new(),
+            };
+            for k in 0..3000 {
+                let now = plant.state();
+                let a = core.step(&mut plant).unwrap().sample;
+                let b = reference.step(&mut late).unwrap().sample;
+                assert_eq!(a.u.to_bits(), b.u.to_bits(), "n {n}, period {k}");
+                assert_eq!(a.x_hat, b.x_hat);
+                assert_eq!(a.y, b.y, "the recorded angles are the ones the loop saw");
+                // The record keeps the current truth, not the late one.
+                assert_eq!(Vec4::from(a.x), now);
+                if k > n as usize + 50 {
+                    assert_ne!(a.x, b.x);
+                }
+            }
+        }
+        // And a long enough delay destabilizes the balance.
+        let mut long = RunConfig {
+            controller: ControllerSpec::Lqr(LqrSpec::default()),
+            ..presets::table1()
+        };
+        long.sensor.delay_steps = 200;
+        assert!(run(&long).1.diverged);
+    }
+
+    #[test]
+    fn speed_noise_reaches_only_a_controller_that_reads_the_true_state() {
+        let lqr = RunConfig {
+            controller: ControllerSpec::Lqr(LqrSpec::default()),
+            ..presets::table1()
+        };
+        let lqg = presets::table1();
+        for (cfg, reads_truth) in [(lqr, true), (lqg, false)] {
+            let mut noisy = cfg.clone();
+            noisy.sensor.velocity_noise_std_rad_s = 0.05;
+            let (a, _) = run(&cfg);
+            let (b, sb) = run(&noisy);
+            assert_eq!(
+                u_bits(&a) != u_bits(&b),
+                reads_truth,
+                "{:?}",
+                cfg.controller
+            );
+            assert!(!sb.diverged, "{sb:?}");
+        }
+    }
+
+    #[test]
+    fn a_pulse_on_the_passive_joint_is_rejected_by_the_balance() {
+        let mut cfg = RunConfig {
+            controller: ControllerSpec::Lqr(LqrSpec::default()),
+            ..presets::table1()
+        };
+        cfg.disturbance.pulses.push(TorquePulse {
+            joint: Joint::A,
+            amplitude_nm: 0.05,
+            center_s: 24.0,
+            width_s: 0.05,
+        });
+        let (quiet, _) = run(&RunConfig {
+            disturbance: Default::default(),
+            ..cfg.clone()
+        });
+        let (kicked, s) = run(&cfg);
+        // Identical until the pulse rises, a kick of link 2 at its peak, caught again.
+        let k_start = 23_500;
+        assert_eq!(u_bits(&quiet[..k_start]), u_bits(&kicked[..k_start]));
+        let dev = |smp: &Sample| (smp.x[2] - FRAC_PI_2).abs();
+        let peak = kicked[k_start..].iter().map(dev).fold(0.0, f64::max);
+        let quiet_peak = quiet[k_start..].iter().map(dev).fold(0.0, f64::max);
+        assert!(peak > 10.0 * quiet_peak, "{peak} vs {quiet_peak}");
+        assert!(!s.diverged && dev(kicked.last().unwrap()) < 1e-2, "{s:?}");
+    }
+
+    #[test]
+    fn every_model_on_is_seeded_same_seed_same_run_bit_for_bit() {
+        let mut cfg = RunConfig {
+            controller: ControllerSpec::Lqr(LqrSpec::default()),
+            ..presets::table1()
+        };
+        cfg.actuator.noise_std_nm = 0.02;
+        cfg.actuator.response = 0.8;
+        cfg.sensor.delay_steps = 2;
+        cfg.sensor.velocity_noise_std_rad_s = 0.02;
+        cfg.loop_.u_max = Some(2.0);
+        cfg.disturbance.pulses = vec![
+            TorquePulse {
+                joint: Joint::O,
+                amplitude_nm: 0.3,
+                center_s: 3.0,
+                width_s: 0.08,
+            },
+            TorquePulse {
+                joint: Joint::A,
+                amplitude_nm: -0.05,
+                center_s: 6.0,
+                width_s: 0.06,
+            },
+        ];
+        pendulab_protocol::Validate::validate(&cfg).unwrap();
+        let (a, sa) = run(&cfg);
+        let (b, sb) = run(&cfg);
+        assert_eq!(sa, sb);
+        assert_eq!(u_bits(&a), u_bits(&b));
+        assert!(a
+            .iter()
+            .zip(&b)
+            .all(|(x, y)| x.x == y.x && x.x_hat == y.x_hat));
+        let mut other = cfg.clone();
+        other.sensor.seed = 2;
+        assert_ne!(u_bits(&run(&other).0), u_bits(&a));
+        assert!(!sa.diverged, "{sa:?}");
     }
 }

@@ -5,10 +5,12 @@
 
 use pendulab_protocol::{ControllerSpec, EkfSpec, Fallback, RunConfig, Validate};
 
+use crate::actuator::Motor;
 use crate::closed_loop::step_count;
 use crate::envelope::Envelope;
 use crate::model::Model;
 use crate::schedule::{GainDesign, Schedule};
+use crate::sensing::Sensing;
 use crate::swing_up::SwingUp;
 use crate::{ControlError, Vec4};
 
@@ -64,6 +66,10 @@ pub struct LoopDesign {
     pub law: Law,
     /// Periods the maneuver lasts.
     pub steps: u64,
+    /// The motor between the law and the torque limit (ideal unless configured).
+    pub motor: Motor,
+    /// What the loop sees of each measurement: delay, speed noise (none unless configured).
+    pub sensing: Sensing,
 }
 
 impl LoopDesign {
@@ -130,6 +136,8 @@ impl TryFrom<&RunConfig> for LoopDesign {
             use_true_state: cfg.controller.uses_true_state(),
             law,
             steps: step_count(cfg).max(1),
+            motor: Motor::new(&cfg.actuator, cfg.sensor.seed),
+            sensing: Sensing::new(&cfg.sensor),
         })
     }
 }

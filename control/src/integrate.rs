@@ -2,14 +2,20 @@
 
 use crate::{Model, Vec4};
 
+/// One classical RK4 step of length `h` of ẋ = f(x).
+#[inline]
+fn rk4_by(f: impl Fn(&Vec4) -> Vec4, x: &Vec4, h: f64) -> Vec4 {
+    let k1 = f(x);
+    let k2 = f(&(x + k1 * (0.5 * h)));
+    let k3 = f(&(x + k2 * (0.5 * h)));
+    let k4 = f(&(x + k3 * h));
+    x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0)
+}
+
 /// One classical RK4 step of length `h` with the torque `u` held constant.
 #[inline]
 pub fn rk4_step(model: &Model, x: &Vec4, u: f64, h: f64) -> Vec4 {
-    let k1 = model.f(x, u);
-    let k2 = model.f(&(x + k1 * (0.5 * h)), u);
-    let k3 = model.f(&(x + k2 * (0.5 * h)), u);
-    let k4 = model.f(&(x + k3 * h), u);
-    x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0)
+    rk4_by(|x| model.f(x, u), x, h)
 }
 
 /// Advances over one control period `ts` in `substeps` equal RK4 steps (zero-order-held u).
@@ -20,6 +26,26 @@ pub fn advance(model: &Model, x: &Vec4, u: f64, ts: f64, substeps: u32) -> Vec4 
     let mut x = *x;
     for _ in 0..n {
         x = rk4_step(model, &x, u, h);
+    }
+    x
+}
+
+/// [`advance`] with a torque `u2` at joint A besides `u` at O, both held
+/// ([`Model::f_with_joint_a`]): a disturbance on the passive joint.
+#[inline]
+pub fn advance_with_joint_a(
+    model: &Model,
+    x: &Vec4,
+    u: f64,
+    u2: f64,
+    ts: f64,
+    substeps: u32,
+) -> Vec4 {
+    let n = substeps.max(1);
+    let h = ts / f64::from(n);
+    let mut x = *x;
+    for _ in 0..n {
+        x = rk4_by(|x| model.f_with_joint_a(x, u, u2), &x, h);
     }
     x
 }

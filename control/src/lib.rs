@@ -3,7 +3,8 @@
 //! nalgebra static matrices, no allocation inside a control period.
 //!
 //! # Layout
-//! - [`model`]: the nonlinear dynamics f(x, u) (eqs. 1–12) and its analytic Jacobians.
+//! - [`model`]: the nonlinear dynamics f(x, u) (eqs. 1–12) and its analytic Jacobians, with
+//!   the general terms (centres of mass, Coulomb friction, rotor inertia).
 //! - [`inertia`]: a rig of materials and sections resolved to masses, I_O1 and I_G2.
 //! - [`equilibrium`]: upright equilibria and their torque u0(θ1).
 //! - [`integrate`]: fixed-step RK4 with the torque held over the period.
@@ -18,7 +19,10 @@
 //! - [`swing_up`]: swing-up from hanging by energy regulation (passivity, after
 //!   Fantoni–Lozano–Spong and Åström–Furuta), an LQR catch on a cost-to-go level set.
 //! - [`noise`]: a seeded Gaussian generator (xoshiro256++ and Box–Muller).
-//! - [`plant`]: the [`plant::Plant`] trait and the simulated plant.
+//! - [`plant`]: the [`plant::Plant`] trait and the simulated plant (the run's truth, and the
+//!   torque pulses the world adds on either joint).
+//! - [`actuator`]: the motor between the law and the torque limit (response, noise).
+//! - [`sensing`]: what the loop sees of a measurement (delay, speed noise).
 //! - [`design`]: [`design::LoopDesign`], a run configuration resolved once (the only place
 //!   the controller spec is turned into a loop).
 //! - [`envelope`]: the one safety envelope (θ1 range, θ2, speed limits) every plant kind
@@ -29,6 +33,7 @@
 //! State x = [θ1, ω1, θ2, ω2] (absolute angles from the horizontal, rad and rad/s),
 //! input u = torque at joint O (N·m), output y = [θ1, θ2] (eq. 18).
 
+pub mod actuator;
 pub mod analysis;
 pub mod closed_loop;
 pub mod design;
@@ -44,6 +49,7 @@ pub mod noise;
 pub mod place;
 pub mod plant;
 pub mod schedule;
+pub mod sensing;
 pub mod study;
 pub mod swing_up;
 

@@ -29,6 +29,42 @@ impl Rng {
         }
     }
 
+    /// Stream `n` of `seed`: the generator of [`Rng::new`] advanced by n·2¹²⁸ draws (the
+    /// xoshiro256 jump), so the streams of one seed never overlap. Stream 0 is `new(seed)`.
+    /// One run's noise sources each take a stream of the run's seed, so turning one on
+    /// leaves the others' numbers as they were.
+    pub fn stream(seed: u64, n: u32) -> Self {
+        let mut rng = Self::new(seed);
+        for _ in 0..n {
+            rng.jump();
+        }
+        rng
+    }
+
+    /// Advances the state by 2¹²⁸ draws (Blackman & Vigna's jump polynomial for
+    /// xoshiro256).
+    fn jump(&mut self) {
+        const JUMP: [u64; 4] = [
+            0x180e_c6d3_3cfd_0aba,
+            0xd5a6_1266_f0c9_392c,
+            0xa958_2618_e03f_c9aa,
+            0x39ab_dc45_29b1_661c,
+        ];
+        let mut acc = [0u64; 4];
+        for word in JUMP {
+            for bit in 0..64 {
+                if word & (1u64 << bit) != 0 {
+                    for (a, s) in acc.iter_mut().zip(&self.s) {
+                        *a ^= s;
+                    }
+                }
+                self.next_u64();
+            }
+        }
+        self.s = acc;
+        self.spare = None;
+    }
+
     /// The next 64 random bits.
     #[inline]
     pub fn next_u64(&mut self) -> u64 {
@@ -95,6 +131,35 @@ mod tests {
         assert!((sum / nf).abs() < 0.01, "mean {}", sum / nf);
         assert!((sum2 / nf - 1.0).abs() < 0.01, "variance {}", sum2 / nf);
         assert!((sum4 / nf - 3.0).abs() < 0.05, "kurtosis {}", sum4 / nf);
+    }
+
+    #[test]
+    fn streams_of_one_seed_are_distinct_and_uncorrelated() {
+        let mut zero = Rng::stream(7, 0);
+        let mut same = Rng::new(7);
+        for _ in 0..100 {
+            assert_eq!(zero.next_u64(), same.next_u64());
+        }
+        let mut a = Rng::stream(7, 1);
+        let mut b = Rng::stream(7, 2);
+        let mut again = Rng::stream(7, 1);
+        let mut base = Rng::new(7);
+        let n = 100_000;
+        let (mut ab, mut a0, mut aa) = (0.0, 0.0, 0.0);
+        for _ in 0..n {
+            let (x, y, z) = (a.gaussian(), b.gaussian(), base.gaussian());
+            assert_eq!(x.to_bits(), again.gaussian().to_bits());
+            ab += x * y;
+            a0 += x * z;
+            aa += x * x;
+        }
+        let nf = n as f64;
+        // Sample correlations of independent normals: within 4/√n of zero.
+        assert!((ab / nf).abs() < 4.0 / nf.sqrt(), "{}", ab / nf);
+        assert!((a0 / nf).abs() < 4.0 / nf.sqrt(), "{}", a0 / nf);
+        assert!((aa / nf - 1.0).abs() < 0.02);
+        // The jump is a linear map of the state: it never reaches the all-zero state.
+        assert_ne!(Rng::stream(0, 3).s, [0; 4]);
     }
 
     #[test]

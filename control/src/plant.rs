@@ -1,8 +1,8 @@
 //! The one `Plant` trait every session drives, and the simulated plant.
 
-use pendulab_protocol::RunConfig;
+use pendulab_protocol::{DisturbanceSpec, RunConfig};
 
-use crate::integrate::advance;
+use crate::integrate::{advance, advance_with_joint_a};
 use crate::noise::Rng;
 use crate::{Model, Vec4};
 
@@ -46,7 +46,8 @@ pub trait Plant: Send {
     }
 }
 
-/// The nonlinear model integrated by RK4, with seeded Gaussian angle noise.
+/// The nonlinear model integrated by RK4, with seeded Gaussian angle noise and the run's
+/// torque pulses.
 #[derive(Debug, Clone)]
 pub struct SimPlant {
     /// The truth: the run's `plant` block when it has one, else the design's `params`.
@@ -56,6 +57,10 @@ pub struct SimPlant {
     substeps: u32,
     noise_std: [f64; 2],
     rng: Rng,
+    /// Torque pulses the world adds on either joint, after the loop's torque limit.
+    disturbance: DisturbanceSpec,
+    /// Periods applied so far: the pulses are held over period k at their value at k·Ts.
+    k: u64,
 }
 
 impl SimPlant {
@@ -70,6 +75,8 @@ impl SimPlant {
             substeps: cfg.loop_.substeps,
             noise_std: cfg.sensor.noise_std_rad,
             rng: Rng::new(cfg.sensor.seed),
+            disturbance: cfg.disturbance.clone(),
+            k: 0,
         }
     }
 
@@ -99,7 +106,20 @@ impl Plant for SimPlant {
 
     #[inline]
     fn apply(&mut self, u_nm: f64) -> Result<(), PlantError> {
-        self.x = advance(&self.model, &self.x, u_nm, self.ts, self.substeps);
+        self.x = if self.disturbance.is_empty() {
+            advance(&self.model, &self.x, u_nm, self.ts, self.substeps)
+        } else {
+            let (at_o, at_a) = self.disturbance.torques_at(self.k as f64 * self.ts);
+            advance_with_joint_a(
+                &self.model,
+                &self.x,
+                u_nm + at_o,
+                at_a,
+                self.ts,
+                self.substeps,
+            )
+        };
+        self.k += 1;
         Ok(())
     }
 
@@ -156,5 +176,46 @@ mod tests {
         plant.apply(u0 + 0.5).unwrap();
         let expected = advance(&model, &before, u0 + 0.5, cfg.loop_.ts, cfg.loop_.substeps);
         assert_eq!(plant.state(), expected);
+    }
+
+    #[test]
+    fn pulses_act_on_their_joint_at_the_period_s_time_on_top_of_the_torque() {
+        use pendulab_protocol::{Joint, TorquePulse};
+        let mut cfg = presets::table1();
+        let pulse = |joint, amplitude_nm, center_s| TorquePulse {
+            joint,
+            amplitude_nm,
+            center_s,
+            width_s: 0.01,
+        };
+        cfg.disturbance.pulses = vec![pulse(Joint::A, 0.3, 0.02), pulse(Joint::O, -0.5, 0.05)];
+        let model = Model::new(&cfg.params);
+        let u0 = crate::equilibrium::u0(&model, cfg.maneuver.initial[0]);
+        let mut plant = SimPlant::new(&cfg);
+        let mut quiet = SimPlant::new(&presets::table1());
+        let mut x = plant.state();
+        for k in 0..100 {
+            let t = k as f64 * cfg.loop_.ts;
+            let (o, a) = cfg.disturbance.torques_at(t);
+            x = advance_with_joint_a(&model, &x, u0 + o, a, cfg.loop_.ts, 1);
+            plant.apply(u0).unwrap();
+            quiet.apply(u0).unwrap();
+            assert_eq!(plant.state(), x, "period {k}");
+        }
+        // The equilibrium held without pulses; the pulse at A alone moved link 2 against
+        // link 1 before the pulse at O began.
+        assert!((quiet.state() - Vec4::from(cfg.maneuver.initial)).norm() < 1e-12);
+        let mut only_a = cfg.clone();
+        only_a.disturbance.pulses.truncate(1);
+        let mut p = SimPlant::new(&only_a);
+        for _ in 0..30 {
+            p.apply(u0).unwrap();
+        }
+        let x = p.state();
+        let (w1, w2) = (x[1], x[3]);
+        assert!(
+            w2 > 0.0 && w1 < 0.0,
+            "link 2 pushed forward, link 1 back: {x:?}"
+        );
     }
 }
