@@ -138,12 +138,49 @@ impl Model {
     /// module doc.
     #[inline]
     pub fn generalized_forces(&self, x: &Vec4, u: f64) -> (f64, f64) {
-        let (th1, w1, th2, w2) = (x[0], x[1], x[2], x[3]);
-        let (d1, d2) = (self.params.d1, self.params.d2);
-        let s = (th2 - th1).sin();
-        let mut n1 = -u + d1 * w1 - d2 * (w2 - w1) + self.k1 * th1.cos() - self.h * w2 * w2 * s;
-        let mut n2 = d2 * (w2 - w1) + self.k2 * th2.cos() + self.h * w1 * w1 * s;
+        let s = (x[2] - x[0]).sin();
         if self.coulomb {
+            self.forces::<true>(x, u, s, x[0].cos(), x[2].cos())
+        } else {
+            self.forces::<false>(x, u, s, x[0].cos(), x[2].cos())
+        }
+    }
+
+    /// The friction variant of [`Model::accelerations`], kept out of line so that the
+    /// ideal variant alone is inlined into its callers (RK4, the EKF): both inline would
+    /// double the code a control period runs through.
+    #[inline(never)]
+    fn accelerations_coulomb(&self, x: &Vec4, u: f64, u2: f64) -> (f64, f64) {
+        self.accelerations_with::<true>(x, u, u2)
+    }
+
+    /// The friction variant of [`Model::jacobians`], out of line as `accelerations_coulomb`.
+    #[inline(never)]
+    fn jacobians_coulomb(&self, x: &Vec4, u: f64) -> (Mat4, Vec4) {
+        self.jacobians_with::<true>(x, u)
+    }
+
+    /// N1 and N2 from the state's trigonometry: s = sin(θ2 − θ1), c1 = cos θ1, c2 = cos θ2;
+    /// `COULOMB`: with the friction terms.
+    ///
+    /// The friction is a compile-time branch: the callers choose the variant once, at
+    /// their top, so each variant is straight-line code. A run-time branch in the middle
+    /// of the arithmetic would split it into blocks that LLVM optimizes apart (the sin/cos
+    /// pairs, vectorization), and the ideal model would pay for the friction it lacks.
+    #[inline]
+    fn forces<const COULOMB: bool>(
+        &self,
+        x: &Vec4,
+        u: f64,
+        s: f64,
+        c1: f64,
+        c2: f64,
+    ) -> (f64, f64) {
+        let (w1, w2) = (x[1], x[3]);
+        let (d1, d2) = (self.params.d1, self.params.d2);
+        let mut n1 = -u + d1 * w1 - d2 * (w2 - w1) + self.k1 * c1 - self.h * w2 * w2 * s;
+        let mut n2 = d2 * (w2 - w1) + self.k2 * c2 + self.h * w1 * w1 * s;
+        if COULOMB {
             // Tᵀ F: joint A's friction acts on both links (module doc).
             let (f1, f2) = self.coulomb_torques(w1, w2 - w1);
             n1 += f1 - f2;
@@ -155,14 +192,28 @@ impl Model {
     /// Angular accelerations (α1, α2) from eqs. (1), (2) and (5) (rad/s²).
     #[inline]
     pub fn accelerations(&self, x: &Vec4, u: f64) -> (f64, f64) {
-        let (n1, n2) = self.generalized_forces(x, u);
-        self.solve(x, n1, n2)
+        if self.coulomb {
+            self.accelerations_coulomb(x, u, 0.0)
+        } else {
+            self.accelerations_with::<false>(x, u, 0.0)
+        }
     }
 
-    /// α = −M⁻¹ N for the generalized forces (n1, n2) at the angles of x.
+    /// (α1, α2) with a torque `u2` at joint A too (0 for the pendulum as built).
     #[inline]
-    fn solve(&self, x: &Vec4, n1: f64, n2: f64) -> (f64, f64) {
-        let c = (x[2] - x[0]).cos();
+    fn accelerations_with<const COULOMB: bool>(&self, x: &Vec4, u: f64, u2: f64) -> (f64, f64) {
+        let (s, c) = (x[2] - x[0]).sin_cos();
+        let (n1, n2) = self.forces::<COULOMB>(x, u, s, x[0].cos(), x[2].cos());
+        if u2 == 0.0 {
+            self.solve(c, n1, n2)
+        } else {
+            self.solve(c, n1 + u2, n2 - u2)
+        }
+    }
+
+    /// α = −M⁻¹ N for the generalized forces (n1, n2), at cos(θ2 − θ1) = c.
+    #[inline]
+    fn solve(&self, c: f64, n1: f64, n2: f64) -> (f64, f64) {
         let m12 = self.h * c + self.m12_rotor;
         // det M > 0 for positive masses and inertias; D of eq. (5) is −4 det M.
         let det = self.m11 * self.m22 - m12 * m12;
@@ -182,8 +233,11 @@ impl Model {
     /// passive joint): by Tᵀ [u, u2] = [u − u2, u2] (module doc), N1 gains +u2 and N2 −u2.
     #[inline]
     pub fn f_with_joint_a(&self, x: &Vec4, u: f64, u2: f64) -> Vec4 {
-        let (n1, n2) = self.generalized_forces(x, u);
-        let (a1, a2) = self.solve(x, n1 + u2, n2 - u2);
+        let (a1, a2) = if self.coulomb {
+            self.accelerations_coulomb(x, u, u2)
+        } else {
+            self.accelerations_with::<false>(x, u, u2)
+        };
         Vec4::new(x[1], a1, x[3], a2)
     }
 
@@ -193,28 +247,41 @@ impl Model {
     /// Coulomb friction adds to each joint's damping its slope d/dq̇ cf atan(k q̇) =
     /// cf k / (1 + k² q̇²).
     pub fn jacobians(&self, x: &Vec4, u: f64) -> (Mat4, Vec4) {
-        let (th1, w1, th2, w2) = (x[0], x[1], x[2], x[3]);
-        let (mut d1, mut d2) = (self.params.d1, self.params.d2);
         if self.coulomb {
+            self.jacobians_coulomb(x, u)
+        } else {
+            self.jacobians_with::<false>(x, u)
+        }
+    }
+
+    /// [`Model::jacobians`], the friction chosen at compile time (see `forces`).
+    #[inline]
+    fn jacobians_with<const COULOMB: bool>(&self, x: &Vec4, u: f64) -> (Mat4, Vec4) {
+        let (th1, w1, th2, w2) = (x[0], x[1], x[2], x[3]);
+        let (s, c) = (th2 - th1).sin_cos();
+        let (s1, c1) = th1.sin_cos();
+        let (s2, c2) = th2.sin_cos();
+        let (n1, n2) = self.forces::<COULOMB>(x, u, s, c1, c2);
+        let (a1, a2) = self.solve(c, n1, n2);
+        let (mut d1, mut d2) = (self.params.d1, self.params.d2);
+        if COULOMB {
             let p = &self.params;
             let (k1w, k2w) = (p.cf_k * w1, p.cf_k * (w2 - w1));
             d1 += p.cf1 * p.cf_k / (1.0 + k1w * k1w);
             d2 += p.cf2 * p.cf_k / (1.0 + k2w * k2w);
         }
-        let (s, c) = (th2 - th1).sin_cos();
         let h = self.h;
         let m12 = h * c + self.m12_rotor;
         let det = self.m11 * self.m22 - m12 * m12;
         // M⁻¹ = adj(M)/det.
         let (i11, i12, i22) = (self.m22 / det, -m12 / det, self.m11 / det);
-        let (a1, a2) = self.accelerations(x, u);
 
         // ∂M12/∂θ1 = h sin δ, ∂M12/∂θ2 = −h sin δ (δ = θ2 − θ1); M11, M22 and the rotors'
         // part of M12 are constant.
         // Rows: (∂N1/∂xⱼ, ∂N2/∂xⱼ) including the ∂M/∂xⱼ α term.
         let dm12 = [h * s, 0.0, -h * s, 0.0];
         let dn1 = [
-            -self.k1 * th1.sin() + h * w2 * w2 * c,
+            -self.k1 * s1 + h * w2 * w2 * c,
             d1 + d2,
             -h * w2 * w2 * c,
             -d2 - 2.0 * h * w2 * s,
@@ -222,7 +289,7 @@ impl Model {
         let dn2 = [
             -h * w1 * w1 * c,
             -d2 + 2.0 * h * w1 * s,
-            -self.k2 * th2.sin() + h * w1 * w1 * c,
+            -self.k2 * s2 + h * w1 * w1 * c,
             d2,
         ];
         let mut fx = Mat4::zeros();
@@ -779,20 +846,18 @@ mod general_tests {
 
     #[test]
     fn a_torque_at_joint_a_acts_on_the_relative_coordinate() {
-        // A torque u2 on the passive joint with an equal torque at O: Tᵀ[u, u2] gives link 2
-        // u2 and link 1 u − u2 — link 1 is driven by nothing when u = u2.
+        // A torque u2 at A acts on the links as Tᵀ[0, u2] = [−u2, u2] (module doc): the
+        // accelerations change by Δα = −M⁻¹ΔN with ΔN = [+u2, −u2] (N carries −u at O).
         let m = Model::new(&general());
         for (x, u) in states(200, 31) {
             let zero = m.f_with_joint_a(&x, u, 0.0);
             assert_eq!(zero, m.f(&x, u));
-            // Linear in the torques: f(u, u2) − f(u, 0) = M⁻¹ [−u2... ] by superposition.
             let a = m.f_with_joint_a(&x, u, 0.7) - m.f(&x, u);
             let (i11, i12, i22) = {
                 let (m11, m12, m22) = m.mass_matrix((x[2] - x[0]).cos());
                 let det = m11 * m22 - m12 * m12;
                 (m22 / det, -m12 / det, m11 / det)
             };
-            // Δα = −M⁻¹ ΔN with ΔN = [+u2, −u2] (N carries −u at O).
             let da1 = -(i11 * 0.7 - i12 * 0.7);
             let da2 = -(i12 * 0.7 - i22 * 0.7);
             assert!((a[1] - da1).abs() < 1e-9 * (1.0 + da1.abs()));
