@@ -134,8 +134,11 @@ pub struct ConfigArgs {
     #[arg(long, value_enum)]
     pub controller: Option<ControllerChoice>,
     /// Change one setting, applied in order after the preset and --controller: m1, m2 (kg),
-    /// l1, l2 (m), d1, d2 (N·m·s/rad), g (m/s²), i_o1, i_g2 (kg·m²), rho, eta, ts (s),
-    /// u_max (N·m), theta2_limit (rad), duration (s), seed, noise_std (rad). Repeatable.
+    /// l1, l2 (m), d1, d2 (N·m·s/rad), g (m/s²), i_o1, i_g2 (kg·m²), r1, r2 (m), cf1, cf2
+    /// (N·m), cf_k (s/rad), ir (kg·m²), gr, rho, eta, ts (s), u_max (N·m), theta2_limit
+    /// (rad), duration (s), seed, noise_std (rad), velocity_noise_std (rad/s), delay_steps,
+    /// torque_noise_std (N·m), torque_response; plant.NAME for the simulated truth.
+    /// Repeatable.
     #[arg(long = "set", value_name = "NAME=VALUE", value_parser = crate::config::parse_assignment)]
     pub set: Vec<(String, f64)>,
 }
