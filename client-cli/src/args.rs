@@ -113,9 +113,12 @@ pub struct ConfigArgs {
     /// Change one setting, applied in order after the preset and --controller: a dotted
     /// path of the configuration document (params.m2=0.4, controller.rho=5, loop.u_max=1.2,
     /// maneuver.duration_s=3, the same paths `run` and `session` take) or a short name:
-    /// m1, m2 (kg), l1, l2 (m), d1, d2 (N·m·s/rad), g (m/s²), i_o1, i_g2 (kg·m²), rho, eta,
-    /// ts (s), u_max (N·m), theta2_limit, theta1_min, theta1_max (rad), omega1_limit,
-    /// omega2_limit (rad/s), duration (s), seed, noise_std (rad). Repeatable.
+    /// m1, m2 (kg), l1, l2 (m), d1, d2 (N·m·s/rad), g (m/s²), i_o1, i_g2 (kg·m²), r1, r2
+    /// (m), cf1, cf2 (N·m), cf_k (s/rad), ir (kg·m²), gr, rho, eta, ts (s), u_max (N·m),
+    /// theta2_limit, theta1_min, theta1_max (rad), omega1_limit, omega2_limit (rad/s),
+    /// duration (s), seed, noise_std (rad), velocity_noise_std (rad/s), delay_steps,
+    /// torque_noise_std (N·m), torque_response; plant.NAME (plant.m2=0.6) for the
+    /// simulated truth, a copy of params until set. Repeatable.
     #[arg(long = "set", value_name = "PATH=VALUE", value_parser = crate::assign::parse)]
     pub set: Vec<crate::assign::Assignment>,
 }

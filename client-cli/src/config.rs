@@ -65,6 +65,12 @@ pub fn apply(cfg: RunConfig, sets: &[Assignment]) -> Result<RunConfig, CliError>
     }
     let mut doc = serde_json::to_value(&cfg)
         .map_err(|e| CliError::Failed(anyhow::anyhow!("the configuration as JSON: {e}")))?;
+    let sets_plant = sets
+        .iter()
+        .any(|a| a.path.len() > 1 && a.path[0] == "plant");
+    if sets_plant && doc.get("plant").is_none_or(serde_json::Value::is_null) {
+        doc["plant"] = doc["params"].clone();
+    }
     pendulab_protocol::merge_patch::merge_patch(&mut doc, &serde_json::Value::Object(patch));
     serde_path_to_error::deserialize(doc).map_err(|e| {
         let what: Vec<String> = sets

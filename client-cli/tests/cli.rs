@@ -516,3 +516,34 @@ fn an_unreachable_server_is_named_with_the_cause() {
         "{stderr}"
     );
 }
+
+#[test]
+fn plant_paths_change_the_truth_and_leave_the_design() {
+    let nominal = stdout_json(&pendulab(&["simulate", "--duration", "2", "--json"]));
+    // The truth starts as a copy of the design: a plant equal to it changes nothing.
+    let m2 = pendulab_protocol::presets::table1().params.m2;
+    let twin = stdout_json(&pendulab(&[
+        "simulate",
+        "--duration",
+        "2",
+        "--set",
+        &format!("plant.m2={m2}"),
+        "--json",
+    ]));
+    assert_eq!(twin, nominal);
+    let heavier = stdout_json(&pendulab(&[
+        "simulate",
+        "--duration",
+        "2",
+        "--set",
+        "plant.m2=0.3",
+        "--json",
+    ]));
+    assert_ne!(
+        heavier, nominal,
+        "the same design on another plant runs otherwise"
+    );
+    let bad = pendulab(&["simulate", "--set", "plant.mass=1"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("mass"));
+}

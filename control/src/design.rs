@@ -5,10 +5,12 @@
 
 use pendulab_protocol::{ControllerSpec, EkfSpec, Fallback, RunConfig, Validate};
 
+use crate::actuator::Motor;
 use crate::closed_loop::step_count;
 use crate::envelope::Envelope;
 use crate::model::Model;
 use crate::schedule::{GainDesign, Schedule};
+use crate::sensing::Sensing;
 use crate::swing_up::SwingUp;
 use crate::{ControlError, Vec4};
 
@@ -40,7 +42,9 @@ pub struct ExternalTiming {
 /// A run configuration, validated and designed: built once per run, before the loop starts.
 #[derive(Debug, Clone)]
 pub struct LoopDesign {
-    /// The nonlinear model of the configured pendulum (eqs. 1–5).
+    /// The design model (eqs. 1–5) of the run's `params`: what the schedule, the EKF and
+    /// the laws are built on. A simulation integrates its own truth, the run's `plant`
+    /// when it has one ([`crate::plant::SimPlant::new`]).
     pub model: Model,
     /// The sampling period Ts (s).
     pub ts: f64,
@@ -62,6 +66,10 @@ pub struct LoopDesign {
     pub law: Law,
     /// Periods the maneuver lasts.
     pub steps: u64,
+    /// The motor between the law and the torque limit (ideal unless configured).
+    pub motor: Motor,
+    /// What the loop sees of each measurement: delay, speed noise (none unless configured).
+    pub sensing: Sensing,
 }
 
 impl LoopDesign {
@@ -128,6 +136,8 @@ impl TryFrom<&RunConfig> for LoopDesign {
             use_true_state: cfg.controller.uses_true_state(),
             law,
             steps: step_count(cfg).max(1),
+            motor: Motor::new(&cfg.actuator, cfg.sensor.seed),
+            sensing: Sensing::new(&cfg.sensor),
         })
     }
 }

@@ -3,14 +3,17 @@
 //! # Layout
 //! - [`validate`]: field errors that name the field and the rule broken.
 //! - [`access`]: roles, API tokens, the caller's identity, log-safe client text.
-//! - [`params`]: the pendulum's physical parameters (masses, lengths, damping, inertias).
+//! - [`params`]: the pendulum's physical parameters (masses, lengths, damping, inertias,
+//!   centres of mass, Coulomb friction, rotor inertia), as designed on and as integrated.
 //! - [`geometry`]: a rig by materials and sections (links, joint and tip masses), resolved
 //!   to parameters by `pendulab_control::inertia`.
 //! - [`controller`]: which controller runs, with its tuning (LQR, LQG, pole placement, open loop).
 //! - [`maneuver`]: where the pendulum goes: initial and final state, gain-schedule rule, duration.
 //! - [`study`]: design-study requests (a base run, axes, seeds, bisection) and results.
 //! - [`swing_up`]: the swing-up controller's tuning (energy law gains, catch levels, u_max).
-//! - [`sensor`]: the simulated angle sensors (noise, seed).
+//! - [`sensor`]: the simulated sensors (angle noise, speed noise, delay, seed).
+//! - [`actuator`]: the motor's response and torque noise, and the torque pulses the world
+//!   adds (on either joint) to a simulated plant.
 //! - [`run`]: a whole experiment ([`run::RunConfig`]), its samples and its summary.
 //! - [`columns`]: the one table of a sample's columns (name, unit, accessor) behind the
 //!   CSV, Foxglove's flat payload and schema, and MCAP exports.
@@ -31,6 +34,7 @@
 //! generated from these types (the crate knows no HTTP). No async, no I/O.
 
 pub mod access;
+pub mod actuator;
 pub mod analysis;
 pub mod columns;
 pub mod controller;
@@ -52,13 +56,14 @@ pub mod swing_up;
 pub mod telemetry;
 pub mod validate;
 
+pub use actuator::{ActuatorSpec, DisturbanceSpec, Joint, TorquePulse};
 pub use analysis::Analysis;
 pub use controller::{
     ControllerSpec, EkfSpec, ExternalSpec, Fallback, LqgSpec, LqrSpec, OpenLoopSpec, Pole,
     PolePlacementSpec, PolePlane,
 };
 pub use maneuver::{Maneuver, ScheduleRule, ScheduleSpec};
-pub use params::PendulumParams;
+pub use params::{PendulumParams, PlantParams};
 pub use run::{LoopSpec, RunConfig, RunSummary, Sample};
 pub use sensor::SensorSpec;
 pub use session::{Problem, SessionState};
