@@ -40,7 +40,9 @@ impl Assignment {
     }
 }
 
-/// The short names and the paths they stand for. `noise_std` sets both angles' σ.
+/// The short names and the paths they stand for. `noise_std` sets both angles' σ. A path
+/// into `plant` (the simulated truth) starts from a copy of `params` offline, so one
+/// `plant.m2=…` changes one thing.
 pub const ALIASES: &[(&str, &str)] = &[
     ("m1", "params.m1"),
     ("m2", "params.m2"),
@@ -51,6 +53,13 @@ pub const ALIASES: &[(&str, &str)] = &[
     ("g", "params.g"),
     ("i_o1", "params.i_o1"),
     ("i_g2", "params.i_g2"),
+    ("r1", "params.r1"),
+    ("r2", "params.r2"),
+    ("cf1", "params.cf1"),
+    ("cf2", "params.cf2"),
+    ("cf_k", "params.cf_k"),
+    ("ir", "params.ir"),
+    ("gr", "params.gr"),
     ("rho", "controller.rho"),
     ("eta", "controller.eta"),
     ("ts", "loop.ts"),
@@ -63,6 +72,10 @@ pub const ALIASES: &[(&str, &str)] = &[
     ("duration", "maneuver.duration_s"),
     ("seed", "sensor.seed"),
     ("noise_std", "sensor.noise_std_rad"),
+    ("velocity_noise_std", "sensor.velocity_noise_std_rad_s"),
+    ("delay_steps", "sensor.delay_steps"),
+    ("torque_noise_std", "actuator.noise_std_nm"),
+    ("torque_response", "actuator.response"),
 ];
 
 /// Parses `PATH=VALUE` (clap's value parser): non-empty dotted members, or a short name of
@@ -439,7 +452,7 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            text.contains("--set mass: the document has no member 'mass' (known: commands, controller, loop, maneuver, params, real_time_factor, sensor)"),
+            text.contains("--set mass: the document has no member 'mass' (known: actuator, commands, controller, disturbance, loop, maneuver, params, plant, real_time_factor, sensor)"),
             "{text}"
         );
         assert!(
@@ -459,7 +472,9 @@ mod tests {
                 && text.contains("rho"),
             "the members of every controller kind are offered: {text}"
         );
-        assert!(build(Document::SessionPatch, &sets(&["plant=simulated"])).is_err());
+        // A session's `plant` is the simulated truth's parameters; at creation it names the rig.
+        assert!(build(Document::SessionPatch, &sets(&["plant.mass=1"])).is_err());
+        assert!(build(Document::SessionPatch, &sets(&["plant.m2=0.3"])).is_ok());
         assert!(build(Document::CreateSession, &sets(&["plant=simulated"])).is_ok());
     }
 

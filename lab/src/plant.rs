@@ -114,6 +114,20 @@ impl PlantKind {
                     "must be 1 for a device session: a rig runs in real time",
                 );
             }
+            if cfg.plant.is_some() {
+                e.push(
+                    "plant",
+                    "must be absent for a device session: a rig is its own truth (a plant \
+                     block is what a simulation integrates)",
+                );
+            }
+            if !cfg.disturbance.is_empty() {
+                e.push(
+                    "disturbance",
+                    "must be empty for a device session: only a simulated plant applies \
+                     torque pulses",
+                );
+            }
             e.into_result()?;
         }
         Ok(())
@@ -177,5 +191,30 @@ mod tests {
         assert_eq!(e.errors[0].field, "controller");
         assert!(e.errors[0].message.contains("no true state"));
         PlantKind::Simulated.check(&cfg, 2.0).unwrap();
+    }
+
+    #[test]
+    fn a_rig_is_its_own_truth_and_refuses_a_plant_block_and_pulses() {
+        let mut cfg = pendulab_protocol::presets::table1();
+        cfg.set("plant.d1", -0.05).unwrap();
+        let rig = PlantKind::Device("d1".into());
+        let LabError::Invalid(e) = rig.check(&cfg, 1.0).unwrap_err() else {
+            panic!("not a validation error")
+        };
+        let fields: Vec<_> = e.errors.iter().map(|e| e.field.as_str()).collect();
+        assert_eq!(fields, ["plant"]);
+        PlantKind::Simulated.check(&cfg, 1.0).unwrap();
+        cfg.plant = None;
+        cfg.disturbance.pulses.push(pendulab_protocol::TorquePulse {
+            joint: pendulab_protocol::Joint::A,
+            amplitude_nm: 1.0,
+            center_s: 1.0,
+            width_s: 0.1,
+        });
+        let LabError::Invalid(e) = rig.check(&cfg, 1.0).unwrap_err() else {
+            panic!("not a validation error")
+        };
+        assert_eq!(e.errors[0].field, "disturbance");
+        PlantKind::Simulated.check(&cfg, 1.0).unwrap();
     }
 }
