@@ -24,6 +24,13 @@ const PARAMS = {
   g: { sym: 'g', unit: 'm/s²', text: 'gravity' },
   i_o1: { sym: 'I_{O1}', unit: 'kg·m²', text: 'inertia of link 1 about O', placeholder: 'uniform rod' },
   i_g2: { sym: 'I_{G2}', unit: 'kg·m²', text: 'inertia of link 2 about its centre', placeholder: 'uniform rod' },
+  r1: { sym: 'r₁', unit: 'm', text: 'centre of mass of link 1 from O', placeholder: 'l₁/2' },
+  r2: { sym: 'r₂', unit: 'm', text: 'centre of mass of link 2 from A', placeholder: 'l₂/2' },
+  cf1: { sym: 'cf₁', unit: 'N·m', text: 'Coulomb friction at O, cf₁·atan(k ω₁)' },
+  cf2: { sym: 'cf₂', unit: 'N·m', text: 'Coulomb friction at A, on ω₂ − ω₁' },
+  cf_k: { sym: 'k', unit: 's/rad', text: 'sharpness of the friction’s atan' },
+  ir: { sym: 'I_r', unit: 'kg·m²', text: 'rotor inertia of each motor' },
+  gr: { sym: 'gr', text: 'gear ratio of the motors' },
 };
 
 const CONTROLLER = {
@@ -74,6 +81,8 @@ const MANEUVER = {
 const SENSOR = {
   noise_std_rad: { sym: 'σ', items: [['σ θ₁', 'rad'], ['σ θ₂', 'rad']], text: 'noise standard deviation' },
   seed: { sym: 'seed', text: 'noise seed (same seed, same run)' },
+  velocity_noise_std_rad_s: { sym: 'σ ω', unit: 'rad/s', text: 'speed noise on the true state a true-state controller reads' },
+  delay_steps: { sym: 'delay', unit: 'periods', text: 'measurement delay' },
 };
 
 const LOOP = {
