@@ -531,18 +531,18 @@ fn plant_paths_change_the_truth_and_leave_the_design() {
         "--json",
     ]));
     assert_eq!(twin, nominal);
-    let heavier = stdout_json(&pendulab(&[
+    // Lighter than designed for: the design's balance fails, and the run says so.
+    let lighter = pendulab(&[
         "simulate",
         "--duration",
         "2",
         "--set",
         "plant.m2=0.3",
         "--json",
-    ]));
-    assert_ne!(
-        heavier, nominal,
-        "the same design on another plant runs otherwise"
-    );
+    ]);
+    assert_eq!(lighter.status.code(), Some(1));
+    let summary: Value = serde_json::from_slice(&lighter.stdout).expect("the summary");
+    assert_eq!(summary["diverged"], true, "{summary}");
     let bad = pendulab(&["simulate", "--set", "plant.mass=1"]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("mass"));
