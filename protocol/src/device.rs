@@ -34,6 +34,27 @@ pub const MAX_FRAME_LEN: usize = MAX_ENCODED_LEN + 2;
 /// Shortest payload: version and type.
 const HEADER_LEN: usize = 2;
 
+/// The range a device's watchdog timeout must lie in (ms). The lower bound is twice
+/// [`HOST_FEED_INTERVAL_MS`], so a host that keeps to its interval never trips a device
+/// whose timeout it cannot read (version 1's `Hello` does not carry it).
+pub const WATCHDOG_TIMEOUT_MS: std::ops::RangeInclusive<u32> = 20..=250;
+
+/// The watchdog timeout a device uses unless its builder chose another in
+/// [`WATCHDOG_TIMEOUT_MS`] (ms).
+pub const WATCHDOG_DEFAULT_MS: u32 = 50;
+
+/// The longest a host may leave an enabled device without a `Command` or `Heartbeat`
+/// (ms); idle hosts send a `Heartbeat` at this interval.
+pub const HOST_FEED_INTERVAL_MS: u32 = 10;
+
+/// A device streams measurements while it has received a valid frame within this long
+/// (ms).
+pub const HOST_TIMEOUT_MS: u32 = 1000;
+
+/// A device in fault sends its `Fault` again at this interval (ms), so a host that lost
+/// the first one still learns the code.
+pub const FAULT_REPEAT_MS: u32 = 100;
+
 /// CRC-32/ISO-HDLC, the zlib/Ethernet CRC (check value 0xCBF43926).
 const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
@@ -69,7 +90,8 @@ pub struct Hello {
     pub counts_per_rev: [u32; 2],
     /// Largest torque the device applies (N·m); it clamps commands to ±this.
     pub torque_limit_nm: f32,
-    /// Highest measurement rate the device sustains (Hz).
+    /// The rate the device measures at (Hz, ≥ 1): one [`Measurement`] per period of
+    /// 1/this, a rate the device chooses and keeps from power-up on.
     pub max_rate_hz: u16,
 }
 
@@ -79,18 +101,22 @@ pub mod status {
     pub const ENABLED: u16 = 1 << 0;
     /// The device is in fault: torque is zero until a `HelloRequest` or `Disable`.
     pub const FAULT: u16 = 1 << 1;
-    /// The applied torque was clamped to the device's limit.
+    /// Enabled, and the torque held when the encoders were latched (the latest command's)
+    /// was clamped to the device's limit.
     pub const CLAMPED: u16 = 1 << 2;
-    /// Enabled, but no command arrived for this period: the previous torque is held.
+    /// Enabled, and no command arrived since the previous measurement was latched: the
+    /// torque held is older than one period (zero, right after `Enable`).
     pub const STALE: u16 = 1 << 3;
 }
 
 /// Device → host, every period: what the encoders read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Measurement {
-    /// Increments by one per measurement (wraps); a gap is a lost frame.
+    /// 0 at power-up, then one more per measurement (wraps); a gap is a lost frame. Only
+    /// power-up resets it, never a `HelloRequest`.
     pub seq: u32,
-    /// The device's clock when the encoders were latched (µs since its start).
+    /// The device's monotonic clock when the encoders were latched (µs since power-up;
+    /// never reset otherwise).
     pub device_time_us: u64,
     /// Raw encoder counts of joint O (θ1) and joint A (θ2), multi-turn, signed.
     pub counts: [i32; 2],
@@ -121,7 +147,7 @@ pub struct Heartbeat {
 }
 
 /// Why a device faulted. Codes the host does not know are kept as numbers, so a newer
-/// firmware's codes still decode.
+/// firmware's codes still decode; they display as `code N`.
 #[derive(Clone, Copy, PartialEq, Eq, Hash)]
 pub struct FaultCode(pub u16);
 
@@ -160,6 +186,21 @@ impl FaultCode {
             .into_iter()
             .find(|c| c.name() == Some(name))
     }
+
+    /// A code as a person writes it: a name (`overcurrent`), a number (`7`), or the
+    /// [`Display`](fmt::Display) form of an unnamed one (`code 7`). Code 0 is not a fault.
+    pub fn parse(text: &str) -> Option<FaultCode> {
+        let text = text.trim();
+        if let Some(code) = FaultCode::from_name(text) {
+            return Some(code);
+        }
+        let number = text.strip_prefix("code ").unwrap_or(text);
+        number
+            .parse::<u16>()
+            .ok()
+            .filter(|&n| n != 0)
+            .map(FaultCode)
+    }
 }
 
 impl fmt::Display for FaultCode {
@@ -178,7 +219,7 @@ impl fmt::Debug for FaultCode {
 }
 
 /// Device → host: the device tripped; torque is zero and it stays in fault until a
-/// `HelloRequest` or `Disable`.
+/// `HelloRequest` or `Disable`, sending this again every [`FAULT_REPEAT_MS`] meanwhile.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Fault {
     /// Why.

@@ -353,6 +353,44 @@ fn device_md_examples_are_exactly_what_the_encoder_produces() {
         }),
     );
     check_example("enable", &Message::Enable);
+    check_example("fault", &Message::Fault(Fault { code: FaultCode(7) }));
+}
+
+#[test]
+fn device_md_states_the_timing_rules_the_code_keeps() {
+    let (lo, hi) = (WATCHDOG_TIMEOUT_MS.start(), WATCHDOG_TIMEOUT_MS.end());
+    // The shortest timeout leaves a host that keeps to its feed interval one late feed.
+    assert_eq!(*lo, 2 * HOST_FEED_INTERVAL_MS);
+    assert!(WATCHDOG_TIMEOUT_MS.contains(&WATCHDOG_DEFAULT_MS));
+    for needle in [
+        format!("MUST be within **{lo}–{hi} ms**"),
+        format!("**{WATCHDOG_DEFAULT_MS} ms** unless its builder chose otherwise"),
+        format!("as short as\n  {lo} ms"),
+        format!("host feed interval,\n  {HOST_FEED_INTERVAL_MS} ms**"),
+        format!("within the\n  last **{HOST_TIMEOUT_MS} ms**"),
+        format!("**again every {FAULT_REPEAT_MS} ms while it stays in fault**"),
+        format!("whenever\n**{FAULT_REPEAT_MS} ms** have passed"),
+    ] {
+        assert!(
+            DEVICE_MD.contains(&needle),
+            "DEVICE.md should say {needle:?}"
+        );
+    }
+}
+
+#[test]
+fn fault_codes_parse_from_names_numbers_and_their_display() {
+    for code in FaultCode::NAMED
+        .into_iter()
+        .chain([FaultCode(7), FaultCode(u16::MAX)])
+    {
+        assert_eq!(FaultCode::parse(&code.to_string()), Some(code), "{code}");
+    }
+    assert_eq!(FaultCode::parse("2"), Some(FaultCode::OVERCURRENT));
+    assert_eq!(FaultCode::parse(" 7 "), Some(FaultCode(7)));
+    for bad in ["0", "code 0", "65536", "-1", "melted", ""] {
+        assert_eq!(FaultCode::parse(bad), None, "{bad:?}");
+    }
 }
 
 #[test]
