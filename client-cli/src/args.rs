@@ -292,7 +292,8 @@ pub struct WatchArgs {
 #[derive(Debug, Clone, Args)]
 pub struct EmulateArgs {
     /// Listen for the host on this UDP address (port 0: any free port); the bound address
-    /// is printed as `udp: ADDR`. Answers the host at whatever address it sent from.
+    /// is printed as `udp: ADDR`. Answers the sender of the latest datagram that held a
+    /// valid frame (garbage from elsewhere moves nothing).
     #[arg(long, value_name = "ADDR", conflicts_with = "pty")]
     pub udp: Option<std::net::SocketAddr>,
     /// Open a pseudo-terminal instead and print its path as `pty: PATH`; the host opens it
@@ -317,8 +318,9 @@ pub struct EmulateArgs {
     #[arg(long, default_value_t = 0.0, value_name = "RAD")]
     pub noise_std: f64,
     /// Enabled and no Command or Heartbeat for this long: torque zero, Fault{watchdog}.
-    #[arg(long, default_value_t = 50, value_name = "MS")]
-    pub watchdog_ms: u64,
+    /// Within DEVICE.md's range, 20..=250.
+    #[arg(long, default_value_t = pendulab_protocol::device::WATCHDOG_DEFAULT_MS, value_name = "MS")]
+    pub watchdog_ms: u32,
     /// Drop each frame sent or received with this probability (%).
     #[arg(long, default_value_t = 0.0, value_name = "PCT")]
     pub drop_pct: f64,
@@ -337,9 +339,14 @@ pub struct EmulateArgs {
     /// Fault after this many seconds (torque zero, a Fault sent).
     #[arg(long, value_name = "S")]
     pub fault_after_s: Option<f64>,
-    /// The injected fault's code: watchdog, overcurrent, limit or internal.
+    /// The injected fault's code: watchdog, overcurrent, limit, internal, or a number
+    /// (1..=65535) for a code without a name.
     #[arg(long, default_value = "internal", value_name = "NAME")]
     pub fault_code: String,
+    /// Lose the Fault frame sent when the injected fault fires (its repeats every 100 ms
+    /// still go): the host sees FAULT in the status before it has the code.
+    #[arg(long)]
+    pub lose_fault_frame: bool,
     /// Seed of the encoder noise and every fault-injection decision.
     #[arg(long, default_value_t = 1, value_name = "N")]
     pub seed: u64,

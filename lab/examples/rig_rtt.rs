@@ -26,7 +26,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context as _};
 use pendulab_lab::device::{DeviceLink, DeviceUrl, LinkOptions, LinkState};
-use pendulab_protocol::device::status;
+use pendulab_protocol::device::{status, WATCHDOG_TIMEOUT_MS};
 
 /// Control-law times between a measurement and its command (µs).
 const PAUSES_US: [u64; 7] = [0, 250, 500, 700, 800, 900, 950];
@@ -75,12 +75,13 @@ fn spawn(emulator: &PathBuf, transport: &str) -> anyhow::Result<(Child, String)>
         "udp" => &["--udp", "127.0.0.1:0"],
         _ => &["--pty"],
     };
-    // A 1 s watchdog: this measures latency, and a host stall (50–85 ms seen on the shared
-    // VM) must not end the measurement with a tripped rig.
+    // The longest watchdog DEVICE.md allows: this measures latency, and a stall of a loaded
+    // host must not end the measurement with a tripped rig.
+    let watchdog_ms = WATCHDOG_TIMEOUT_MS.end().to_string();
     let mut child = Command::new(emulator)
         .arg("emulate-device")
         .args(flags)
-        .args(["--watchdog-ms", "1000"])
+        .args(["--watchdog-ms", &watchdog_ms])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()

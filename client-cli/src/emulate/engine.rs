@@ -10,12 +10,12 @@ use pendulab_control::noise::Rng;
 use pendulab_control::plant::{Plant, SimPlant};
 use pendulab_protocol::device::{
     encode_array, status, Fault, FaultCode, FrameDecoder, Heartbeat, Hello, Measurement, Message,
-    MAX_FRAME_LEN,
+    FAULT_REPEAT_MS, MAX_FRAME_LEN,
 };
 use pendulab_protocol::RunConfig;
 
-/// The emulator's firmware version in `Hello` (0.1.0).
-pub const FIRMWARE_VERSION: u32 = 0x00_01_00;
+/// The emulator's firmware version in `Hello` (0.2.0: it follows DEVICE.md 1.1).
+pub const FIRMWARE_VERSION: u32 = 0x00_02_00;
 
 /// What the device does with its inputs, beyond the physics.
 #[derive(Debug, Clone, PartialEq)]
@@ -56,6 +56,9 @@ pub struct FaultInjection {
     pub fault_after_us: Option<u64>,
     /// The code of the injected fault.
     pub fault_code: FaultCode,
+    /// The `Fault` frame sent when the injected fault fires is lost (its repeats are not):
+    /// the host sees `FAULT` in the status before it has the code.
+    pub lose_fault_frame: bool,
 }
 
 impl Default for FaultInjection {
@@ -69,6 +72,7 @@ impl Default for FaultInjection {
             stop_after_us: None,
             fault_after_us: None,
             fault_code: FaultCode::INTERNAL,
+            lose_fault_frame: false,
         }
     }
 }
@@ -146,6 +150,8 @@ pub struct Engine {
     outbox: VecDeque<Outgoing>,
     /// The scheduled fault has fired.
     injected: bool,
+    /// When the latest `Fault` went out (µs), for the repeat while in fault.
+    last_fault_tx_us: u64,
     stats: EngineStats,
 }
 
@@ -173,6 +179,7 @@ impl Engine {
             decoder: FrameDecoder::new(),
             outbox: VecDeque::new(),
             injected: false,
+            last_fault_tx_us: 0,
             stats: EngineStats::default(),
             cfg,
         }
@@ -218,15 +225,15 @@ impl Engine {
         self.cfg.faults.stop_after_us.is_some_and(|t| now_us >= t)
     }
 
-    /// Bytes from the host arrived at `now_us`; `new_host` when they came from a host the
-    /// transport had not seen (the device then says hello unasked).
-    pub fn on_input(&mut self, now_us: u64, bytes: &[u8], new_host: bool) {
+    /// Bytes from the host arrived at `now_us`; `new_host` when they came from a sender
+    /// the transport is not answering yet. Returns whether they held a valid frame: only
+    /// then has a host spoken (DEVICE.md, "Who the device answers"), and only then may the
+    /// transport answer this sender from now on (a new one is then greeted with `Hello`).
+    pub fn on_input(&mut self, now_us: u64, bytes: &[u8], new_host: bool) -> bool {
         if self.stopped(now_us) {
-            return;
+            return false;
         }
-        if new_host {
-            self.greeted = false;
-        }
+        let mut valid = false;
         let mut msgs = [None; 16];
         let mut n = 0;
         let mut decoder = std::mem::take(&mut self.decoder);
@@ -238,6 +245,10 @@ impl Engine {
                         self.stats.dropped += 1;
                         continue;
                     }
+                    if !valid && new_host {
+                        self.greeted = false;
+                    }
+                    valid = true;
                     if n == msgs.len() {
                         // More frames in one read than a period can matter for: handle
                         // what we have, keep going.
@@ -256,6 +267,7 @@ impl Engine {
             self.greeted = true;
             self.send(now_us, &Message::Hello(self.hello()));
         }
+        valid
     }
 
     fn handle_all(&mut self, now_us: u64, msgs: &mut [Option<Message>]) {
@@ -300,7 +312,10 @@ impl Engine {
                     self.torque_nm = 0.0;
                 }
                 DeviceState::Enabled => {}
-                DeviceState::Fault(code) => self.send(now_us, &Message::Fault(Fault { code })),
+                DeviceState::Fault(code) => {
+                    self.last_fault_tx_us = now_us;
+                    self.send(now_us, &Message::Fault(Fault { code }));
+                }
             },
             Message::Disable => self.disarm(),
             // Device-to-host messages from a host: ignored.
@@ -314,11 +329,16 @@ impl Engine {
         self.clamped = false;
     }
 
-    fn fault(&mut self, now_us: u64, code: FaultCode) {
+    /// Enters fault; `announce` false loses the `Fault` frame (an injected loss), leaving
+    /// the repeat to tell the host.
+    fn fault(&mut self, now_us: u64, code: FaultCode, announce: bool) {
         self.state = DeviceState::Fault(code);
         self.torque_nm = 0.0;
         self.clamped = false;
-        self.send(now_us, &Message::Fault(Fault { code }));
+        self.last_fault_tx_us = now_us;
+        if announce {
+            self.send(now_us, &Message::Fault(Fault { code }));
+        }
     }
 
     /// One period at `now_us`: the watchdog and scheduled faults, a measurement of the
@@ -329,16 +349,25 @@ impl Engine {
             && now_us.saturating_sub(self.last_feed_us) > self.cfg.watchdog_us
         {
             self.stats.watchdog_trips += 1;
-            self.fault(now_us, FaultCode::WATCHDOG);
+            self.fault(now_us, FaultCode::WATCHDOG, true);
         }
         let fault_due = self.cfg.faults.fault_after_us.is_some_and(|t| now_us >= t);
         if fault_due && !self.injected {
             self.injected = true;
-            self.fault(now_us, self.cfg.faults.fault_code);
+            let announce = !self.cfg.faults.lose_fault_frame;
+            self.fault(now_us, self.cfg.faults.fault_code, announce);
         }
         let host_heard = self
             .last_host_us
             .is_some_and(|t| now_us.saturating_sub(t) <= self.cfg.host_timeout_us);
+        if let DeviceState::Fault(code) = self.state {
+            let repeat_due =
+                now_us.saturating_sub(self.last_fault_tx_us) >= u64::from(FAULT_REPEAT_MS) * 1000;
+            if host_heard && repeat_due {
+                self.last_fault_tx_us = now_us;
+                self.send(now_us, &Message::Fault(Fault { code }));
+            }
+        }
         if host_heard && !self.stopped(now_us) {
             let m = Message::Measurement(self.measure(now_us));
             self.send(now_us, &m);
@@ -543,6 +572,207 @@ mod tests {
         };
         assert_eq!(m.status, status::FAULT);
         assert_eq!(e.stats().watchdog_trips, 1);
+    }
+
+    #[test]
+    fn enable_restarts_the_watchdog_and_an_enable_while_enabled_feeds_nothing() {
+        let mut e = Engine::new(&presets::table1(), config());
+        e.on_input(0, &frame(&Message::HelloRequest), true);
+        // 900 ms with no feed at all while disabled, then Enable: the timeout counts from
+        // the Enable, not from the last feed before it.
+        e.on_input(900_000, &frame(&Message::Enable), false);
+        for t in (901_000..=950_000u64).step_by(1000) {
+            e.step(t);
+            assert_eq!(e.state(), DeviceState::Enabled, "t = {t} µs");
+        }
+        e.step(951_000);
+        assert_eq!(e.state(), DeviceState::Fault(FaultCode::WATCHDOG));
+
+        let mut e = enabled(config());
+        e.on_input(0, &command(0, 0.5), false);
+        // A second Enable is not a feed: the watchdog still counts from the command.
+        e.on_input(40_000, &frame(&Message::Enable), false);
+        for t in (1000..=50_000u64).step_by(1000) {
+            e.step(t);
+        }
+        assert_eq!(e.state(), DeviceState::Enabled);
+        assert_eq!(e.torque_nm(), 0.5, "a second Enable keeps the torque");
+        e.step(51_000);
+        assert_eq!(e.state(), DeviceState::Fault(FaultCode::WATCHDOG));
+    }
+
+    #[test]
+    fn stale_and_clamped_describe_the_period_the_measurement_closes() {
+        let mut e = enabled(config());
+        let status_at = |e: &mut Engine, t: u64| {
+            e.step(t);
+            match drain(e, t).pop() {
+                Some(Message::Measurement(m)) => m.status,
+                other => panic!("{other:?}"),
+            }
+        };
+        // Enabled, no command yet: zero torque held, STALE.
+        assert_eq!(status_at(&mut e, 1000), status::ENABLED | status::STALE);
+        e.on_input(1500, &command(1, 3.0), false);
+        assert_eq!(status_at(&mut e, 2000), status::ENABLED | status::CLAMPED);
+        // No command in the next period: the clamped torque is still the one held.
+        assert_eq!(
+            status_at(&mut e, 3000),
+            status::ENABLED | status::CLAMPED | status::STALE
+        );
+        // Two commands in one period: one measurement, the latest torque.
+        e.on_input(3200, &command(2, 3.0), false);
+        e.on_input(3400, &command(3, 1.0), false);
+        assert_eq!(status_at(&mut e, 4000), status::ENABLED);
+        assert_eq!(e.torque_nm(), 1.0);
+    }
+
+    #[test]
+    fn seq_and_the_device_clock_run_on_through_hello_requests_and_states() {
+        let mut e = Engine::new(&presets::table1(), config());
+        e.on_input(0, &frame(&Message::HelloRequest), true);
+        let mut seen = Vec::new();
+        let mut t = 0;
+        let mut measure = |e: &mut Engine, t: &mut u64| {
+            *t += 1000;
+            e.step(*t);
+            for m in drain(e, *t) {
+                if let Message::Measurement(m) = m {
+                    seen.push((m.seq, m.device_time_us));
+                }
+            }
+        };
+        for msg in [
+            Message::Enable,
+            Message::Disable,
+            Message::HelloRequest,
+            Message::Enable,
+            Message::HelloRequest,
+        ] {
+            measure(&mut e, &mut t);
+            e.on_input(t + 500, &frame(&msg), false);
+            measure(&mut e, &mut t);
+        }
+        let seqs: Vec<u32> = seen.iter().map(|s| s.0).collect();
+        assert_eq!(seqs, (0..10).collect::<Vec<_>>(), "no reset, no skip");
+        assert!(
+            seen.windows(2).all(|w| w[1].1 == w[0].1 + 1000),
+            "the clock is the device's, untouched by the host: {seen:?}"
+        );
+    }
+
+    #[test]
+    fn garbage_from_another_sender_is_not_a_host() {
+        let mut e = Engine::new(&presets::table1(), config());
+        let heartbeat = frame(&Message::Heartbeat(Heartbeat { seq: 1 }));
+        assert!(e.on_input(0, &heartbeat, true), "a valid frame: answer it");
+        drain(&mut e, 0);
+        // A datagram from elsewhere that fails every check: not answered, not greeted,
+        // and the transport keeps answering the host.
+        let mut bad = frame(&Message::HelloRequest);
+        bad[2] ^= 0x10;
+        let mut garbage = bad.clone();
+        garbage.extend_from_slice(&[0x00, 0x17, 0x2a, 0x00]);
+        assert!(!e.on_input(500_000, &garbage, true));
+        assert!(drain(&mut e, 500_000).is_empty(), "no Hello to a stranger");
+        assert_eq!(e.stats().decode_errors, 2);
+        // Nor does garbage keep the stream alive: 1 s after the host's last valid frame
+        // the measurements stop, whatever else arrived.
+        e.on_input(900_000, &bad, false);
+        e.step(1_000_000);
+        assert_eq!(
+            drain(&mut e, 1_000_000).len(),
+            1,
+            "heard 1 s ago: still streams"
+        );
+        e.step(1_001_000);
+        assert!(drain(&mut e, 1_001_000).is_empty(), "host timeout");
+        // One valid frame among garbage from a new sender: it is a host, and greeted.
+        let mut mixed = bad;
+        mixed.extend_from_slice(&heartbeat);
+        assert!(e.on_input(1_002_000, &mixed, true));
+        assert_eq!(
+            drain(&mut e, 1_002_000),
+            vec![
+                Message::Heartbeat(Heartbeat { seq: 1 }),
+                Message::Hello(e.hello())
+            ]
+        );
+    }
+
+    #[test]
+    fn in_fault_the_fault_is_sent_again_every_repeat_interval_until_cleared() {
+        let mut e = enabled(config());
+        let faults_until = |e: &mut Engine, from: u64, to: u64| {
+            let mut at = Vec::new();
+            for t in (from..=to).step_by(1000) {
+                if t % 10_000 == 0 {
+                    // The host keeps the stream alive with heartbeats.
+                    e.on_input(t, &frame(&Message::Heartbeat(Heartbeat { seq: 0 })), false);
+                }
+                e.step(t);
+                for m in drain(e, t) {
+                    if let Message::Fault(f) = m {
+                        at.push((t, f.code));
+                    }
+                }
+            }
+            at
+        };
+        // Silence trips the watchdog at 51 ms; the heartbeats after do not clear a fault.
+        for t in (1000..=51_000u64).step_by(1000) {
+            e.step(t);
+        }
+        assert_eq!(e.state(), DeviceState::Fault(FaultCode::WATCHDOG));
+        drain(&mut e, 51_000);
+        let repeats = faults_until(&mut e, 52_000, 400_000);
+        let w = FaultCode::WATCHDOG;
+        assert_eq!(
+            repeats,
+            vec![(151_000, w), (251_000, w), (351_000, w)],
+            "every {FAULT_REPEAT_MS} ms after the first"
+        );
+        // An Enable refused in fault answers at once and restarts the interval.
+        e.on_input(380_000, &frame(&Message::Enable), false);
+        assert_eq!(
+            drain(&mut e, 380_000),
+            vec![Message::Fault(Fault { code: w })]
+        );
+        assert_eq!(faults_until(&mut e, 381_000, 480_000), vec![(480_000, w)]);
+        e.on_input(481_000, &frame(&Message::Disable), false);
+        assert!(faults_until(&mut e, 482_000, 900_000).is_empty(), "cleared");
+    }
+
+    #[test]
+    fn a_lost_fault_frame_leaves_the_status_and_the_repeat_to_tell_the_host() {
+        let mut e = enabled(EngineConfig {
+            faults: FaultInjection {
+                fault_after_us: Some(10_000),
+                fault_code: FaultCode(7),
+                lose_fault_frame: true,
+                ..FaultInjection::default()
+            },
+            ..config()
+        });
+        let mut out = Vec::new();
+        for t in (1000..=120_000u64).step_by(1000) {
+            e.on_input(t, &command(t / 1000, 0.1), false);
+            e.step(t);
+            out.extend(drain(&mut e, t).into_iter().map(|m| (t, m)));
+        }
+        let first_fault_status = out.iter().find_map(|(t, m)| match m {
+            Message::Measurement(m) if m.status & status::FAULT != 0 => Some(*t),
+            _ => None,
+        });
+        assert_eq!(first_fault_status, Some(10_000));
+        let faults: Vec<_> = out
+            .iter()
+            .filter(|(_, m)| matches!(m, Message::Fault(_)))
+            .collect();
+        assert_eq!(
+            faults,
+            vec![&(110_000, Message::Fault(Fault { code: FaultCode(7) }))]
+        );
     }
 
     #[test]

@@ -5,8 +5,11 @@
 //! The decisions (state machine, watchdog, plant, quantization, injected faults) live in
 //! [`engine`], which never touches a socket or a clock. This module is the thin I/O layer:
 //! a receiver thread blocks on the transport and hands bytes over a channel, and the
-//! pacing thread steps the engine on an absolute 1 kHz deadline grid (sleep to just
-//! before the deadline, then spin), never catching up missed periods (hardware does not).
+//! pacing thread steps the engine on an absolute deadline grid of its period (1/ts, the
+//! rate its `Hello` announces; sleep to just before the deadline, then spin), never
+//! catching up missed periods (hardware does not). Over UDP the engine decides whether a
+//! datagram came from a host (it held a valid frame); the port only remembers the address
+//! to answer.
 //!
 //! Unlike a rig, the emulated pendulum is held at the maneuver's initial state until the
 //! first `Enable`, and a `HelloRequest` puts it back there: each session starts where its
@@ -22,15 +25,13 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use pendulab_protocol::device::FaultCode;
+use pendulab_protocol::device::{FaultCode, HOST_TIMEOUT_MS, WATCHDOG_TIMEOUT_MS};
 
 use crate::args::{ConfigArgs, EmulateArgs};
 use crate::config::{self, Overrides};
 use crate::CliError;
 use engine::{Engine, EngineConfig, FaultInjection};
 
-/// A measurement stream stops when no host spoke for this long.
-const HOST_TIMEOUT_US: u64 = 1_000_000;
 /// The pacer sleeps until this long before a deadline, then spins.
 const SPIN: Duration = Duration::from_micros(200);
 /// The receiver's blocking read wakes this often to see whether to stop.
@@ -90,12 +91,32 @@ pub fn configure(
             args.noise_std
         )));
     }
-    if args.watchdog_ms == 0 {
-        return Err(CliError::usage("--watchdog-ms must be > 0"));
-    }
-    let Some(fault_code) = FaultCode::from_name(&args.fault_code) else {
+    if !WATCHDOG_TIMEOUT_MS.contains(&args.watchdog_ms) {
         return Err(CliError::usage(format!(
-            "--fault-code '{}': expected watchdog, overcurrent, limit or internal",
+            "--watchdog-ms must be within {}..={} (DEVICE.md), got {}",
+            WATCHDOG_TIMEOUT_MS.start(),
+            WATCHDOG_TIMEOUT_MS.end(),
+            args.watchdog_ms
+        )));
+    }
+    // The device measures at max_rate_hz, a whole number of Hz in a u16 (DEVICE.md,
+    // "The measurement period"): a period that is not 1/N s would make its Hello lie.
+    let rate_hz = 1.0 / run.loop_.ts;
+    if !(rate_hz.round() >= 1.0
+        && rate_hz.round() <= f64::from(u16::MAX)
+        && (rate_hz - rate_hz.round()).abs() <= 1e-6 * rate_hz)
+    {
+        return Err(CliError::usage(format!(
+            "ts = {} s: the emulated device measures at a whole number of Hz up to {} \
+             (ts = 1/N s), not {rate_hz} Hz",
+            run.loop_.ts,
+            u16::MAX
+        )));
+    }
+    let Some(fault_code) = FaultCode::parse(&args.fault_code) else {
+        return Err(CliError::usage(format!(
+            "--fault-code '{}': expected watchdog, overcurrent, limit, internal or a \
+             number 1..=65535",
             args.fault_code
         )));
     };
@@ -108,14 +129,15 @@ pub fn configure(
         stop_after_us: opt_s("--stop-after-s", args.stop_after_s)?,
         fault_after_us: opt_s("--fault-after-s", args.fault_after_s)?,
         fault_code,
+        lose_fault_frame: args.lose_fault_frame,
     };
     opt_s("--duration-s", args.duration_s)?;
     let cfg = EngineConfig {
         counts_per_rev: [args.counts_per_rev; 2],
         torque_limit_nm,
         noise_std_rad: args.noise_std,
-        watchdog_us: args.watchdog_ms * 1000,
-        host_timeout_us: HOST_TIMEOUT_US,
+        watchdog_us: u64::from(args.watchdog_ms) * 1000,
+        host_timeout_us: u64::from(HOST_TIMEOUT_MS) * 1000,
         device_id: args.device_id,
         seed: args.seed,
         faults,
@@ -275,8 +297,10 @@ fn pace(
             return Ok((engine.stats(), misses, now.duration_since(start)));
         }
         while let Ok((bytes, from)) = rx.try_recv() {
-            let new_host = port.note_sender(from);
-            engine.on_input(us(Instant::now()), &bytes, new_host);
+            let new_host = port.is_new_sender(from);
+            if engine.on_input(us(Instant::now()), &bytes, new_host) {
+                port.answer(from);
+            }
         }
         let now = Instant::now();
         if now >= deadline {
@@ -309,17 +333,23 @@ fn pace(
 }
 
 impl Port {
-    /// Records who sent the latest bytes; true when it is a new host.
-    fn note_sender(&mut self, from: Option<SocketAddr>) -> bool {
+    /// Whether bytes from `from` come from someone other than the host answered now.
+    fn is_new_sender(&self, from: Option<SocketAddr>) -> bool {
+        match self {
+            Port::Udp { peer, .. } => from.is_some() && *peer != from,
+            Port::Pty { heard, .. } => !heard,
+        }
+    }
+
+    /// Answers `from` from now on: its bytes held a valid frame.
+    fn answer(&mut self, from: Option<SocketAddr>) {
         match self {
             Port::Udp { peer, .. } => {
-                let new = from.is_some() && *peer != from;
                 if from.is_some() {
                     *peer = from;
                 }
-                new
             }
-            Port::Pty { heard, .. } => !std::mem::replace(heard, true),
+            Port::Pty { heard, .. } => *heard = true,
         }
     }
 
@@ -385,7 +415,52 @@ mod tests {
         assert_eq!(cfg.faults.delay_us, 1500);
         assert_eq!(cfg.faults.stop_after_us, Some(2_000_000));
         assert_eq!(cfg.faults.fault_code, FaultCode::LIMIT);
+        assert!(!cfg.faults.lose_fault_frame);
         assert_eq!(cfg.torque_limit_nm, 5.0);
+        assert_eq!(cfg.watchdog_us, 20_000);
+        assert_eq!(cfg.host_timeout_us, 1_000_000);
+    }
+
+    #[test]
+    fn the_watchdog_defaults_to_50_ms_within_the_range_devices_must_keep() {
+        let (_, cfg) = configure(&args(&["--pty"])).unwrap();
+        assert_eq!(cfg.watchdog_us, 50_000);
+        for ms in ["20", "250"] {
+            let (_, cfg) = configure(&args(&["--pty", "--watchdog-ms", ms])).unwrap();
+            assert_eq!(cfg.watchdog_us, ms.parse::<u64>().unwrap() * 1000);
+        }
+        for ms in ["19", "251", "0"] {
+            let e = configure(&args(&["--pty", "--watchdog-ms", ms])).unwrap_err();
+            assert!(e.to_string().contains("within 20..=250"), "{ms}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_measurement_rate_is_a_whole_number_of_hz_the_hello_can_carry() {
+        for (ts, hz) in [("0.001", 1000), ("0.002", 500), ("0.0005", 2000)] {
+            let (run, cfg) = configure(&args(&["--pty", "--set", &format!("ts={ts}")])).unwrap();
+            let e = engine::Engine::new(&run, cfg);
+            assert_eq!(e.hello().max_rate_hz, hz, "ts {ts}");
+            assert_eq!(e.period_us() * u64::from(hz), 1_000_000, "ts {ts}");
+        }
+        // 3333.3 Hz has no Hello; 100 kHz does not fit in its u16.
+        for ts in ["0.0003", "0.00001"] {
+            let e = configure(&args(&["--pty", "--set", &format!("ts={ts}")])).unwrap_err();
+            assert!(e.to_string().contains("whole number of Hz"), "{ts}: {e}");
+        }
+    }
+
+    #[test]
+    fn an_unnamed_fault_code_is_injected_by_number() {
+        let (_, cfg) =
+            configure(&args(&["--pty", "--fault-code", "7", "--lose-fault-frame"])).unwrap();
+        assert_eq!(cfg.faults.fault_code, FaultCode(7));
+        assert_eq!(cfg.faults.fault_code.to_string(), "code 7");
+        assert!(cfg.faults.lose_fault_frame);
+        for bad in ["0", "65536", "code"] {
+            let e = configure(&args(&["--pty", "--fault-code", bad])).unwrap_err();
+            assert!(e.to_string().contains("--fault-code"), "{bad}: {e}");
+        }
     }
 
     #[test]

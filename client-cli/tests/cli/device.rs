@@ -8,7 +8,7 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 use pendulab_lab::device::{Calibration, DeviceLink, DeviceUrl, LinkOptions, LinkState};
-use pendulab_protocol::device::{status, FaultCode};
+use pendulab_protocol::device::{self, status, FaultCode, Message};
 
 const WAIT: Duration = Duration::from_secs(10);
 
@@ -216,6 +216,92 @@ fn emulator_injected_fault_and_pulled_cable_reach_the_host() {
         .expect("the link is lost once the device stops");
     // The device stops at 1 s; the link notices after lost_after (200 ms).
     assert!(t0.elapsed() >= Duration::from_millis(300), "{s:?}");
+}
+
+#[test]
+fn garbage_from_another_address_neither_steals_the_stream_nor_gets_an_answer() {
+    let emu = Emulator::start(&["--udp", "127.0.0.1:0"]);
+    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    up(&link);
+    let addr = emu.address.strip_prefix("udp: ").unwrap().to_string();
+    let stranger = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    stranger
+        .set_read_timeout(Some(Duration::from_millis(300)))
+        .unwrap();
+    // Frames that fail their checks: a HelloRequest with a flipped payload bit, a
+    // truncated one, bytes that are not COBS.
+    let (mut bad, n) = device::encode_array(&Message::HelloRequest);
+    bad[2] ^= 0x10;
+    for garbage in [&bad[..n], &bad[..n - 3], &[0x00, 0x09, 0x01, 0x00][..]] {
+        stranger.send_to(garbage, &addr).unwrap();
+    }
+    let mut buf = [0u8; 128];
+    assert!(
+        stranger.recv(&mut buf).is_err(),
+        "the emulator answered a sender with no valid frame"
+    );
+    // The host's stream went on throughout.
+    let before = link.stats().measurements_rx;
+    thread::sleep(Duration::from_millis(200));
+    assert!(
+        link.stats().measurements_rx > before + 50,
+        "{:?}",
+        link.stats()
+    );
+    assert_eq!(link.status().state, LinkState::Up);
+    // One valid frame, and the stranger is the host now (UDP has no other notion of one).
+    let (hb, n) = device::encode_array(&Message::Heartbeat(device::Heartbeat { seq: 9 }));
+    stranger.send_to(&hb[..n], &addr).unwrap();
+    let n = stranger.recv(&mut buf).expect("a valid frame is answered");
+    assert!(device::decode(&buf[..n]).is_ok());
+}
+
+#[test]
+fn an_unnamed_fault_code_reaches_the_host_as_code_n() {
+    let emu = Emulator::start(&[
+        "--udp",
+        "127.0.0.1:0",
+        "--fault-after-s",
+        "0.3",
+        "--fault-code",
+        "7",
+    ]);
+    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    up(&link);
+    let s = link
+        .wait_for(WAIT, |s| s.fault.is_some())
+        .expect("the injected fault");
+    let code = s.fault.unwrap().code;
+    assert_eq!(code, FaultCode(7));
+    assert_eq!(code.to_string(), "code 7");
+}
+
+#[test]
+fn a_lost_fault_frame_is_repeated_while_the_device_stays_in_fault() {
+    let emu = Emulator::start(&[
+        "--udp",
+        "127.0.0.1:0",
+        "--fault-after-s",
+        "0.3",
+        "--fault-code",
+        "limit",
+        "--lose-fault-frame",
+    ]);
+    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    up(&link);
+    status_until(&link, |s| s & status::FAULT != 0);
+    let seen = Instant::now();
+    // The host sends no Enable, so only a repeat can carry the code.
+    let s = link
+        .wait_for(WAIT, |s| s.fault.is_some())
+        .expect("the repeat brings the code");
+    assert_eq!(s.fault.unwrap().code, FaultCode::LIMIT);
+    // Within one repeat interval of the status (100 ms), plus a loaded host's delays.
+    assert!(
+        seen.elapsed() < Duration::from_secs(2),
+        "{:?}",
+        seen.elapsed()
+    );
 }
 
 #[test]
