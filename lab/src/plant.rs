@@ -1,6 +1,7 @@
 //! Which plant a session drives. Sessions hold a `Box<dyn Plant>` and never know which.
 
 use pendulab_control::plant::{Plant, SimPlant};
+use pendulab_protocol::device::{HOST_FEED_INTERVAL_MS, WATCHDOG_TIMEOUT_MS};
 use pendulab_protocol::rig::PlantSpec;
 use pendulab_protocol::{RunConfig, ValidationErrors};
 
@@ -92,7 +93,9 @@ impl PlantKind {
     }
 
     /// What this plant asks of a configuration beyond its own validation: a rig has no
-    /// true state (the EKF is the velocity estimate), and runs in real time.
+    /// true state (the EKF is the velocity estimate), runs in real time, and is commanded
+    /// at least every host feed interval (DEVICE.md): while a run streams commands they
+    /// alone feed the device's watchdog, whose timeout may be as short as twice that.
     pub fn check(&self, cfg: &RunConfig, real_time_factor: f64) -> Result<(), LabError> {
         if let PlantKind::Device(_) = self {
             let mut e = ValidationErrors::new();
@@ -112,6 +115,18 @@ impl PlantKind {
                 e.push(
                     "real_time_factor",
                     "must be 1 for a device session: a rig runs in real time",
+                );
+            }
+            let feed_s = f64::from(HOST_FEED_INTERVAL_MS) / 1e3;
+            if cfg.loop_.ts > feed_s + 1e-12 {
+                e.push(
+                    "loop.ts",
+                    format!(
+                        "must be at most {feed_s} s for a device session: each period's \
+                         command feeds the device's watchdog, which may trip after {} ms \
+                         (DEVICE.md)",
+                        WATCHDOG_TIMEOUT_MS.start()
+                    ),
                 );
             }
             e.into_result()?;
@@ -177,5 +192,20 @@ mod tests {
         assert_eq!(e.errors[0].field, "controller");
         assert!(e.errors[0].message.contains("no true state"));
         PlantKind::Simulated.check(&cfg, 2.0).unwrap();
+    }
+
+    #[test]
+    fn a_rig_is_commanded_at_least_every_host_feed_interval() {
+        let mut cfg = pendulab_protocol::presets::table1();
+        let rig = PlantKind::Device("d1".into());
+        cfg.loop_.ts = 0.01;
+        rig.check(&cfg, 1.0).unwrap();
+        cfg.loop_.ts = 0.02;
+        let LabError::Invalid(e) = rig.check(&cfg, 1.0).unwrap_err() else {
+            panic!("not a validation error")
+        };
+        assert_eq!(e.errors[0].field, "loop.ts");
+        assert!(e.errors[0].message.contains("at most 0.01 s"), "{e:?}");
+        PlantKind::Simulated.check(&cfg, 1.0).unwrap();
     }
 }

@@ -128,6 +128,7 @@ mod tests {
     #![allow(clippy::unwrap_used)]
 
     use super::*;
+    use std::collections::HashMap;
     use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
     fn hello(cpr: [u32; 2]) -> Hello {
@@ -188,6 +189,60 @@ mod tests {
             ..cal
         };
         assert_eq!(flipped.torque_to_device(0.25), -0.25);
+    }
+
+    /// DEVICE.md's `calibration-example NAME` blocks: `key: a b` lines.
+    fn device_md_examples() -> Vec<(String, HashMap<String, [f64; 2]>)> {
+        const DEVICE_MD: &str = include_str!("../../../protocol/DEVICE.md");
+        let tag = "```calibration-example ";
+        DEVICE_MD
+            .split(tag)
+            .skip(1)
+            .map(|block| {
+                let (name, rest) = block.split_once('\n').unwrap();
+                let body = &rest[..rest.find("```").unwrap()];
+                let fields = body
+                    .lines()
+                    .map(|l| {
+                        let (key, values) = l.split_once(':').unwrap();
+                        let v: Vec<f64> = values
+                            .split_whitespace()
+                            .map(|x| x.parse().unwrap())
+                            .collect();
+                        (key.to_string(), [v[0], v[1]])
+                    })
+                    .collect();
+                (name.to_string(), fields)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn device_md_calibration_examples_are_what_the_host_computes() {
+        let examples = device_md_examples();
+        assert!(examples.len() >= 5, "{examples:?}");
+        for (name, f) in examples {
+            let cpr = f["counts_per_rev"];
+            let mut cal = Calibration::from_hello(&hello([cpr[0] as u32, cpr[1] as u32]));
+            for (i, joint) in cal.joints.iter_mut().enumerate() {
+                joint.offset_rad = f["offset_rad"][i];
+                joint.sign = f["sign"][i];
+            }
+            cal.validate().unwrap();
+            let counts = f["counts"].map(|c| c as i32);
+            let got = cal.angles_rad(counts);
+            let want = f["angles_rad"];
+            for (g, w) in got.iter().zip(want) {
+                // The document prints 10 decimals.
+                assert!((g - w).abs() < 1e-9, "{name}: {got:?} vs {want:?}");
+            }
+        }
+        // Its defaults are the host's: a Hello and nothing else.
+        let d = Calibration::from_hello(&hello([4096, 4096]));
+        assert_eq!(d.joints.map(|j| (j.offset_rad, j.sign)), [(0.0, 1.0); 2]);
+        assert!(d.theta2_relative);
+        assert_eq!((d.torque_sign, d.torque_limit_nm), (1.0, 2.0));
+        assert_eq!(d.angles_rad([-1024, 0]), [-FRAC_PI_2; 2], "hanging");
     }
 
     #[test]

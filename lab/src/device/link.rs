@@ -4,28 +4,42 @@
 //! The hot path, written where it lives: the loop calls [`DeviceLink::latest`] (a seqlock
 //! read) and [`DeviceLink::send_command`] (a seqlock write and an unpark: one futex wake
 //! when the writer sleeps). Neither takes a lock, allocates or waits for I/O; every read
-//! and write of the transport happens on the link's own threads. Everything else (state, Hello, Fault) sits behind a mutex that the
-//! loop never touches.
+//! and write of the transport happens on the link's own threads. Everything else (state,
+//! Hello, Fault) sits behind a mutex that the loop never touches.
+//!
+//! A `Disable` is held back while the device reports `FAULT` in its status but its `Fault`
+//! frame has not arrived: `Disable` clears the fault, and with it the device's repeats of
+//! the code (DEVICE.md, "A lost Fault"). The device already holds zero torque in fault, so
+//! the wait costs nothing; it ends when the code arrives or after [`FAULT_CODE_WAIT`], and
+//! any later control message sends the held `Disable` first, so it never lands after a
+//! new session's `HelloRequest` or `Enable`.
 
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{mpsc, Arc, Condvar, Mutex, MutexGuard};
+use std::sync::{mpsc, Arc, Condvar, Mutex, MutexGuard, OnceLock};
 use std::thread::{self, JoinHandle, Thread};
 use std::time::{Duration, Instant};
 
 use pendulab_protocol::device::{
-    self, Command, DeviceCodecError, Fault, FrameDecoder, Heartbeat, Hello, Measurement, Message,
+    self, status, Command, DeviceCodecError, Fault, FrameDecoder, Heartbeat, Hello, Measurement,
+    Message, FAULT_REPEAT_MS, HOST_FEED_INTERVAL_MS,
 };
 
 use super::slot::SeqSlot;
 use super::url::DeviceUrl;
 
-/// Timings of a link; the defaults suit a 1 kHz loop and a 50 ms device watchdog.
+/// How long a `Disable` waits for the code of a fault the device reports only in its status:
+/// two and a half of the device's repeat intervals, so that one lost repeat leaves another.
+pub const FAULT_CODE_WAIT: Duration = Duration::from_millis(FAULT_REPEAT_MS as u64 * 5 / 2);
+
+/// Timings of a link; the defaults suit a 1 kHz loop and any watchdog timeout DEVICE.md
+/// allows.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkOptions {
     /// A heartbeat goes out when nothing else was sent for this long (feeds the device's
-    /// watchdog while no session streams commands).
+    /// watchdog while no session streams commands); at most DEVICE.md's host feed
+    /// interval, half the shortest watchdog timeout a device may have.
     pub heartbeat_interval: Duration,
     /// While no `Hello` has arrived, a `HelloRequest` is repeated this often.
     pub hello_retry: Duration,
@@ -38,7 +52,7 @@ pub struct LinkOptions {
 impl Default for LinkOptions {
     fn default() -> Self {
         Self {
-            heartbeat_interval: Duration::from_millis(10),
+            heartbeat_interval: Duration::from_millis(u64::from(HOST_FEED_INTERVAL_MS)),
             hello_retry: Duration::from_millis(100),
             lost_after: Duration::from_millis(200),
             read_timeout: Duration::from_millis(5),
@@ -74,7 +88,8 @@ pub struct LinkStatus {
     pub state: LinkState,
     /// The device's latest `Hello`.
     pub hello: Option<Hello>,
-    /// The device's latest `Fault` (kept until the next `enable`).
+    /// The device's latest `Fault` (kept until the next `enable`); it may arrive after the
+    /// status bit that ended a run, when the first `Fault` frame was lost.
     pub fault: Option<Fault>,
     /// When the reader decoded that fault (wall time, for the API).
     pub fault_at: Option<std::time::SystemTime>,
@@ -232,6 +247,8 @@ struct Shared {
     status: Mutex<LinkStatus>,
     /// Notified on every status change.
     changed: Condvar,
+    /// The writer thread, for the reader to wake when a held `Disable` may go.
+    writer: OnceLock<Thread>,
 }
 
 #[derive(Default)]
@@ -370,6 +387,7 @@ impl DeviceLink {
                 hellos: 0,
             }),
             changed: Condvar::new(),
+            writer: OnceLock::new(),
         });
         let (control, control_rx) = mpsc::channel();
         let spawn = |name: &str, f: Box<dyn FnOnce() + Send>| {
@@ -384,6 +402,8 @@ impl DeviceLink {
             Box::new(move || writer_loop(&s, writer_transport, control_rx)),
         )?;
         let writer_thread = writer.thread().clone();
+        // Set once, here, before the reader starts.
+        let _ = shared.writer.set(writer_thread.clone());
         let s = shared.clone();
         let reader = match spawn(
             "device-reader",
@@ -447,7 +467,9 @@ impl DeviceLink {
         self.control_message(Message::Enable)
     }
 
-    /// Asks the device to zero torque and disarm.
+    /// Asks the device to zero torque and disarm. While the device reports `FAULT` without
+    /// its code, the `Disable` waits for the code (at most [`FAULT_CODE_WAIT`]; see the
+    /// module's docs).
     pub fn disable(&self) -> Result<(), DeviceError> {
         self.shared.enabled.store(false, Ordering::Release);
         self.control_message(Message::Disable)
@@ -679,16 +701,23 @@ fn on_message(shared: &Shared, msg: Message, now: Instant, st: &mut ReaderState)
             });
         }
         Message::Fault(f) => {
-            tracing::warn!(code = %f.code, "device fault");
             shared.enabled.store(false, Ordering::Release);
+            let mut first = false;
             shared.update(|s| {
-                // The first report of a fault dates it; a repeat (an Enable refused in
-                // fault) does not.
+                // The first report of a fault dates it; a repeat (every FAULT_REPEAT_MS in
+                // fault, or an Enable refused) does not.
                 if s.fault != Some(f) {
+                    first = true;
                     s.fault_at = Some(std::time::SystemTime::now());
                 }
                 s.fault = Some(f);
             });
+            if first {
+                tracing::warn!(code = %f.code, "device fault");
+            }
+            if let Some(w) = shared.writer.get() {
+                w.unpark();
+            }
         }
         Message::Heartbeat(h) => {
             if let Some((_, [seq, sent_ns])) = shared.heartbeat_sent.read() {
@@ -741,6 +770,8 @@ fn writer_loop(shared: &Shared, mut t: Transport, control: mpsc::Receiver<Messag
     let mut commanding = false;
     let mut last_tx = Instant::now();
     let mut last_hello_request = Instant::now();
+    // A Disable waiting for a fault's code, until this deadline (see the module's docs).
+    let mut held_disable: Option<Instant> = None;
     if !send(shared, &mut t, &Message::HelloRequest) {
         return;
     }
@@ -751,11 +782,28 @@ fn writer_loop(shared: &Shared, mut t: Transport, control: mpsc::Receiver<Messag
         }
         let mut ok = true;
         while let Ok(msg) = control.try_recv() {
+            if msg == Message::Disable {
+                if held_disable.is_none() && fault_code_missing(shared) {
+                    held_disable = Some(Instant::now() + FAULT_CODE_WAIT);
+                }
+                if held_disable.is_some() {
+                    continue;
+                }
+            } else if held_disable.take().is_some() {
+                ok &= send(shared, &mut t, &Message::Disable);
+            }
             if msg == Message::Enable {
                 commanding = false;
             }
             ok &= send(shared, &mut t, &msg);
             last_tx = Instant::now();
+        }
+        if let Some(deadline) = held_disable {
+            if Instant::now() >= deadline || !fault_code_missing(shared) {
+                held_disable = None;
+                ok &= send(shared, &mut t, &Message::Disable);
+                last_tx = Instant::now();
+            }
         }
         if let Some((v, [k, bits])) = shared.command.read() {
             if v != command_version {
@@ -808,6 +856,19 @@ fn writer_loop(shared: &Shared, mut t: Transport, control: mpsc::Receiver<Messag
         if asking {
             wake = wake.min(last_hello_request + o.hello_retry);
         }
+        if let Some(deadline) = held_disable {
+            wake = wake.min(deadline);
+        }
         thread::park_timeout(wake.saturating_duration_since(Instant::now()));
     }
+}
+
+/// The latest measurement says `FAULT` but no `Fault` frame has told the code since the
+/// last `enable`.
+fn fault_code_missing(shared: &Shared) -> bool {
+    let faulted = shared
+        .measurement
+        .read()
+        .is_some_and(|(_, w)| (w[0] >> 32) as u16 & status::FAULT != 0);
+    faulted && shared.status().fault.is_none()
 }

@@ -22,6 +22,7 @@ pub mod url;
 pub use calibration::{Calibration, CalibrationError, JointCalibration};
 pub use link::{
     DeviceError, DeviceLink, LinkOptions, LinkState, LinkStats, LinkStatus, StampedMeasurement,
+    FAULT_CODE_WAIT,
 };
 pub use plant::{DevicePlant, DevicePlantOptions};
 pub use url::{DeviceUrl, DeviceUrlError};

@@ -1,12 +1,13 @@
 //! [`DevicePlant`]: a rig behind a [`DeviceLink`] as the loop's [`Plant`].
 //!
 //! The hot path, written where it lives: [`Plant::measure`] is a seqlock read of the
-//! latest measurement, two `Instant` comparisons and a few relaxed atomic loads (CRC
-//! counter, last frame time); [`Plant::apply`] is a seqlock write and an unpark. Neither
-//! takes a lock, allocates or waits; the status mutex is read only once a measurement
-//! carries the `FAULT` flag, and then the run ends anyway. Every fault is an error the
-//! loop turns into an end with zero torque and a `Disable` ([`Plant::disarm`]): a stale
-//! measurement, a silent link, a CRC burst or the device's own fault is never a hang.
+//! latest measurement, two `Instant` comparisons, two status bits and a few relaxed atomic
+//! loads (CRC counter, last frame time); [`Plant::apply`] is a seqlock write and an
+//! unpark. Neither takes a lock, allocates or waits; the status mutex is read only once a
+//! measurement carries the `FAULT` flag, and then the run ends anyway. Every fault is an
+//! error the loop turns into an end with zero torque and a `Disable` ([`Plant::disarm`]):
+//! a stale measurement, a silent link, a CRC burst, the device's own fault (with or
+//! without its code) or a device that is no longer enabled is never a hang.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -19,6 +20,12 @@ use super::{Calibration, DeviceLink, StampedMeasurement};
 
 /// The window over which CRC errors count as one burst.
 pub const CRC_WINDOW: Duration = Duration::from_millis(100);
+
+/// The fault a run ends with when the status says `FAULT` and no `Fault` frame told why.
+pub const CODE_NOT_RECEIVED: &str = "code not received";
+
+/// The fault a run ends with when a measurement during it is not `ENABLED`.
+pub const NOT_ENABLED: &str = "not enabled (the device restarted or was disabled)";
 
 /// What a device plant needs besides its link.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -154,14 +161,21 @@ impl Plant for DevicePlant {
             });
         };
         if meas.status & status::FAULT != 0 {
-            // The status mutex, only now: the run ends with this error.
+            // The status mutex, only now: the run ends with this error. Without the code
+            // the run still ends now; the link holds its Disable until the device's repeat
+            // brings the code to the device's record (DEVICE.md, "A lost Fault").
             let why = self
                 .link
                 .status()
                 .fault
                 .map(|f| f.code.to_string())
-                .unwrap_or_else(|| "reported in its status".into());
+                .unwrap_or_else(|| CODE_NOT_RECEIVED.into());
             return Err(PlantError::Refused(why));
+        }
+        if meas.status & status::ENABLED == 0 {
+            // Disarmed without a fault while the run drives it: a device that restarted
+            // (power-up is disabled) or another host's Disable. Its torque is zero now.
+            return Err(PlantError::Refused(NOT_ENABLED.into()));
         }
         if self.last_seq == Some(meas.seq) {
             self.held.fetch_add(1, Ordering::Relaxed);

@@ -11,7 +11,8 @@ use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
 use pendulab_protocol::device::{
-    encode_array, Fault, FaultCode, FrameDecoder, Hello, Measurement, Message,
+    encode_array, status, Fault, FaultCode, FrameDecoder, Hello, Measurement, Message,
+    FAULT_REPEAT_MS,
 };
 
 use super::*;
@@ -62,6 +63,23 @@ impl End {
 #[derive(Default)]
 struct DevState {
     received: Vec<(Instant, Message)>,
+    /// When each `Fault` frame went out.
+    faults_sent: Vec<Instant>,
+    /// A fault to enter at the next period.
+    trip: Option<Trip>,
+    /// Act as a board that just powered up: disabled, seq from 0, no fault.
+    restart: bool,
+}
+
+/// How the test device enters a fault.
+#[derive(Clone, Copy)]
+struct Trip {
+    code: FaultCode,
+    /// The `Fault` frame at entry goes out (false: lost on the way).
+    announce: bool,
+    /// `Fault` again every FAULT_REPEAT_MS while in fault, as DEVICE.md 1.1 asks (false:
+    /// a 1.0 device).
+    repeat: bool,
 }
 
 struct DevShared {
@@ -72,12 +90,11 @@ struct DevShared {
     silent: AtomicBool,
     /// Flip a bit of the next measurement frame.
     corrupt_next: AtomicBool,
-    /// Send a watchdog fault at the next period.
-    fault_next: AtomicBool,
 }
 
-/// A device that answers HelloRequest and Heartbeat, streams a measurement every ms with
-/// counts [seq, -seq], and records everything it receives.
+/// A device that answers HelloRequest and Heartbeat, follows Enable, Disable and faults as
+/// DEVICE.md's state machine does (status bits, `Fault` answers), streams a measurement
+/// every ms with counts [seq, -seq], and records everything it receives.
 struct TestDevice {
     shared: Arc<DevShared>,
     thread: Option<JoinHandle<()>>,
@@ -91,15 +108,22 @@ impl TestDevice {
             stop: AtomicBool::new(false),
             silent: AtomicBool::new(false),
             corrupt_next: AtomicBool::new(false),
-            fault_next: AtomicBool::new(false),
         });
         let s = shared.clone();
         let thread = thread::spawn(move || {
             let mut decoder = FrameDecoder::new();
             let mut buf = [0u8; 512];
             let mut seq = 0u32;
+            let mut enabled = false;
+            // The fault code, whether it repeats, and when it was last sent.
+            let mut fault: Option<(FaultCode, bool, Instant)> = None;
             let start = Instant::now();
             let mut next = start;
+            let send_fault = |end: &mut End, code: FaultCode| {
+                let (f, n) = encode_array(&Message::Fault(Fault { code }));
+                end.send(&f[..n]);
+                s.state.lock().unwrap().faults_sent.push(Instant::now());
+            };
             // Bounded: no test runs a device for longer than this.
             while !s.stop.load(Ordering::Acquire) && start.elapsed() < Duration::from_secs(30) {
                 let n = end.recv(&mut buf);
@@ -111,6 +135,7 @@ impl TestDevice {
                     }
                     match msg {
                         Message::HelloRequest => {
+                            (enabled, fault) = (false, None);
                             let (f, n) = encode_array(&Message::Hello(HELLO));
                             end.send(&f[..n]);
                         }
@@ -118,6 +143,14 @@ impl TestDevice {
                             let (f, n) = encode_array(&Message::Heartbeat(h));
                             end.send(&f[..n]);
                         }
+                        Message::Enable => match &mut fault {
+                            Some((code, _, at)) => {
+                                *at = Instant::now();
+                                send_fault(&mut end, *code);
+                            }
+                            None => enabled = true,
+                        },
+                        Message::Disable => (enabled, fault) = (false, None),
                         _ => {}
                     }
                     s.state.lock().unwrap().received.push((Instant::now(), msg));
@@ -125,17 +158,36 @@ impl TestDevice {
                 }
                 if Instant::now() >= next && !silent {
                     next += Duration::from_millis(1);
-                    if s.fault_next.swap(false, Ordering::AcqRel) {
-                        let (f, n) = encode_array(&Message::Fault(Fault {
-                            code: FaultCode::WATCHDOG,
-                        }));
-                        end.send(&f[..n]);
+                    let (trip, restart) = {
+                        let mut st = s.state.lock().unwrap();
+                        (st.trip.take(), std::mem::take(&mut st.restart))
+                    };
+                    if restart {
+                        (enabled, fault, seq) = (false, None, 0);
                     }
+                    if let Some(t) = trip {
+                        enabled = false;
+                        fault = Some((t.code, t.repeat, Instant::now()));
+                        if t.announce {
+                            send_fault(&mut end, t.code);
+                        }
+                    }
+                    if let Some((code, true, at)) = &mut fault {
+                        if at.elapsed() >= Duration::from_millis(u64::from(FAULT_REPEAT_MS)) {
+                            *at = Instant::now();
+                            send_fault(&mut end, *code);
+                        }
+                    }
+                    let status = match (enabled, fault.is_some()) {
+                        (_, true) => status::FAULT,
+                        (true, false) => status::ENABLED,
+                        (false, false) => 0,
+                    };
                     let m = Message::Measurement(Measurement {
                         seq,
                         device_time_us: start.elapsed().as_micros() as u64,
                         counts: [seq as i32, -(seq as i32)],
-                        status: 0,
+                        status,
                     });
                     seq += 1;
                     let (mut f, n) = encode_array(&m);
@@ -173,6 +225,27 @@ impl TestDevice {
 
     fn clear(&self) {
         self.shared.state.lock().unwrap().received.clear();
+    }
+
+    /// Faults at the next period.
+    fn trip(&self, trip: Trip) {
+        self.shared.state.lock().unwrap().trip = Some(trip);
+    }
+
+    /// When `msg` first arrived, if it has.
+    fn received_at(&self, msg: Message) -> Option<Instant> {
+        let st = self.shared.state.lock().unwrap();
+        st.received.iter().find(|(_, m)| *m == msg).map(|(t, _)| *t)
+    }
+
+    /// Every received message, in order.
+    fn received(&self) -> Vec<Message> {
+        let st = self.shared.state.lock().unwrap();
+        st.received.iter().map(|(_, m)| *m).collect()
+    }
+
+    fn faults_sent(&self) -> Vec<Instant> {
+        self.shared.state.lock().unwrap().faults_sent.clone()
     }
 }
 
@@ -246,7 +319,11 @@ fn udp_link_handshakes_streams_commands_and_disables_on_close() {
 
     link.enable().unwrap();
     assert!(dev.wait_for(|m| *m == Message::Enable).is_some());
-    dev.shared.fault_next.store(true, Ordering::Release);
+    dev.trip(Trip {
+        code: FaultCode::WATCHDOG,
+        announce: true,
+        repeat: true,
+    });
     let status = link
         .wait_for(WAIT, |s| s.fault.is_some())
         .expect("the fault is reported");
@@ -408,14 +485,25 @@ fn a_device_that_is_not_there_leaves_the_link_connecting() {
 
 mod device_plant {
     use super::*;
-    use crate::device::{DevicePlant, DevicePlantOptions};
+    use crate::device::{DevicePlant, DevicePlantOptions, FAULT_CODE_WAIT};
+    use crate::run::{EndReason, FaultKind};
     use pendulab_control::plant::{Plant, PlantError};
     use std::f64::consts::TAU;
     use std::sync::atomic::AtomicU64;
 
+    /// A plant over an enabled device, as `Devices::prepare` leaves it.
     fn plant(link: &Arc<DeviceLink>, options: DevicePlantOptions) -> DevicePlant {
         let hello = up(link).hello.unwrap();
-        let first = measurement_after(link, None);
+        link.enable().unwrap();
+        let deadline = Instant::now() + WAIT;
+        let first = loop {
+            let m = measurement_after(link, None);
+            if m.measurement.status & status::ENABLED != 0 {
+                break m;
+            }
+            assert!(Instant::now() < deadline, "never enabled");
+            thread::sleep(Duration::from_millis(1));
+        };
         DevicePlant::new(
             link.clone(),
             Calibration::from_hello(&hello),
@@ -480,6 +568,146 @@ mod device_plant {
             t0.elapsed() < Duration::from_millis(500),
             "{:?}",
             t0.elapsed()
+        );
+    }
+
+    /// Measures until the plant refuses; the run's reason then, as the API shows it.
+    fn run_until_refused(p: &mut DevicePlant) -> String {
+        let t0 = Instant::now();
+        loop {
+            match p.measure() {
+                Ok(_) => p.apply(0.1).unwrap(),
+                Err(e) => {
+                    assert!(matches!(e, PlantError::Refused(_)), "{e}");
+                    return EndReason::Fault(FaultKind::from(e)).text().unwrap();
+                }
+            }
+            assert!(t0.elapsed() < WAIT, "never refused");
+            thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    const DEVICE_MD: &str = include_str!("../../../protocol/DEVICE.md");
+
+    #[test]
+    fn a_fault_only_in_the_status_ends_the_run_at_once_and_its_code_comes_later() {
+        let (dev, url) = udp_device();
+        let link = Arc::new(DeviceLink::open(&url, LinkOptions::default()).unwrap());
+        let mut p = plant(&link, DevicePlantOptions::default());
+        // The Fault frame at entry is lost; the status says FAULT from the next period.
+        dev.trip(Trip {
+            code: FaultCode::OVERCURRENT,
+            announce: false,
+            repeat: true,
+        });
+        let reason = run_until_refused(&mut p);
+        let ended = Instant::now();
+        assert_eq!(reason, "device fault: code not received");
+        assert!(
+            DEVICE_MD.contains(&format!("`{reason}`")),
+            "DEVICE.md names it"
+        );
+        // The loop's end: zero torque, Disable. The Disable waits for the repeat, which
+        // brings the code; then it goes.
+        p.apply(0.0).unwrap();
+        p.disarm().unwrap();
+        let st = link
+            .wait_for(WAIT, |s| s.fault.is_some())
+            .expect("the repeated Fault brings the code");
+        assert_eq!(st.fault.unwrap().code, FaultCode::OVERCURRENT);
+        assert!(st.fault_at.is_some());
+        assert!(dev.wait_for(|m| *m == Message::Disable).is_some());
+        let disabled = dev.received_at(Message::Disable).unwrap();
+        let repeat = dev.faults_sent()[0];
+        assert!(disabled > repeat, "the Disable went after the code");
+        assert!(
+            disabled < ended + FAULT_CODE_WAIT + Duration::from_millis(500),
+            "{:?} after the end",
+            disabled - ended
+        );
+        drop(p);
+        // Another Disable after the code is known goes at once.
+        dev.clear();
+        link.disable().unwrap();
+        assert!(dev.wait_for(|m| *m == Message::Disable).is_some());
+    }
+
+    #[test]
+    fn a_held_disable_goes_out_before_the_next_control_message_or_after_its_wait() {
+        let (dev, url) = udp_device();
+        let link = Arc::new(DeviceLink::open(&url, LinkOptions::default()).unwrap());
+        let mut p = plant(&link, DevicePlantOptions::default());
+        // A 1.0 device: its Fault frame lost, and no repeat.
+        let lost = Trip {
+            code: FaultCode::LIMIT,
+            announce: false,
+            repeat: false,
+        };
+        dev.trip(lost);
+        run_until_refused(&mut p);
+        dev.clear();
+        p.disarm().unwrap();
+        thread::sleep(Duration::from_millis(20));
+        assert!(dev.received_at(Message::Disable).is_none(), "held");
+        // A new session's reset: the held Disable first, then the HelloRequest, at once.
+        let asked = Instant::now();
+        link.request_hello().unwrap();
+        assert!(dev.wait_for(|m| *m == Message::HelloRequest).is_some());
+        let order: Vec<Message> = dev
+            .received()
+            .into_iter()
+            .filter(|m| matches!(m, Message::Disable | Message::HelloRequest))
+            .collect();
+        assert_eq!(order, [Message::Disable, Message::HelloRequest]);
+        assert!(asked.elapsed() < FAULT_CODE_WAIT, "not after the wait");
+        drop(p);
+
+        // Nothing else to send: the Disable goes when the wait is over.
+        let mut p = plant(&link, DevicePlantOptions::default());
+        dev.trip(lost);
+        run_until_refused(&mut p);
+        dev.clear();
+        let t0 = Instant::now();
+        p.disarm().unwrap();
+        assert!(dev.wait_for(|m| *m == Message::Disable).is_some());
+        let waited = dev.received_at(Message::Disable).unwrap() - t0;
+        assert!(waited >= FAULT_CODE_WAIT, "{waited:?}");
+        assert_eq!(link.status().fault, None, "a 1.0 device's code stays lost");
+    }
+
+    #[test]
+    fn a_fault_code_without_a_name_is_code_n() {
+        let (dev, url) = udp_device();
+        let link = Arc::new(DeviceLink::open(&url, LinkOptions::default()).unwrap());
+        let mut p = plant(&link, DevicePlantOptions::default());
+        dev.trip(Trip {
+            code: FaultCode(7),
+            announce: true,
+            repeat: true,
+        });
+        let reason = run_until_refused(&mut p);
+        assert_eq!(reason, "device fault: code 7");
+        assert!(
+            DEVICE_MD.contains(&format!("`{reason}`")),
+            "DEVICE.md names it"
+        );
+    }
+
+    #[test]
+    fn a_device_that_restarts_mid_run_ends_it() {
+        let (dev, url) = udp_device();
+        let link = Arc::new(DeviceLink::open(&url, LinkOptions::default()).unwrap());
+        let mut p = plant(&link, DevicePlantOptions::default());
+        for _ in 0..20 {
+            p.measure().unwrap();
+            p.apply(0.1).unwrap();
+            thread::sleep(Duration::from_millis(1));
+        }
+        dev.shared.state.lock().unwrap().restart = true;
+        let reason = run_until_refused(&mut p);
+        assert_eq!(
+            reason,
+            "device fault: not enabled (the device restarted or was disabled)"
         );
     }
 
