@@ -386,23 +386,62 @@ fn corrupted_frames_are_counted_at_one_percent_and_fault_the_run_at_thirty() {
     }
 }
 
+/// A rig whose emulator injects fault `code` 3 s after it started (with `extra` flags), and
+/// a run on it started before then that has ended faulted: the emulator (killed on drop),
+/// the device id and the session id.
+fn run_into_an_injected_fault(
+    srv: &Server,
+    code: &str,
+    extra: &[&str],
+) -> (Emulator, String, String) {
+    let mut flags = vec!["--fault-after-s", "3", "--fault-code", code];
+    flags.extend_from_slice(extra);
+    flags.extend_from_slice(&SLACK);
+    let emu = Emulator::start(&flags).unwrap();
+    let t0 = Instant::now();
+    // Not about timing: a host stall must not end the run before the fault does.
+    let dev = add_device(srv, json!({"url": emu.url, "max_measurement_age_ms": 250}));
+    wait_up(srv, &dev);
+    let id = device_session(srv, &dev, json!({"duration_s": 20.0}));
+    start(srv, &id);
+    assert!(t0.elapsed() < Duration::from_secs(2), "too slow to start");
+    let v = ended(srv, &id, Duration::from_secs(10));
+    assert_eq!(v["state"], "faulted", "{v}");
+    (emu, dev, id)
+}
+
 #[test]
 fn a_device_fault_ends_the_run_naming_its_code() {
     let _s = serial();
     let dir = TempDir::new("rig-fault").unwrap();
     let srv = Server::start(dir.path()).unwrap();
-    let emu = Emulator::start(&["--fault-after-s", "3", "--fault-code", "overcurrent"]).unwrap();
-    let t0 = Instant::now();
-    let dev = add_device(&srv, json!({"url": emu.url, "max_measurement_age_ms": 50}));
-    wait_up(&srv, &dev);
-    let id = device_session(&srv, &dev, json!({"duration_s": 20.0}));
-    start(&srv, &id);
-    // The fault is injected 3 s after the emulator started: the run must be on by then.
-    assert!(t0.elapsed() < Duration::from_secs(2), "too slow to start");
-    let v = ended(&srv, &id, Duration::from_secs(10));
-    assert_eq!(v["state"], "faulted", "{v}");
+    let (_emu, dev, id) = run_into_an_injected_fault(&srv, "overcurrent", &[]);
+    let (_, v) = json_of(srv.get(&format!("/api/v1/sessions/{id}")).unwrap()).unwrap();
     assert_eq!(v["reason"], "device fault: overcurrent", "{v}");
     assert_eq!(device(&srv, &dev)["fault"], "overcurrent");
+}
+
+#[test]
+fn a_lost_fault_frame_ends_the_run_at_once_and_the_repeat_records_its_code() {
+    let _s = serial();
+    let dir = TempDir::new("rig-lost-fault").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    // Code 7 has no name; the Fault frame at entry is lost, FAULT is in the status.
+    let (_emu, dev, id) = run_into_an_injected_fault(&srv, "7", &["--lose-fault-frame"]);
+    let (_, v) = json_of(srv.get(&format!("/api/v1/sessions/{id}")).unwrap()).unwrap();
+    assert_eq!(v["reason"], "device fault: code not received", "{v}");
+    // The device repeats its Fault every 100 ms while in fault, and the server holds its
+    // Disable back until one arrives: the code reaches the device's record.
+    let d = wait_for(Duration::from_secs(5), || {
+        let d = device(&srv, &dev);
+        Ok((d["fault"] == "code 7").then_some(d))
+    })
+    .unwrap_or_else(|e| panic!("no code: {e}: {}", device(&srv, &dev)));
+    assert!(d["fault_at_ms"].as_f64().is_some(), "{d}");
+    let rig = run(&srv, v["run_id"].as_str().unwrap());
+    assert_eq!(rig["reason"], "device fault: code not received", "{rig}");
+    // The held Disable went out: nothing is left locked, the rig arms again.
+    run_again_and_stop(&srv, &id, &dev);
 }
 
 /// Mints an operator token named `name` with the admin token.
