@@ -37,9 +37,10 @@ pub const FAULT_CODE_WAIT: Duration = Duration::from_millis(FAULT_REPEAT_MS as u
 /// allows.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkOptions {
-    /// A heartbeat goes out when nothing else was sent for this long (feeds the device's
-    /// watchdog while no session streams commands); at most DEVICE.md's host feed
-    /// interval, half the shortest watchdog timeout a device may have.
+    /// A heartbeat goes out when no Command or Heartbeat was sent for this long (feeds the
+    /// device's watchdog while no session streams commands; control messages are no
+    /// feed); at most DEVICE.md's host feed interval, half the shortest watchdog timeout a
+    /// device may have.
     pub heartbeat_interval: Duration,
     /// While no `Hello` has arrived, a `HelloRequest` is repeated this often.
     pub hello_retry: Duration,
@@ -768,7 +769,9 @@ fn writer_loop(shared: &Shared, mut t: Transport, control: mpsc::Receiver<Messag
     // A command was sent since the last Enable: from then on only commands feed the
     // device's watchdog, so a loop that stalls trips it (DEVICE.md, Heartbeat).
     let mut commanding = false;
-    let mut last_tx = Instant::now();
+    // The last Command or Heartbeat: only these feed the device's watchdog, so the
+    // heartbeat interval counts from them, whatever control messages went in between.
+    let mut last_feed = Instant::now();
     let mut last_hello_request = Instant::now();
     // A Disable waiting for a fault's code, until this deadline (see the module's docs).
     let mut held_disable: Option<Instant> = None;
@@ -796,13 +799,11 @@ fn writer_loop(shared: &Shared, mut t: Transport, control: mpsc::Receiver<Messag
                 commanding = false;
             }
             ok &= send(shared, &mut t, &msg);
-            last_tx = Instant::now();
         }
         if let Some(deadline) = held_disable {
             if Instant::now() >= deadline || !fault_code_missing(shared) {
                 held_disable = None;
                 ok &= send(shared, &mut t, &Message::Disable);
-                last_tx = Instant::now();
             }
         }
         if let Some((v, [k, bits])) = shared.command.read() {
@@ -817,7 +818,7 @@ fn writer_loop(shared: &Shared, mut t: Transport, control: mpsc::Receiver<Messag
                 command_seq = command_seq.wrapping_add(1);
                 ok &= send(shared, &mut t, &cmd);
                 shared.counters.commands_tx.fetch_add(1, Ordering::Relaxed);
-                last_tx = Instant::now();
+                last_feed = Instant::now();
                 commanding |= shared.enabled.load(Ordering::Acquire);
             }
         }
@@ -828,7 +829,7 @@ fn writer_loop(shared: &Shared, mut t: Transport, control: mpsc::Receiver<Messag
             last_hello_request = now;
         }
         let beating = !(commanding && shared.enabled.load(Ordering::Acquire));
-        if beating && now >= last_tx + o.heartbeat_interval {
+        if beating && now >= last_feed + o.heartbeat_interval {
             shared
                 .heartbeat_sent
                 .write([u64::from(heartbeat_seq), shared.nanos(now)]);
@@ -842,7 +843,7 @@ fn writer_loop(shared: &Shared, mut t: Transport, control: mpsc::Receiver<Messag
                 .counters
                 .heartbeats_tx
                 .fetch_add(1, Ordering::Relaxed);
-            last_tx = now;
+            last_feed = now;
         }
         if !ok {
             return;
@@ -851,7 +852,7 @@ fn writer_loop(shared: &Shared, mut t: Transport, control: mpsc::Receiver<Messag
         // messages and close() unpark earlier.
         let mut wake = now + o.heartbeat_interval.max(o.hello_retry);
         if beating {
-            wake = wake.min(last_tx + o.heartbeat_interval);
+            wake = wake.min(last_feed + o.heartbeat_interval);
         }
         if asking {
             wake = wake.min(last_hello_request + o.hello_retry);

@@ -384,6 +384,26 @@ fn heartbeats_feed_the_watchdog_until_commands_take_over() {
 }
 
 #[test]
+fn control_messages_do_not_postpone_the_watchdog_feed() {
+    let (dev, url) = udp_device();
+    let link = DeviceLink::open(&url, LinkOptions::default()).unwrap();
+    up(&link);
+    // A control message every 4 ms for 300 ms: none of them feeds the device's watchdog,
+    // so the heartbeats keep their 10 ms interval through them.
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_millis(300) {
+        link.request_hello().unwrap();
+        thread::sleep(Duration::from_millis(4));
+    }
+    let beats = dev.count_since(t0, |m| matches!(m, Message::Heartbeat(_)));
+    // ~30; one per control message (75) would be a heartbeat per wake-up instead.
+    assert!(
+        (8..=45).contains(&beats),
+        "{beats} heartbeats in 300 ms of control messages"
+    );
+}
+
+#[test]
 fn silence_marks_the_link_lost_and_frames_bring_it_back() {
     let (dev, url) = udp_device();
     let link = DeviceLink::open(&url, LinkOptions::default()).unwrap();
