@@ -334,10 +334,15 @@ export class ConfigForm {
     const help = h('p.help', { id: `${id}-help`, title: plain(d.description || '') },
       rich([m.text, rangeText && ` · ${rangeText}${m.unit ? ' ' + m.unit : ''}`].filter(Boolean).join('')), ' ', hint);
     const nullOk = schema.nullable(d);
+    // A member the configuration leaves out holds its default on the server; left empty
+    // here it stays out of the document, so the merge keeps it. Emptied after a value was
+    // shown, it is an error: a value is needed.
+    let shown = false;
     const get = () => {
       const v = parseNumber(input.value);
       if (v === null) {
         if (nullOk) return null;
+        if (!shown) return LEAVE_OUT;
         throw new FieldParseError(path, 'a value is needed');
       }
       if (v === undefined) throw new FieldParseError(path, 'must be a number (pi and π allowed: 3*pi/4)');
@@ -353,7 +358,11 @@ export class ConfigForm {
     };
     input.addEventListener('input', update);
     const angular = m.unit === 'rad' || m.unit === 'rad/s';
-    const set = (v) => { input.value = v === null || v === undefined ? '' : (angular ? piForm(v) : String(v)); update(); };
+    const set = (v) => {
+      shown = v !== null && v !== undefined;
+      input.value = shown ? (angular ? piForm(v) : String(v)) : '';
+      update();
+    };
     this.fields.set(path, { input, errEl: err, get, set, wrap: null });
     const wrap = h('div.field', { dataset: { path } },
       h('label', { for: id }, h('span.sym', rich(m.sym)), m.unit ? h('span.unit', ` (${m.unit})`) : null),
@@ -472,7 +481,8 @@ export class ConfigForm {
     for (const [path, f] of this.fields) {
       if (skipIndexed(path)) continue;
       try {
-        assign(out, path, f.get());
+        const v = f.get();
+        if (v !== LEAVE_OUT) assign(out, path, v);
       } catch (e) {
         if (e instanceof FieldParseError) errors.push(e);
         else throw e;
@@ -567,6 +577,9 @@ export class ConfigForm {
     }
   }
 }
+
+/** What a field left empty at its default gives: not part of the document. */
+const LEAVE_OUT = Symbol('leave out');
 
 class FieldParseError extends Error {
   constructor(field, message) { super(message); this.field = field; }
