@@ -207,7 +207,8 @@ fn killing_the_emulator_mid_run_faults_the_session_at_once() {
     // a process for 50–85 ms now and then, and a stall that covers the 20 ms mark delays
     // the check by its length. A loop that waited for the link's loss (200 ms) or hung
     // breaks it, and so does one that checked only the link's own timer.
-    assert!(silent_ms > 20.0, "{reason}");
+    // The reason prints the age to 0.1 ms, so an age just past 20 ms reads "20.0".
+    assert!(silent_ms >= 20.0, "{reason}");
     assert!(silent_ms < 150.0, "{reason}");
     // The kill came after the last measurement, so the end is at most as late after it;
     // a run that hung on after naming the fault breaks this.
