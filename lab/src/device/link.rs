@@ -9,7 +9,7 @@
 //!
 //! A `Disable` is held back while the device reports `FAULT` in its status but its `Fault`
 //! frame has not arrived: `Disable` clears the fault, and with it the device's repeats of
-//! the code (DEVICE.md, "A lost Fault"). The device already holds zero torque in fault, so
+//! the code (DEVICE.md, "Faults"). The device already holds zero torque in fault, so
 //! the wait costs nothing; it ends when the code arrives or after [`FAULT_CODE_WAIT`], and
 //! any later control message sends the held `Disable` first, so it never lands after a
 //! new session's `HelloRequest` or `Enable`.

@@ -163,7 +163,7 @@ impl Plant for DevicePlant {
         if meas.status & status::FAULT != 0 {
             // The status mutex, only now: the run ends with this error. Without the code
             // the run still ends now; the link holds its Disable until the device's repeat
-            // brings the code to the device's record (DEVICE.md, "A lost Fault").
+            // brings the code to the device's record (DEVICE.md, "Faults").
             let why = self
                 .link
                 .status()
