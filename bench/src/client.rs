@@ -553,7 +553,7 @@ impl ChildClient {
 
     /// Its CPU time so far (user + system, s).
     pub fn cpu_s(&self) -> f64 {
-        crate::server::proc_cpu_s(&format!("/proc/{}/stat", self.child.id()))
+        crate::host::proc_cpu_s(&format!("/proc/{}/stat", self.child.id()))
     }
 
     /// Waits for its JSON report.

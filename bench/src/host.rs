@@ -89,6 +89,25 @@ impl Steal {
     }
 }
 
+/// Clock ticks per second of `/proc/*/stat` times.
+fn ticks_per_s() -> f64 {
+    rustix::param::clock_ticks_per_second() as f64
+}
+
+/// utime + stime of a `/proc/…/stat` file, in seconds.
+pub fn proc_cpu_s(path: &str) -> f64 {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return 0.0;
+    };
+    // Fields after the command name, which may hold spaces: state is field 3, utime 14.
+    let Some((_, rest)) = text.rsplit_once(')') else {
+        return 0.0;
+    };
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let get = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (get(11) + get(12)) / ticks_per_s()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

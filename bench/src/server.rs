@@ -12,6 +12,8 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context as _};
 use serde_json::{json, Value};
 
+use crate::host::proc_cpu_s;
+
 /// Every request gives up after this long.
 const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
 /// Below the server's idle timeout (its 10 s header timeout): a scenario that waits
@@ -309,25 +311,6 @@ impl Drop for Server {
             self.shutdown();
         }
     }
-}
-
-/// Clock ticks per second of `/proc/*/stat` times.
-fn ticks_per_s() -> f64 {
-    rustix::param::clock_ticks_per_second() as f64
-}
-
-/// utime + stime of a `/proc/…/stat` file, in seconds.
-pub fn proc_cpu_s(path: &str) -> f64 {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return 0.0;
-    };
-    // Fields after the command name, which may hold spaces: state is field 3, utime 14.
-    let Some((_, rest)) = text.rsplit_once(')') else {
-        return 0.0;
-    };
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let get = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    (get(11) + get(12)) / ticks_per_s()
 }
 
 /// Runs `f` once per 10 ms until `until`, bounded; for waiting on a condition the

@@ -23,6 +23,7 @@ use pendulab_protocol::{Fallback, RunConfig, RunSummary, Sample};
 use pendulab_protocol::ControllerSpec;
 
 use crate::actuator::Motor;
+pub use crate::design::step_count;
 use crate::design::{Law, LoopDesign};
 use crate::ekf::Ekf;
 use crate::envelope::{Breach, Envelope, Theta2Check};
@@ -463,11 +464,6 @@ impl SummaryBuilder {
             divergence: self.divergence.clone(),
         }
     }
-}
-
-/// Number of periods in the maneuver's duration.
-pub fn step_count(cfg: &RunConfig) -> u64 {
-    (cfg.maneuver.duration_s / cfg.loop_.ts).round() as u64
 }
 
 /// Runs the whole maneuver on the simulated plant as fast as possible, handing every

@@ -6,7 +6,6 @@
 use pendulab_protocol::{ControllerSpec, EkfSpec, Fallback, RunConfig, Validate};
 
 use crate::actuator::Motor;
-use crate::closed_loop::step_count;
 use crate::envelope::Envelope;
 use crate::model::Model;
 use crate::schedule::{GainDesign, Schedule};
@@ -140,6 +139,11 @@ impl TryFrom<&RunConfig> for LoopDesign {
             sensing: Sensing::new(&cfg.sensor),
         })
     }
+}
+
+/// Number of periods in the maneuver's duration.
+pub fn step_count(cfg: &RunConfig) -> u64 {
+    (cfg.maneuver.duration_s / cfg.loop_.ts).round() as u64
 }
 
 #[cfg(test)]

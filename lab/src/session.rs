@@ -758,7 +758,8 @@ impl Sessions {
                 // pendulum fall. A rig stops (or e-stops) instead.
                 return Err(LabError::Conflict {
                     state: s.state(),
-                    detail: "a device session cannot pause: a rig without commands trips its                              watchdog and drops the pendulum; stop or e-stop it"
+                    detail: "a device session cannot pause: a rig without commands trips its \
+                         watchdog and drops the pendulum; stop or e-stop it"
                         .into(),
                 });
             }
@@ -1024,3 +1025,6 @@ enum Committed {
         config: Box<RunConfig>,
     },
 }
+
+#[cfg(test)]
+mod tests;

@@ -13,7 +13,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::session::Percentiles;
+use crate::timing::Percentiles;
 use crate::State;
 
 /// `{"type":"observation"}`: what the loop knows at the start of period k.

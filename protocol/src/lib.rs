@@ -54,6 +54,7 @@ pub mod session;
 pub mod study;
 pub mod swing_up;
 pub mod telemetry;
+pub mod timing;
 pub mod validate;
 
 pub use actuator::{ActuatorSpec, DisturbanceSpec, Joint, TorquePulse};

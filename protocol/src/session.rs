@@ -5,6 +5,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::actuator::{ActuatorSpec, DisturbanceSpec};
+pub use crate::timing::Percentiles;
 use crate::validate::FieldError;
 use crate::{
     Analysis, ControllerSpec, LoopSpec, Maneuver, PendulumParams, PlantParams, RunConfig,
@@ -273,18 +274,6 @@ pub struct SessionFrame {
     /// Applied torque (N·m).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub u: Option<f64>,
-}
-
-/// Percentiles of a duration distribution, in microseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
-pub struct Percentiles {
-    /// Median (µs).
-    pub p50: f64,
-    /// 99th percentile (µs).
-    pub p99: f64,
-    /// Largest seen (µs).
-    pub max: f64,
 }
 
 /// `GET .../stats`: how well the loop keeps time.
