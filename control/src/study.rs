@@ -23,7 +23,7 @@ use pendulab_protocol::study::{
     AxisParam, AxisValue, BisectSpec, PointMetrics, PointResult, StudyRequest, StudySummary,
     TradeOff, Verdict,
 };
-use pendulab_protocol::{RunConfig, RunSummary, Validate, ValidationErrors};
+use pendulab_protocol::{PendulumParams, RunConfig, RunSummary, Validate, ValidationErrors};
 
 use crate::closed_loop::{simulate, SETTLING_BAND_RAD};
 use crate::inertia::resolve;
@@ -67,6 +67,21 @@ fn apply(
         AxisValue::Number(x) => Some(*x),
         _ => None,
     };
+    if let (Some(name), Some(x)) = (param.rig_param(), num) {
+        // The rig's own damping is the rig document's; friction and the rotor are not in it.
+        match (name, rig.as_mut()) {
+            ("d1", Some(r)) => r.d1 = x,
+            ("d2", Some(r)) => r.d2 = x,
+            _ => cfg.params.set(name, x)?,
+        }
+        if let Some(plant) = &mut cfg.plant {
+            plant.0.set(name, x)?;
+        }
+        return Ok(());
+    }
+    if let (Some(name), Some(x)) = (param.plant_param(), num) {
+        return cfg.set(&format!("plant.{name}"), x);
+    }
     match (param, v, num) {
         (AxisParam::L1 | AxisParam::L2, _, Some(x)) => {
             let n = if param == AxisParam::L1 { 1 } else { 2 };
@@ -185,25 +200,32 @@ impl Expansion {
             .collect();
         let mut cfg = self.base.clone();
         let mut rig = self.req.rig;
+        // Truth-only axes last: the truth starts as a copy of the design, which a rig
+        // resolves first.
         let mut config = Ok(());
-        for (i, (axis, value)) in self.req.axes.iter().zip(&coords).enumerate() {
-            if let Some(param) = axis.param {
+        for truth_only in [false, true] {
+            for (i, (axis, value)) in self.req.axes.iter().zip(&coords).enumerate() {
+                let Some(param) = axis.param else { continue };
+                if param.plant_param().is_some() != truth_only {
+                    continue;
+                }
                 config = config.and_then(|_| {
                     apply(&mut cfg, &mut rig, param, value)
                         .map_err(|m| invalid(&format!("axes[{i}]"), m))
                 });
             }
+            if !truth_only && config.is_ok() {
+                if let Some(r) = rig.take() {
+                    config = resolve(&r).map(|resolved| {
+                        cfg.params = with_rig(&cfg.params, resolved.params);
+                    });
+                }
+            }
         }
         cfg.sensor.seed = cfg.sensor.seed.wrapping_add(index % seeds);
         let seed = cfg.sensor.seed;
         let config = config
-            .and_then(|_| {
-                if let Some(r) = &rig {
-                    cfg.params = resolve(r)?.params;
-                }
-                cfg.validate()?;
-                Ok(())
-            })
+            .and_then(|_| cfg.validate().map_err(ControlError::from))
             .map(|_| cfg);
         StudyPoint {
             index,
@@ -211,6 +233,19 @@ impl Expansion {
             seed,
             config,
         }
+    }
+}
+
+/// The parameters of a resolved rig, keeping what a rig document does not describe: the
+/// motor's rotor and gear, and Coulomb friction.
+fn with_rig(design: &PendulumParams, rig: PendulumParams) -> PendulumParams {
+    PendulumParams {
+        cf1: design.cf1,
+        cf2: design.cf2,
+        cf_k: design.cf_k,
+        ir: design.ir,
+        gr: design.gr,
+        ..rig
     }
 }
 
@@ -865,5 +900,133 @@ mod tests {
         // Steel's link 2 (1.4 kg… heavier than Table 1's) still balances along the path.
         let steel = evaluate(pts[2].config.as_ref().unwrap(), None).unwrap();
         assert!(steel.success, "{steel:?}");
+    }
+
+    fn mass_rig(length2_m: f64) -> RigSpec {
+        RigSpec {
+            link1: LinkSpec::Mass(MassLink {
+                mass_kg: 0.3,
+                length_m: 0.25,
+            }),
+            link2: LinkSpec::Mass(MassLink {
+                mass_kg: 0.5,
+                length_m: length2_m,
+            }),
+            ..RigSpec::default()
+        }
+    }
+
+    #[test]
+    fn a_rig_axis_moves_the_design_and_the_truth_and_a_plant_axis_the_truth_only() {
+        let mut base = presets::table1();
+        base.set("plant.m2", 0.55).unwrap();
+        let req = StudyRequest {
+            base: Some(base.clone()),
+            axes: vec![
+                list(AxisParam::Cf1, &[0.0, 0.05]),
+                list(AxisParam::PlantM1, &[0.33]),
+                list(AxisParam::D2, &[0.002]),
+            ],
+            ..StudyRequest::default()
+        };
+        let pts = expand(&req).unwrap();
+        assert_eq!(pts.len(), 2);
+        let cfg = pts[1].config.as_ref().unwrap();
+        let plant = cfg.plant.unwrap().0;
+        assert_eq!((cfg.params.cf1, plant.cf1), (0.05, 0.05));
+        assert_eq!((cfg.params.d2, plant.d2), (0.002, 0.002));
+        assert_eq!(cfg.params.m1, base.params.m1, "the design keeps its m1");
+        assert_eq!(plant.m1, 0.33);
+        assert_eq!(plant.m2, 0.55, "the base's own truth stays");
+        assert_eq!(cfg.params.m2, base.params.m2);
+        // The CSV column names.
+        assert_eq!(AxisParam::PlantCf2.name(), "plant_cf2");
+        assert_eq!(AxisParam::PlantCf2.plant_param(), Some("cf2"));
+        assert_eq!(AxisParam::Ir.rig_param(), Some("ir"));
+        assert_eq!(AxisParam::M2.plant_param(), None);
+    }
+
+    #[test]
+    fn on_a_rig_the_truth_is_the_resolved_rig_and_friction_survives_the_resolution() {
+        let req = StudyRequest {
+            rig: Some(mass_rig(0.3)),
+            axes: vec![
+                list(AxisParam::PlantM2, &[0.6]),
+                list(AxisParam::L2, &[0.35]),
+                list(AxisParam::Cf1, &[0.04]),
+                list(AxisParam::D1, &[0.01]),
+            ],
+            ..StudyRequest::default()
+        };
+        let pts = expand(&req).unwrap();
+        let cfg = pts[0].config.as_ref().unwrap();
+        let plant = cfg.plant.unwrap().0;
+        // The truth copies the resolved design (the rig's l1, the swept l2), then its m2.
+        assert_eq!(cfg.params.l1, 0.25);
+        assert_eq!((cfg.params.l2, plant.l2), (0.35, 0.35));
+        assert_eq!((cfg.params.m2, plant.m2), (0.5, 0.6));
+        assert_eq!((cfg.params.cf1, plant.cf1), (0.04, 0.04));
+        assert_eq!((cfg.params.d1, plant.d1), (0.01, 0.01), "d1 is the rig's");
+        assert_eq!(plant.i_o1, cfg.params.i_o1);
+    }
+
+    #[test]
+    fn a_truth_the_design_does_not_know_is_refused_where_it_breaks_the_rules() {
+        let req = StudyRequest {
+            preset: Some("table1".into()),
+            axes: vec![
+                list(AxisParam::PlantD1, &[-0.01]),
+                list(AxisParam::Cf2, &[-0.1]),
+            ],
+            ..StudyRequest::default()
+        };
+        let pts = expand(&req).unwrap();
+        // The truth may be fed energy; the design may not.
+        let err = pts[0].config.as_ref().unwrap_err().to_string();
+        assert!(err.contains("params.cf2"), "{err}");
+        let req = StudyRequest {
+            preset: Some("table1".into()),
+            axes: vec![list(AxisParam::PlantD1, &[-0.01])],
+            ..StudyRequest::default()
+        };
+        let cfg = expand(&req).unwrap()[0].config.clone().unwrap();
+        assert_eq!(cfg.plant.unwrap().0.d1, -0.01);
+    }
+
+    #[test]
+    fn coulomb_friction_at_the_motor_raises_the_torque_a_maneuver_needs() {
+        // The rig rubs; the controller (LQR on the true state) is designed on the ideal
+        // model, as a motor is sized before the rig is built.
+        let mut base = presets::table1();
+        base.controller = pendulab_protocol::ControllerSpec::Lqr(Default::default());
+        let req = StudyRequest {
+            base: Some(base.clone()),
+            axes: vec![list(AxisParam::PlantCf1, &[0.0, 0.05])],
+            ..StudyRequest::default()
+        };
+        let pts = expand(&req).unwrap();
+        let ideal = evaluate(pts[0].config.as_ref().unwrap(), None).unwrap();
+        let rubbing = evaluate(pts[1].config.as_ref().unwrap(), None).unwrap();
+        assert!(ideal.success && !rubbing.diverged, "{ideal:?} {rubbing:?}");
+        // Without integral action friction leaves θ1 short of its target for longer.
+        assert!(
+            rubbing.settling_time_s > ideal.settling_time_s,
+            "{rubbing:?}"
+        );
+        assert_eq!(
+            ideal.max_abs_u_nm,
+            simulate(&base, |_| {}).unwrap().max_abs_u
+        );
+        // The motor overcomes the friction on top of what the ideal rig needs.
+        assert!(
+            rubbing.max_abs_u_nm > ideal.max_abs_u_nm + 0.05,
+            "{} vs {}",
+            rubbing.max_abs_u_nm,
+            ideal.max_abs_u_nm
+        );
+        assert!(
+            rubbing.motor_abs_work_j > ideal.motor_abs_work_j,
+            "{rubbing:?}"
+        );
     }
 }

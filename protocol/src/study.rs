@@ -50,6 +50,37 @@ pub enum AxisParam {
     NoiseStd,
     /// Sensor seed (whole numbers).
     Seed,
+    /// Viscous damping at the motor joint d1 (N·m·s/rad): the rig's, so the design model
+    /// and the simulated truth alike (on a rig, its `d1`).
+    D1,
+    /// Viscous damping at the passive joint d2 (N·m·s/rad), as `d1`.
+    D2,
+    /// Coulomb friction at the motor joint cf1 (N·m), design model and truth alike.
+    Cf1,
+    /// Coulomb friction at the passive joint cf2 (N·m), design model and truth alike.
+    Cf2,
+    /// Rotor inertia ir (kg·m²), design model and truth alike.
+    Ir,
+    /// Gear ratio gr, design model and truth alike.
+    Gr,
+    /// The simulated truth's m1 only (kg): the controller keeps its design model.
+    PlantM1,
+    /// The truth's m2 only (kg).
+    PlantM2,
+    /// The truth's l1 only (m).
+    PlantL1,
+    /// The truth's l2 only (m).
+    PlantL2,
+    /// The truth's d1 only (N·m·s/rad; may be negative, as the benchmark's).
+    PlantD1,
+    /// The truth's d2 only (N·m·s/rad; may be negative).
+    PlantD2,
+    /// The truth's cf1 only (N·m).
+    PlantCf1,
+    /// The truth's cf2 only (N·m).
+    PlantCf2,
+    /// The truth's rotor inertia only (kg·m²).
+    PlantIr,
 }
 
 impl AxisParam {
@@ -545,6 +576,39 @@ impl AxisParam {
             AxisParam::StepRad => "step_rad",
             AxisParam::NoiseStd => "noise_std",
             AxisParam::Seed => "seed",
+            AxisParam::D1 => "d1",
+            AxisParam::D2 => "d2",
+            AxisParam::Cf1 => "cf1",
+            AxisParam::Cf2 => "cf2",
+            AxisParam::Ir => "ir",
+            AxisParam::Gr => "gr",
+            AxisParam::PlantM1 => "plant_m1",
+            AxisParam::PlantM2 => "plant_m2",
+            AxisParam::PlantL1 => "plant_l1",
+            AxisParam::PlantL2 => "plant_l2",
+            AxisParam::PlantD1 => "plant_d1",
+            AxisParam::PlantD2 => "plant_d2",
+            AxisParam::PlantCf1 => "plant_cf1",
+            AxisParam::PlantCf2 => "plant_cf2",
+            AxisParam::PlantIr => "plant_ir",
+        }
+    }
+
+    /// The parameter a truth-only axis sets (`plant_m2` → `m2`); `None` for the others.
+    pub fn plant_param(self) -> Option<&'static str> {
+        self.name().strip_prefix("plant_")
+    }
+
+    /// The parameter a rig axis sets in the design model and the truth alike (`cf1`).
+    pub fn rig_param(self) -> Option<&'static str> {
+        match self {
+            AxisParam::D1
+            | AxisParam::D2
+            | AxisParam::Cf1
+            | AxisParam::Cf2
+            | AxisParam::Ir
+            | AxisParam::Gr => Some(self.name()),
+            _ => None,
         }
     }
 }

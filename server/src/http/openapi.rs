@@ -673,7 +673,9 @@ pub fn operations() -> impl Iterator<Item = &'static Operation> {
 
 const STUDY_DESCRIPTION: &str = "A design study: a base run (`preset` or `base`, optionally \
 a `rig` by materials) swept over `axes` (l1, l2, m1, m2, material1/2, section1/2, rho, eta, \
-u_max, dwell_s, rule, step_rad, noise_std, seed: `from`/`to`/`count` or a list), with \
+u_max, dwell_s, rule, step_rad, noise_std, seed; the rig's d1, d2, cf1, cf2, ir, gr in the \
+design model and the simulated truth alike; plant_m1, plant_m2, plant_l1, plant_l2, plant_d1, \
+plant_d2, plant_cf1, plant_cf2, plant_ir in the truth only: `from`/`to`/`count` or a list), with \
 `seeds_per_point` runs per point (seeds innermost; the first axis outermost) and, with \
 `bisect`, each point's smallest successful torque limit found by bisection on u_max to \
 `tol_nm` (an axis or bisection over u_max sets both `loop.u_max` and a swing_up's \

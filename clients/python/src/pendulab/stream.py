@@ -23,7 +23,7 @@ import json
 import socket
 import urllib.parse
 from collections.abc import Iterator
-from typing import TYPE_CHECKING, Any, Protocol, cast
+from typing import Any, Protocol, cast
 
 from websockets.exceptions import ConnectionClosed, ConnectionClosedOK, InvalidStatus, InvalidURI
 from websockets.sync.client import ClientConnection, connect
@@ -32,8 +32,12 @@ from . import errors
 from .api import OPERATIONS
 from .types import EstopMsg, FramesMsg, SetReferenceMsg, StreamMsg, SubscribedMsg, SubscribeMsg, TorqueMsg
 
-if TYPE_CHECKING:
-    from .client import Lab
+class Endpoint(Protocol):
+    """Where a stream connects and with which token: a :class:`pendulab.Lab`, or anything
+    with the same two attributes."""
+
+    url: str
+    token: str | None
 
 __all__ = ["Stream", "frames_until_end"]
 
@@ -85,7 +89,7 @@ class Stream:
 
     def __init__(
         self,
-        lab: Lab,
+        lab: Endpoint,
         session_id: str,
         *,
         batch_hz: float | None = None,
