@@ -825,3 +825,57 @@ def test_help_texts_show_no_raw_markup(pw: Playwright) -> None:
         page.select_option("#cfg-maneuver-schedule-rule", "stair")
         assert page.eval_on_selector("#cfg-maneuver-schedule-rule-help", "h => !!h.querySelector('sub')")
         screenshot(page, "help-rendered")
+
+
+def test_a_simulated_truth_apart_from_the_design_is_set_shown_refused_and_removed_from_the_page(
+    pw: Playwright,
+) -> None:
+    """The form sets a truth the controller is not designed on, and a noisy motor; the page
+    says where the truth differs; a bad truth is refused at its field and changes nothing;
+    unticked, the truth is the design again."""
+    with lab(pw) as (server, b):
+        page = b.page
+        s = create_session(server)
+        assert "plant" not in s["config"]
+        open_dashboard(page, server, hash=f"#/s/{s['id']}")
+        page.wait_for_selector("#cfg-plant-apart")
+        assert not page.is_checked("#cfg-plant-apart")
+        assert not page.is_visible("#cfg-plant-m2"), "no truth of its own: its fields are hidden"
+        assert "integrates the design model itself" in page.text_content(".plant-diff")
+        assert not page.is_visible(".truth-differs")
+
+        page.check("#cfg-plant-apart")
+        assert page.input_value("#cfg-plant-m2") == page.input_value("#cfg-params-m2") == "0.5"
+        page.fill("#cfg-plant-m2", "0.6")
+        page.fill("#cfg-plant-cf1", "0.05")
+        page.fill("#cfg-actuator-noise_std_nm", "0.01")
+        page.click('form.config button[type="submit"]')
+        page.wait_for_function("() => document.querySelector('.form-status').textContent === 'Saved.'")
+        cfg = server.api("GET", f"/api/v1/sessions/{s['id']}").body["config"]
+        assert object_is(cfg["plant"]["m2"], 0.6) and object_is(cfg["plant"]["cf1"], 0.05), cfg["plant"]
+        assert object_is(cfg["params"]["m2"], 0.5) and object_is(cfg["params"].get("cf1", 0), 0), cfg["params"]
+        assert object_is(cfg["actuator"]["noise_std_nm"], 0.01), cfg.get("actuator")
+        diff = page.text_content(".plant-diff")
+        assert "m₂ 0.5 → 0.6 kg" in diff and "cf₁ 0 → 0.05 N·m" in diff, diff
+        assert page.get_attribute(".plant-diff", "data-differences") == "2"
+        page.wait_for_selector(".truth-differs:not([hidden])")
+        assert "(2)" in page.text_content(".truth-differs")
+
+        # Refused at its own field; nothing changes.
+        page.fill("#cfg-plant-m2", "-1")
+        page.click('form.config button[type="submit"]')
+        page.wait_for_selector('[data-path="plant.m2"].invalid')
+        assert page.text_content("#cfg-plant-m2-err"), "the server's rule is shown at plant.m2"
+        again = server.api("GET", f"/api/v1/sessions/{s['id']}").body["config"]
+        assert again == cfg, "a refused truth changes nothing"
+
+        # The design again.
+        page.fill("#cfg-plant-m2", "0.6")
+        page.uncheck("#cfg-plant-apart")
+        page.click('form.config button[type="submit"]')
+        page.wait_for_function("() => document.querySelector('.form-status').textContent === 'Saved.'")
+        cfg = server.api("GET", f"/api/v1/sessions/{s['id']}").body["config"]
+        assert "plant" not in cfg, cfg
+        assert "integrates the design model itself" in page.text_content(".plant-diff")
+        page.wait_for_selector(".truth-differs[hidden]", state="attached")
+        screenshot(page, "simulated-truth")

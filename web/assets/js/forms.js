@@ -96,13 +96,42 @@ const LOOP = {
   omega2_limit_rad_s: { sym: '|ω₂| max', unit: 'rad/s', text: 'safety envelope: speed limit', placeholder: 'none' },
 };
 
+const ACTUATOR = {
+  response: { sym: 'k', text: 'first-order torque response, u ← u + k·(u_{cmd} − u) each period (1 = ideal)' },
+  noise_std_nm: { sym: 'σ_u', unit: 'N·m', text: 'torque noise, added before the limit' },
+};
+
 const SECTIONS = [
   { key: 'params', title: 'Pendulum', component: 'PendulumParams', meta: PARAMS },
+  { key: 'plant', title: 'Simulated truth', component: 'PlantParams', meta: PARAMS, apart: true },
   { key: 'controller', title: 'Controller', meta: CONTROLLER },
   { key: 'maneuver', title: 'Maneuver', component: 'Maneuver', meta: MANEUVER },
   { key: 'sensor', title: 'Sensors', component: 'SensorSpec', meta: SENSOR },
+  { key: 'actuator', title: 'Motor', component: 'ActuatorSpec', meta: ACTUATOR },
   { key: 'loop', title: 'Loop', component: 'LoopSpec', meta: LOOP },
 ];
+
+/** The parameters in which a configuration's simulated truth differs from its design
+ *  model: `[name, design, truth]`, in the table's order; empty when they are the same (or
+ *  there is no separate truth). */
+export function plantDifferences(config) {
+  if (!config || !config.plant) return [];
+  // A member at its default is left out of the server's document: compare the defaults.
+  let props = {};
+  try { props = schema.component('PendulumParams').properties || {}; } catch { /* no schema yet */ }
+  const value = (obj, n) => obj[n] ?? (props[n] && 'default' in schema.deref(props[n]) ? schema.deref(props[n]).default : null) ?? null;
+  const names = [...new Set([...Object.keys(PARAMS), ...Object.keys(config.params), ...Object.keys(config.plant)])];
+  return names
+    .filter((n) => value(config.params, n) !== value(config.plant, n))
+    .map((n) => [n, value(config.params, n), value(config.plant, n)]);
+}
+
+/** How a difference reads: `m₂ 0.5 → 0.55 kg`. */
+export function describeDifference([name, design, truth]) {
+  const m = PARAMS[name] || { sym: name };
+  const v = (x) => (x === null ? 'default' : String(x));
+  return `${plain(m.sym)} ${v(design)} → ${v(truth)}${m.unit ? ' ' + m.unit : ''}`;
+}
 
 /** Parses a number as people write angles: `0.3`, `-1e-3`, `pi/4`, `3π/4`, `3*pi/4`. */
 export function parseNumber(text) {
@@ -172,8 +201,11 @@ export class ConfigForm {
    * @param {(patch: object) => Promise<void>} o.onSubmit  sends the document; throws ApiError
    * @param {boolean} o.readOnly  observers: every input disabled, no button
    */
-  constructor({ submitLabel, onSubmit, readOnly, idPrefix }) {
+  /** `truth: false` leaves out the simulated truth (a creation body's `plant` names the
+   *  rig instead; the truth is set on the session afterwards). */
+  constructor({ submitLabel, onSubmit, readOnly, idPrefix, truth = true }) {
     this.onSubmit = onSubmit;
+    this.truth = truth;
     this.readOnly = !!readOnly;
     this.prefix = idPrefix || `cf${++uid}`;
     this.fields = new Map(); // path -> {input(s), get(), set(v), wrap, errEl}
@@ -195,9 +227,12 @@ export class ConfigForm {
 
   build(submitLabel) {
     for (const sec of SECTIONS) {
+      if (sec.apart && !this.truth) continue;
       const fs = h('fieldset.section', { dataset: { section: sec.key } }, h('legend', sec.title));
       if (sec.key === 'controller') {
         fs.append(this.buildKindSelect(), this.controllerBox);
+      } else if (sec.apart) {
+        this.buildPlant(fs, sec);
       } else {
         this.addProperties(fs, sec.key, schema.component(sec.component), sec.meta);
       }
@@ -220,6 +255,37 @@ export class ConfigForm {
     this.submitBtn = h('button.primary', { type: 'submit' }, submitLabel);
     this.el.append(this.errorList, this.status);
     if (!this.readOnly) this.el.append(h('div.form-actions', this.submitBtn));
+  }
+
+  /** The simulated truth: off, the plant is the design model itself; on, its own
+   *  parameters, first a copy of the design's. The controller and the EKF never see it. */
+  buildPlant(fs, sec) {
+    const id = `${this.prefix}-plant-apart`;
+    const box = h('input', { id, type: 'checkbox', name: 'plant', dataset: { field: 'plant' }, 'aria-describedby': `${id}-help` });
+    const inner = h('div.plant-fields');
+    this.plantDiff = h('p.plant-diff', { role: 'status' });
+    const err = h('p.field-error', { id: `${id}-err` });
+    fs.append(
+      h('div.field.field-bool', h('label', { for: id }, box, ' the simulated pendulum differs from the design model')),
+      h('p.help', { id: `${id}-help` }, 'The controller and the estimator are designed on “Pendulum”; the simulator integrates these. A rig is its own truth and ignores them.'),
+      this.plantDiff, inner, err);
+    this.addProperties(inner, sec.key, schema.component(sec.component), sec.meta);
+    const sync = () => { inner.hidden = !box.checked; };
+    box.addEventListener('change', () => {
+      // Ticked, the truth starts as the design as it stands in the form.
+      if (box.checked) {
+        for (const name of Object.keys(PARAMS)) {
+          const from = this.fields.get(`params.${name}`);
+          const to = this.fields.get(`plant.${name}`);
+          if (from && to && from.input && to.input) to.input.value = from.input.value;
+        }
+      }
+      sync();
+    });
+    this.plantBox = box;
+    this.syncPlant = sync;
+    this.fields.set('plant', { input: box, errEl: err, wrap: fs, composite: true, skipFill: true, get: () => LEAVE_OUT, set: () => {} });
+    sync();
   }
 
   buildKindSelect() {
@@ -466,11 +532,23 @@ export class ConfigForm {
     this.kindSelect.value = config.controller.kind;
     this.kindHelp.replaceChildren(...rich((this.variants.get(config.controller.kind) || {}).description || ''));
     this.renderController(config.controller.kind, config.controller);
+    // Without a truth of its own, the plant's fields hold the design's, ready to differ.
+    const doc = { ...config, plant: config.plant || config.params, real_time_factor: realTimeFactor, commands: commands || {} };
     for (const [path, f] of this.fields) {
       if (path.startsWith('controller.') || f.skipFill) continue;
-      const v = lookup({ ...config, real_time_factor: realTimeFactor, commands: commands || {} }, path);
+      const v = lookup(doc, path);
       if (v !== undefined && (f.composite || !/\[\d+\]$/.test(path))) f.set(v);
     }
+    if (!this.plantBox) return;
+    this.plantBox.checked = !!config.plant;
+    this.syncPlant();
+    const diff = plantDifferences(config);
+    this.plantDiff.textContent = !config.plant
+      ? 'The simulator integrates the design model itself.'
+      : diff.length
+        ? `Differs from the design in ${diff.map(describeDifference).join(', ')}.`
+        : 'A truth of its own, equal to the design model.';
+    this.plantDiff.dataset.differences = String(diff.length);
   }
 
   /** The document the form describes: every part whole (a merge patch replaces each field). */
@@ -478,8 +556,10 @@ export class ConfigForm {
     const errors = [];
     const out = {};
     const skipIndexed = (p) => /\[\d+\]/.test(p); // parts of an array or pole: read by their parent
+    const apart = !!this.plantBox && this.plantBox.checked;
     for (const [path, f] of this.fields) {
       if (skipIndexed(path)) continue;
+      if (!apart && path.startsWith('plant.')) continue;
       try {
         const v = f.get();
         if (v !== LEAVE_OUT) assign(out, path, v);
@@ -489,6 +569,8 @@ export class ConfigForm {
       }
     }
     if (errors.length) throw new FormParseError(errors);
+    // A merge patch's null removes the truth: the plant is the design again.
+    if (this.plantBox && !apart) out.plant = null;
     return out;
   }
 

@@ -3,7 +3,7 @@
 
 import * as api from '../api.js';
 import { h, mount, shortId } from '../dom.js';
-import { ConfigForm } from '../forms.js';
+import { ConfigForm, describeDifference, plantDifferences } from '../forms.js';
 import { outcome } from '../outcome.js';
 import { renderAnalysis } from './analysis.js';
 import { renderRuns } from './runs.js';
@@ -23,6 +23,8 @@ export async function renderSession(main, ctx, id, tab, runId) {
   const stateEl = h('span.state', { role: 'status', 'aria-live': 'polite' });
   const reasonEl = h('span.reason');
   const runEl = h('span.run-id');
+  // The simulated truth apart from the design model, when it is.
+  const truthEl = h('span.truth-differs', { hidden: true });
   const controls = h('div.controls', { role: 'group', 'aria-label': 'Run controls' });
   const buttons = {};
   const act = (name, label, fn, cls) => {
@@ -97,6 +99,10 @@ export async function renderSession(main, ctx, id, tab, runId) {
     reasonEl.textContent = i.reason ? `reason: ${i.reason}` : '';
     runEl.textContent = i.run_id ? `run ${shortId(i.run_id)}` : '';
     runEl.title = i.run_id || '';
+    const diff = plantDifferences(i.config);
+    truthEl.hidden = diff.length === 0;
+    truthEl.textContent = diff.length ? `simulated truth ≠ design (${diff.length})` : '';
+    truthEl.title = diff.map(describeDifference).join(', ');
     document.body.dataset.sessionState = i.state;
     const vis = {
       start: i.state === 'idle',
@@ -128,7 +134,7 @@ export async function renderSession(main, ctx, id, tab, runId) {
       h('a', { href: t === 'run' ? base : `${base}/${t}`, 'aria-current': t === tab ? 'page' : false }, label)));
   const head = h('section.session-head',
     h('div.title', h('h1', 'Session ', h('code', { title: id }, shortId(id))), stateEl, reasonEl,
-      h('span.plant', info.plant), info.owner ? h('span.owner', `owner: ${info.owner}`) : null, runEl),
+      h('span.plant', info.plant), truthEl, info.owner ? h('span.owner', `owner: ${info.owner}`) : null, runEl),
     controls, tabs);
   const body = h('div.session-body');
   mount(main, head, outcomeEl, body);

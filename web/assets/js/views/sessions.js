@@ -110,6 +110,7 @@ function createPanel(ctx, presets, devices) {
   const form = new ConfigForm({
     submitLabel: 'Create with this configuration',
     idPrefix: 'new',
+    truth: false,
     onSubmit: (doc) => create({ preset: presetSel.value, plant: plant(), ...doc }),
   });
   const formBox = h('div.scratch', { hidden: true }, form.el);
