@@ -233,6 +233,11 @@ impl LoopCore {
                 mode = Some(m);
                 u
             }
+            (Law::TrajectorySwingUp(c), _) => {
+                let (u, m) = c.control_unsaturated(&p.x_ctrl);
+                mode = Some(m);
+                u
+            }
             (Law::External(_), Some(u)) if u.is_finite() => u,
             (Law::External(timing), _) => {
                 fallback = true;
@@ -389,7 +394,10 @@ impl SummaryBuilder {
             settled_since: None,
             last_x: cfg.initial_state(),
             divergence: None,
-            swing_up: matches!(cfg.controller, ControllerSpec::SwingUp(_)),
+            swing_up: matches!(
+                cfg.controller,
+                ControllerSpec::SwingUp(_) | ControllerSpec::TrajectorySwingUp(_)
+            ),
             reached_top: false,
         }
     }

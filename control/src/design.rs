@@ -12,6 +12,7 @@ use crate::model::Model;
 use crate::schedule::{GainDesign, Schedule};
 use crate::sensing::Sensing;
 use crate::swing_up::SwingUp;
+use crate::trajopt::{Plan, TrajectorySwingUp};
 use crate::{ControlError, Vec4};
 
 /// Where a period's torque comes from.
@@ -26,6 +27,9 @@ pub enum Law {
     /// Energy pumping from hanging, then the balance LQR at upright, switched by the catch
     /// levels with hysteresis ([`crate::swing_up`]); its own state lives here.
     SwingUp(Box<SwingUp>),
+    /// The optimised swing-up plan tracked by TVLQR, then the LQR at the top
+    /// ([`crate::trajopt`]); the plan is shared, the time index is this run's.
+    TrajectorySwingUp(TrajectorySwingUp),
 }
 
 /// How an external controller is waited for.
@@ -99,6 +103,11 @@ impl TryFrom<&RunConfig> for LoopDesign {
                 let ctl = SwingUp::new(&cfg.params, s, ts)?;
                 (Law::SwingUp(Box::new(ctl)), None)
             }
+            ControllerSpec::TrajectorySwingUp(s) => {
+                u_max = Some(u_max.map_or(s.u_max_nm, |l| l.min(s.u_max_nm)));
+                let plan = Plan::for_config(&cfg.params, s, ts)?;
+                (Law::TrajectorySwingUp(TrajectorySwingUp::new(plan)), None)
+            }
             spec => {
                 let gains = GainDesign::from_spec(spec, ts);
                 let schedule = Schedule::new(
@@ -120,7 +129,8 @@ impl TryFrom<&RunConfig> for LoopDesign {
                     ControllerSpec::Lqr(_)
                     | ControllerSpec::Lqg(_)
                     | ControllerSpec::PolePlacement(_)
-                    | ControllerSpec::SwingUp(_) => Law::Feedback,
+                    | ControllerSpec::SwingUp(_)
+                    | ControllerSpec::TrajectorySwingUp(_) => Law::Feedback,
                 };
                 (law, Some(schedule))
             }

@@ -18,6 +18,8 @@
 //!   bisection and the summary.
 //! - [`swing_up`]: swing-up from hanging by energy regulation (passivity, after
 //!   Fantoni–Lozano–Spong and Åström–Furuta), an LQR catch on a cost-to-go level set.
+//! - [`trajopt`]: the trajectory swing-up: iLQR on the design model with smooth torque,
+//!   TVLQR tracking along the plan, the LQR catch at the top.
 //! - [`noise`]: a seeded Gaussian generator (xoshiro256++ and Box–Muller).
 //! - [`plant`]: the [`plant::Plant`] trait and the simulated plant (the run's truth, and the
 //!   torque pulses the world adds on either joint).
@@ -55,6 +57,7 @@ pub mod schedule;
 pub mod sensing;
 pub mod study;
 pub mod swing_up;
+pub mod trajopt;
 
 mod error;
 #[cfg(test)]

@@ -58,6 +58,11 @@ impl GainDesign {
             // The server's own LQR stands in when the external command is late.
             ControllerSpec::External(s) => Self::lqr(s.rho, s.eta, None),
             ControllerSpec::SwingUp(s) => Self::swing_up_balance(s),
+            // Its catch LQR is designed by `crate::trajopt` on the tracking weights.
+            ControllerSpec::TrajectorySwingUp(s) => GainDesign::Lqr {
+                q1: crate::Mat4::from_diagonal(&crate::Vec4::from(s.tracking_q)),
+                q2: s.tracking_r,
+            },
         }
     }
 

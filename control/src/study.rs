@@ -120,8 +120,10 @@ fn apply(
 /// `u_max_nm` too (its limit is the tighter of the two), so an axis or a bisection over
 /// u_max moves the limit that actually applies.
 pub fn set_u_max(cfg: &mut RunConfig, u_max_nm: f64) {
-    if let pendulab_protocol::ControllerSpec::SwingUp(s) = &mut cfg.controller {
-        s.u_max_nm = u_max_nm;
+    match &mut cfg.controller {
+        pendulab_protocol::ControllerSpec::SwingUp(s) => s.u_max_nm = u_max_nm,
+        pendulab_protocol::ControllerSpec::TrajectorySwingUp(s) => s.u_max_nm = u_max_nm,
+        _ => {}
     }
     cfg.loop_.u_max = Some(u_max_nm);
 }

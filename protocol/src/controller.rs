@@ -4,6 +4,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::swing_up::SwingUpSpec;
+use crate::trajectory_swing_up::TrajectorySwingUpSpec;
 use crate::validate::{join, Bound, Validate, ValidationErrors};
 use crate::{Mat2, Mat4};
 
@@ -28,6 +29,9 @@ pub enum ControllerSpec {
     /// Energy-based swing-up from hanging, then the LQR catch at upright with hysteresis
     /// (the paper's future work, §6); no gain schedule, no reference path.
     SwingUp(SwingUpSpec),
+    /// A swing-up trajectory optimised on the design model (iLQR, smooth torque), tracked
+    /// by time-varying LQR, then the LQR catch at upright; no gain schedule.
+    TrajectorySwingUp(TrajectorySwingUpSpec),
 }
 
 impl Default for ControllerSpec {
@@ -47,6 +51,7 @@ impl ControllerSpec {
             ControllerSpec::OpenLoop(_) => "open_loop",
             ControllerSpec::External(_) => "external",
             ControllerSpec::SwingUp(_) => "swing_up",
+            ControllerSpec::TrajectorySwingUp(_) => "trajectory_swing_up",
         }
     }
 
@@ -59,6 +64,7 @@ impl ControllerSpec {
             // The fallback law reads the EKF estimate, like a rig without a true state.
             ControllerSpec::External(_) => false,
             ControllerSpec::SwingUp(s) => s.use_true_state,
+            ControllerSpec::TrajectorySwingUp(s) => s.use_true_state,
         }
     }
 
@@ -76,6 +82,12 @@ impl ControllerSpec {
                 p0: s.p0.unwrap_or(SwingUpSpec::EKF_P0),
                 q: s.q.unwrap_or(SwingUpSpec::EKF_Q),
                 r: s.ekf_r([PAPER_SENSOR_ERROR; 2]),
+            }),
+            // The swing-up filter: the same motion from hanging.
+            ControllerSpec::TrajectorySwingUp(s) if !s.use_true_state => Some(EkfSpec {
+                p0: SwingUpSpec::EKF_P0,
+                q: SwingUpSpec::EKF_Q,
+                r: SwingUpSpec::default().ekf_r([PAPER_SENSOR_ERROR; 2]),
             }),
             _ => None,
         }
@@ -462,6 +474,7 @@ impl Validate for ControllerSpec {
                 Bound::Incl(1.0e4),
             ),
             ControllerSpec::SwingUp(s) => s.validate_into(prefix, e),
+            ControllerSpec::TrajectorySwingUp(s) => s.validate_into(prefix, e),
         }
     }
 }

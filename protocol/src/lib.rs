@@ -11,6 +11,7 @@
 //! - [`maneuver`]: where the pendulum goes: initial and final state, gain-schedule rule, duration.
 //! - [`study`]: design-study requests (a base run, axes, seeds, bisection) and results.
 //! - [`swing_up`]: the swing-up controller's tuning (energy law gains, catch levels, u_max).
+//! - [`trajectory_swing_up`]: the trajectory swing-up's weights (iLQR plan, TVLQR tracking).
 //! - [`sensor`]: the simulated sensors (angle noise, speed noise, delay, seed).
 //! - [`actuator`]: the motor's response and torque noise, and the torque pulses the world
 //!   adds (on either joint) to a simulated plant.
@@ -54,6 +55,7 @@ pub mod session;
 pub mod study;
 pub mod swing_up;
 pub mod telemetry;
+pub mod trajectory_swing_up;
 pub mod validate;
 
 pub use actuator::{ActuatorSpec, DisturbanceSpec, Joint, TorquePulse};

@@ -196,6 +196,7 @@ impl RunConfig {
     pub fn initial_state(&self) -> State {
         match &self.controller {
             ControllerSpec::SwingUp(s) if s.start == SwingUpStart::Hanging => SwingUpSpec::HANGING,
+            ControllerSpec::TrajectorySwingUp(_) => SwingUpSpec::HANGING,
             _ => self.maneuver.initial,
         }
     }
@@ -213,6 +214,11 @@ impl RunConfig {
                 p0: s.p0.unwrap_or(SwingUpSpec::EKF_P0),
                 q: s.q.unwrap_or(SwingUpSpec::EKF_Q),
                 r: s.ekf_r(self.sensor.noise_std_rad),
+            },
+            ControllerSpec::TrajectorySwingUp(_) => EkfSpec {
+                p0: SwingUpSpec::EKF_P0,
+                q: SwingUpSpec::EKF_Q,
+                r: SwingUpSpec::default().ekf_r(self.sensor.noise_std_rad),
             },
             c => c.ekf().unwrap_or_default(),
         }
@@ -244,8 +250,10 @@ impl RunConfig {
             "ts" => self.loop_.ts = value,
             "u_max" => {
                 // A swing-up's limit is the tighter of its own and the loop's: set both.
-                if let ControllerSpec::SwingUp(s) = &mut self.controller {
-                    s.u_max_nm = value;
+                match &mut self.controller {
+                    ControllerSpec::SwingUp(s) => s.u_max_nm = value,
+                    ControllerSpec::TrajectorySwingUp(s) => s.u_max_nm = value,
+                    _ => {}
                 }
                 self.loop_.u_max = Some(value)
             }

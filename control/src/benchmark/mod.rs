@@ -15,6 +15,7 @@
 //! - [`robust`]: the robustness success rule, families, runs and scores (§4).
 //! - [`board`]: `sim-v1`, `sim-v2`, `robust-v1`, `robust-v2`, each resolved once.
 //! - [`csv`]: their trajectory CSV, written and read.
+//! - [`runner`]: a board's runs through pendulab's control loop, and the board's table.
 //!
 //! # A runner's loop
 //! ```
@@ -44,6 +45,7 @@ pub mod metrics;
 pub mod model_file;
 pub mod perturbation;
 pub mod robust;
+pub mod runner;
 pub mod score;
 pub mod trajectory;
 

@@ -8,6 +8,8 @@
 //! five significant digits, and a transcription of their plant needs the digits to
 //! reproduce their stored trajectories step for step.
 
+use pendulab_protocol::PendulumParams;
+
 /// One model file: the parameters of `model/plant.py`'s equations.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ModelParams {
@@ -65,6 +67,33 @@ pub const DESIGN_C1_MODEL_1_0: ModelParams = ModelParams {
 };
 
 impl ModelParams {
+    /// pendulab's parameters for this file (realaigym.md §5, with r1 and r2 direct):
+    /// i_o1 = I1, i_g2 = I2 − m2 r2², d = b, the real link lengths, cf·atan(100 q̇).
+    ///
+    /// A perturbed plant may have I2 < m2 r2² (the model family sweeps I2 down to 0.75 of
+    /// the file's); i_g2 is then negative, which the design side refuses but the model's
+    /// mass matrix (M22 = i_g2 + m2 r2² = I2) integrates as RealAIGym's does.
+    pub fn to_pendulum(&self) -> PendulumParams {
+        PendulumParams {
+            m1: self.m_kg[0],
+            m2: self.m_kg[1],
+            l1: self.l_m[0],
+            l2: self.l_m[1],
+            d1: self.b_nm_s[0],
+            d2: self.b_nm_s[1],
+            g: self.g_m_s2,
+            i_o1: Some(self.i_kg_m2[0]),
+            i_g2: Some(self.i_kg_m2[1] - self.m_kg[1] * self.r_m[1] * self.r_m[1]),
+            r1: Some(self.r_m[0]),
+            r2: Some(self.r_m[1]),
+            cf1: self.cf_nm[0],
+            cf2: self.cf_nm[1],
+            cf_k: 100.0,
+            ir: self.ir_kg_m2,
+            gr: self.gr,
+        }
+    }
+
     /// The simulation and robustness boards' nominal plant (§1 "overrides"): torque limit
     /// [6, 0], `set_motor_inertia(0)`, `set_damping([0, 0])`, `set_cfric([0, 0])`; the
     /// ideal rigid double pendulum.

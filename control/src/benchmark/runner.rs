@@ -1,0 +1,318 @@
+//! The board runner: every [`RunSpec`] of a board simulated through pendulab's own control
+//! loop ([`LoopCore`] on a [`SimPlant`], the loop every batch run and session uses), the
+//! trajectories and true states collected, and the board's table computed from them.
+//!
+//! One run, as RealAIGym runs it (realaigym.md §1, §4): the board's nominal model is the
+//! design (`params`); the plant is the nominal one or the model family's perturbed one;
+//! RK4 at dt = 0.002 s for 10 s from hanging; the law reads the true state (velocity noise
+//! and delay applied by [`crate::sensing`], torque response and noise by
+//! [`crate::actuator`], clipped at 6 N·m); the perturbation pulses are added by the plant
+//! after the clip. The controller is designed once per board and copied into each run.
+//!
+//! The safety envelope cannot end a benchmark run: their simulator has none, so θ2's limit
+//! is π (wrapped, never exceeded) and θ1 and the speeds are unbounded. A non-finite state
+//! still ends a run, which then fails.
+//!
+//! Single-threaded and deterministic; a caller may run the specs in parallel
+//! ([`BoardRunner`] is `Sync`) and hand the outcomes back in any order.
+
+use std::f64::consts::PI;
+
+use pendulab_protocol::trajectory_swing_up::TrajectorySwingUpSpec;
+use pendulab_protocol::{
+    ActuatorSpec, ControllerSpec, DisturbanceSpec, Joint, LoopSpec, Maneuver, PlantParams,
+    RunConfig, SensorSpec, TorquePulse,
+};
+
+use super::board::{Board, BoardName, Scoring};
+use super::metrics::Metrics;
+use super::robust::{Condition, RobustnessScore, RunOutcome, RunSpec};
+use super::trajectory::{RelState, Row, Trajectory};
+use super::BenchmarkError;
+use crate::actuator::Motor;
+use crate::closed_loop::LoopCore;
+use crate::design::LoopDesign;
+use crate::plant::SimPlant;
+use crate::sensing::Sensing;
+use crate::ControlError;
+
+/// The trajectory swing-up's settings for each board: one set per board, chosen on the
+/// nominal model only (the robustness boards' settings are never tuned per family).
+pub fn trajectory_swing_up_for(board: BoardName) -> TrajectorySwingUpSpec {
+    let base = TrajectorySwingUpSpec {
+        use_true_state: true,
+        u_max_nm: 6.0,
+        ..TrajectorySwingUpSpec::default()
+    };
+    match board {
+        BoardName::SimV1 | BoardName::RobustV1 => base,
+        BoardName::SimV2 | BoardName::RobustV2 => base,
+    }
+}
+
+/// What a board is run with unless told otherwise: the trajectory swing-up with the
+/// board's settings.
+pub fn default_controller(board: BoardName) -> ControllerSpec {
+    ControllerSpec::TrajectorySwingUp(trajectory_swing_up_for(board))
+}
+
+/// The run configuration of a board's nominal run with `controller`: the board's model as
+/// `params`, dt, 10 s, 6 N·m, noise-free angles, the true state to the law.
+pub fn nominal_config(board: &Board, controller: &ControllerSpec) -> RunConfig {
+    let mut controller = controller.clone();
+    // The protocol feeds the controller the true state.
+    match &mut controller {
+        ControllerSpec::SwingUp(s) => s.use_true_state = true,
+        ControllerSpec::TrajectorySwingUp(s) => s.use_true_state = true,
+        _ => {}
+    }
+    RunConfig {
+        params: board.plant.to_pendulum(),
+        controller,
+        maneuver: Maneuver {
+            duration_s: board.t_final_s,
+            ..Maneuver::default()
+        },
+        sensor: SensorSpec {
+            noise_std_rad: [0.0, 0.0],
+            seed: board.seed,
+            velocity_noise_std_rad_s: 0.0,
+            delay_steps: 0,
+        },
+        loop_: LoopSpec {
+            ts: board.dt_s,
+            substeps: 1,
+            u_max: Some(board.torque_limit_nm()[0]),
+            theta2_limit_rad: PI,
+            ..LoopSpec::default()
+        },
+        plant: None,
+        actuator: ActuatorSpec::default(),
+        disturbance: DisturbanceSpec::default(),
+    }
+}
+
+/// The configuration of one run: the nominal one with the run's condition.
+pub fn run_config(board: &Board, nominal: &RunConfig, run: &RunSpec) -> RunConfig {
+    let mut cfg = nominal.clone();
+    cfg.sensor.seed = run.seed;
+    match run.condition {
+        Condition::Nominal => {}
+        Condition::Model { .. } => {
+            cfg.plant = Some(PlantParams(board.plant_for(run).to_pendulum()));
+        }
+        Condition::VelocityNoise { sigma_rad_s, .. } => {
+            cfg.sensor.velocity_noise_std_rad_s = sigma_rad_s;
+        }
+        Condition::TorqueNoise { sigma_nm, .. } => cfg.actuator.noise_std_nm = sigma_nm,
+        Condition::TorqueResponse { k, .. } => cfg.actuator.response = k,
+        Condition::Delay { steps, .. } => cfg.sensor.delay_steps = steps as u32,
+        Condition::Perturbation { pulses, .. } => {
+            cfg.disturbance.pulses = [Joint::O, Joint::A]
+                .into_iter()
+                .zip(pulses.joints)
+                .flat_map(|(joint, ps)| {
+                    ps.map(|p| TorquePulse {
+                        joint,
+                        amplitude_nm: p.amplitude_nm,
+                        center_s: p.center_s,
+                        width_s: p.width_s,
+                    })
+                })
+                .collect();
+        }
+    }
+    cfg
+}
+
+/// One simulated run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunResult {
+    /// The run as the board listed it.
+    pub spec: RunSpec,
+    /// Rows k = 0…N−1 (t_k, true x_k, applied u_k); fewer if the state became non-finite.
+    pub trajectory: Trajectory,
+    /// The state after the last step, x_N.
+    pub final_state: RelState,
+    /// The run ended early on a non-finite state.
+    pub faulted: bool,
+}
+
+/// A board and one controller design, ready to run any of the board's runs.
+#[derive(Debug, Clone)]
+pub struct BoardRunner {
+    board: Board,
+    nominal: RunConfig,
+    design: LoopDesign,
+}
+
+impl BoardRunner {
+    /// Designs `controller` once on the board's nominal model.
+    pub fn new(board: Board, controller: &ControllerSpec) -> Result<Self, ControlError> {
+        let nominal = nominal_config(&board, controller);
+        let design = LoopDesign::try_from(&nominal)?;
+        Ok(Self {
+            board,
+            nominal,
+            design,
+        })
+    }
+
+    /// The board.
+    pub fn board(&self) -> &Board {
+        &self.board
+    }
+
+    /// The nominal run's configuration (what a session running the board's protocol uses).
+    pub fn nominal(&self) -> &RunConfig {
+        &self.nominal
+    }
+
+    /// Every run of the board.
+    pub fn runs(&self) -> Vec<RunSpec> {
+        self.board.runs()
+    }
+
+    /// Simulates one run.
+    pub fn run(&self, spec: &RunSpec) -> RunResult {
+        let cfg = run_config(&self.board, &self.nominal, spec);
+        // The design is the board's; only the motor and the sensors are the run's own.
+        let mut design = self.design.clone();
+        design.motor = Motor::new(&cfg.actuator, cfg.sensor.seed);
+        design.sensing = Sensing::new(&cfg.sensor);
+        let mut core = LoopCore::from_design(design);
+        let mut plant = SimPlant::new(&cfg);
+        let steps = self.board.steps();
+        let mut rows = Vec::with_capacity(steps);
+        let mut faulted = false;
+        for _ in 0..steps {
+            let Ok(out) = core.step(&mut plant) else {
+                faulted = true;
+                break;
+            };
+            let x = crate::Vec4::from(out.sample.x);
+            if out.fault.is_some() || !x.iter().all(|v| v.is_finite()) || !out.sample.u.is_finite()
+            {
+                faulted = true;
+                break;
+            }
+            rows.push(Row::from_absolute(out.sample.t, &x, out.sample.u));
+        }
+        let last = plant.state();
+        faulted |= !last.iter().all(|v| v.is_finite());
+        // A run cut short before its second row still needs two rows to be a trajectory:
+        // its start state twice, a second apart, which never counts as a swing-up.
+        if rows.len() < 2 {
+            let x0 = crate::Vec4::from(cfg.initial_state());
+            rows = vec![Row::from_absolute(0.0, &x0, 0.0), Row::from_absolute(1.0, &x0, 0.0)];
+        }
+        // Every row is finite (checked above) at t_k = k·dt, increasing.
+        let trajectory = Trajectory::new(rows).expect("finite rows at increasing times");
+        RunResult {
+            spec: *spec,
+            trajectory,
+            final_state: RelState::from_absolute(&last),
+            faulted,
+        }
+    }
+
+    /// A robustness run's verdict: the board's ε rule on x_0 … x_N; a faulted run fails.
+    pub fn outcome(&self, result: &RunResult) -> Result<RunOutcome, BenchmarkError> {
+        if result.faulted {
+            return Ok(RunOutcome {
+                spec: result.spec,
+                success: false,
+            });
+        }
+        let mut states: Vec<RelState> = result.trajectory.rows().iter().map(|r| r.x).collect();
+        states.push(result.final_state);
+        Ok(RunOutcome {
+            spec: result.spec,
+            success: self.board.run_success(&states)?,
+        })
+    }
+
+    /// The board's table from the results of all its runs (any order).
+    pub fn table(&self, results: &[RunResult]) -> Result<BoardTable, BenchmarkError> {
+        match self.board.scoring {
+            Scoring::Performance(_) => {
+                let [only] = results else {
+                    return Err(BenchmarkError::Outcomes {
+                        board: self.board.name.as_str(),
+                        reason: format!("{} results for its one run", results.len()),
+                    });
+                };
+                let (metrics, score) = self.board.score_trajectory(&only.trajectory)?;
+                Ok(BoardTable::Performance { metrics, score })
+            }
+            Scoring::Robustness(_) => {
+                let outcomes = results
+                    .iter()
+                    .map(|r| self.outcome(r))
+                    .collect::<Result<Vec<_>, _>>()?;
+                Ok(BoardTable::Robustness(self.board.score_runs(&outcomes)?))
+            }
+        }
+    }
+
+    /// Runs every run in order and scores the board.
+    pub fn run_all(&self) -> Result<BoardTable, BenchmarkError> {
+        let results: Vec<RunResult> = self.runs().iter().map(|s| self.run(s)).collect();
+        self.table(&results)
+    }
+}
+
+/// A board's table.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BoardTable {
+    /// A simulation board: every metric, success and the RealAI score.
+    Performance {
+        /// The metrics of the one run.
+        metrics: Metrics,
+        /// Its RealAI score (v1 or v2).
+        score: f64,
+    },
+    /// A robustness board: the family fractions and R.
+    Robustness(RobustnessScore),
+}
+
+impl BoardTable {
+    /// The board's headline figure: the RealAI score, or R.
+    pub fn score(&self) -> f64 {
+        match self {
+            BoardTable::Performance { score, .. } => *score,
+            BoardTable::Robustness(r) => r.overall,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[ignore = "prints the table: cargo test -p pendulab-control print_board -- --ignored"]
+    fn print_board() {
+        let name: BoardName = std::env::var("BOARD")
+            .unwrap_or_else(|_| "sim-v1".into())
+            .parse()
+            .expect("board");
+        let mut spec = trajectory_swing_up_for(name);
+        if let Ok(json) = std::env::var("SPEC") {
+            spec = serde_json::from_str(&json).expect("spec json");
+        }
+        let board = Board::new(name);
+        let plan = crate::trajopt::Plan::for_config(&board.plant.to_pendulum(), &spec, 0.002)
+            .expect("plan");
+        println!(
+            "iLQR: {} accepted, converged {}, cost {:?} -> {:?}",
+            plan.costs.len(),
+            plan.converged,
+            plan.costs.first(),
+            plan.costs.last()
+        );
+        let runner = BoardRunner::new(board, &ControllerSpec::TrajectorySwingUp(spec))
+            .expect("design");
+        println!("{:#?}", runner.run_all().expect("table"));
+    }
+}

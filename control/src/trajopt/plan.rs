@@ -1,0 +1,166 @@
+//! A swing-up plan: the iLQR trajectory on the design model, the TVLQR gains along it and
+//! the catch LQR at the top; and the law that follows it, period by period.
+//!
+//! A plan depends only on the design parameters, Ts and the spec, and the optimisation is
+//! deterministic, so plans are kept in a small in-process cache keyed by exactly those:
+//! a board's 722 runs, or every session of one configuration, share one optimisation.
+
+use std::f64::consts::FRAC_PI_2;
+use std::sync::{Arc, Mutex};
+
+use pendulab_protocol::trajectory_swing_up::TrajectorySwingUpSpec;
+use pendulab_protocol::{PendulumParams, Validate, ValidationErrors};
+
+use super::ilqr::{Problem, Weights};
+use super::tvlqr::{gains, top_lqr};
+use crate::equilibrium::{u0, upright};
+use crate::swing_up::{hanging, upright_error, Mode};
+use crate::{ControlError, Mat4, Model, Row4, Vec4};
+
+/// Everything the law needs, computed once.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// The period the plan was made for (s).
+    pub ts: f64,
+    /// x_0 … x_N on the design model.
+    pub x: Vec<Vec4>,
+    /// u_0 … u_{N−1} (N·m).
+    pub u: Vec<f64>,
+    /// TVLQR gains K_0 … K_{N−1}.
+    pub k_gains: Vec<Row4>,
+    /// The catch LQR's gain at the top.
+    pub k_top: Row4,
+    /// Its Riccati solution S_∞.
+    pub s_top: Mat4,
+    /// The torque holding the top, u0(π/2) (≈ 0).
+    pub u_top: f64,
+    /// The iLQR's accepted costs, the initial guess's first.
+    pub costs: Vec<f64>,
+    /// Whether the iLQR met its tolerance.
+    pub converged: bool,
+}
+
+/// Most plans kept (oldest dropped first).
+const CACHE_SIZE: usize = 16;
+
+type CacheEntry = (String, Arc<Plan>);
+
+static CACHE: Mutex<Vec<CacheEntry>> = Mutex::new(Vec::new());
+
+impl Plan {
+    /// The plan for this design and spec, from the cache or optimised now.
+    pub fn for_config(
+        params: &PendulumParams,
+        spec: &TrajectorySwingUpSpec,
+        ts: f64,
+    ) -> Result<Arc<Plan>, ControlError> {
+        // Debug prints every f64 to round-trip precision: equal keys, equal inputs.
+        let key = format!("{params:?}|{spec:?}|{:?}", ts.to_bits());
+        if let Ok(cache) = CACHE.lock() {
+            if let Some((_, plan)) = cache.iter().find(|(k, _)| *k == key) {
+                return Ok(plan.clone());
+            }
+        }
+        let plan = Arc::new(Self::design(params, spec, ts)?);
+        if let Ok(mut cache) = CACHE.lock() {
+            if !cache.iter().any(|(k, _)| *k == key) {
+                if cache.len() >= CACHE_SIZE {
+                    cache.remove(0);
+                }
+                cache.push((key, plan.clone()));
+            }
+        }
+        Ok(plan)
+    }
+
+    /// Optimises the swing-up from hanging at rest to upright at rest and designs the
+    /// tracking gains (no cache).
+    pub fn design(
+        params: &PendulumParams,
+        spec: &TrajectorySwingUpSpec,
+        ts: f64,
+    ) -> Result<Plan, ControlError> {
+        let mut errs = ValidationErrors::new();
+        params.validate_into("params", &mut errs);
+        spec.validate_into("trajectory_swing_up", &mut errs);
+        if !(1.0e-5..=0.05).contains(&ts) {
+            errs.push("ts", "must satisfy 0.00001 <= value <= 0.05");
+        }
+        errs.into_result()?;
+        let model = Model::new(params);
+        let goal = upright(FRAC_PI_2);
+        let steps = (spec.horizon_s / ts).round().max(1.0) as usize;
+        let problem = Problem {
+            model: &model,
+            h: ts,
+            steps,
+            x0: hanging(),
+            goal,
+            u_limit: spec.plan_share * spec.u_max_nm,
+            weights: Weights {
+                torque: spec.torque_weight,
+                smoothness: spec.smoothness_weight,
+                velocity: spec.velocity_weight,
+                goal: spec.goal_weight,
+                final_: spec.final_weight,
+            },
+        };
+        let sol = problem.solve(spec.iterations);
+        let q1 = Mat4::from_diagonal(&Vec4::from(spec.tracking_q));
+        let top = top_lqr(&model, &goal, ts, &q1, spec.tracking_r)?;
+        let k_gains = gains(&model, &sol.x, &sol.u, ts, &q1, spec.tracking_r, &top.s);
+        Ok(Plan {
+            ts,
+            x: sol.x,
+            u: sol.u,
+            k_gains,
+            k_top: top.k,
+            s_top: top.s,
+            u_top: u0(&model, FRAC_PI_2),
+            costs: sol.costs,
+            converged: sol.converged,
+        })
+    }
+
+    /// Periods the plan lasts, N.
+    pub fn steps(&self) -> usize {
+        self.u.len()
+    }
+}
+
+/// The law: TVLQR along the plan for its N periods, then the catch LQR at the top.
+#[derive(Debug, Clone)]
+pub struct TrajectorySwingUp {
+    plan: Arc<Plan>,
+    /// Periods done: the plan's time index.
+    k: usize,
+}
+
+impl TrajectorySwingUp {
+    /// The law at period 0 of `plan`.
+    pub fn new(plan: Arc<Plan>) -> Self {
+        Self { plan, k: 0 }
+    }
+
+    /// The plan it follows.
+    pub fn plan(&self) -> &Plan {
+        &self.plan
+    }
+
+    /// One period's torque before saturation (N·m) for the state `x` the law sees, and
+    /// which part of the law gave it: the tracking (swing-up) or the catch (balance).
+    #[inline]
+    pub fn control_unsaturated(&mut self, x: &Vec4) -> (f64, Mode) {
+        let p = &*self.plan;
+        let k = self.k;
+        self.k = self.k.saturating_add(1);
+        if k < p.steps() {
+            // eq. (24) along the plan: u = u_k − K_k (x − x_k).
+            let u = p.u[k] - (p.k_gains[k] * (x - p.x[k]))[(0, 0)];
+            (u, Mode::SwingUp)
+        } else {
+            let u = p.u_top - (p.k_top * upright_error(x))[(0, 0)];
+            (u, Mode::Balance)
+        }
+    }
+}
