@@ -59,6 +59,9 @@ pub enum Command {
     /// A design study from a TOML file: here on all cores, or on a lab server (`--remote`,
     /// or an explicit --server / PENDULAB_SERVER); writes CSV, prints the summary, plots.
     Study(StudyArgs),
+    /// A field benchmark run here: `benchmark realaigym --board sim-v1|sim-v2|robust-v1|
+    /// robust-v2` prints the board's table (metrics, RealAI score, robustness families).
+    Benchmark(crate::benchmark::BenchmarkArgs),
 }
 
 /// `pendulab study`.
@@ -176,6 +179,9 @@ pub enum ControllerChoice {
     /// Energy swing-up from hanging, then the LQR catch at upright (default 1.5 N·m;
     /// `--set u_max=X` sets its limit). The maneuver's path is not used.
     SwingUp,
+    /// A swing-up trajectory optimised on the design model (iLQR, smooth torque), tracked
+    /// by TVLQR, then the LQR catch (default 6 N·m). The maneuver's path is not used.
+    TrajectorySwingUp,
 }
 
 /// `--estimator`.

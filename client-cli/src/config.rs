@@ -3,6 +3,7 @@
 //! validation last, before anything is written.
 
 use pendulab_protocol::swing_up::SwingUpSpec;
+use pendulab_protocol::trajectory_swing_up::TrajectorySwingUpSpec;
 use pendulab_protocol::{
     presets, ControllerSpec, LqgSpec, LqrSpec, PolePlacementSpec, RunConfig, Validate,
 };
@@ -53,7 +54,10 @@ pub fn apply(cfg: RunConfig, sets: &[Assignment]) -> Result<RunConfig, CliError>
         return Ok(cfg);
     }
     let mut patch = assign::build(Document::BatchConfig, sets)?;
-    if matches!(cfg.controller, ControllerSpec::SwingUp(_)) {
+    if matches!(
+        cfg.controller,
+        ControllerSpec::SwingUp(_) | ControllerSpec::TrajectorySwingUp(_)
+    ) {
         if let Some(u) = sets.iter().rev().find(|a| a.alias == Some("u_max")) {
             let controller = patch
                 .entry("controller")
@@ -104,6 +108,7 @@ fn controller(
         ControllerSpec::Lqr(_) => ControllerChoice::Lqr,
         ControllerSpec::PolePlacement(_) => ControllerChoice::Place,
         ControllerSpec::SwingUp(_) => ControllerChoice::SwingUp,
+        ControllerSpec::TrajectorySwingUp(_) => ControllerChoice::TrajectorySwingUp,
         _ => ControllerChoice::Lqg,
     });
     Ok(match choice {
@@ -144,6 +149,16 @@ fn controller(
                 spec.use_true_state = e == EstimatorChoice::True;
             }
             ControllerSpec::SwingUp(spec)
+        }
+        ControllerChoice::TrajectorySwingUp => {
+            let mut spec = match preset {
+                ControllerSpec::TrajectorySwingUp(s) => s.clone(),
+                _ => TrajectorySwingUpSpec::default(),
+            };
+            if let Some(e) = estimator {
+                spec.use_true_state = e == EstimatorChoice::True;
+            }
+            ControllerSpec::TrajectorySwingUp(spec)
         }
     })
 }

@@ -6,6 +6,8 @@
 //!   [`remote::args`]).
 //! - [`assign`]: `--set PATH=VALUE` (or a short name), one vocabulary for every command,
 //!   checked against the wire types' JSON Schema.
+//! - [`benchmark`]: `pendulab benchmark realaigym --board NAME`: RealAIGym's pendubot
+//!   leaderboards run here, the board's table, their CSV.
 //! - [`config`]: preset + `--controller` + `--set` → a validated [`RunConfig`], offline.
 //! - [`analyze`]: `pendulab analyze`: the linear analysis at an equilibrium, as JSON or a table.
 //! - [`control`]: `pendulab control SESSION --lqr`: a client-side LQR as a session's
@@ -36,6 +38,7 @@
 pub mod analyze;
 pub mod args;
 pub mod assign;
+pub mod benchmark;
 pub mod config;
 pub mod control;
 pub mod csv;
@@ -165,5 +168,6 @@ pub fn run(cli: args::Cli) -> Result<(), CliError> {
         args::Command::Run(r) => remote::run::run(&r, server, &mut out),
         args::Command::Runs(r) => remote::runs::run(&r, server, &mut out),
         args::Command::Study(s) => study::run(&s, server, &mut out),
+        args::Command::Benchmark(b) => benchmark::run(&b, &mut out),
     }
 }

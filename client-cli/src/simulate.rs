@@ -133,6 +133,10 @@ pub fn describe_controller(c: &ControllerSpec) -> String {
             "swing-up ({feed}), k_e = {}, catch {} / release {}, u_max = {} N·m",
             s.k_e, s.catch_level, s.release_level, s.u_max_nm
         ),
+        ControllerSpec::TrajectorySwingUp(s) => format!(
+            "trajectory swing-up ({feed}), iLQR plan {} s, TVLQR, u_max = {} N·m",
+            s.horizon_s, s.u_max_nm
+        ),
     }
 }
 
@@ -167,7 +171,10 @@ pub fn write_summary(
         "  pendulum      l1 = {} m, l2 = {} m, m1 = {} kg, m2 = {} kg, Ts = {} s, seed {}",
         p.l1, p.l2, p.m1, p.m2, cfg.loop_.ts, cfg.sensor.seed
     )?;
-    let swing_up = matches!(cfg.controller, ControllerSpec::SwingUp(_));
+    let swing_up = matches!(
+        cfg.controller,
+        ControllerSpec::SwingUp(_) | ControllerSpec::TrajectorySwingUp(_)
+    );
     if swing_up {
         let x0 = cfg.initial_state();
         writeln!(
