@@ -13,6 +13,10 @@ use serde_json::Value;
 #[path = "cli/device.rs"]
 mod device;
 
+/// `pendulab benchmark realaigym`.
+#[path = "cli/benchmark.rs"]
+mod benchmark;
+
 fn pendulab(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_pendulab"))
         .args(args)

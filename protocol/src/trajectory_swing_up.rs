@@ -121,7 +121,7 @@ fn default_final_weight() -> f64 {
     1.0e4
 }
 fn default_iterations() -> u32 {
-    300
+    500
 }
 fn default_tracking_q() -> [f64; 4] {
     [10.0, 1.0, 10.0, 1.0]

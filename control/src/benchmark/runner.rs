@@ -45,8 +45,26 @@ pub fn trajectory_swing_up_for(board: BoardName) -> TrajectorySwingUpSpec {
         ..TrajectorySwingUpSpec::default()
     };
     match board {
-        BoardName::SimV1 | BoardName::RobustV1 => base,
-        BoardName::SimV2 | BoardName::RobustV2 => base,
+        // design A.0: v1's linear score charges the peak torque, so the plan keeps to
+        // 2.1 N·m and takes 2.5 s.
+        BoardName::SimV1 | BoardName::RobustV1 => TrajectorySwingUpSpec {
+            horizon_s: 2.5,
+            plan_share: 0.35,
+            goal_weight: 2.0,
+            velocity_weight: 3.0,
+            final_weight: 1.0e6,
+            ..base
+        },
+        // design C.1: v2's tanh score charges the speeds most, so they weigh 30.
+        BoardName::SimV2 | BoardName::RobustV2 => TrajectorySwingUpSpec {
+            horizon_s: 2.4,
+            plan_share: 0.6,
+            goal_weight: 10.0,
+            velocity_weight: 30.0,
+            torque_weight: 3.0,
+            final_weight: 1.0e6,
+            ..base
+        },
     }
 }
 
@@ -314,5 +332,110 @@ mod tests {
         let runner = BoardRunner::new(board, &ControllerSpec::TrajectorySwingUp(spec))
             .expect("design");
         println!("{:#?}", runner.run_all().expect("table"));
+    }
+}
+
+#[cfg(test)]
+mod board_tests {
+    use super::*;
+    use crate::benchmark::robust::{Family, ModelParameter};
+    use crate::trajopt::Plan;
+
+    #[test]
+    fn sim_v1_swings_up_with_the_plan_and_scores_it() {
+        let board = Board::new(BoardName::SimV1);
+        let spec = trajectory_swing_up_for(BoardName::SimV1);
+        let runner = BoardRunner::new(board, &ControllerSpec::TrajectorySwingUp(spec.clone()))
+            .expect("design");
+        let results: Vec<RunResult> = runner.runs().iter().map(|s| runner.run(s)).collect();
+        let [only] = &results[..] else {
+            panic!("one run");
+        };
+        assert!(!only.faulted);
+        assert_eq!(only.trajectory.rows().len(), 5000);
+        // The nominal plant is the design model: the run is the plan, row for row.
+        let plan = Plan::for_config(&board.plant.to_pendulum(), &spec, 0.002).expect("plan");
+        for (k, row) in only.trajectory.rows().iter().take(plan.steps()).enumerate() {
+            assert_eq!(row.x, RelState::from_absolute(&plan.x[k]), "row {k}");
+            assert_eq!(row.u_nm, [plan.u[k], 0.0], "row {k}");
+        }
+        let BoardTable::Performance { metrics, score } = runner.table(&results).expect("table")
+        else {
+            panic!("a performance board");
+        };
+        assert!(metrics.success);
+        assert!(score > 0.891, "{score} does not beat the best published 0.891");
+        assert!(metrics.max_tau_nm <= 6.0);
+    }
+
+    #[test]
+    fn runs_that_change_nothing_are_the_nominal_run_and_the_rest_their_condition() {
+        let board = Board::new(BoardName::RobustV1);
+        let runner = BoardRunner::new(board, &default_controller(BoardName::RobustV1))
+            .expect("design");
+        let runs = runner.runs();
+        let nominal = runner.run(&RunSpec {
+            index: 0,
+            seed: 0,
+            condition: Condition::Nominal,
+        });
+        // Ir = 0 (the nominal's), σ = 0 of both noises, no delay: the nominal run bit for
+        // bit, whatever the seed; and it succeeds (it ends upright at rest).
+        let unchanged: Vec<&RunSpec> = runs
+            .iter()
+            .filter(|r| match r.condition {
+                Condition::Model {
+                    parameter: ModelParameter::Ir,
+                    level: 0,
+                    ..
+                } => true,
+                Condition::VelocityNoise { level: 0, .. }
+                | Condition::TorqueNoise { level: 0, .. }
+                | Condition::Delay { level: 0, .. } => true,
+                _ => false,
+            })
+            .collect();
+        assert_eq!(unchanged.len(), 1 + 10 + 10 + 1);
+        for spec in unchanged {
+            let r = runner.run(spec);
+            assert_eq!(r.trajectory, nominal.trajectory, "{:?}", spec.condition);
+            assert_eq!(r.final_state, nominal.final_state);
+            assert!(runner.outcome(&r).expect("robustness").success);
+        }
+        // Each family's condition reaches the configuration it names.
+        let cfg = |pick: &dyn Fn(&Condition) -> bool| {
+            let spec = runs.iter().find(|r| pick(&r.condition)).expect("a run");
+            run_config(&board, runner.nominal(), spec)
+        };
+        let c = cfg(&|c| matches!(c, Condition::VelocityNoise { level: 20, .. }));
+        assert_eq!(c.sensor.velocity_noise_std_rad_s, 0.5);
+        let c = cfg(&|c| matches!(c, Condition::TorqueNoise { level: 20, .. }));
+        assert_eq!(c.actuator.noise_std_nm, 1.1);
+        let c = cfg(&|c| matches!(c, Condition::TorqueResponse { level: 0, .. }));
+        assert_eq!(c.actuator.response, 0.1);
+        let c = cfg(&|c| matches!(c, Condition::Delay { level: 20, .. }));
+        assert_eq!(c.sensor.delay_steps, 20);
+        let c = cfg(&|c| {
+            matches!(c, Condition::Model { parameter: ModelParameter::Cf2, level: 20, .. })
+        });
+        let plant = c.plant.expect("a plant apart from the design").0;
+        assert_eq!((plant.cf2, plant.cf1), (0.2, 0.0));
+        assert_eq!(c.params, board.plant.to_pendulum());
+        let v2 = Board::new(BoardName::RobustV2);
+        let spec = v2
+            .runs()
+            .into_iter()
+            .find(|r| r.condition.family() == Some(Family::Perturbation))
+            .expect("a perturbation run");
+        let c = run_config(&v2, &nominal_config(&v2, &default_controller(v2.name)), &spec);
+        let Condition::Perturbation { pulses, .. } = spec.condition else {
+            unreachable!("found by family");
+        };
+        assert_eq!(c.disturbance.pulses.len(), 6);
+        // Joint 2's pulses act between the links, at A; their sum at any t is the set's.
+        let t = pulses.joints[1][0].center_s;
+        let (at_o, at_a) = c.disturbance.torques_at(t);
+        let [p1, p2] = pulses.torque_nm(t);
+        assert!((at_o - p1).abs() < 1e-12 && (at_a - p2).abs() < 1e-12);
     }
 }

@@ -81,7 +81,7 @@ pub struct Solution {
 }
 
 /// Relative cost improvement below which the iteration stops.
-const TOLERANCE: f64 = 1e-9;
+const TOLERANCE: f64 = 1e-7;
 
 impl Problem<'_> {
     fn limit_penalty(&self, u: f64) -> (f64, f64, f64) {

@@ -164,3 +164,104 @@ impl TrajectorySwingUp {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::benchmark::model_file::DESIGN_A0_MODEL_2_0;
+    use crate::integrate::rk4_step;
+
+    fn board_params() -> PendulumParams {
+        DESIGN_A0_MODEL_2_0.with_board_overrides().to_pendulum()
+    }
+
+    fn spec() -> TrajectorySwingUpSpec {
+        TrajectorySwingUpSpec {
+            horizon_s: 2.5,
+            plan_share: 0.35,
+            final_weight: 1e6,
+            goal_weight: 2.0,
+            velocity_weight: 3.0,
+            ..TrajectorySwingUpSpec::default()
+        }
+    }
+
+    #[test]
+    fn ilqr_lowers_the_cost_every_accepted_step_and_converges_at_the_top() {
+        let plan = Plan::design(&board_params(), &spec(), 0.002).expect("plan");
+        assert!(plan.converged, "{} iterations", plan.costs.len());
+        assert!(plan.costs.len() > 10);
+        assert!(
+            plan.costs.windows(2).all(|w| w[1] < w[0]),
+            "not monotone: {:?}",
+            plan.costs
+        );
+        // The zero-torque guess hangs; the plan ends upright at rest, within the limit.
+        assert!(plan.costs[plan.costs.len() - 1] < 0.05 * plan.costs[0]);
+        let e = upright_error(&plan.x[plan.steps()]);
+        assert!(e.norm() < 1e-2, "{e}");
+        let limit = spec().plan_share * spec().u_max_nm;
+        assert!(plan.u.iter().all(|u| u.abs() < limit + 1e-3));
+        // The plan is the model's own motion: x_{k+1} = RK4(x_k, u_k), bit for bit.
+        let model = Model::new(&board_params());
+        for k in 0..plan.steps() {
+            assert_eq!(plan.x[k + 1], rk4_step(&model, &plan.x[k], plan.u[k], 0.002));
+        }
+    }
+
+    #[test]
+    fn tvlqr_tracks_the_plan_on_the_nominal_plant() {
+        let params = board_params();
+        let plan = Plan::for_config(&params, &spec(), 0.002).expect("plan");
+        let model = Model::new(&params);
+        // From the plan's own start the law adds nothing: the run is the plan, exactly.
+        let mut law = TrajectorySwingUp::new(plan.clone());
+        let mut x = plan.x[0];
+        for k in 0..plan.steps() {
+            let (u, mode) = law.control_unsaturated(&x);
+            assert_eq!((u, mode), (plan.u[k], Mode::SwingUp));
+            x = rk4_step(&model, &x, u, 0.002);
+        }
+        assert_eq!(x, plan.x[plan.steps()]);
+        // Started off the plan (0.02 rad on both links, 0.1 rad/s), the error stays small
+        // and has died out by the top.
+        let mut law = TrajectorySwingUp::new(plan.clone());
+        let mut x = plan.x[0] + Vec4::new(0.02, 0.1, -0.02, -0.1);
+        let mut worst: f64 = 0.0;
+        for k in 0..plan.steps() {
+            worst = worst.max((x - plan.x[k]).norm());
+            let (u, _) = law.control_unsaturated(&x);
+            x = rk4_step(&model, &x, u.clamp(-6.0, 6.0), 0.002);
+        }
+        assert!(worst < 0.3, "worst error {worst}");
+        assert!((x - plan.x[plan.steps()]).norm() < 5e-3, "end error {}", (x - plan.x[plan.steps()]).norm());
+        // Then the catch LQR takes over and holds the top.
+        for _ in 0..1000 {
+            let (u, mode) = law.control_unsaturated(&x);
+            assert_eq!(mode, Mode::Balance);
+            x = rk4_step(&model, &x, u, 0.002);
+        }
+        assert!(upright_error(&x).norm() < 1e-3, "{}", upright_error(&x).norm());
+    }
+
+    #[test]
+    fn plans_are_cached_by_configuration() {
+        let params = board_params();
+        let a = Plan::for_config(&params, &spec(), 0.002).expect("plan");
+        let b = Plan::for_config(&params, &spec(), 0.002).expect("plan");
+        assert!(Arc::ptr_eq(&a, &b));
+        let other = TrajectorySwingUpSpec {
+            iterations: 3,
+            ..spec()
+        };
+        let c = Plan::for_config(&params, &other, 0.002).expect("plan");
+        assert!(!Arc::ptr_eq(&a, &c));
+        assert!(c.costs.len() <= 4);
+        let bad = TrajectorySwingUpSpec {
+            horizon_s: 100.0,
+            ..spec()
+        };
+        let err = Plan::for_config(&params, &bad, 0.002).expect_err("out of range");
+        assert!(err.to_string().contains("horizon_s"), "{err}");
+    }
+}
