@@ -102,11 +102,12 @@ pub fn controller_for(board: &Board, args: &RealAiGymArgs) -> Result<ControllerS
             )))
         }
     };
-    if let Some(a) = args
-        .set
-        .iter()
-        .find(|a| !matches!(a.path.first().map(String::as_str), Some("controller" | "params")))
-    {
+    if let Some(a) = args.set.iter().find(|a| {
+        !matches!(
+            a.path.first().map(String::as_str),
+            Some("controller" | "params")
+        )
+    }) {
         return Err(CliError::usage(format!(
             "--set {}: the board fixes the loop, the sensors and the plant; --set changes \
              the controller (controller.*) or the design model (params.*)",
@@ -127,8 +128,7 @@ fn realaigym(args: &RealAiGymArgs, out: &mut impl Write) -> Result<(), CliError>
     let board = Board::new(name).with_seed(args.seed);
     let controller = controller_for(&board, args)?;
     if let Some(dir) = &args.csv {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let runner = BoardRunner::new(board, &controller)?;
     let runs = runner.runs();
@@ -241,7 +241,11 @@ fn print_table(
     )?;
     match (table, &board.scoring) {
         (BoardTable::Performance { metrics, score }, Scoring::Performance(t)) => {
-            writeln!(out, "{:<28} {:>12}  {:>12}", "metric", "value", "weight / norm")?;
+            writeln!(
+                out,
+                "{:<28} {:>12}  {:>12}",
+                "metric", "value", "weight / norm"
+            )?;
             for c in SHOWN {
                 let w = t
                     .weights
@@ -262,7 +266,12 @@ fn print_table(
                 ScoreVersion::V2 => "v2",
                 ScoreVersion::V3 => "v3",
             };
-            writeln!(out, "{:<28} {:>12.3}", format!("RealAI score ({version})"), score)?;
+            writeln!(
+                out,
+                "{:<28} {:>12.3}",
+                format!("RealAI score ({version})"),
+                score
+            )?;
         }
         (BoardTable::Robustness(r), _) => {
             writeln!(out, "{:<24} {:>12}  {:>7}", "family", "passed / of", "%")?;
@@ -275,7 +284,11 @@ fn print_table(
                     100.0 * f.fraction
                 )?;
             }
-            writeln!(out, "{:<24} {:>12}  {:>7.3}", "robustness score", "", r.overall)?;
+            writeln!(
+                out,
+                "{:<24} {:>12}  {:>7.3}",
+                "robustness score", "", r.overall
+            )?;
         }
         _ => {}
     }

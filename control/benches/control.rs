@@ -1,7 +1,8 @@
 //! Micro-benchmarks of the mathematics: `cargo bench -p pendulab-control`.
 //!
 //! Goals: ≥ 1 M closed-loop LQG steps per second per core, a DARE solve well
-//! under 50 µs.
+//! under 50 µs, a whole RealAIGym robustness board (the trajectory optimisation and 722
+//! runs of 10 s at 500 Hz) under 30 s on two threads (the median is what counts).
 
 // A benchmark that cannot build its fixture should stop loudly.
 #![allow(clippy::expect_used, missing_docs)]
@@ -145,4 +146,35 @@ fn swing_up_period(b: Bencher) {
     let x =
         pendulab_control::swing_up::hanging() + pendulab_control::Vec4::new(0.3, 1.0, 0.2, -2.0);
     b.bench_local(|| black_box(c.control(black_box(&x))));
+}
+
+/// robust-v2 as `pendulab benchmark realaigym` runs it on two cores: the iLQR plan (not
+/// cached: optimised every iteration), then the 722 runs split over two threads, then
+/// the table.
+#[divan::bench(sample_count = 5)]
+fn robust_v2_board_two_threads(b: Bencher) {
+    use pendulab_control::benchmark::board::{Board, BoardName};
+    use pendulab_control::benchmark::runner::{trajectory_swing_up_for, BoardRunner};
+    use pendulab_control::trajopt::Plan;
+    use pendulab_protocol::ControllerSpec;
+    let board = Board::new(BoardName::RobustV2);
+    let spec = trajectory_swing_up_for(board.name);
+    b.bench_local(|| {
+        let plan = Plan::design(&board.plant.to_pendulum(), &spec, board.dt_s).expect("plan");
+        let runner = BoardRunner::new(board, &ControllerSpec::TrajectorySwingUp(spec.clone()))
+            .expect("design");
+        let runs = runner.runs();
+        let (a, c) = runs.split_at(runs.len() / 2);
+        let results: Vec<_> = std::thread::scope(|s| {
+            let h = s.spawn(|| a.iter().map(|r| runner.run(r)).collect::<Vec<_>>());
+            let mut second: Vec<_> = c.iter().map(|r| runner.run(r)).collect();
+            let mut first = h.join().expect("worker");
+            first.append(&mut second);
+            first
+        });
+        black_box((
+            plan.costs.len(),
+            runner.table(&results).expect("table").score(),
+        ))
+    });
 }

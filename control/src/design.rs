@@ -29,7 +29,7 @@ pub enum Law {
     SwingUp(Box<SwingUp>),
     /// The optimised swing-up plan tracked by TVLQR, then the LQR at the top
     /// ([`crate::trajopt`]); the plan is shared, the time index is this run's.
-    TrajectorySwingUp(TrajectorySwingUp),
+    TrajectorySwingUp(Box<TrajectorySwingUp>),
 }
 
 /// How an external controller is waited for.
@@ -106,7 +106,11 @@ impl TryFrom<&RunConfig> for LoopDesign {
             ControllerSpec::TrajectorySwingUp(s) => {
                 u_max = Some(u_max.map_or(s.u_max_nm, |l| l.min(s.u_max_nm)));
                 let plan = Plan::for_config(&cfg.params, s, ts)?;
-                (Law::TrajectorySwingUp(TrajectorySwingUp::new(plan)), None)
+                let recovery = TrajectorySwingUp::recovery_for(&cfg.params, s, ts)?;
+                (
+                    Law::TrajectorySwingUp(Box::new(TrajectorySwingUp::new(plan, recovery))),
+                    None,
+                )
             }
             spec => {
                 let gains = GainDesign::from_spec(spec, ts);

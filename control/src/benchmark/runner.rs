@@ -45,9 +45,12 @@ pub fn trajectory_swing_up_for(board: BoardName) -> TrajectorySwingUpSpec {
         ..TrajectorySwingUpSpec::default()
     };
     match board {
+        // design A.0, robustness: the defaults' 3 s plan at up to 4.8 N·m, whose margin
+        // to the limit the tracking feedback uses.
+        BoardName::RobustV1 => base,
         // design A.0: v1's linear score charges the peak torque, so the plan keeps to
         // 2.1 N·m and takes 2.5 s.
-        BoardName::SimV1 | BoardName::RobustV1 => TrajectorySwingUpSpec {
+        BoardName::SimV1 => TrajectorySwingUpSpec {
             horizon_s: 2.5,
             plan_share: 0.35,
             goal_weight: 2.0,
@@ -143,6 +146,16 @@ pub fn run_config(board: &Board, nominal: &RunConfig, run: &RunSpec) -> RunConfi
     cfg
 }
 
+/// The start state twice, a second apart: a trajectory that never swings up, standing in
+/// for a run cut short before its second row.
+fn standing_in(cfg: &RunConfig) -> Result<Trajectory, BenchmarkError> {
+    let x0 = crate::Vec4::from(cfg.initial_state());
+    Trajectory::new(vec![
+        Row::from_absolute(0.0, &x0, 0.0),
+        Row::from_absolute(1.0, &x0, 0.0),
+    ])
+}
+
 /// One simulated run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunResult {
@@ -222,10 +235,19 @@ impl BoardRunner {
         // its start state twice, a second apart, which never counts as a swing-up.
         if rows.len() < 2 {
             let x0 = crate::Vec4::from(cfg.initial_state());
-            rows = vec![Row::from_absolute(0.0, &x0, 0.0), Row::from_absolute(1.0, &x0, 0.0)];
+            rows = vec![
+                Row::from_absolute(0.0, &x0, 0.0),
+                Row::from_absolute(1.0, &x0, 0.0),
+            ];
         }
-        // Every row is finite (checked above) at t_k = k·dt, increasing.
-        let trajectory = Trajectory::new(rows).expect("finite rows at increasing times");
+        // Every row is finite (checked above) at t_k = k·dt, increasing; were one not, the
+        // run would count as the never-swung-up stand-in.
+        let trajectory = Trajectory::new(rows)
+            .or_else(|_| standing_in(&cfg))
+            .map_err(|_| ());
+        let Ok(trajectory) = trajectory else {
+            unreachable!("two finite rows one second apart are a trajectory")
+        };
         RunResult {
             spec: *spec,
             trajectory,
@@ -329,8 +351,8 @@ mod tests {
             plan.costs.first(),
             plan.costs.last()
         );
-        let runner = BoardRunner::new(board, &ControllerSpec::TrajectorySwingUp(spec))
-            .expect("design");
+        let runner =
+            BoardRunner::new(board, &ControllerSpec::TrajectorySwingUp(spec)).expect("design");
         println!("{:#?}", runner.run_all().expect("table"));
     }
 }
@@ -364,15 +386,18 @@ mod board_tests {
             panic!("a performance board");
         };
         assert!(metrics.success);
-        assert!(score > 0.891, "{score} does not beat the best published 0.891");
+        assert!(
+            score > 0.891,
+            "{score} does not beat the best published 0.891"
+        );
         assert!(metrics.max_tau_nm <= 6.0);
     }
 
     #[test]
     fn runs_that_change_nothing_are_the_nominal_run_and_the_rest_their_condition() {
         let board = Board::new(BoardName::RobustV1);
-        let runner = BoardRunner::new(board, &default_controller(BoardName::RobustV1))
-            .expect("design");
+        let runner =
+            BoardRunner::new(board, &default_controller(BoardName::RobustV1)).expect("design");
         let runs = runner.runs();
         let nominal = runner.run(&RunSpec {
             index: 0,
@@ -383,16 +408,17 @@ mod board_tests {
         // bit, whatever the seed; and it succeeds (it ends upright at rest).
         let unchanged: Vec<&RunSpec> = runs
             .iter()
-            .filter(|r| match r.condition {
-                Condition::Model {
-                    parameter: ModelParameter::Ir,
-                    level: 0,
-                    ..
-                } => true,
-                Condition::VelocityNoise { level: 0, .. }
-                | Condition::TorqueNoise { level: 0, .. }
-                | Condition::Delay { level: 0, .. } => true,
-                _ => false,
+            .filter(|r| {
+                matches!(
+                    r.condition,
+                    Condition::Model {
+                        parameter: ModelParameter::Ir,
+                        level: 0,
+                        ..
+                    } | Condition::VelocityNoise { level: 0, .. }
+                        | Condition::TorqueNoise { level: 0, .. }
+                        | Condition::Delay { level: 0, .. }
+                )
             })
             .collect();
         assert_eq!(unchanged.len(), 1 + 10 + 10 + 1);
@@ -416,7 +442,14 @@ mod board_tests {
         let c = cfg(&|c| matches!(c, Condition::Delay { level: 20, .. }));
         assert_eq!(c.sensor.delay_steps, 20);
         let c = cfg(&|c| {
-            matches!(c, Condition::Model { parameter: ModelParameter::Cf2, level: 20, .. })
+            matches!(
+                c,
+                Condition::Model {
+                    parameter: ModelParameter::Cf2,
+                    level: 20,
+                    ..
+                }
+            )
         });
         let plant = c.plant.expect("a plant apart from the design").0;
         assert_eq!((plant.cf2, plant.cf1), (0.2, 0.0));
@@ -427,7 +460,11 @@ mod board_tests {
             .into_iter()
             .find(|r| r.condition.family() == Some(Family::Perturbation))
             .expect("a perturbation run");
-        let c = run_config(&v2, &nominal_config(&v2, &default_controller(v2.name)), &spec);
+        let c = run_config(
+            &v2,
+            &nominal_config(&v2, &default_controller(v2.name)),
+            &spec,
+        );
         let Condition::Perturbation { pulses, .. } = spec.condition else {
             unreachable!("found by family");
         };

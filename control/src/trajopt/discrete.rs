@@ -58,9 +58,11 @@ mod tests {
 
     #[test]
     fn jacobians_match_central_differences_and_the_step_is_the_plants() {
-        let mut p = PendulumParams::default();
-        p.cf1 = 0.05;
-        p.r2 = Some(0.11);
+        let p = PendulumParams {
+            cf1: 0.05,
+            r2: Some(0.11),
+            ..PendulumParams::default()
+        };
         let model = Model::new(&p);
         let h = 0.002;
         let x = Vec4::new(0.3, -1.2, 2.1, 3.4);

@@ -191,9 +191,8 @@ impl Problem<'_> {
                     let cu1 = 2.0 * self.h * w.torque * u[k] + lim1;
                     let cu2 = 2.0 * self.h * w.torque + lim2;
                     let mut l_z = Vec5::zeros();
-                    l_z.fixed_rows_mut::<4>(0).copy_from(
-                        &((vel * xk * w.velocity + e * w.goal) * (2.0 * self.h)),
-                    );
+                    l_z.fixed_rows_mut::<4>(0)
+                        .copy_from(&((vel * xk * w.velocity + e * w.goal) * (2.0 * self.h)));
                     l_z[4] = cu1;
                     let mut l_zz = Mat5::zeros();
                     l_zz.fixed_view_mut::<4, 4>(0, 0).copy_from(
@@ -211,7 +210,7 @@ impl Problem<'_> {
                     let q_zz = l_zz + az.transpose() * v_zz * az;
                     let q_vv = l_vv + (bz.transpose() * v_zz_reg * bz)[(0, 0)];
                     let q_vz = l_vz + bz.transpose() * v_zz_reg * az;
-                    if !(q_vv > 0.0) || !q_vv.is_finite() {
+                    if q_vv.is_nan() || q_vv <= 0.0 || q_vv.is_infinite() {
                         ok = false;
                         break;
                     }

@@ -8,13 +8,14 @@
 use std::f64::consts::FRAC_PI_2;
 use std::sync::{Arc, Mutex};
 
+use pendulab_protocol::swing_up::SwingUpSpec;
 use pendulab_protocol::trajectory_swing_up::TrajectorySwingUpSpec;
 use pendulab_protocol::{PendulumParams, Validate, ValidationErrors};
 
 use super::ilqr::{Problem, Weights};
 use super::tvlqr::{gains, top_lqr};
 use crate::equilibrium::{u0, upright};
-use crate::swing_up::{hanging, upright_error, Mode};
+use crate::swing_up::{hanging, upright_error, Mode, SwingUp};
 use crate::{ControlError, Mat4, Model, Row4, Vec4};
 
 /// Everything the law needs, computed once.
@@ -128,18 +129,53 @@ impl Plan {
     }
 }
 
-/// The law: TVLQR along the plan for its N periods, then the catch LQR at the top.
+/// |x − x_k| (rad, rad/s) beyond which the tracking has lost the plan.
+const LOST_PLAN: f64 = 6.0;
+
+/// The law: TVLQR along the plan for its N periods, then the catch LQR at the top; if the
+/// pendulum is knocked out of the catch's reach after that, the energy swing-up
+/// ([`SwingUp`], designed on the same model and limit) brings it back and catches it.
 #[derive(Debug, Clone)]
 pub struct TrajectorySwingUp {
     plan: Arc<Plan>,
     /// Periods done: the plan's time index.
     k: usize,
+    /// The recovery law, designed with the plan's model and torque limit.
+    recovery: SwingUp,
+    /// The recovery law has taken over (it keeps the pendulum from then on).
+    recovering: bool,
+    /// The recovery's release level: beyond it on the recovery LQR's cost-to-go, the top's
+    /// LQR has lost the pendulum.
+    recovery_release: f64,
 }
 
 impl TrajectorySwingUp {
-    /// The law at period 0 of `plan`.
-    pub fn new(plan: Arc<Plan>) -> Self {
-        Self { plan, k: 0 }
+    /// The law at period 0 of `plan`, with `recovery` for a pendulum knocked off the top.
+    pub fn new(plan: Arc<Plan>, recovery: SwingUp) -> Self {
+        Self {
+            plan,
+            k: 0,
+            recovery_release: SwingUpSpec::default().release_level,
+            recovery,
+            recovering: false,
+        }
+    }
+
+    /// The recovery law for `params` and the spec's torque limit: the energy swing-up's
+    /// defaults (its catch and release levels on its own LQR's cost-to-go).
+    pub fn recovery_for(
+        params: &PendulumParams,
+        spec: &TrajectorySwingUpSpec,
+        ts: f64,
+    ) -> Result<SwingUp, ControlError> {
+        SwingUp::new(
+            params,
+            &SwingUpSpec {
+                u_max_nm: spec.u_max_nm,
+                ..SwingUpSpec::default()
+            },
+            ts,
+        )
     }
 
     /// The plan it follows.
@@ -154,14 +190,23 @@ impl TrajectorySwingUp {
         let p = &*self.plan;
         let k = self.k;
         self.k = self.k.saturating_add(1);
-        if k < p.steps() {
-            // eq. (24) along the plan: u = u_k − K_k (x − x_k).
-            let u = p.u[k] - (p.k_gains[k] * (x - p.x[k]))[(0, 0)];
-            (u, Mode::SwingUp)
-        } else {
-            let u = p.u_top - (p.k_top * upright_error(x))[(0, 0)];
-            (u, Mode::Balance)
+        if k < p.steps() && !self.recovering {
+            let e = x - p.x[k];
+            // A pendulum pushed this far off the plan is no longer in the linearisation's
+            // reach: the energy law takes it from here.
+            self.recovering = e.norm() > LOST_PLAN;
+            if !self.recovering {
+                // eq. (24) along the plan: u = u_k − K_k (x − x_k).
+                let u = p.u[k] - (p.k_gains[k] * e)[(0, 0)];
+                return (u, Mode::SwingUp);
+            }
         }
+        self.recovering |= self.recovery.cost_to_go(x) > self.recovery_release;
+        if self.recovering {
+            return self.recovery.control_unsaturated(x);
+        }
+        let u = p.u_top - (p.k_top * upright_error(x))[(0, 0)];
+        (u, Mode::Balance)
     }
 }
 
@@ -205,7 +250,10 @@ mod tests {
         // The plan is the model's own motion: x_{k+1} = RK4(x_k, u_k), bit for bit.
         let model = Model::new(&board_params());
         for k in 0..plan.steps() {
-            assert_eq!(plan.x[k + 1], rk4_step(&model, &plan.x[k], plan.u[k], 0.002));
+            assert_eq!(
+                plan.x[k + 1],
+                rk4_step(&model, &plan.x[k], plan.u[k], 0.002)
+            );
         }
     }
 
@@ -215,7 +263,10 @@ mod tests {
         let plan = Plan::for_config(&params, &spec(), 0.002).expect("plan");
         let model = Model::new(&params);
         // From the plan's own start the law adds nothing: the run is the plan, exactly.
-        let mut law = TrajectorySwingUp::new(plan.clone());
+        let mut law = TrajectorySwingUp::new(
+            plan.clone(),
+            TrajectorySwingUp::recovery_for(&params, &spec(), 0.002).expect("recovery"),
+        );
         let mut x = plan.x[0];
         for k in 0..plan.steps() {
             let (u, mode) = law.control_unsaturated(&x);
@@ -225,7 +276,10 @@ mod tests {
         assert_eq!(x, plan.x[plan.steps()]);
         // Started off the plan (0.02 rad on both links, 0.1 rad/s), the error stays small
         // and has died out by the top.
-        let mut law = TrajectorySwingUp::new(plan.clone());
+        let mut law = TrajectorySwingUp::new(
+            plan.clone(),
+            TrajectorySwingUp::recovery_for(&params, &spec(), 0.002).expect("recovery"),
+        );
         let mut x = plan.x[0] + Vec4::new(0.02, 0.1, -0.02, -0.1);
         let mut worst: f64 = 0.0;
         for k in 0..plan.steps() {
@@ -234,14 +288,22 @@ mod tests {
             x = rk4_step(&model, &x, u.clamp(-6.0, 6.0), 0.002);
         }
         assert!(worst < 0.3, "worst error {worst}");
-        assert!((x - plan.x[plan.steps()]).norm() < 5e-3, "end error {}", (x - plan.x[plan.steps()]).norm());
+        assert!(
+            (x - plan.x[plan.steps()]).norm() < 5e-3,
+            "end error {}",
+            (x - plan.x[plan.steps()]).norm()
+        );
         // Then the catch LQR takes over and holds the top.
         for _ in 0..1000 {
             let (u, mode) = law.control_unsaturated(&x);
             assert_eq!(mode, Mode::Balance);
             x = rk4_step(&model, &x, u, 0.002);
         }
-        assert!(upright_error(&x).norm() < 1e-3, "{}", upright_error(&x).norm());
+        assert!(
+            upright_error(&x).norm() < 1e-3,
+            "{}",
+            upright_error(&x).norm()
+        );
     }
 
     #[test]

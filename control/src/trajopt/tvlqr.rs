@@ -35,7 +35,15 @@ pub fn top_lqr(
 }
 
 /// The gains K_0 … K_{N−1} along `x` (N + 1 states) and `u` (N torques), from S_N = `s_n`.
-pub fn gains(model: &Model, x: &[Vec4], u: &[f64], h: f64, q1: &Mat4, q2: f64, s_n: &Mat4) -> Vec<Row4> {
+pub fn gains(
+    model: &Model,
+    x: &[Vec4],
+    u: &[f64],
+    h: f64,
+    q1: &Mat4,
+    q2: f64,
+    s_n: &Mat4,
+) -> Vec<Row4> {
     let n = u.len();
     let mut k_gains = vec![Row4::zeros(); n];
     let mut s = *s_n;
