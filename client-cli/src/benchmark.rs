@@ -3,6 +3,9 @@
 //! ([`pendulab_control::benchmark::runner`]); prints the board's table and can write every
 //! trajectory in their CSV layout, so their scripts can score it too.
 //!
+//! With `--server` (or `--remote`) the board runs on the lab server as a study of one
+//! point per run, with its progress, and the server's summary carries the table.
+//!
 //! `--set` takes the paths and short names of `simulate` and changes the controller or the
 //! design model (`params.*`); the rest of a run is the board's and a set there is refused.
 
@@ -12,19 +15,26 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::Context as _;
 use clap::{Args, Subcommand};
+use pendulab_control::benchmark::as_study::document;
 use pendulab_control::benchmark::board::{Board, BoardName};
 use pendulab_control::benchmark::robust::{Condition, RunSpec};
 use pendulab_control::benchmark::runner::{
-    default_controller, nominal_config, BoardRunner, BoardTable, RunResult,
+    default_controller, nominal_config, BoardRunner, RunResult,
 };
 use pendulab_control::benchmark::score::{Criterion, ScoreVersion};
 use pendulab_control::benchmark::{board::Scoring, csv};
+use pendulab_protocol::benchmark::{BenchmarkRequest, BenchmarkTable};
+use pendulab_protocol::study::{StudyInfo, StudyRequest};
 use pendulab_protocol::swing_up::SwingUpSpec;
 use pendulab_protocol::{ControllerSpec, Validate};
 use rayon::prelude::*;
 
 use crate::output::PendingFile;
+use crate::remote::args::ServerArgs;
 use crate::CliError;
+
+/// How often a board's progress on the server is read.
+const POLL: std::time::Duration = std::time::Duration::from_millis(500);
 
 /// `pendulab benchmark`.
 #[derive(Debug, Args)]
@@ -73,15 +83,23 @@ pub struct RealAiGymArgs {
     /// No progress on stderr.
     #[arg(long)]
     pub quiet: bool,
+    /// Run the board on the lab server (--server) as a study, with its progress; also when
+    /// a server is named explicitly (--server or PENDULAB_SERVER).
+    #[arg(long)]
+    pub remote: bool,
 }
 
 /// The controller names `--controller` takes.
 const CONTROLLERS: [&str; 2] = ["trajectory_swing_up", "swing_up"];
 
 /// Runs `pendulab benchmark`.
-pub fn run(args: &BenchmarkArgs, out: &mut impl Write) -> Result<(), CliError> {
+pub fn run(
+    args: &BenchmarkArgs,
+    server: &ServerArgs,
+    out: &mut impl Write,
+) -> Result<(), CliError> {
     match &args.suite {
-        Suite::Realaigym(a) => realaigym(a, out),
+        Suite::Realaigym(a) => realaigym(a, server, out),
     }
 }
 
@@ -120,13 +138,27 @@ pub fn controller_for(board: &Board, args: &RealAiGymArgs) -> Result<ControllerS
     Ok(cfg.controller)
 }
 
-fn realaigym(args: &RealAiGymArgs, out: &mut impl Write) -> Result<(), CliError> {
+fn realaigym(
+    args: &RealAiGymArgs,
+    server: &ServerArgs,
+    out: &mut impl Write,
+) -> Result<(), CliError> {
     let name: BoardName = args
         .board
         .parse()
         .map_err(|e: pendulab_control::benchmark::BenchmarkError| CliError::usage(e.to_string()))?;
     let board = Board::new(name).with_seed(args.seed);
     let controller = controller_for(&board, args)?;
+    if args.remote || crate::study::server_named() {
+        if args.csv.is_some() {
+            return Err(CliError::usage(
+                "--csv writes trajectories of a board run here; the server keeps only each \
+                 run's figures",
+            ));
+        }
+        let table = remote(&board, &controller, server, args.quiet)?;
+        return write_table(out, args.json, &board, &controller, &table);
+    }
     if let Some(dir) = &args.csv {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -162,13 +194,30 @@ fn realaigym(args: &RealAiGymArgs, out: &mut impl Write) -> Result<(), CliError>
         .table(&results)
         .map_err(|e| CliError::Failed(e.into()))?;
     let elapsed = started.elapsed().as_secs_f64();
-    if args.json {
-        writeln!(out, "{}", table_json(&board, &controller, &table)).context("stdout")?;
+    write_table(
+        out,
+        args.json,
+        &board,
+        &controller,
+        &document(&board, &table),
+    )?;
+    if !args.quiet && !args.json && total > 1 {
+        eprintln!("{total} runs in {elapsed:.1} s");
+    }
+    Ok(())
+}
+
+fn write_table(
+    out: &mut impl Write,
+    json: bool,
+    board: &Board,
+    controller: &ControllerSpec,
+    table: &BenchmarkTable,
+) -> Result<(), CliError> {
+    if json {
+        writeln!(out, "{}", table_json(board, controller, table)).context("stdout")?;
     } else {
-        print_table(out, &board, &controller, &table).context("stdout")?;
-        if !args.quiet {
-            eprintln!("{total} runs in {elapsed:.1} s");
-        }
+        print_table(out, board, controller, table).context("stdout")?;
     }
     Ok(())
 }
@@ -203,34 +252,11 @@ fn write_csv(path: &Path, r: &RunResult) -> Result<(), CliError> {
     Ok(())
 }
 
-fn criterion_label(c: Criterion) -> &'static str {
-    match c {
-        Criterion::SwingupTime => "swing-up time [s]",
-        Criterion::MaxTau => "max torque [N·m]",
-        Criterion::Energy => "energy [J]",
-        Criterion::IntegratedTau => "integrated torque [N·m·s]",
-        Criterion::TorqueCost => "torque cost [N²m²]",
-        Criterion::TauSmoothness => "torque smoothness [N·m]",
-        Criterion::VelocityCost => "velocity cost [m²/s²]",
-        Criterion::Uptime => "uptime [s]",
-    }
-}
-
-const SHOWN: [Criterion; 7] = [
-    Criterion::SwingupTime,
-    Criterion::Energy,
-    Criterion::MaxTau,
-    Criterion::IntegratedTau,
-    Criterion::TorqueCost,
-    Criterion::TauSmoothness,
-    Criterion::VelocityCost,
-];
-
 fn print_table(
     out: &mut impl Write,
     board: &Board,
     controller: &ControllerSpec,
-    table: &BoardTable,
+    t: &BenchmarkTable,
 ) -> std::io::Result<()> {
     writeln!(
         out,
@@ -239,90 +265,129 @@ fn print_table(
         board.model_file,
         controller.kind()
     )?;
-    match (table, &board.scoring) {
-        (BoardTable::Performance { metrics, score }, Scoring::Performance(t)) => {
+    if let (Some(m), Scoring::Performance(table)) = (&t.metrics, &board.scoring) {
+        let rows = [
+            (
+                Criterion::SwingupTime,
+                "swing-up time [s]",
+                m.swingup_time_s,
+            ),
+            (Criterion::Energy, "energy [J]", m.energy_j),
+            (Criterion::MaxTau, "max torque [N·m]", m.max_tau_nm),
+            (
+                Criterion::IntegratedTau,
+                "integrated torque [N·m·s]",
+                m.integrated_tau_nm_s,
+            ),
+            (Criterion::TorqueCost, "torque cost [N²m²]", m.torque_cost),
+            (
+                Criterion::TauSmoothness,
+                "torque smoothness [N·m]",
+                m.tau_smoothness_nm,
+            ),
+            (
+                Criterion::VelocityCost,
+                "velocity cost [m²/s²]",
+                m.velocity_cost,
+            ),
+        ];
+        writeln!(
+            out,
+            "{:<28} {:>12}  {:>12}",
+            "metric", "value", "weight / norm"
+        )?;
+        for (c, label, value) in rows {
+            let w = table
+                .weights
+                .iter()
+                .find(|w| w.criterion == c)
+                .map_or("–".to_string(), |w| format!("{} / {}", w.weight, w.norm));
+            writeln!(out, "{label:<28} {value:>12.4}  {w:>12}")?;
+        }
+        writeln!(out, "{:<28} {:>12}", "success", m.success)?;
+        let version = match table.version {
+            ScoreVersion::V1 => "v1",
+            ScoreVersion::V2 => "v2",
+            ScoreVersion::V3 => "v3",
+        };
+        writeln!(
+            out,
+            "{:<28} {:>12.3}",
+            format!("RealAI score ({version})"),
+            t.score
+        )?;
+    } else {
+        writeln!(out, "{:<24} {:>12}  {:>7}", "family", "passed / of", "%")?;
+        for f in &t.families {
             writeln!(
                 out,
-                "{:<28} {:>12}  {:>12}",
-                "metric", "value", "weight / norm"
-            )?;
-            for c in SHOWN {
-                let w = t
-                    .weights
-                    .iter()
-                    .find(|w| w.criterion == c)
-                    .map_or("–".to_string(), |w| format!("{} / {}", w.weight, w.norm));
-                writeln!(
-                    out,
-                    "{:<28} {:>12.4}  {:>12}",
-                    criterion_label(c),
-                    metrics.value(c),
-                    w
-                )?;
-            }
-            writeln!(out, "{:<28} {:>12}", "success", metrics.success)?;
-            let version = match t.version {
-                ScoreVersion::V1 => "v1",
-                ScoreVersion::V2 => "v2",
-                ScoreVersion::V3 => "v3",
-            };
-            writeln!(
-                out,
-                "{:<28} {:>12.3}",
-                format!("RealAI score ({version})"),
-                score
+                "{:<24} {:>12}  {:>7.1}",
+                f.family,
+                format!("{} / {}", f.passed, f.out_of),
+                100.0 * f.fraction
             )?;
         }
-        (BoardTable::Robustness(r), _) => {
-            writeln!(out, "{:<24} {:>12}  {:>7}", "family", "passed / of", "%")?;
-            for f in &r.families {
-                writeln!(
-                    out,
-                    "{:<24} {:>12}  {:>7.1}",
-                    f.family.label(),
-                    format!("{} / {}", f.passed, f.out_of),
-                    100.0 * f.fraction
-                )?;
-            }
-            writeln!(
-                out,
-                "{:<24} {:>12}  {:>7.3}",
-                "robustness score", "", r.overall
-            )?;
-        }
-        _ => {}
+        writeln!(
+            out,
+            "{:<24} {:>12}  {:>7.3}",
+            "robustness score", "", t.score
+        )?;
     }
     Ok(())
 }
 
-fn table_json(board: &Board, controller: &ControllerSpec, table: &BoardTable) -> serde_json::Value {
-    let body = match table {
-        BoardTable::Performance { metrics, score } => serde_json::json!({
-            "swingup_time_s": metrics.swingup_time_s,
-            "success": metrics.success,
-            "max_tau_nm": metrics.max_tau_nm,
-            "energy_j": metrics.energy_j,
-            "integrated_tau_nm_s": metrics.integrated_tau_nm_s,
-            "torque_cost": metrics.torque_cost,
-            "tau_smoothness_nm": metrics.tau_smoothness_nm,
-            "velocity_cost": metrics.velocity_cost,
-            "score": score,
-        }),
-        BoardTable::Robustness(r) => serde_json::json!({
-            "families": r.families.iter().map(|f| serde_json::json!({
-                "family": f.family.label(),
-                "passed": f.passed,
-                "out_of": f.out_of,
-                "fraction": f.fraction,
-            })).collect::<Vec<_>>(),
-            "score": r.overall,
-        }),
-    };
+fn table_json(board: &Board, controller: &ControllerSpec, t: &BenchmarkTable) -> serde_json::Value {
     serde_json::json!({
         "board": board.name.as_str(),
         "model_file": board.model_file,
         "seed": board.seed,
         "controller": controller,
-        "table": body,
+        "table": t,
     })
+}
+
+/// The board as a study on the server: POST it, follow its progress, read its table.
+fn remote(
+    board: &Board,
+    controller: &ControllerSpec,
+    server: &ServerArgs,
+    quiet: bool,
+) -> Result<BenchmarkTable, CliError> {
+    let req = StudyRequest {
+        benchmark: Some(BenchmarkRequest {
+            board: board.name.as_str().into(),
+            controller: Some(controller.clone()),
+            seed: board.seed,
+        }),
+        ..StudyRequest::default()
+    };
+    let r = crate::remote::client::Remote::new(server)?;
+    let body = serde_json::to_value(&req).context("the study as JSON")?;
+    let info: StudyInfo = r.post("/api/v1/studies", &body)?.parse("study")?;
+    let path = format!("/api/v1/studies/{}", crate::remote::client::seg(&info.id));
+    let bar = crate::remote::progress::bar(
+        if quiet { 0 } else { info.progress.total },
+        "{spinner} board on the server [{bar:40}] {pos}/{len} runs  {msg}",
+    );
+    let end = loop {
+        let now: StudyInfo = r.get(&path)?.parse("study")?;
+        bar.set_position(now.progress.done);
+        bar.set_message(match now.progress.eta_s {
+            Some(eta) => format!("{:.1} runs/s  ETA {eta:.0} s", now.progress.points_per_s),
+            None => now.progress.state.as_str().to_string(),
+        });
+        if now.progress.state.is_final() {
+            break now;
+        }
+        std::thread::sleep(POLL);
+    };
+    bar.finish_and_clear();
+    match (end.summary.and_then(|s| s.benchmark), end.error) {
+        (Some(t), _) => Ok(t),
+        (None, Some(e)) => Err(CliError::Failed(anyhow::anyhow!("the board failed: {e}"))),
+        (None, None) => Err(CliError::Failed(anyhow::anyhow!(
+            "the study ended {} without the board's table",
+            end.progress.state.as_str()
+        ))),
+    }
 }

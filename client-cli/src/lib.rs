@@ -168,6 +168,6 @@ pub fn run(cli: args::Cli) -> Result<(), CliError> {
         args::Command::Run(r) => remote::run::run(&r, server, &mut out),
         args::Command::Runs(r) => remote::runs::run(&r, server, &mut out),
         args::Command::Study(s) => study::run(&s, server, &mut out),
-        args::Command::Benchmark(b) => benchmark::run(&b, &mut out),
+        args::Command::Benchmark(b) => benchmark::run(&b, server, &mut out),
     }
 }

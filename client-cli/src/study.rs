@@ -112,7 +112,7 @@ pub fn read_file(path: &Path) -> Result<(StudyRequest, OutputSpec), CliError> {
 
 /// Whether the user named a server explicitly (flag or environment): then the study runs
 /// there, as `--remote` asks.
-fn server_named() -> bool {
+pub(crate) fn server_named() -> bool {
     std::env::var_os("PENDULAB_SERVER").is_some()
         || std::env::args_os().any(|a| {
             let a = a.to_string_lossy();

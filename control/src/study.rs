@@ -17,6 +17,7 @@
 //! The energy balance E_end − E_0 = ∫ u ω1 dt − ∫ P_d dt is tested below.
 
 use std::f64::consts::FRAC_PI_2;
+use std::sync::Arc;
 
 use pendulab_protocol::geometry::{LinkSpec, RigSpec};
 use pendulab_protocol::study::{
@@ -25,6 +26,9 @@ use pendulab_protocol::study::{
 };
 use pendulab_protocol::{RunConfig, RunSummary, Validate, ValidationErrors};
 
+use crate::benchmark::as_study;
+use crate::benchmark::robust::RunSpec;
+use crate::benchmark::runner::{run_config, BoardRunner};
 use crate::closed_loop::{simulate, SETTLING_BAND_RAD};
 use crate::inertia::resolve;
 use crate::linear::{controllability, controllability_rank, linearize};
@@ -42,6 +46,8 @@ pub struct StudyPoint {
     pub seed: u64,
     /// The whole run, or why these axis values make no valid run.
     pub config: Result<RunConfig, ControlError>,
+    /// A benchmark's point: the board's runner and the run, which it evaluates instead.
+    pub benchmark: Option<as_study::BoardPoint>,
 }
 
 fn invalid(field: &str, message: impl Into<String>) -> ControlError {
@@ -136,12 +142,25 @@ pub struct Expansion {
     base: RunConfig,
     values: Vec<Vec<AxisValue>>,
     total: u64,
+    /// A benchmark's runner (its controller designed once) and the board's runs.
+    benchmark: Option<(Arc<BoardRunner>, Arc<Vec<RunSpec>>)>,
 }
 
 impl Expansion {
     /// Validates the request and resolves its base.
     pub fn new(req: &StudyRequest) -> Result<Expansion, ControlError> {
         req.validate()?;
+        if let Some(b) = &req.benchmark {
+            let runner = as_study::runner_for(b)?;
+            let runs = Arc::new(runner.runs());
+            return Ok(Expansion {
+                base: runner.nominal().clone(),
+                values: Vec::new(),
+                total: runs.len() as u64,
+                req: req.clone(),
+                benchmark: Some((runner, runs)),
+            });
+        }
         let base = req
             .base_config()
             .ok_or_else(|| invalid("preset", "give either preset or base, not both"))?;
@@ -150,6 +169,7 @@ impl Expansion {
             total: req.point_count(),
             req: req.clone(),
             base,
+            benchmark: None,
         })
     }
 
@@ -171,6 +191,31 @@ impl Expansion {
     /// Point `index` (< [`Expansion::len`]) in the documented order; its configuration is
     /// validated (and its rig resolved) on its own.
     pub fn point(&self, index: u64) -> StudyPoint {
+        if let Some((runner, runs)) = &self.benchmark {
+            let spec = usize::try_from(index)
+                .ok()
+                .and_then(|i| runs.get(i))
+                .copied();
+            let Some(spec) = spec else {
+                return StudyPoint {
+                    index,
+                    coords: Vec::new(),
+                    seed: 0,
+                    config: Err(invalid("index", "beyond the board's runs")),
+                    benchmark: None,
+                };
+            };
+            return StudyPoint {
+                index,
+                coords: Vec::new(),
+                seed: spec.seed,
+                config: Ok(run_config(runner.board(), runner.nominal(), &spec)),
+                benchmark: Some(as_study::BoardPoint {
+                    runner: runner.clone(),
+                    spec,
+                }),
+            };
+        }
         let seeds = u64::from(self.req.seeds_per_point);
         // Mixed radix: seeds innermost, then the last axis, …, the first axis outermost.
         let mut idx = vec![0usize; self.values.len()];
@@ -212,6 +257,7 @@ impl Expansion {
             coords,
             seed,
             config,
+            benchmark: None,
         }
     }
 }
@@ -320,7 +366,10 @@ pub fn evaluate(
 
 /// Evaluates one expanded point; a point that cannot be designed carries its error.
 pub fn evaluate_point(p: &StudyPoint, bisect: Option<&BisectSpec>) -> PointResult {
-    let outcome = p.config.clone().and_then(|cfg| evaluate(&cfg, bisect));
+    let outcome = match &p.benchmark {
+        Some(b) => Ok(as_study::evaluate(&b.runner, &b.spec)),
+        None => p.config.clone().and_then(|cfg| evaluate(&cfg, bisect)),
+    };
     let (metrics, error) = match outcome {
         Ok(m) => (Some(m), None),
         Err(e) => (None, Some(e.to_string())),
@@ -375,6 +424,10 @@ pub fn summarize(results: &[PointResult], feasible_at_nm: Option<f64>) -> StudyS
 pub fn summarize_study(req: &StudyRequest, results: &[PointResult]) -> StudySummary {
     let mut s = summarize(results, req.feasible_at_nm);
     s.tradeoffs = tradeoffs(req, results);
+    s.benchmark = req
+        .benchmark
+        .as_ref()
+        .and_then(|b| as_study::table(b, results));
     s
 }
 

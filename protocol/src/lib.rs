@@ -10,6 +10,7 @@
 //! - [`controller`]: which controller runs, with its tuning (LQR, LQG, pole placement, open loop).
 //! - [`maneuver`]: where the pendulum goes: initial and final state, gain-schedule rule, duration.
 //! - [`study`]: design-study requests (a base run, axes, seeds, bisection) and results.
+//! - [`benchmark`]: a RealAIGym board run as a study, and the board's table.
 //! - [`swing_up`]: the swing-up controller's tuning (energy law gains, catch levels, u_max).
 //! - [`trajectory_swing_up`]: the trajectory swing-up's weights (iLQR plan, TVLQR tracking).
 //! - [`sensor`]: the simulated sensors (angle noise, speed noise, delay, seed).
@@ -37,6 +38,7 @@
 pub mod access;
 pub mod actuator;
 pub mod analysis;
+pub mod benchmark;
 pub mod columns;
 pub mod controller;
 pub mod device;

@@ -225,6 +225,10 @@ pub struct StudyRequest {
     /// The summary's torque: which points are feasible with a motor of this limit (N·m).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub feasible_at_nm: Option<f64>,
+    /// A RealAIGym board instead of a design study: one point per run of the board, and
+    /// the board's table in the summary. Exclusive with preset, base, rig, axes, bisect.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub benchmark: Option<crate::benchmark::BenchmarkRequest>,
 }
 
 impl Default for StudyRequest {
@@ -238,6 +242,7 @@ impl Default for StudyRequest {
             seeds_per_point: default_seeds(),
             bisect: None,
             feasible_at_nm: None,
+            benchmark: None,
         }
     }
 }
@@ -256,6 +261,9 @@ impl StudyRequest {
     /// Points the study expands to: ∏ axis lengths × seeds per point. Order: row-major,
     /// the first axis outermost, then each next axis, seeds innermost.
     pub fn point_count(&self) -> u64 {
+        if let Some(b) = &self.benchmark {
+            return crate::benchmark::board_runs(&b.board).unwrap_or(0);
+        }
         self.axes
             .iter()
             .fold(u64::from(self.seeds_per_point), |n, a| {
@@ -394,6 +402,26 @@ impl Validate for StudyRequest {
                     "a material link's mass follows from its material and section",
                 );
             }
+        }
+        if let Some(b) = &self.benchmark {
+            b.validate_into(&f("benchmark"), e);
+            let others = [
+                ("preset", self.preset.is_some()),
+                ("base", self.base.is_some()),
+                ("rig", self.rig.is_some()),
+                ("axes", !self.axes.is_empty()),
+                ("bisect", self.bisect.is_some()),
+                ("seeds_per_point", self.seeds_per_point != 1),
+            ];
+            for (name, given) in others {
+                if given {
+                    e.push(
+                        f(name),
+                        "must be left out of a benchmark (the board says it)",
+                    );
+                }
+            }
+            return;
         }
         if self.seeds_per_point == 0 || self.seeds_per_point > 1000 {
             e.push(f("seeds_per_point"), "must satisfy 1 <= value <= 1000");
@@ -666,6 +694,9 @@ pub struct StudySummary {
     /// allow (an m2, l1 or l2 axis).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub tradeoffs: Vec<TradeOff>,
+    /// A benchmark's table, from its runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub benchmark: Option<crate::benchmark::BenchmarkTable>,
 }
 
 /// How a study's numbers bear on one of the paper's claims.
