@@ -326,3 +326,54 @@ metric = "max_abs_u"
     assert!(there.contains("points 8  successes 4"), "{there}");
     assert_eq!(std::fs::read_to_string(&there_csv).unwrap(), csv);
 }
+
+#[test]
+fn a_benchmark_board_runs_as_a_study_and_the_cli_prints_the_same_table() {
+    let _s = serial();
+    let dir = TempDir::new("studies-bench").unwrap();
+    let srv = Server::start(dir.path()).unwrap();
+    // An unknown board is refused by name, and nothing is queued.
+    let (st, v) = json_of(
+        srv.post(
+            "/api/v1/studies",
+            &json!({"benchmark": {"board": "sim-v9"}}),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert!(v.to_string().contains("benchmark.board"), "{v}");
+    assert!(v.to_string().contains("sim-v9"), "{v}");
+    // sim-v1 over REST: one point, the board's table in the summary.
+    let (st, v) = json_of(
+        srv.post("/api/v1/studies", &json!({"benchmark": {"board": "sim-v1"}}))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::ACCEPTED, "{v}");
+    let id = v["id"].as_str().unwrap().to_string();
+    let done = wait_state(&srv, &id, "done");
+    assert_eq!(done["progress"]["total"], 1);
+    let table = &done["summary"]["benchmark"];
+    assert_eq!(table["board"], "sim-v1");
+    assert_eq!(table["metrics"]["success"], true, "{done}");
+    let score = table["score"].as_f64().unwrap();
+    // The CLI here and on the server print the same table.
+    let cli = |remote: bool| {
+        let mut cmd = srv.cli().unwrap();
+        if !remote {
+            cmd.env_remove("PENDULAB_SERVER");
+        }
+        cmd.args(["benchmark", "realaigym", "--board", "sim-v1", "--json", "--quiet"]);
+        if remote {
+            cmd.arg("--remote");
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<Value>(&out.stdout).unwrap()
+    };
+    let there = cli(true);
+    assert_eq!(there["table"]["score"].as_f64(), Some(score));
+    let here = cli(false);
+    assert_eq!(here["table"], there["table"]);
+}

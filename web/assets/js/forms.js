@@ -60,6 +60,7 @@ const KIND_LABELS = {
   open_loop: 'Open loop',
   external: 'External (your client)',
   swing_up: 'Swing-up (energy, then LQR catch)',
+  trajectory_swing_up: 'Swing-up (optimised plan, TVLQR, LQR catch)',
 };
 
 const MANEUVER = {

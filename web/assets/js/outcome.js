@@ -11,7 +11,8 @@ import { fmt } from './dom.js';
  */
 export function outcome(run) {
   const s = run.summary;
-  const swingUp = run.config && run.config.controller && run.config.controller.kind === 'swing_up';
+  const kind = run.config && run.config.controller && run.config.controller.kind;
+  const swingUp = kind === 'swing_up' || kind === 'trajectory_swing_up';
   const ran = s ? ` after ${fmt(s.duration_s, 4)} s` : '';
   switch (run.state) {
     case 'finished':
