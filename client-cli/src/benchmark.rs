@@ -11,7 +11,6 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::Context as _;
 use clap::{Args, Subcommand};
@@ -168,8 +167,15 @@ fn realaigym(
         .num_threads(args.threads)
         .build()
         .context("the worker pool")?;
-    let done = AtomicUsize::new(0);
     let total = runs.len();
+    let bar = crate::remote::progress::bar(
+        if args.quiet || total == 1 {
+            0
+        } else {
+            total as u64
+        },
+        "{spinner} board [{bar:40}] {pos}/{len} runs  {per_sec}  ETA {eta}",
+    );
     let started = std::time::Instant::now();
     let results: Vec<Result<RunResult, CliError>> = pool.install(|| {
         runs.par_iter()
@@ -178,17 +184,12 @@ fn realaigym(
                 if let Some(dir) = &args.csv {
                     write_csv(&dir.join(file_name(spec, total)), &r)?;
                 }
-                let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-                if !args.quiet && (n % 50 == 0 || n == total) && total > 1 {
-                    eprint!("\r{n}/{total} runs");
-                    if n == total {
-                        eprintln!();
-                    }
-                }
+                bar.inc(1);
                 Ok(r)
             })
             .collect()
     });
+    bar.finish_and_clear();
     let results = results.into_iter().collect::<Result<Vec<_>, _>>()?;
     let table = runner
         .table(&results)

@@ -346,8 +346,11 @@ fn a_benchmark_board_runs_as_a_study_and_the_cli_prints_the_same_table() {
     assert!(v.to_string().contains("sim-v9"), "{v}");
     // sim-v1 over REST: one point, the board's table in the summary.
     let (st, v) = json_of(
-        srv.post("/api/v1/studies", &json!({"benchmark": {"board": "sim-v1"}}))
-            .unwrap(),
+        srv.post(
+            "/api/v1/studies",
+            &json!({"benchmark": {"board": "sim-v1"}}),
+        )
+        .unwrap(),
     )
     .unwrap();
     assert_eq!(st, StatusCode::ACCEPTED, "{v}");
@@ -364,12 +367,23 @@ fn a_benchmark_board_runs_as_a_study_and_the_cli_prints_the_same_table() {
         if !remote {
             cmd.env_remove("PENDULAB_SERVER");
         }
-        cmd.args(["benchmark", "realaigym", "--board", "sim-v1", "--json", "--quiet"]);
+        cmd.args([
+            "benchmark",
+            "realaigym",
+            "--board",
+            "sim-v1",
+            "--json",
+            "--quiet",
+        ]);
         if remote {
             cmd.arg("--remote");
         }
         let out = cmd.output().unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         serde_json::from_slice::<Value>(&out.stdout).unwrap()
     };
     let there = cli(true);
