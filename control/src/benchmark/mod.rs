@@ -15,6 +15,8 @@
 //! - [`robust`]: the robustness success rule, families, runs and scores (§4).
 //! - [`board`]: `sim-v1`, `sim-v2`, `robust-v1`, `robust-v2`, each resolved once.
 //! - [`csv`]: their trajectory CSV, written and read.
+//! - [`as_study`]: a board run as a study: its points and its table.
+//! - [`runner`]: a board's runs through pendulab's control loop, and the board's table.
 //!
 //! # A runner's loop
 //! ```
@@ -38,12 +40,14 @@
 //! # Ok::<(), pendulab_control::benchmark::BenchmarkError>(())
 //! ```
 
+pub mod as_study;
 pub mod board;
 pub mod csv;
 pub mod metrics;
 pub mod model_file;
 pub mod perturbation;
 pub mod robust;
+pub mod runner;
 pub mod score;
 pub mod trajectory;
 
