@@ -14,7 +14,11 @@ problem+json exceptions), :mod:`pendulab.types` (the documents), :mod:`pendulab.
 (the operation table checked against the served OpenAPI document),
 :mod:`pendulab.columns` (the sample columns), :mod:`pendulab.stream` (WebSocket
 telemetry), :mod:`pendulab.zenoh_link` (zenoh telemetry and external control; needs the
-``zenoh`` extra).
+``zenoh`` extra), :mod:`pendulab.core` (the Rust core in this process: model, LQR, EKF,
+runs, studies, the scorer), :mod:`pendulab.gym` (the Gymnasium environments,
+``pendulab/Pendubot-v0``; the ``gym`` extra), :mod:`pendulab.policy` (one policy in the
+environment, offline and on a server session), :mod:`pendulab.ray_study` (studies on
+Ray; the ``ray`` extra).
 """
 
 from .client import Analysis, Lab, Run, Runs, Session, Sessions, Tokens, resolve_token
@@ -32,6 +36,15 @@ from .errors import (
     Unauthorized,
 )
 from .stream import Stream
+
+try:  # The Gymnasium environments, when the ``gym`` extra is installed.
+    import gymnasium as _gymnasium  # noqa: F401
+except ImportError:
+    pass
+else:
+    from .gym import register as _register_gym
+
+    _register_gym()
 
 __version__ = "0.1.0"
 
