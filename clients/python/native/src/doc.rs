@@ -134,6 +134,13 @@ fn config<'py>(
         if !pv.is_object() {
             return Err(field_error("patch", "must be an object"));
         }
+        // A controller of another kind replaces the preset's, as a session's create does.
+        let kind = |v: &serde_json::Value| v.get("controller").and_then(|c| c.get("kind")).cloned();
+        if let Some(k) = kind(&pv) {
+            if Some(&k) != kind(&doc).as_ref() {
+                doc["controller"] = serde_json::json!({});
+            }
+        }
         merge_patch(&mut doc, &pv);
     }
     let cfg: RunConfig = from_value(doc, "")?;

@@ -36,9 +36,15 @@ create_exception!(
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
-    m.add("ConfigError", py.get_type::<ConfigError>())?;
-    m.add("InputError", py.get_type::<InputError>())?;
-    m.add("DesignError", py.get_type::<DesignError>())?;
+    for (name, ty) in [
+        ("ConfigError", py.get_type::<ConfigError>()),
+        ("InputError", py.get_type::<InputError>()),
+        ("DesignError", py.get_type::<DesignError>()),
+    ] {
+        // Named where users import them from.
+        ty.setattr("__module__", "pendulab.core")?;
+        m.add(name, ty)?;
+    }
     Ok(())
 }
 
