@@ -65,15 +65,52 @@ fn non_finite(obj: &Bound<'_, PyAny>, path: String) -> Option<String> {
 
 /// Reads `T` from a JSON value, naming the member that does not fit under `what`.
 pub(crate) fn from_value<T: DeserializeOwned>(v: serde_json::Value, what: &str) -> PyResult<T> {
-    serde_path_to_error::deserialize::<_, T>(v).map_err(|e| {
-        let path = e.path().to_string();
-        let field = match (what.is_empty(), path.as_str()) {
-            (true, p) => p.to_string(),
-            (false, ".") => what.to_string(),
-            (false, p) => format!("{what}.{p}"),
-        };
-        field_error(field, e.inner().to_string())
+    let mut second = v.clone();
+    serde_path_to_error::deserialize::<_, T>(v).or_else(|e| {
+        let first = named(e, what);
+        // `2.0` for an integer member: Python writes integral floats so; the server takes
+        // them (JSON has one number type), and so does this.
+        if integral_floats_as_integers(&mut second) {
+            serde_path_to_error::deserialize::<_, T>(second).map_err(|_| first)
+        } else {
+            Err(first)
+        }
     })
+}
+
+/// Rewrites every integral float an f64 holds exactly (|x| < 2⁵³) as an integer; whether
+/// anything changed.
+fn integral_floats_as_integers(v: &mut serde_json::Value) -> bool {
+    use serde_json::Value;
+    const EXACT: f64 = 9_007_199_254_740_992.0;
+    match v {
+        Value::Number(n) if n.is_f64() => match n.as_f64() {
+            Some(x) if x.fract() == 0.0 && x.abs() < EXACT => {
+                *v = Value::from(x as i64);
+                true
+            }
+            _ => false,
+        },
+        Value::Array(items) => items
+            .iter_mut()
+            .fold(false, |changed, x| integral_floats_as_integers(x) | changed),
+        Value::Object(members) => members
+            .values_mut()
+            .fold(false, |changed, x| integral_floats_as_integers(x) | changed),
+        _ => false,
+    }
+}
+
+/// A serde error as a `ConfigError` naming its member under `what`.
+fn named(e: serde_path_to_error::Error<serde_json::Error>, what: &str) -> PyErr {
+    let path = e.path().to_string();
+    let field = match (what.is_empty(), path.as_str()) {
+        (true, ".") => "document".to_string(),
+        (true, p) => p.to_string(),
+        (false, ".") => what.to_string(),
+        (false, p) => format!("{what}.{p}"),
+    };
+    field_error(field, e.inner().to_string())
 }
 
 /// Reads `T` from a dict or a JSON string argument.

@@ -4,7 +4,7 @@
 //! bit whichever process, machine or thread computes it. `pendulab.ray_study` hands
 //! chunks of indices to Ray workers with these.
 
-use pendulab_control::study::{evaluate_point, summarize_study, tradeoffs, Expansion};
+use pendulab_control::study::{evaluate_point, summarize_study, Expansion};
 use pendulab_protocol::study::{PointResult, StudyRequest};
 use pyo3::prelude::*;
 use pyo3::types::PyList;
@@ -67,8 +67,8 @@ fn study_points<'py>(
     to_py(py, &results)
 }
 
-/// The study's summary and trade-offs from all its point results (in index order), as
-/// the server summarizes a finished study: ``{"summary": …, "tradeoffs": […]}``.
+/// The study's summary (its trade-offs included) from its point results in index order,
+/// as the server summarizes a finished or cancelled study.
 #[pyfunction]
 fn study_summary<'py>(
     py: Python<'py>,
@@ -77,10 +77,5 @@ fn study_summary<'py>(
 ) -> PyResult<Bound<'py, PyAny>> {
     let (req, _) = expansion(request)?;
     let results: Vec<PointResult> = from_py(results.as_any(), "results")?;
-    let summary = summarize_study(&req, &results);
-    let trade = tradeoffs(&req, &results);
-    to_py(
-        py,
-        &serde_json::json!({ "summary": summary, "tradeoffs": trade }),
-    )
+    to_py(py, &summarize_study(&req, &results))
 }
