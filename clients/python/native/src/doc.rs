@@ -44,7 +44,13 @@ pub(crate) fn json_text(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<String> 
 /// The path of the first float in a dict/list tree that is NaN or infinite.
 fn non_finite(obj: &Bound<'_, PyAny>, path: String) -> Option<String> {
     use pyo3::types::{PyDict, PyFloat, PyList, PyTuple};
-    let join = |p: &str, k: &str| if p.is_empty() { k.to_string() } else { format!("{p}.{k}") };
+    let join = |p: &str, k: &str| {
+        if p.is_empty() {
+            k.to_string()
+        } else {
+            format!("{p}.{k}")
+        }
+    };
     if let Ok(f) = obj.cast::<PyFloat>() {
         return (!f.value().is_finite()).then_some(path);
     }
@@ -55,10 +61,16 @@ fn non_finite(obj: &Bound<'_, PyAny>, path: String) -> Option<String> {
         });
     }
     if let Ok(l) = obj.cast::<PyList>() {
-        return l.iter().enumerate().find_map(|(i, v)| non_finite(&v, format!("{path}[{i}]")));
+        return l
+            .iter()
+            .enumerate()
+            .find_map(|(i, v)| non_finite(&v, format!("{path}[{i}]")));
     }
     if let Ok(t) = obj.cast::<PyTuple>() {
-        return t.iter().enumerate().find_map(|(i, v)| non_finite(&v, format!("{path}[{i}]")));
+        return t
+            .iter()
+            .enumerate()
+            .find_map(|(i, v)| non_finite(&v, format!("{path}[{i}]")));
     }
     None
 }
@@ -116,8 +128,8 @@ fn named(e: serde_path_to_error::Error<serde_json::Error>, what: &str) -> PyErr 
 /// Reads `T` from a dict or a JSON string argument.
 pub(crate) fn from_py<T: DeserializeOwned>(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<T> {
     let text = json_text(obj, what)?;
-    let v: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| field_error(what, format!("must be JSON: {e}")))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| field_error(what, format!("must be JSON: {e}")))?;
     from_value(v, what)
 }
 

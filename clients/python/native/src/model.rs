@@ -74,6 +74,9 @@ fn mat4_in(obj: &Bound<'_, PyAny>, field: &str) -> PyResult<Mat4> {
     Ok(Mat4::from_fn(|i, j| rows[i][j]))
 }
 
+/// (F, G) as numpy arrays.
+type Jacobians<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>);
+
 /// The pendulum's dynamics f(x, u), built once from its parameters.
 ///
 /// ``Model(params=None, *, plant=False)``: ``params`` is a dict of the general model's
@@ -103,7 +106,12 @@ impl PyModel {
     }
 
     /// ẋ = f(x, u) (eqs. 1–2 in the general form) at the absolute state x.
-    fn f<'py>(&self, py: Python<'py>, x: &Bound<'py, PyAny>, u: f64) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    fn f<'py>(
+        &self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+        u: f64,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let x = Vec4::from(vector::<4>(x, "x")?);
         let dx = self.model.f(&x, scalar(u, "u")?);
         Ok(vec_out(py, dx.as_slice()))
@@ -137,7 +145,7 @@ impl PyModel {
         py: Python<'py>,
         x: &Bound<'py, PyAny>,
         u: f64,
-    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
+    ) -> PyResult<Jacobians<'py>> {
         let x = Vec4::from(vector::<4>(x, "x")?);
         let (f, g) = self.model.jacobians(&x, scalar(u, "u")?);
         Ok((mat_out(py, &f), vec_out(py, g.as_slice())))
@@ -155,9 +163,14 @@ impl PyModel {
 
     /// The linear model at the upright equilibrium θ1, sampled at ts (eqs. 13–20): a dict
     /// of ``theta1, x0, u0, F, G, Phi, Gamma, H``.
-    fn linearize<'py>(&self, py: Python<'py>, theta1: f64, ts: f64) -> PyResult<Bound<'py, PyDict>> {
+    fn linearize<'py>(
+        &self,
+        py: Python<'py>,
+        theta1: f64,
+        ts: f64,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let theta1 = scalar(theta1, "theta1")?;
-        if !(scalar(ts, "ts")? > 0.0) {
+        if scalar(ts, "ts")? <= 0.0 {
             return Err(input_error("ts", "must be > 0"));
         }
         let lin = linear::linearize(&self.model, theta1, ts).map_err(crate::errors::control)?;
@@ -211,7 +224,7 @@ fn lqr_gain<'py>(
     let phi = mat4_in(phi, "phi")?;
     let gamma = Vec4::from(vector::<4>(gamma, "gamma")?);
     let q1 = mat4_in(q1, "q1")?;
-    if !(scalar(q2, "q2")? > 0.0) {
+    if scalar(q2, "q2")? <= 0.0 {
         return Err(input_error("q2", "must be > 0"));
     }
     let d = lqr::lqr(&phi, &gamma, &q1, q2).map_err(|e| DesignError::new_err(e.to_string()))?;
@@ -238,7 +251,7 @@ impl PyEkf {
     #[pyo3(signature = (x0, ts, spec=None))]
     fn new(x0: &Bound<'_, PyAny>, ts: f64, spec: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
         let x0 = Vec4::from(vector::<4>(x0, "x0")?);
-        if !(scalar(ts, "ts")? > 0.0) {
+        if scalar(ts, "ts")? <= 0.0 {
             return Err(input_error("ts", "must be > 0"));
         }
         let spec: EkfSpec = match spec {

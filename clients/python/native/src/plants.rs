@@ -53,6 +53,13 @@ fn wrap(a: f64) -> f64 {
     (a + PI).rem_euclid(2.0 * PI) - PI
 }
 
+/// (obs (n, 4), reward (n,), terminated (n,)).
+type VectorStep<'py> = (
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<bool>>,
+);
+
 /// N plants, one call a step (see the module doc).
 ///
 /// ``Plants(n, params=None, *, dt=0.002, substeps=1, torque_limit=6.0, torque_noise=0.0,
@@ -161,10 +168,10 @@ impl Plants {
         if !(1..=100).contains(&substeps) {
             return Err(input_error("substeps", "must satisfy 1 <= substeps <= 100"));
         }
-        if !(scalar(torque_limit, "torque_limit")? > 0.0) {
+        if scalar(torque_limit, "torque_limit")? <= 0.0 {
             return Err(input_error("torque_limit", "must be > 0"));
         }
-        if !(scalar(torque_noise, "torque_noise")? >= 0.0) {
+        if scalar(torque_noise, "torque_noise")? < 0.0 {
             return Err(input_error("torque_noise", "must be >= 0"));
         }
         let obs_noise = match obs_noise {
@@ -178,10 +185,10 @@ impl Plants {
             Some(o) => vector::<4>(o, "q")?,
             None => [10.0, 10.0, 0.1, 0.1],
         };
-        if q.iter().any(|v| *v < 0.0) || !(scalar(r, "r")? >= 0.0) {
+        if q.iter().any(|v| *v < 0.0) || scalar(r, "r")? < 0.0 {
             return Err(input_error("q", "the weights q and r must be >= 0"));
         }
-        if !(scalar(speed_limit, "speed_limit")? > 0.0) {
+        if scalar(speed_limit, "speed_limit")? <= 0.0 {
             return Err(input_error("speed_limit", "must be > 0"));
         }
         let disturbance: DisturbanceSpec = match disturbance {
@@ -308,11 +315,7 @@ impl Plants {
         &mut self,
         py: Python<'py>,
         actions: &Bound<'py, PyAny>,
-    ) -> PyResult<(
-        Bound<'py, PyArray2<f64>>,
-        Bound<'py, PyArray1<f64>>,
-        Bound<'py, PyArray1<bool>>,
-    )> {
+    ) -> PyResult<VectorStep<'py>> {
         let n = self.x.len();
         let a: Vec<f64> = read_actions(actions, n)?;
         if let Some(i) = a.iter().position(|v| !v.is_finite()) {
@@ -424,5 +427,8 @@ fn read_actions(actions: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<f64>> {
             ),
         ));
     }
-    Err(input_error("actions", format!("must be a float array of shape ({n},)")))
+    Err(input_error(
+        "actions",
+        format!("must be a float array of shape ({n},)"),
+    ))
 }

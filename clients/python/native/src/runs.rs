@@ -12,7 +12,9 @@
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1};
 use pendulab_control::benchmark::trajectory::RelState;
-use pendulab_control::closed_loop::{simulate as core_simulate, step_count, LoopCore, SummaryBuilder};
+use pendulab_control::closed_loop::{
+    simulate as core_simulate, step_count, LoopCore, SummaryBuilder,
+};
 use pendulab_control::plant::SimPlant;
 use pendulab_control::Vec4;
 use pendulab_protocol::{ControllerSpec, RunConfig, RunSummary, Sample};
@@ -35,18 +37,27 @@ fn samples_out<'py>(py: Python<'py>, s: &[Sample]) -> PyResult<Bound<'py, PyDict
     let n = s.len();
     let d = PyDict::new(py);
     let col = |f: &dyn Fn(&Sample) -> f64| -> Vec<f64> { s.iter().map(f).collect() };
-    d.set_item("k", PyArray1::from_vec(py, s.iter().map(|x| x.k).collect::<Vec<u64>>()))?;
+    d.set_item(
+        "k",
+        PyArray1::from_vec(py, s.iter().map(|x| x.k).collect::<Vec<u64>>()),
+    )?;
     d.set_item("t", PyArray1::from_vec(py, col(&|x| x.t)))?;
     d.set_item("u", PyArray1::from_vec(py, col(&|x| x.u)))?;
     let m4 = |f: &dyn Fn(&Sample) -> [f64; 4]| Array2::from_shape_fn((n, 4), |(i, j)| f(&s[i])[j]);
     d.set_item("x", m4(&|x| x.x).into_pyarray(py))?;
     d.set_item("x_hat", m4(&|x| x.x_hat).into_pyarray(py))?;
     d.set_item("r", m4(&|x| x.r).into_pyarray(py))?;
-    d.set_item("y", Array2::from_shape_fn((n, 2), |(i, j)| s[i].y[j]).into_pyarray(py))?;
+    d.set_item(
+        "y",
+        Array2::from_shape_fn((n, 2), |(i, j)| s[i].y[j]).into_pyarray(py),
+    )?;
     Ok(d)
 }
 
-fn run_one(cfg: &RunConfig, keep: bool) -> Result<(RunSummary, Vec<Sample>), pendulab_control::ControlError> {
+fn run_one(
+    cfg: &RunConfig,
+    keep: bool,
+) -> Result<(RunSummary, Vec<Sample>), pendulab_control::ControlError> {
     let mut samples = Vec::new();
     if keep {
         samples.reserve(step_count(cfg) as usize);
@@ -71,7 +82,11 @@ fn simulate<'py>(
 ) -> PyResult<(Bound<'py, PyAny>, Option<Bound<'py, PyDict>>)> {
     let cfg = run_config(config)?;
     let (summary, rows) = py.detach(|| run_one(&cfg, samples)).map_err(control)?;
-    let s = if samples { Some(samples_out(py, &rows)?) } else { None };
+    let s = if samples {
+        Some(samples_out(py, &rows)?)
+    } else {
+        None
+    };
     Ok((to_py(py, &summary)?, s))
 }
 
@@ -127,7 +142,16 @@ fn prefix_error(py: Python<'_>, e: PyErr, i: usize) -> PyErr {
     match pairs {
         Some(p) => crate::errors::config_error(
             &p.into_iter()
-                .map(|(f, m)| (if f.is_empty() { format!("[{i}]") } else { format!("[{i}].{f}") }, m))
+                .map(|(f, m)| {
+                    (
+                        if f.is_empty() {
+                            format!("[{i}]")
+                        } else {
+                            format!("[{i}].{f}")
+                        },
+                        m,
+                    )
+                })
                 .collect::<Vec<_>>(),
         ),
         None => e,
@@ -184,7 +208,11 @@ fn run_policy<'py>(
             break;
         }
     }
-    let s = if samples { Some(samples_out(py, &rows)?) } else { None };
+    let s = if samples {
+        Some(samples_out(py, &rows)?)
+    } else {
+        None
+    };
     Ok((to_py(py, &summary.finish())?, s))
 }
 

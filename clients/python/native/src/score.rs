@@ -76,8 +76,14 @@ fn states(x: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<[f64; 4]>> {
     if v.shape() != [n, 4] {
         return Err(input_error(
             "x",
-            format!("must have shape ({n}, 4) (one row per t), got {:?}", v.shape()),
+            format!(
+                "must have shape ({n}, 4) (one row per t), got {:?}",
+                v.shape()
+            ),
         ));
     }
-    Ok(v.rows().into_iter().map(|r| [r[0], r[1], r[2], r[3]]).collect())
+    Ok(v.rows()
+        .into_iter()
+        .map(|r| [r[0], r[1], r[2], r[3]])
+        .collect())
 }

@@ -47,7 +47,10 @@ fn study_points<'py>(
     if start > stop || stop > e.len() {
         return Err(input_error(
             "stop",
-            format!("must satisfy start <= stop <= {} (the points of the study)", e.len()),
+            format!(
+                "must satisfy start <= stop <= {} (the points of the study)",
+                e.len()
+            ),
         ));
     }
     let results: Vec<PointResult> = py
