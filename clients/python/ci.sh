@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# CI for the Python client: a venv, the package with its test extras (versions pinned by
-# constraints.txt), and pytest against the workspace's debug server binary.
+# CI for the Python package: a venv, the package with its test extras (versions pinned by
+# constraints.txt; the install builds the native core, pendulab.core, with maturin in
+# release mode: the crates it needs only, into the workspace's target/), and pytest
+# against the workspace's debug server and CLI binaries.
 #
 #   bash clients/python/ci.sh [VENV_DIR]        # default: <repo>/target/py-venv
 #
-# PENDULAB_SERVER_BIN picks the server binary; otherwise it is built first with
+# PENDULAB_SERVER_BIN picks the server binary (PENDULAB_CLI_BIN the CLI, default: the one
+# beside it, which the emulated rig's test runs); otherwise both are built first with
 # `cargo build --workspace --bins --locked` (the feature set `cargo test --workspace`
 # builds: a no-op after the Rust tests, where `-p pendulab-server` alone would rebuild
 # tokio, hyper and zenoh with other features). PYTHON picks the interpreter (>= 3.11).
@@ -31,6 +34,7 @@ if [ -z "${PENDULAB_SERVER_BIN:-}" ]; then
   (cd "$root" && cargo build --workspace --bins --locked)
   export PENDULAB_SERVER_BIN="$target/debug/pendulab-server"
 fi
+export PENDULAB_CLI_BIN="${PENDULAB_CLI_BIN:-$(dirname "$PENDULAB_SERVER_BIN")/pendulab}"
 [ -x "$PENDULAB_SERVER_BIN" ] || { echo "ci.sh: no server binary at $PENDULAB_SERVER_BIN" >&2; exit 1; }
 
 start=$(date +%s)
@@ -38,11 +42,11 @@ if [ ! -x "$venv/bin/python" ]; then
   echo "== venv at $venv ($("$python" -V 2>&1))"
   "$python" -m venv "$venv"
 fi
-echo "== pip install clients/python[test]"
+echo "== pip install clients/python[test] (builds pendulab.core: cargo, release, the module's crates)"
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
   -c "$here/constraints.txt" "$here[test]"
 echo "== installed in $(( $(date +%s) - start )) s: $("$venv/bin/python" -m pip freeze --disable-pip-version-check \
-  | grep -iE '^(httpx|websockets|numpy|eclipse-zenoh|control|scipy|matplotlib|pandas|pytest)==' | tr '\n' ' ')"
+  | grep -iE '^(httpx|websockets|numpy|eclipse-zenoh|control|scipy|matplotlib|pandas|gymnasium|ray|pytest)==' | tr '\n' ' ')"
 
 echo "== pytest (server: $PENDULAB_SERVER_BIN)"
 cd "$here"
