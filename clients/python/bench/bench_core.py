@@ -46,8 +46,16 @@ DT = 0.002
 class NumpyPendubot:
     """The paper's model, eqs. (1)–(5) with g in the m2 l1 cos θ1 term, in numpy."""
 
-    def __init__(self, m1: float = 0.3, m2: float = 0.5, l1: float = 0.3, l2: float = 0.3,
-                 d1: float = 0.01, d2: float = 0.01, g: float = 9.81) -> None:
+    def __init__(
+        self,
+        m1: float = 0.3,
+        m2: float = 0.5,
+        l1: float = 0.3,
+        l2: float = 0.3,
+        d1: float = 0.01,
+        d2: float = 0.01,
+        g: float = 9.81,
+    ) -> None:
         self.m11 = m1 * l1 * l1 / 3.0 + m2 * l1 * l1
         self.m22 = m2 * l2 * l2 / 12.0 + m2 * l2 * l2 / 4.0
         self.h = 0.5 * m2 * l1 * l2
@@ -147,8 +155,11 @@ def cli_lqg_trial(cli: str, toml: str, n: int, tmp: Path) -> Callable[[], tuple[
 
     def run() -> tuple[int, float]:
         t0 = time.perf_counter()
-        subprocess.run([cli, "study", str(study), "--threads", "1", "--csv", str(tmp / "out.csv")],
-                       check=True, capture_output=True)
+        subprocess.run(
+            [cli, "study", str(study), "--threads", "1", "--csv", str(tmp / "out.csv")],
+            check=True,
+            capture_output=True,
+        )
         return n, time.perf_counter() - t0
 
     return run
@@ -181,7 +192,9 @@ def main(argv: list[str] | None = None) -> int:
     out["module_lqg_runs_per_s"] = median_rate(module_lqg_trial(req, a.lqg_runs), a.repeats)
     if a.cli:
         with tempfile.TemporaryDirectory() as tmp:
-            out["cli_lqg_runs_per_s"] = median_rate(cli_lqg_trial(a.cli, toml, a.lqg_runs, Path(tmp)), a.repeats)
+            out["cli_lqg_runs_per_s"] = median_rate(
+                cli_lqg_trial(a.cli, toml, a.lqg_runs, Path(tmp)), a.repeats
+            )
         out["module_vs_cli_lqg"] = out["module_lqg_runs_per_s"] / out["cli_lqg_runs_per_s"]
     goals = {
         "unwrapped ≥ 20× numpy": out["unwrapped_vs_numpy"] >= 20,
@@ -194,13 +207,26 @@ def main(argv: list[str] | None = None) -> int:
     if a.json:
         print(json.dumps(out))
     else:
-        print(f"numpy baseline          {out['numpy_steps_per_s']:>12,.0f} steps/s")
-        print(f"env.unwrapped.step      {out['unwrapped_steps_per_s']:>12,.0f} steps/s  ({out['unwrapped_vs_numpy']:.1f}×)")
-        print(f"gymnasium.make step     {out['make_steps_per_s']:>12,.0f} steps/s  ({out['make_vs_numpy']:.1f}×)")
-        print(f"vector step, 1024       {out['vector_1024_plant_steps_per_s']:>12,.0f} plant-steps/s")
-        print(f"LQG batch, module       {out['module_lqg_runs_per_s']:>12.2f} runs/s (10 s maneuvers, 1 thread)")
-        if "cli_lqg_runs_per_s" in out:
-            print(f"LQG batch, CLI          {out['cli_lqg_runs_per_s']:>12.2f} runs/s  (module/CLI {out['module_vs_cli_lqg']:.3f})")
+        o = out
+        rows = [
+            ("numpy baseline", f"{o['numpy_steps_per_s']:>12,.0f} steps/s"),
+            (
+                "env.unwrapped.step",
+                f"{o['unwrapped_steps_per_s']:>12,.0f} steps/s ({o['unwrapped_vs_numpy']:.1f}×)",
+            ),
+            ("gymnasium.make step", f"{o['make_steps_per_s']:>12,.0f} steps/s ({o['make_vs_numpy']:.1f}×)"),
+            ("vector step, 1024", f"{o['vector_1024_plant_steps_per_s']:>12,.0f} plant-steps/s"),
+            ("LQG batch, module", f"{o['module_lqg_runs_per_s']:>12.2f} runs/s (10 s maneuvers, 1 thread)"),
+        ]
+        if "cli_lqg_runs_per_s" in o:
+            rows.append(
+                (
+                    "LQG batch, CLI",
+                    f"{o['cli_lqg_runs_per_s']:>12.2f} runs/s (module/CLI {o['module_vs_cli_lqg']:.3f})",
+                )
+            )
+        for name, value in rows:
+            print(f"{name:<22}{value}")
         for g, ok in goals.items():
             print(f"  {'met ' if ok else 'MISSED'} {g}")
     return 0

@@ -162,6 +162,11 @@ def offline(policy: LinearPolicy, seconds: float = 3.0) -> dict[str, Any]:
     }
 
 
+def _drain(stream: Any) -> None:
+    for _ in stream:
+        pass
+
+
 def start_emulator(cli: str) -> tuple[subprocess.Popen[str], str]:
     """``pendulab emulate-device`` for Table 1 at 500 Hz, held at the tilt until enabled."""
     tilt = ",".join(repr(v) for v in tilt_absolute())
@@ -196,14 +201,15 @@ def start_emulator(cli: str) -> tuple[subprocess.Popen[str], str]:
             break
         if line.startswith("udp: "):
             # Keep draining its stdout so the emulator never blocks on a full pipe.
-            out = proc.stdout
-            threading.Thread(target=lambda: [None for _ in out], daemon=True).start()
+            threading.Thread(target=_drain, args=(proc.stdout,), daemon=True).start()
             return proc, "udp://" + line.split()[1]
     proc.kill()
     raise RuntimeError("the emulator printed no address within 30 s")
 
 
-def on_rig(policy: LinearPolicy, server: str, token: str | None, cli: str, seconds: float, deadline_us: int) -> dict[str, Any]:
+def on_rig(
+    policy: LinearPolicy, server: str, token: str | None, cli: str, seconds: float, deadline_us: int
+) -> dict[str, Any]:
     """The policy as the external controller of an emulated rig's session."""
     emu, url = start_emulator(cli)
     try:
@@ -261,9 +267,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=750, help="steps per episode (500 Hz)")
     ap.add_argument("--seconds", type=float, default=3.0, help="length of the checks (s)")
     ap.add_argument("--server", help="a lab server: also balance an emulated rig there")
-    ap.add_argument("--token", help="bearer token (default: PENDULAB_TOKEN, then ./pendulab-data/admin.token)")
+    ap.add_argument(
+        "--token", help="bearer token (default: PENDULAB_TOKEN, then ./pendulab-data/admin.token)"
+    )
     ap.add_argument("--cli", default=os.environ.get("PENDULAB_CLI_BIN", "pendulab"), help="the pendulab CLI")
-    ap.add_argument("--deadline-us", type=int, default=1500, help="the session's deadline for each torque (µs)")
+    ap.add_argument(
+        "--deadline-us", type=int, default=1500, help="the session's deadline for each torque (µs)"
+    )
     ap.add_argument("--save", help="write the fitted policy here (JSON)")
     ap.add_argument("--json", action="store_true", help="print the report as JSON")
     a = ap.parse_args(argv)
@@ -287,17 +297,23 @@ def main(argv: list[str] | None = None) -> int:
     if a.json:
         print(json.dumps(report))
     else:
-        print(f"fitted K = {np.round(policy.k, 3).tolist()} in {fitted['fit_s']:.1f} s "
-              f"({fitted['plant_steps'] / fitted['fit_s'] / 1e6:.1f} M plant-steps/s)")
+        print(
+            f"fitted K = {np.round(policy.k, 3).tolist()} in {fitted['fit_s']:.1f} s "
+            f"({fitted['plant_steps'] / fitted['fit_s'] / 1e6:.1f} M plant-steps/s)"
+        )
         env, off = report["env"], report["offline"]
-        print(f"environment: {env['steps']} steps, terminated {env['terminated']}, "
-              f"max angle error over the last second {env['max_angle_error_last_s']:.4f} rad")
+        print(
+            f"environment: {env['steps']} steps, terminated {env['terminated']}, "
+            f"max angle error over the last second {env['max_angle_error_last_s']:.4f} rad"
+        )
         print(f"offline: diverged {off['diverged']}, max |θ2 − π/2| {off['max_theta2_dev']:.4f} rad")
         if "rig" in report:
             rig = report["rig"]
-            print(f"rig: run {rig['state']}{' (' + rig['reason'] + ')' if rig['reason'] else ''}, "
-                  f"{rig['steps']} steps, {rig['fallbacks']} fallbacks, "
-                  f"max |θ2 − π/2| {rig['max_theta2_dev']:.4f} rad")
+            print(
+                f"rig: run {rig['state']}{' (' + rig['reason'] + ')' if rig['reason'] else ''}, "
+                f"{rig['steps']} steps, {rig['fallbacks']} fallbacks, "
+                f"max |θ2 − π/2| {rig['max_theta2_dev']:.4f} rad"
+            )
     return 0
 
 

@@ -22,7 +22,9 @@ def test_linearization_and_lqr_gain_equal_the_servers_analysis_bit_for_bit(lab: 
     m = core.Model(cfg["params"])
     lin = m.linearize(0.9, cfg["loop"]["ts"])
     for name in ("F", "G", "Phi", "Gamma", "H"):
-        np.testing.assert_array_equal(lin[name], np.asarray(getattr(served, name)).reshape(lin[name].shape), err_msg=name)
+        np.testing.assert_array_equal(
+            lin[name], np.asarray(getattr(served, name)).reshape(lin[name].shape), err_msg=name
+        )
     rho, eta = cfg["controller"]["rho"], cfg["controller"]["eta"]
     d = core.lqr(lin["Phi"], lin["Gamma"], rho * lin["H"].T @ lin["H"], eta)
     np.testing.assert_array_equal(d["K"], served.K)
@@ -100,7 +102,9 @@ def test_rk4_step_and_model_terms() -> None:
     for j in range(4):
         dx = np.zeros(4)
         dx[j] = h
-        np.testing.assert_allclose((m.f(X0 + dx, 0.2) - m.f(X0 - dx, 0.2)) / (2 * h), f_[:, j], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            (m.f(X0 + dx, 0.2) - m.f(X0 - dx, 0.2)) / (2 * h), f_[:, j], rtol=1e-5, atol=1e-6
+        )
     assert m.params["gr"] == 6.0
 
 
@@ -142,7 +146,11 @@ def test_the_scorer_scores_a_trajectory_as_the_board_does() -> None:
         (lambda: core.config({"loop": {"ts": -1.0}}), core.ConfigError, "loop.ts"),
         # Inside a tagged union serde names the union, as the server's 422 does.
         (lambda: core.config({"controller": {"kind": "lqr", "rho": "x"}}), core.ConfigError, "controller"),
-        (lambda: core.config({"controller": {"kind": "lqr", "rho": -1.0}}), core.ConfigError, "controller.rho"),
+        (
+            lambda: core.config({"controller": {"kind": "lqr", "rho": -1.0}}),
+            core.ConfigError,
+            "controller.rho",
+        ),
         (lambda: core.simulate({"maneuver": {"duration_s": 0}}), core.ConfigError, "maneuver.duration_s"),
         (lambda: core.simulate_batch([core.config(), {"loop": {"ts": 9}}]), core.ConfigError, "[1].loop.ts"),
         (lambda: core.Model().step(np.zeros(3), 0.0, 0.001), core.InputError, "x"),
@@ -153,8 +161,24 @@ def test_the_scorer_scores_a_trajectory_as_the_board_does() -> None:
         (lambda: core.Model().step(np.zeros(4), 0.0, 0.0), core.InputError, "dt"),
         (lambda: core.lqr(np.eye(3), np.zeros(4), np.eye(4), 1.0), core.InputError, "phi"),
         (lambda: core.lqr(np.eye(4), np.zeros(4), np.eye(4), 0.0), core.InputError, "q2"),
-        (lambda: core.Ekf(np.zeros(4), 0.001, {"p0": (np.eye(4) + np.eye(4, k=1)).tolist(), "q": np.eye(4).tolist(), "r": np.eye(2).tolist()}), core.ConfigError, "spec.p0"),
-        (lambda: core.study_len({"preset": "table1", "seeds_per_point": 0}), core.ConfigError, "seeds_per_point"),
+        (
+            lambda: core.Ekf(
+                np.zeros(4),
+                0.001,
+                {
+                    "p0": (np.eye(4) + np.eye(4, k=1)).tolist(),
+                    "q": np.eye(4).tolist(),
+                    "r": np.eye(2).tolist(),
+                },
+            ),
+            core.ConfigError,
+            "spec.p0",
+        ),
+        (
+            lambda: core.study_len({"preset": "table1", "seeds_per_point": 0}),
+            core.ConfigError,
+            "seeds_per_point",
+        ),
         (lambda: core.preset("table9"), core.ConfigError, "preset"),
     ],
 )

@@ -45,7 +45,9 @@ def test_the_step_is_the_realaigym_plant_and_the_reward_is_the_documented_cost()
     expect = [nxt[0] + math.pi / 2, nxt[2] - nxt[0], nxt[1], nxt[3] - nxt[1]]
     np.testing.assert_allclose(obs2, expect, rtol=0, atol=1e-14)
     e = np.array([obs2[0] - math.pi, obs2[1], obs2[2], obs2[3]])
-    assert reward == pytest.approx(-(10 * e[0] ** 2 + 10 * e[1] ** 2 + 0.1 * e[2] ** 2 + 0.1 * e[3] ** 2 + 0.01 * 0.09))
+    assert reward == pytest.approx(
+        -(10 * e[0] ** 2 + 10 * e[1] ** 2 + 0.1 * e[2] ** 2 + 0.1 * e[3] ** 2 + 0.01 * 0.09)
+    )
     assert not terminated and not truncated
     # Clipped to the box: 100 N·m acts as 6.
     a = PendubotEnv()

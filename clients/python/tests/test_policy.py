@@ -49,14 +49,20 @@ def test_the_tilted_start_falls_without_a_policy() -> None:
 def test_one_policy_object_runs_in_the_env_offline_and_counts_its_calls() -> None:
     k = np.array([-74.0, -62.0, -13.5, -7.0])
     policy = LinearPolicy(k, 5.0)
-    env = gymnasium.make("pendulab/Pendubot-v0", torque_limit=5.0, x0=(math.pi + 0.05, -0.03, 0.0, 0.0), max_episode_steps=500)
+    env = gymnasium.make(
+        "pendulab/Pendubot-v0", torque_limit=5.0, x0=(math.pi + 0.05, -0.03, 0.0, 0.0), max_episode_steps=500
+    )
     out = run_env(policy, env, seed=0)
     assert out["truncated"] and np.abs(upright_error(out["obs"][-1])[:2]).max() < 0.02
     up = [math.pi / 2, 0.0, math.pi / 2, 0.0]
     cfg = core.config(
         {
             "controller": {"kind": "external"},
-            "maneuver": {"initial": [math.pi / 2 + 0.05, 0.0, math.pi / 2 + 0.02, 0.0], "final": up, "duration_s": 1.0},
+            "maneuver": {
+                "initial": [math.pi / 2 + 0.05, 0.0, math.pi / 2 + 0.02, 0.0],
+                "final": up,
+                "duration_s": 1.0,
+            },
             "loop": {"ts": 0.002, "u_max": 5.0},
         }
     )
@@ -65,7 +71,9 @@ def test_one_policy_object_runs_in_the_env_offline_and_counts_its_calls() -> Non
     assert policy.calls == 1000
     # The loop applied the policy's torques (limited by u_max): u_k = policy(x̂_k).
     x_hat = samples["x_hat"]
-    rel = np.stack([x_hat[:, 0] + math.pi / 2, x_hat[:, 2] - x_hat[:, 0], x_hat[:, 1], x_hat[:, 3] - x_hat[:, 1]], 1)
+    rel = np.stack(
+        [x_hat[:, 0] + math.pi / 2, x_hat[:, 2] - x_hat[:, 0], x_hat[:, 1], x_hat[:, 3] - x_hat[:, 1]], 1
+    )
     np.testing.assert_allclose(samples["u"], policy.batch(rel), rtol=0, atol=1e-12)
     # The policy's errors reach the caller, and a NaN torque is refused by name.
     with pytest.raises(ZeroDivisionError):
@@ -114,4 +122,6 @@ def test_the_example_fits_a_policy_that_balances_the_emulated_rig(server: Server
     assert rig["commands"] > 0 and rig["fallback_fraction"] < MAX_FALLBACK_FRACTION
     assert rig["client"]["answered"] >= rig["commands"]
     # One object in all three: its calls add up to the env's, the offline run's and the rig's.
-    assert rig["policy_calls"] == report["env"]["steps"] + report["offline"]["steps"] + rig["client"]["answered"]
+    assert (
+        rig["policy_calls"] == report["env"]["steps"] + report["offline"]["steps"] + rig["client"]["answered"]
+    )

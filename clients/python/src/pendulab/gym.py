@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium
 import numpy as np
@@ -99,7 +99,9 @@ class _Episodes:
             raise core.InputError("x0_noise: must be >= 0")
         # Every member named must be a parameter: checked once, with the midpoints.
         if self.randomize:
-            core.Model({**self.params, **{k: 0.5 * (lo + hi) for k, (lo, hi) in self.randomize.items()}}, plant=True)
+            core.Model(
+                {**self.params, **{k: 0.5 * (lo + hi) for k, (lo, hi) in self.randomize.items()}}, plant=True
+            )
 
     def draw(self, rng: np.random.Generator) -> tuple[dict[str, Any] | None, npt.NDArray[np.float64], int]:
         """The episode's parameters (None: unchanged), initial state and noise seed."""
@@ -151,7 +153,9 @@ class PendubotEnv(gymnasium.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]
             speed_limit=speed_limit,
         )
         self._episodes = _Episodes(params, randomize, x0, x0_noise)
-        self.observation_space, self.action_space = _spaces(torque_limit)
+        obs_space, act_space = _spaces(torque_limit)
+        self.observation_space = cast(spaces.Space[npt.NDArray[np.float64]], obs_space)
+        self.action_space = cast(spaces.Space[npt.NDArray[np.float64]], act_space)
         self.dt = dt
 
     @property
@@ -178,7 +182,7 @@ class PendubotEnv(gymnasium.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]
         return obs, reward, terminated, False, {}
 
 
-class PendubotVectorEnv(VectorEnv[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]):
+class PendubotVectorEnv(VectorEnv[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[Any]]):
     """``num_envs`` pendubots stepped in one native call, next-step autoreset.
 
     Each sub-environment has its own drawn model and initial state per episode and
@@ -260,7 +264,11 @@ class PendubotVectorEnv(VectorEnv[npt.NDArray[np.float64], npt.NDArray[np.float6
     def step(
         self, actions: npt.NDArray[np.float64]
     ) -> tuple[
-        npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.bool_], npt.NDArray[np.bool_], dict[str, Any]
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.bool_],
+        npt.NDArray[np.bool_],
+        dict[str, Any],
     ]:
         obs, reward, terminated = self._plants.step(actions)
         self._steps += 1

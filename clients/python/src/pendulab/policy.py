@@ -102,7 +102,9 @@ def torque_of(u: Any) -> float:
     return float(a[0])
 
 
-def run_env(policy: Policy, env: Any, *, seed: int | None = None, max_steps: int | None = None) -> dict[str, Any]:
+def run_env(
+    policy: Policy, env: Any, *, seed: int | None = None, max_steps: int | None = None
+) -> dict[str, Any]:
     """One episode of ``env`` (a Gymnasium environment) under ``policy``: the return, the
     steps, how it ended, and the observations and torques (arrays)."""
     obs, _ = env.reset(seed=seed)
@@ -128,7 +130,9 @@ def run_env(policy: Policy, env: Any, *, seed: int | None = None, max_steps: int
     }
 
 
-def run_offline(policy: Policy, config: Mapping[str, Any], *, samples: bool = True) -> tuple[dict[str, Any], Any]:
+def run_offline(
+    policy: Policy, config: Mapping[str, Any], *, samples: bool = True
+) -> tuple[dict[str, Any], Any]:
     """A closed-loop run of ``config`` (its controller ``{"kind": "external", …}``) with
     ``policy`` as the external controller: ``(summary, samples)``, see ``core.run_policy``."""
     summary, s = core.run_policy(dict(config), policy, samples=samples)
