@@ -148,8 +148,11 @@ def test_bad_vector_actions_and_configurations_are_value_errors() -> None:
     for bad in (np.zeros(3), np.array([0, 0, np.inf, 0]), np.zeros(4, dtype=np.int32), np.zeros((4, 2))):
         with pytest.raises(core.InputError, match="actions"):
             venv.step(bad)
-    # float32 (what many agents emit) is widened.
-    venv.step(np.zeros(4, dtype=np.float32))
+    # float32 (what many agents emit) is widened; a strided view is read as it is.
+    a = venv.step(np.zeros(4, dtype=np.float32))[0]
+    b = PendubotVectorEnv(4)
+    b.reset(seed=0)
+    np.testing.assert_array_equal(b.step(np.zeros(8)[::2])[0], a)
     with pytest.raises(core.ConfigError, match="params.m2"):
         PendubotEnv({"m2": 0.0})
     with pytest.raises(core.ConfigError, match="params.mass"):

@@ -158,8 +158,8 @@ impl Plants {
         speed_limit: f64,
         seed: u64,
     ) -> PyResult<Self> {
-        if n == 0 || n > 1 << 24 {
-            return Err(input_error("n", "must satisfy 1 <= n <= 16777216"));
+        if n == 0 || n > 1 << 20 {
+            return Err(input_error("n", "must satisfy 1 <= n <= 1048576"));
         }
         let model = Model::new(&params_from(params, "params", true)?);
         if !(scalar(dt, "dt")? > 0.0 && dt <= 0.05) {
@@ -317,13 +317,23 @@ impl Plants {
         actions: &Bound<'py, PyAny>,
     ) -> PyResult<VectorStep<'py>> {
         let n = self.x.len();
-        let a: Vec<f64> = read_actions(actions, n)?;
+        // A contiguous float64 (n,) array is read in place; any other layout is copied.
+        let borrowed = actions.cast::<PyArray1<f64>>().ok().map(|a| a.readonly());
+        let copied: Vec<f64>;
+        let a: &[f64] = match borrowed.as_ref().and_then(|ro| ro.as_slice().ok()) {
+            Some(slice) if slice.len() == n => slice,
+            _ => {
+                copied = read_actions(actions, n)?;
+                &copied
+            }
+        };
         if let Some(i) = a.iter().position(|v| !v.is_finite()) {
             return Err(input_error(
                 "actions",
                 format!("must be finite (entry {i} is {})", a[i]),
             ));
         }
+        // The outputs are written here and handed to numpy as they are (no copy).
         let mut obs = vec![0.0; n * 4];
         let mut rew = vec![0.0; n];
         let mut term = vec![false; n];
