@@ -103,6 +103,23 @@ def test_the_vector_environment_steps_each_plant_as_the_single_one() -> None:
     assert (reward == 0).all() and not truncated.any()
 
 
+def test_a_delayed_observation_is_the_state_n_steps_old() -> None:
+    x0 = [math.pi - 0.2, 0.1, 0.3, 0.0]
+    now = PendubotEnv(x0=x0)
+    late = PendubotEnv(x0=x0, delay_steps=3)
+    seen = [now.reset(seed=0)[0]]
+    delayed = [late.reset(seed=0)[0]]
+    for k in range(10):
+        a = np.array([0.1 * k])
+        o, r_now, *_ = now.step(a)
+        d, r_late, *_ = late.step(a)
+        seen.append(o)
+        delayed.append(d)
+        assert r_late == r_now  # the reward reads the current state
+    for k, d in enumerate(delayed):
+        np.testing.assert_array_equal(d, seen[max(k - 3, 0)])
+
+
 def test_make_vec_builds_the_native_vector_environment() -> None:
     envs = gymnasium.make_vec("pendulab/Pendubot-v0", num_envs=16, vectorization_mode="vector_entry_point")
     obs, _ = envs.reset(seed=5)

@@ -8,7 +8,10 @@
 //! u_i  = clip(a_i + σ_u·N(0, 1), −limit, limit)          (torque noise, then the limit:
 //!                                                          RealAIGym's robustness rule)
 //! x_i ← RK4(f_i, x_i, u_i + pulses at O, pulses at A, dt, substeps)
-//! obs_i = rel(x_i) + σ_obs ⊙ N(0, I)                      (rel: realaigym.md §5)
+//! obs_i = rel(x_{max(k−n, 0)}) + σ_obs ⊙ N(0, I)          (rel: realaigym.md §5; a delay
+//!                                                          of n steps, RealAIGym's
+//!                                                          robustness rule: the start
+//!                                                          state before that)
 //! r_i  = −(eᵀ Q e + R u_i²),  e = [wrap(q1 − π), wrap(q2), q̇1, q̇2]
 //! term_i = x_i not finite, or |q̇1| or |q̇2| > the speed limit
 //! ```
@@ -16,6 +19,7 @@
 //! The reward is the quadratic cost to RealAIGym's goal (upright at rest), the form of
 //! their LQR and the cost their trained policies are scored near; Q and R are arguments.
 
+use std::collections::VecDeque;
 use std::f64::consts::PI;
 
 use numpy::ndarray::Array2;
@@ -64,7 +68,7 @@ type VectorStep<'py> = (
 ///
 /// ``Plants(n, params=None, *, dt=0.002, substeps=1, torque_limit=6.0, torque_noise=0.0,
 /// obs_noise=(0, 0, 0, 0), disturbance=None, q=(10, 10, 0.1, 0.1), r=0.01,
-/// speed_limit=50.0, seed=0)``: ``params`` is the general model's members over Table 1,
+/// speed_limit=50.0, delay_steps=0, seed=0)``: ``params`` is the general model's members over Table 1,
 /// checked as a simulated truth; ``disturbance`` the run document's
 /// ``{"pulses": [...]}``, timed from each plant's reset.
 #[pyclass(name = "Plants", module = "pendulab.core")]
@@ -82,6 +86,9 @@ pub(crate) struct Plants {
     q: [f64; 4],
     r: f64,
     speed_limit: f64,
+    /// The observation's delay n (steps), and each plant's last n + 1 relative states.
+    delay: usize,
+    history: Vec<VecDeque<[f64; 4]>>,
 }
 
 impl Plants {
@@ -126,10 +133,22 @@ impl Plants {
         (if finite { -cost } else { f64::MIN }, terminated)
     }
 
+    /// Plant i's observation of its newest state `rel`: the state n steps old (the
+    /// episode's first before that), plus noise.
     #[inline]
     fn observe_into(&mut self, i: usize, rel: &[f64; 4], obs: &mut [f64]) {
+        let seen = if self.delay == 0 {
+            *rel
+        } else {
+            let h = &mut self.history[i];
+            h.push_back(*rel);
+            if h.len() > self.delay + 1 {
+                h.pop_front();
+            }
+            h.front().copied().unwrap_or(*rel)
+        };
         for j in 0..4 {
-            obs[j] = rel[j];
+            obs[j] = seen[j];
             if self.obs_noise[j] > 0.0 {
                 obs[j] += self.obs_noise[j] * self.rng[i].gaussian();
             }
@@ -142,7 +161,7 @@ impl Plants {
     #[new]
     #[pyo3(signature = (n, params=None, *, dt=0.002, substeps=1, torque_limit=6.0,
         torque_noise=0.0, obs_noise=None, disturbance=None, q=None, r=0.01,
-        speed_limit=50.0, seed=0))]
+        speed_limit=50.0, delay_steps=0, seed=0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         n: usize,
@@ -156,8 +175,15 @@ impl Plants {
         q: Option<&Bound<'_, PyAny>>,
         r: f64,
         speed_limit: f64,
+        delay_steps: usize,
         seed: u64,
     ) -> PyResult<Self> {
+        if delay_steps > 1000 {
+            return Err(input_error(
+                "delay_steps",
+                "must satisfy 0 <= delay_steps <= 1000",
+            ));
+        }
         if n == 0 || n > 1 << 20 {
             return Err(input_error("n", "must satisfy 1 <= n <= 1048576"));
         }
@@ -217,6 +243,11 @@ impl Plants {
             q,
             r,
             speed_limit,
+            delay: delay_steps,
+            history: vec![
+                VecDeque::with_capacity(delay_steps + 1);
+                if delay_steps > 0 { n } else { 0 }
+            ],
         })
     }
 
@@ -266,6 +297,9 @@ impl Plants {
         self.k[i] = 0;
         if let Some(s) = seed {
             self.rng[i] = Rng::new(s);
+        }
+        if let Some(h) = self.history.get_mut(i) {
+            h.clear();
         }
         let mut obs = [0.0; 4];
         self.observe_into(i, &rel, &mut obs);

@@ -55,6 +55,7 @@ class Plants:
         q: Vec | None = None,
         r: float = 0.01,
         speed_limit: float = 50.0,
+        delay_steps: int = 0,
         seed: int = 0,
     ) -> None: ...
     def __len__(self) -> int: ...

@@ -32,7 +32,9 @@ wrap to [−π, π), τ the torque applied after noise and the limit. An episode
 - perturbations: ``torque_noise`` (σ of Gaussian noise on the torque before the limit, N·m),
   ``obs_noise`` (σ per observed component), ``disturbance`` (the run document's torque
   pulses, ``{"pulses": [{"joint": "o"|"a", "amplitude_nm", "center_s", "width_s"}]}``,
-  timed from each reset).
+  timed from each reset), ``delay_steps`` (the observation is the state n steps old, the
+  episode's first before that: RealAIGym's delay rule; reward and termination read the
+  current state).
 
 The vector environment :class:`PendubotVectorEnv` steps its N plants in one native call
 (``gymnasium.make_vec("pendulab/Pendubot-v0", num_envs=N, vectorization_mode="vector_entry_point")``),
@@ -135,6 +137,7 @@ class PendubotEnv(gymnasium.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]
         q: Sequence[float] | None = None,
         r: float = 0.01,
         speed_limit: float = 50.0,
+        delay_steps: int = 0,
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None:
@@ -151,6 +154,7 @@ class PendubotEnv(gymnasium.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]
             q=q,
             r=r,
             speed_limit=speed_limit,
+            delay_steps=delay_steps,
         )
         self._episodes = _Episodes(params, randomize, x0, x0_noise)
         obs_space, act_space = _spaces(torque_limit)
@@ -209,6 +213,7 @@ class PendubotVectorEnv(VectorEnv[npt.NDArray[np.float64], npt.NDArray[np.float6
         q: Sequence[float] | None = None,
         r: float = 0.01,
         speed_limit: float = 50.0,
+        delay_steps: int = 0,
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None:
@@ -228,6 +233,7 @@ class PendubotVectorEnv(VectorEnv[npt.NDArray[np.float64], npt.NDArray[np.float6
             q=q,
             r=r,
             speed_limit=speed_limit,
+            delay_steps=delay_steps,
         )
         self._episodes = _Episodes(params, randomize, x0, x0_noise)
         self.single_observation_space, self.single_action_space = _spaces(torque_limit)
