@@ -7,6 +7,8 @@
 //!   the general terms (centres of mass, Coulomb friction, rotor inertia).
 //! - [`inertia`]: a rig of materials and sections resolved to masses, I_O1 and I_G2.
 //! - [`equilibrium`]: upright equilibria and their torque u0(θ1).
+//! - [`identify`]: system identification: the base-parameter regressor, Savitzky–Golay
+//!   differentiation, least squares with standard errors, excitation signals.
 //! - [`integrate`]: fixed-step RK4 with the torque held over the period.
 //! - [`linear`]: linearization (eqs. 13–19), zero-order hold (eq. 20), controllability and
 //!   observability.
@@ -43,6 +45,7 @@ pub mod design;
 pub mod ekf;
 pub mod envelope;
 pub mod equilibrium;
+pub mod identify;
 pub mod inertia;
 pub mod integrate;
 pub mod linear;

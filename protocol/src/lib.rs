@@ -19,6 +19,8 @@
 //!   CSV, Foxglove's flat payload and schema, and MCAP exports.
 //! - [`session`]: the server's session, stats and run documents, and its problem body.
 //! - [`health`]: `/healthz`: liveness and what the real-time loop was granted.
+//! - [`identify`]: system identification's options and result (base parameters, standard
+//!   errors, the parameter block to apply, the fit series).
 //! - [`merge_patch`]: RFC 7396 JSON merge patch, the one way a partial document changes a whole.
 //! - [`presets`]: the paper's Table 1 and Figure 6 configurations, and their wire form.
 //! - [`rig`]: hardware rigs as a resource (`/api/v1/devices`) and a session's plant choice.
@@ -42,6 +44,7 @@ pub mod device;
 pub mod external;
 pub mod geometry;
 pub mod health;
+pub mod identify;
 pub mod keys;
 pub mod maneuver;
 pub mod merge_patch;
