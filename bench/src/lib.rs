@@ -33,7 +33,9 @@
 //!
 //! - `core` ([`core`]): closed-loop LQG steps/s on one core, DARE solves/s and
 //!   linearize + ZOH/s, each beside a naive twin (the same mathematics on heap `DMatrix`
-//!   matrices) timed in the same run; the ratios are the stable figures.
+//!   matrices) timed in the same run; the ratios are the stable figures. Beside them
+//!   [`identify`]: the fit of a 20 s, 1 kHz run (`identify_20s_ms`, goal < 1000 on one
+//!   core) and the RK4 simulation of the same run timed alongside.
 //! - `sessions N` ([`scenarios::sessions`]): first the **empty loop** (a thread of this
 //!   process pacing itself to 1 ms deadlines like a shard: sleep to 150 µs before, spin,
 //!   same miss rule, at the SCHED_FIFO priority the server's shards got, on the CPUs they
@@ -92,6 +94,7 @@
 pub mod client;
 pub mod core;
 pub mod host;
+pub mod identify;
 pub mod pace;
 pub mod report;
 pub mod scenarios;

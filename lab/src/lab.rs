@@ -95,6 +95,8 @@ pub struct Lab {
     pub tokens: Arc<Tokens>,
     /// Design studies: their queue, worker pool, stored points.
     pub studies: Arc<Studies>,
+    /// Identification jobs on recorded runs.
+    pub identify: Arc<crate::identify::IdentifyJobs>,
     store: Arc<Store>,
     scheduler: Arc<Scheduler>,
     /// What the OS granted the real-time loop at start.
@@ -229,6 +231,7 @@ impl Lab {
             devices,
             tokens,
             studies,
+            identify: Default::default(),
             store,
             scheduler,
             rt_status,
@@ -274,7 +277,9 @@ impl Lab {
         self.leases.signal();
         let (scheduler, store) = (self.scheduler.clone(), self.store.clone());
         let studies = self.studies.clone();
+        let identify = self.identify.clone();
         if let Err(e) = tokio::task::spawn_blocking(move || {
+            identify.shutdown();
             studies.shutdown();
             scheduler.shutdown();
             store.close();
@@ -400,6 +405,57 @@ impl Lab {
                 what: "run",
                 id: id.into(),
             })
+    }
+
+    /// Starts identifying a recorded run against its design model (`params`); `wait`:
+    /// returns once the fit has ended. A run still recording is a conflict; options out of
+    /// range or a run shorter than a fit needs are refused before any job starts.
+    pub async fn identify_run(
+        &self,
+        id: &str,
+        options: pendulab_protocol::identify::IdentifyOptions,
+        wait: bool,
+    ) -> Result<pendulab_protocol::identify::IdentifyJob, LabError> {
+        if let Err(e) = options.validate() {
+            let (field, rule) = e.split_once(": ").unwrap_or(("options", e.as_str()));
+            return Err(LabError::invalid(field, rule));
+        }
+        let run = self.run(id).await?;
+        if matches!(run.state, SessionState::Running | SessionState::Paused) {
+            return Err(LabError::Conflict {
+                state: run.state,
+                detail: format!(
+                    "run {} is still recording: identify it once it has ended",
+                    run.id
+                ),
+            });
+        }
+        let (run, samples) = self.run_samples(&run.id).await?;
+        let span = match (samples.first(), samples.last()) {
+            (Some(a), Some(b)) => b.t - a.t,
+            _ => 0.0,
+        };
+        let need = pendulab_control::identify::MIN_USABLE_S + 2.0 * options.half_window_s;
+        if span < need {
+            return Err(LabError::invalid(
+                "run",
+                format!("too short to identify: {span:.3} s recorded, at least {need:.3} s needed"),
+            ));
+        }
+        let cols = crate::identify::columns_of(&samples);
+        let jobs = self.identify.clone();
+        let prior = run.config.params;
+        let run_id = run.id.clone();
+        tokio::task::spawn_blocking(move || {
+            let job = jobs.start(&run_id, prior, cols, None, options)?;
+            if wait {
+                jobs.wait(&job.id)
+            } else {
+                Ok(job)
+            }
+        })
+        .await
+        .map_err(|e| LabError::Internal(format!("identify task: {e}")))?
     }
 
     /// A recorded run and all its samples.

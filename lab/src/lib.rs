@@ -6,6 +6,8 @@
 //! # Layout
 //! Each module imports only from those listed above it.
 //! - [`error`]: [`LabError`], the lab's own errors (not found, conflict, invalid, …).
+//! - [`identify`]: identification jobs: a recorded run's base parameters fitted on a
+//!   thread, with progress and cancel.
 //! - [`ids`]: resources by a unique prefix of their id.
 //! - [`access`]: the [`access::Principal`] a transport identified, and the one rule of
 //!   who may read or drive a session.
@@ -50,6 +52,7 @@ pub mod devices;
 pub mod error;
 pub mod export;
 pub mod external;
+pub mod identify;
 pub mod ids;
 pub mod lab;
 pub mod lease;

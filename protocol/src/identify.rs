@@ -150,3 +150,53 @@ pub struct Identification {
     /// Predicted versus measured torque, evenly thinned.
     pub series: Vec<FitPoint>,
 }
+
+/// Where an identification job is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum JobState {
+    /// Fitting.
+    Running,
+    /// Finished with a result.
+    Done,
+    /// Refused by the fit (too short, not excited, not physical); `error` says why.
+    Failed,
+    /// Cancelled by a client or by the server's shutdown.
+    Cancelled,
+}
+
+/// One parameter the fit could not identify, and why.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Refusal {
+    /// The base parameter (one of [`BASE_NAMES`]), or `run` for the run as a whole.
+    pub field: String,
+    /// Why.
+    pub message: String,
+}
+
+/// `POST /api/v1/runs/{id}/identify` and `GET /api/v1/identify/{job}`: an identification
+/// job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct IdentifyJob {
+    /// Job id.
+    pub id: String,
+    /// The run it identifies.
+    pub run_id: String,
+    /// Where it is.
+    pub state: JobState,
+    /// Fraction done, 0–1.
+    pub progress: f64,
+    /// The options it runs with.
+    pub options: IdentifyOptions,
+    /// The result, once `done`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub result: Option<Identification>,
+    /// Why it failed, once `failed`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// The parameters it could not identify, once `failed` for want of excitation.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub refused: Vec<Refusal>,
+}

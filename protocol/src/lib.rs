@@ -25,6 +25,8 @@
 //! - [`presets`]: the paper's Table 1 and Figure 6 configurations, and their wire form.
 //! - [`rig`]: hardware rigs as a resource (`/api/v1/devices`) and a session's plant choice.
 //! - [`telemetry`]: live stream messages (frames, events, drop notices) and client commands.
+//! - [`trajectory`]: a trajectory recorded elsewhere as CSV (pendulab's export or
+//!   RealAIGym's layout), read into pendulab's coordinates; errors name line and column.
 //! - [`keys`]: the zenoh key expressions under `pendulab/<node>/…`.
 //! - [`external`]: the external controller's observations, torque commands and stats.
 //! - [`device`]: the device wire protocol (COBS frames, CRC-32, messages, a streaming
@@ -57,6 +59,7 @@ pub mod session;
 pub mod study;
 pub mod swing_up;
 pub mod telemetry;
+pub mod trajectory;
 pub mod validate;
 
 pub use actuator::{ActuatorSpec, DisturbanceSpec, Joint, TorquePulse};
