@@ -80,6 +80,10 @@ pub fn run_once(runs: &mut Runs) {
     runs.push(
         "identify_ok",
         "bool",
-        if fit.is_ok() && fit_ms < 1000.0 { 1.0 } else { 0.0 },
+        if fit.is_ok() && fit_ms < 1000.0 {
+            1.0
+        } else {
+            0.0
+        },
     );
 }

@@ -189,15 +189,9 @@ pub fn identify(
             let smooth_rest = rest[k].unwrap_or([0.0; 2 * N]);
             let r1: [f64; N] = std::array::from_fn(|c| i1[c] - z1[c] + smooth_rest[c]);
             let r2: [f64; N] = std::array::from_fn(|c| i2[c] - z2[c] + smooth_rest[N + c]);
-            // The variances of α1, α2 from the angles' noise (the speeds' noise is averaged
-            // away by the smoothing of the terms they enter).
-            let var = [
-                0.0,
-                noise_var[0] * f1.gain[1],
-                0.0,
-                noise_var[1] * f2.gain[1],
-            ];
-            let noise = noise_gram(&known, [f1.v, f1.d1, f2.v, f2.d1], [f1.d2, f2.d2], var);
+            // The variances of α1, α2 from the angles' noise.
+            let var = [noise_var[0] * f1.gain[1], noise_var[1] * f2.gain[1]];
+            let noise = noise_gram(&known, x, var);
             Instant {
                 noise,
                 t: traj.t[k],
@@ -217,12 +211,15 @@ pub fn identify(
             (0..=m).map(|i| i as f64 * step).collect()
         }
     };
+    // The delay is chosen on every fourth instant (plenty to rank a few milliseconds) and
+    // the plain fit of every parameter that can be solved at all.
+    let sample: Vec<Instant> = motion.iter().step_by(4).cloned().collect();
     let mut best: Option<(f64, f64)> = None;
+    let mut active: Option<[bool; N]> = None;
     for (i, &d) in delays.iter().enumerate() {
-        let (sys, _) = torque_system(traj, &motion, d, half, opts.min_speed_rad_s);
-        // The delay is chosen on the plain fit of every parameter that can be solved.
-        let (active, _) = structural(&sys, &prior_p, &scale);
-        let rss = match lsq::solve(&sys, &active, &prior_p, &scale, [1.0, 1.0]) {
+        let (sys, _) = torque_system(traj, &sample, d, half, opts.min_speed_rad_s);
+        let act = *active.get_or_insert_with(|| structural(&sys, &prior_p, &scale).0);
+        let rss = match lsq::solve(&sys, &act, &prior_p, &scale, [1.0, 1.0]) {
             Ok(sol) => weighted_rss(&sys, &sol.p),
             Err(_) => f64::INFINITY,
         };
@@ -395,33 +392,34 @@ fn angle_noise_var(fits: &[Option<smooth::Fit>]) -> f64 {
     }
 }
 
-/// Σ_i var_i v_i v_iᵀ over the derivatives ω1, α1, ω2, α2 (independent; a symmetric
-/// window's speed and acceleration estimates are uncorrelated), v_i = ∂row/∂(derivative i)
-/// by central differences, for both rows.
-fn noise_gram(k: &Known, x: [f64; 4], a: [f64; 2], var: [f64; 4]) -> [Box<[[f64; N]; N]>; 2] {
+/// Σ_i var_i v_i v_iᵀ over the accelerations α1, α2 (independent: from different
+/// angles), v_i = ∂row/∂α_i, which the regressor gives exactly (it is linear in α):
+/// R1: ∂/∂α1 = e_M11 + (l1 cδ) e_β − (gr² + gr) e_Ir, ∂/∂α2 the same with e_M22;
+/// R2: ∂/∂α1 = (l1 cδ) e_β − (gr² + gr) e_Ir, ∂/∂α2 = e_M22. The speeds' noise is left
+/// out: the terms they enter are smoothed by the biweight, which averages it away.
+fn noise_gram(k: &Known, x: [f64; 4], var: [f64; 2]) -> [Box<[[f64; N]; N]>; 2] {
+    use regressor::{BETA, IR, M11, M22};
+    let lc = k.l1 * (x[2] - x[0]).cos();
+    let mut v1 = [[0.0; N]; 2];
+    let mut v2 = [[0.0; N]; 2];
+    v1[0][M11] = 1.0;
+    v1[0][BETA] = lc;
+    v1[0][IR] = -k.rotor12;
+    v2[0][M22] = 1.0;
+    v2[0][BETA] = lc;
+    v2[0][IR] = -k.rotor12;
+    v1[1][BETA] = lc;
+    v1[1][IR] = -k.rotor12;
+    v2[1][M22] = 1.0;
     let mut out = [Box::new([[0.0; N]; N]), Box::new([[0.0; N]; N])];
-    for (i, &vi) in var.iter().enumerate() {
-        if vi == 0.0 {
-            continue;
-        }
-        let eps = 1e-6 * (1.0 + [x[1], a[0], x[3], a[1]][i].abs());
-        let at = |s: f64| {
-            let (mut x, mut a) = (x, a);
-            match i {
-                0 => x[1] += s,
-                1 => a[0] += s,
-                2 => x[3] += s,
-                _ => a[1] += s,
-            }
-            regressor::rows(k, x, a[0], a[1])
-        };
-        let (p, m) = (at(eps), at(-eps));
-        for (j, acc) in out.iter_mut().enumerate() {
-            let (rp, rm) = if j == 0 { (p.0, m.0) } else { (p.1, m.1) };
-            let v: [f64; N] = std::array::from_fn(|c| (rp[c] - rm[c]) / (2.0 * eps));
+    for (j, acc) in out.iter_mut().enumerate() {
+        for (v, var) in [(&v1[j], var[0]), (&v2[j], var[1])] {
             for r in 0..N {
+                if v[r] == 0.0 {
+                    continue;
+                }
                 for c in 0..N {
-                    acc[r][c] += vi * v[r] * v[c];
+                    acc[r][c] += var * v[r] * v[c];
                 }
             }
         }

@@ -163,10 +163,12 @@ pub fn biweight_held(start: &[f64], u: &[f64], queries: &[f64], half: f64) -> Ve
         }
         let mut acc = 0.0;
         let mut k = lo;
+        // Each interval's end is the next one's start: one kernel evaluation per edge.
+        let mut a = biweight_cdf((start[k] - tc) * inv);
         while k < n && start[k] < tc + half {
-            let a = biweight_cdf((start[k] - tc) * inv);
             let b = biweight_cdf((end_of(k) - tc) * inv);
             acc += u[k] * (b - a);
+            a = b;
             k += 1;
         }
         out.push(Some(acc));

@@ -282,6 +282,8 @@ pub fn need(method: &Method, route: &str) -> Need {
         "/api/v1/sessions" | "/api/v1/runs/simulate" => Need::Role(Role::Operator),
         // Cancelling is the owner's or an admin's: the lab checks whose study it is.
         "/api/v1/studies" | "/api/v1/studies/{id}/cancel" => Need::Role(Role::Operator),
+        // A fit reads a run and changes nothing recorded; it costs a core for a moment.
+        "/api/v1/runs/{id}/identify" | "/api/v1/identify/{id}/cancel" => Need::Role(Role::Operator),
         r if r.starts_with("/api/v1/sessions/{id}") => Need::Session(Act::Drive),
         r if r.starts_with("/api/v1/devices/{id}/lease") => Need::Role(Role::Operator),
         _ => Need::Role(Role::Admin),

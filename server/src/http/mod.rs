@@ -30,6 +30,7 @@
 pub mod auth;
 pub mod devices;
 pub mod foxglove;
+pub mod identify;
 pub mod listen;
 pub mod metrics;
 pub mod openapi;
@@ -107,6 +108,7 @@ fn routes() -> Api {
         .with(devices::routes)
         .with(tokens::routes)
         .with(studies::routes)
+        .with(identify::routes)
 }
 
 /// Every (method, path) the router serves.
