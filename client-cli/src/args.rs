@@ -59,6 +59,10 @@ pub enum Command {
     /// A design study from a TOML file: here on all cores, or on a lab server (`--remote`,
     /// or an explicit --server / PENDULAB_SERVER); writes CSV, prints the summary, plots.
     Study(StudyArgs),
+    /// The model's base parameters from a recorded run: a CSV file (pendulab's export or
+    /// RealAIGym's layout) fitted here, or a run on a lab server; prints the estimates with
+    /// their standard errors and the parameter block to apply, plots the fit (--plot).
+    Identify(crate::identify::IdentifyArgs),
 }
 
 /// `pendulab study`.

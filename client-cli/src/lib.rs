@@ -40,6 +40,7 @@ pub mod config;
 pub mod control;
 pub mod csv;
 pub mod emulate;
+pub mod identify;
 pub mod metric;
 pub mod output;
 pub mod plot;
@@ -165,5 +166,6 @@ pub fn run(cli: args::Cli) -> Result<(), CliError> {
         args::Command::Run(r) => remote::run::run(&r, server, &mut out),
         args::Command::Runs(r) => remote::runs::run(&r, server, &mut out),
         args::Command::Study(s) => study::run(&s, server, &mut out),
+        args::Command::Identify(i) => identify::run(&i, server, &mut out),
     }
 }

@@ -512,6 +512,10 @@ fn components() -> Map<String, Value> {
         g.subschema_for::<pendulab_protocol::study::StudyProgress>(),
         g.subschema_for::<pendulab_protocol::study::PointResult>(),
     );
+    let _ = (
+        g.subschema_for::<pendulab_protocol::identify::IdentifyOptions>(),
+        g.subschema_for::<pendulab_protocol::identify::IdentifyJob>(),
+    );
     let mut c = g.take_definitions(true);
     for name in ["CreateSession", "SimulateRequest", "SessionConfig"] {
         add_patch(&mut c, name);
@@ -669,7 +673,49 @@ pub fn operations() -> impl Iterator<Item = &'static Operation> {
         .chain(DEVICE_OPERATIONS)
         .chain(ACCESS_OPERATIONS)
         .chain(STUDY_OPERATIONS)
+        .chain(IDENTIFY_OPERATIONS)
 }
+
+const IDENTIFY_DESCRIPTION: &str = "Fits the run's design model (`params`) to its recording by least squares on the model's linear-in-parameters form (docs/identification.md): nine base parameters (M11, M22, m2r2, m1r1_m2l1, ir, d1, d2, cf1, cf2) from the measured angles (Savitzky–Golay) and the torque, each with its standard error, the regressor's condition number, the RMS torque residual, predicted-versus-measured series, and `params`, a parameter block ready for `PUT /api/v1/sessions/{id}/params`. A parameter the run does not excite is held at the prior and named with its reason; if one of the four rigid-body ones is, the fit fails. The body is IdentifyOptions (`{}` for the defaults). 202 with the job (poll GET /api/v1/identify/{job}); `?wait=true` answers 200 with the ended job, or 422 naming each parameter that could not be identified (`identify.M22`, …) and why. 409 while the run is still recording; 422 for options out of range or a run too short; 429 with two fits running.";
+
+/// identification: the operations of `super::identify`.
+const IDENTIFY_OPERATIONS: &[Operation] = &[
+    Operation {
+        query: &[(
+            "wait",
+            r#"{"type":"boolean"}"#,
+            "answer once the fit has ended (default false)",
+        )],
+        description: IDENTIFY_DESCRIPTION,
+        ..op(
+            "POST",
+            "/api/v1/runs/{id}/identify",
+            "identify_run",
+            "Identify the model's base parameters from a recorded run (a job)",
+            Some("IdentifyOptions"),
+            (202, Some("IdentifyJob")),
+            &[400, 404, 409, 413, 422, 429, 503],
+        )
+    },
+    op(
+        "GET",
+        "/api/v1/identify/{id}",
+        "get_identification",
+        "One identification job: state, progress and, once done, the result",
+        None,
+        (200, Some("IdentifyJob")),
+        &[404],
+    ),
+    op(
+        "POST",
+        "/api/v1/identify/{id}/cancel",
+        "cancel_identification",
+        "Cancel an identification job (an ended one is left as it is)",
+        None,
+        (200, Some("IdentifyJob")),
+        &[404],
+    ),
+];
 
 const STUDY_DESCRIPTION: &str = "A design study: a base run (`preset` or `base`, optionally \
 a `rig` by materials) swept over `axes` (l1, l2, m1, m2, material1/2, section1/2, rho, eta, \

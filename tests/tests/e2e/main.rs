@@ -16,6 +16,7 @@ mod durability;
 mod external;
 mod foxglove;
 mod hardening;
+mod identify;
 mod layers;
 mod limits;
 mod rig;
