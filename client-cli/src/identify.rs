@@ -95,15 +95,23 @@ pub fn run(a: &IdentifyArgs, server: &ServerArgs, out: &mut impl Write) -> Resul
         plot(p, &fit).map_err(CliError::Failed)?;
     }
     if a.json {
-        writeln!(out, "{}", serde_json::to_string_pretty(&fit).map_err(anyhow::Error::from)?)
-            .map_err(anyhow::Error::from)?;
+        writeln!(
+            out,
+            "{}",
+            serde_json::to_string_pretty(&fit).map_err(anyhow::Error::from)?
+        )
+        .map_err(anyhow::Error::from)?;
         return Ok(());
     }
     print(&fit, out).map_err(anyhow::Error::from)?;
     Ok(())
 }
 
-fn offline(a: &IdentifyArgs, path: &Path, opts: &IdentifyOptions) -> Result<Identification, CliError> {
+fn offline(
+    a: &IdentifyArgs,
+    path: &Path,
+    opts: &IdentifyOptions,
+) -> Result<Identification, CliError> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| CliError::usage(format!("{}: {e}", path.display())))?;
     let rec = pendulab_protocol::trajectory::parse_csv(&text)
@@ -122,7 +130,11 @@ fn offline(a: &IdentifyArgs, path: &Path, opts: &IdentifyOptions) -> Result<Iden
     })
 }
 
-fn remote(a: &IdentifyArgs, server: &ServerArgs, opts: &IdentifyOptions) -> Result<Identification, CliError> {
+fn remote(
+    a: &IdentifyArgs,
+    server: &ServerArgs,
+    opts: &IdentifyOptions,
+) -> Result<Identification, CliError> {
     if a.prior.is_some() || !a.set.is_empty() {
         return Err(CliError::usage(
             "--prior and --set apply to a file; a run on a server is fitted from its own params",
@@ -140,14 +152,22 @@ fn remote(a: &IdentifyArgs, server: &ServerArgs, opts: &IdentifyOptions) -> Resu
 }
 
 fn print(fit: &Identification, out: &mut impl Write) -> std::io::Result<()> {
-    writeln!(out, "{:<11} {:>13} {:>13} {:>11}  status", "parameter", "prior", "estimate", "std err")?;
+    writeln!(
+        out,
+        "{:<11} {:>13} {:>13} {:>11}  status",
+        "parameter", "prior", "estimate", "std err"
+    )?;
     for b in &fit.base {
         let se = b.std_err.map_or("—".to_string(), |s| format!("{s:.3e}"));
         let status = match &b.reason {
             None => "identified".to_string(),
             Some(r) => format!("held at prior: {r}"),
         };
-        writeln!(out, "{:<11} {:>13.6e} {:>13.6e} {:>11}  {status}", b.name, b.prior, b.value, se)?;
+        writeln!(
+            out,
+            "{:<11} {:>13.6e} {:>13.6e} {:>11}  {status}",
+            b.name, b.prior, b.value, se
+        )?;
     }
     writeln!(
         out,

@@ -20,7 +20,10 @@ fn plant_base() -> [(&'static str, f64); 4] {
     let (m1, m2, l1, r1, r2, io1, ig2, ir, gr) =
         (0.33, 0.56, 0.3, 0.16, 0.17, 0.0098, 0.0041, 4e-5, 6.0f64);
     [
-        ("M11", io1 + m2 * l1 * l1 + ir * (2.0 * gr * gr + 2.0 * gr + 1.0)),
+        (
+            "M11",
+            io1 + m2 * l1 * l1 + ir * (2.0 * gr * gr + 2.0 * gr + 1.0),
+        ),
         ("M22", ig2 + m2 * r2 * r2 + ir * gr * gr),
         ("m2r2", m2 * r2),
         ("m1r1_m2l1", m1 * r1 + m2 * l1),
@@ -54,8 +57,11 @@ fn a_recorded_run_is_identified_back_to_its_plant() {
     let srv = Server::start(dir.path()).unwrap();
     let run = excitation_run(&srv);
     let (st, job) = json_of(
-        srv.post(&format!("/api/v1/runs/{run}/identify?wait=true"), &json!({}))
-            .unwrap(),
+        srv.post(
+            &format!("/api/v1/runs/{run}/identify?wait=true"),
+            &json!({}),
+        )
+        .unwrap(),
     )
     .unwrap();
     assert_eq!(st, StatusCode::OK, "{job}");
@@ -69,7 +75,11 @@ fn a_recorded_run_is_identified_back_to_its_plant() {
             .find(|b| b["name"] == name)
             .unwrap();
         let v = b["value"].as_f64().unwrap();
-        eprintln!("{name}: {v} vs {truth} ({:+.3} %), se {}", 100.0 * (v - truth) / truth, b["std_err"]);
+        eprintln!(
+            "{name}: {v} vs {truth} ({:+.3} %), se {}",
+            100.0 * (v - truth) / truth,
+            b["std_err"]
+        );
         assert_eq!(b["identified"], true, "{b}");
         assert!((v - truth).abs() < 0.02 * truth, "{name}: {v} vs {truth}");
     }
@@ -92,7 +102,10 @@ fn a_recorded_run_is_identified_back_to_its_plant() {
 
     // The job form: 202 with a Location, then readable.
     let resp = srv
-        .post(&format!("/api/v1/runs/{run}/identify"), &json!({"half_window_s": 0.03}))
+        .post(
+            &format!("/api/v1/runs/{run}/identify"),
+            &json!({"half_window_s": 0.03}),
+        )
         .unwrap();
     assert_eq!(resp.status(), StatusCode::ACCEPTED);
     let loc = resp.headers()["location"].to_str().unwrap().to_string();
@@ -112,11 +125,22 @@ fn a_recorded_run_is_identified_back_to_its_plant() {
     let out = srv
         .cli()
         .unwrap()
-        .args(["identify", csv.to_str().unwrap(), "--set", "gr=6", "--json", "--plot"])
+        .args([
+            "identify",
+            csv.to_str().unwrap(),
+            "--set",
+            "gr=6",
+            "--json",
+            "--plot",
+        ])
         .arg(&png)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let offline: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(offline["base"], result["base"]);
     assert!(std::fs::metadata(&png).unwrap().len() > 10_000);
@@ -141,8 +165,11 @@ fn unexcited_short_and_recording_runs_are_refused() {
     assert_eq!(st, StatusCode::CREATED, "{sim}");
     let rest = sim["run_id"].as_str().unwrap();
     let (st, p) = json_of(
-        srv.post(&format!("/api/v1/runs/{rest}/identify?wait=true"), &json!({}))
-            .unwrap(),
+        srv.post(
+            &format!("/api/v1/runs/{rest}/identify?wait=true"),
+            &json!({}),
+        )
+        .unwrap(),
     )
     .unwrap();
     assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{p}");
@@ -185,8 +212,11 @@ fn unexcited_short_and_recording_runs_are_refused() {
 
     // Still recording: a real-time session's run.
     let (_, s) = json_of(
-        srv.post("/api/v1/sessions", &json!({"maneuver": {"duration_s": 30.0}}))
-            .unwrap(),
+        srv.post(
+            "/api/v1/sessions",
+            &json!({"maneuver": {"duration_s": 30.0}}),
+        )
+        .unwrap(),
     )
     .unwrap();
     let sid = s["id"].as_str().unwrap().to_string();
