@@ -62,6 +62,10 @@ pub enum Command {
     /// A field benchmark run here: `benchmark realaigym --board sim-v1|sim-v2|robust-v1|
     /// robust-v2` prints the board's table (metrics, RealAI score, robustness families).
     Benchmark(crate::benchmark::BenchmarkArgs),
+    /// The model's base parameters from a recorded run: a CSV file (pendulab's export or
+    /// RealAIGym's layout) fitted here, or a run on a lab server; prints the estimates with
+    /// their standard errors and the parameter block to apply, plots the fit (--plot).
+    Identify(crate::identify::IdentifyArgs),
 }
 
 /// `pendulab study`.

@@ -21,10 +21,14 @@
 //!   CSV, Foxglove's flat payload and schema, and MCAP exports.
 //! - [`session`]: the server's session, stats and run documents, and its problem body.
 //! - [`health`]: `/healthz`: liveness and what the real-time loop was granted.
+//! - [`identify`]: system identification's options and result (base parameters, standard
+//!   errors, the parameter block to apply, the fit series).
 //! - [`merge_patch`]: RFC 7396 JSON merge patch, the one way a partial document changes a whole.
 //! - [`presets`]: the paper's Table 1 and Figure 6 configurations, and their wire form.
 //! - [`rig`]: hardware rigs as a resource (`/api/v1/devices`) and a session's plant choice.
 //! - [`telemetry`]: live stream messages (frames, events, drop notices) and client commands.
+//! - [`trajectory`]: a trajectory recorded elsewhere as CSV (pendulab's export or
+//!   RealAIGym's layout), read into pendulab's coordinates; errors name line and column.
 //! - [`keys`]: the zenoh key expressions under `pendulab/<node>/…`.
 //! - [`external`]: the external controller's observations, torque commands and stats.
 //! - [`device`]: the device wire protocol (COBS frames, CRC-32, messages, a streaming
@@ -45,6 +49,7 @@ pub mod device;
 pub mod external;
 pub mod geometry;
 pub mod health;
+pub mod identify;
 pub mod keys;
 pub mod maneuver;
 pub mod merge_patch;
@@ -58,6 +63,7 @@ pub mod study;
 pub mod swing_up;
 pub mod telemetry;
 pub mod timing;
+pub mod trajectory;
 pub mod trajectory_swing_up;
 pub mod validate;
 
