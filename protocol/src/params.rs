@@ -74,29 +74,29 @@ pub struct PendulumParams {
     /// Coulomb friction at O (N·m), the torque cf1·atan(cf_k·ω1) against ω1; 0 <= cf1 <= 1000
     /// (a plant's: −1000 <= cf1 <= 1000). Default 0.
     #[serde(default, skip_serializing_if = "is_zero")]
-    #[schemars(range(min = 0.0, max = 1000.0))]
+    #[schemars(range(min = 0.0, max = 1000.0), extend("default" = 0.0))]
     pub cf1: f64,
     /// Coulomb friction at A on the relative speed (N·m), cf2·atan(cf_k·(ω2 − ω1)), as d2;
     /// 0 <= cf2 <= 1000 (a plant's: −1000 <= cf2 <= 1000). Default 0.
     #[serde(default, skip_serializing_if = "is_zero")]
-    #[schemars(range(min = 0.0, max = 1000.0))]
+    #[schemars(range(min = 0.0, max = 1000.0), extend("default" = 0.0))]
     pub cf2: f64,
     /// Sharpness of the Coulomb friction's smooth sign atan(cf_k·q̇) (s/rad),
     /// 0 < cf_k <= 1e6; default 100, RealAIGym's.
     #[serde(default = "default_cf_k", skip_serializing_if = "is_default_cf_k")]
-    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(extend("exclusiveMinimum" = 0.0, "default" = DEFAULT_CF_K))]
     #[schemars(range(max = 1.0e6))]
     pub cf_k: f64,
     /// Rotor inertia of each motor (kg·m²), 0 <= ir <= 1000; default 0. Two equal motors, as
     /// on RealAIGym's rig: the one driving O, and the one at A riding on link 1 (the passive
     /// joint's, unpowered), both behind a gearbox of ratio `gr`.
     #[serde(default, skip_serializing_if = "is_zero")]
-    #[schemars(range(min = 0.0, max = 1000.0))]
+    #[schemars(range(min = 0.0, max = 1000.0), extend("default" = 0.0))]
     pub ir: f64,
     /// Gear ratio of the motors (rotor turns per joint turn), 0 < gr <= 1e4; default 1.
     /// Only the rotor inertia reads it.
     #[serde(default = "default_gr", skip_serializing_if = "is_default_gr")]
-    #[schemars(extend("exclusiveMinimum" = 0.0))]
+    #[schemars(extend("exclusiveMinimum" = 0.0, "default" = 1.0))]
     #[schemars(range(max = 1.0e4))]
     pub gr: f64,
 }
