@@ -19,7 +19,6 @@
 //! end comes from `…/events`.
 
 use std::io::Write;
-use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context};
@@ -379,7 +378,7 @@ fn serve_zenoh(
 /// An observation already waiting in the socket, without blocking (other messages that
 /// are waiting are skipped; `ended` is set if one says the run ended).
 fn newest_waiting(
-    ws: &mut tungstenite::WebSocket<TcpStream>,
+    ws: &mut tungstenite::WebSocket<crate::remote::tls::Conn>,
     ended: &mut bool,
 ) -> Result<Option<ObservationMsg>, CliError> {
     ws.get_mut()

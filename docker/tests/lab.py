@@ -17,6 +17,7 @@ import json
 import math
 import os
 import re
+import ssl
 import subprocess
 import sys
 import threading
@@ -32,6 +33,10 @@ import zenoh
 DOCKER_DIR = Path(__file__).resolve().parent.parent
 COMPOSE = os.environ.get("PENDULAB_COMPOSE", "docker compose").split()
 PROJECT = os.environ["PENDULAB_PROJECT"]
+# The compose files, in order, separated by ':' (docker/tests/tls.py adds compose.tls.yaml).
+COMPOSE_FILES = os.environ.get(
+    "PENDULAB_COMPOSE_FILES", f"{DOCKER_DIR / 'compose.yaml'}:{DOCKER_DIR / 'tests' / 'compose.faults.yaml'}"
+).split(":")
 NODES = ("rig-a", "rig-b")
 DATA_DIR = "/var/lib/pendulab"
 
@@ -102,10 +107,7 @@ def sh(*cmd: str, timeout: float = 60, check: bool = True) -> str:
 def compose(*args: str, timeout: float = 120, check: bool = True) -> str:
     return sh(
         *COMPOSE,
-        "-f",
-        str(DOCKER_DIR / "compose.yaml"),
-        "-f",
-        str(DOCKER_DIR / "tests" / "compose.faults.yaml"),
+        *(arg for f in COMPOSE_FILES for arg in ("-f", f)),
         "-p",
         PROJECT,
         *args,
@@ -156,9 +158,10 @@ def lab_network() -> str:
 
 
 class Node:
-    def __init__(self, name: str, port: int) -> None:
+    def __init__(self, name: str, port: int, tls: ssl.SSLContext | None = None) -> None:
         self.name = name
-        self.base = f"http://127.0.0.1:{port}"
+        self.tls = tls
+        self.base = f"{'https' if tls else 'http'}://127.0.0.1:{port}"
         self.token = ""
         self.device = ""
         self.session = ""
@@ -178,7 +181,7 @@ class Node:
         if data is not None:
             req.add_header("content-type", "application/json")
         try:
-            with urllib.request.urlopen(req, timeout=timeout) as r:
+            with urllib.request.urlopen(req, timeout=timeout, context=self.tls) as r:
                 raw = r.read()
                 status = r.status
         except urllib.error.HTTPError as e:

@@ -10,7 +10,8 @@
 # made here with debootstrap when missing): the images' base. PENDULAB_NO_CARGO=1: take
 # the binaries in target/PROFILE as they are. The zenoh client runs in a venv under
 # target/ (eclipse-zenoh from PyPI, the version of the lab's router).
-# The last line is `N passed, M failed`; any failure exits 1.
+# Then the TLS variant (docker/compose.tls.yaml, checks in docker/tests/tls.py) with the
+# same images. The last line is `N passed, M failed` over both; any failure exits 1.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 start=$SECONDS
@@ -95,6 +96,39 @@ if [[ $status != 0 ]]; then
   echo "== compose logs (last lines of each service)"
   "${lab[@]}" logs --no-color --tail 40 2>&1 | tail -n 300 || true
 fi
-echo "docker/tests/run.sh: $((SECONDS - start)) s in all, lab.py exited $status"
-echo "$summary"
-[[ $status == 0 ]]
+teardown
+
+# The TLS variant: the same images with docker/compose.tls.yaml on top, certificates made
+# here by docker/tls/make-certs.sh, under a project of its own.
+tls_start=$SECONDS
+tls_dir=$PWD/target/docker-tls-certs
+rm -rf "$tls_dir"
+tls_status=0
+if docker/tls/make-certs.sh "$tls_dir" >/dev/null; then
+  export PENDULAB_TLS_DIR=$tls_dir
+  export PENDULAB_PROJECT=pendulab-tls-$$-$RANDOM
+  lab=("${compose[@]}" -f docker/compose.yaml -f docker/tests/compose.faults.yaml -f docker/compose.tls.yaml
+       -p "$PENDULAB_PROJECT")
+  echo "== the TLS lab: project $PENDULAB_PROJECT, certificates in $tls_dir"
+  tls_log=target/docker-tls.log
+  timeout 300 "$venv/bin/python" docker/tests/tls.py | tee "$tls_log" || tls_status=$?
+  tls_summary=$(tail -n 1 "$tls_log" | grep -E '^[0-9]+ passed, [0-9]+ failed$') || {
+    tls_summary="0 passed, 1 failed"
+    echo "tls.py ended without its summary (exit $tls_status)"
+    tls_status=1
+  }
+  if [[ $tls_status != 0 ]]; then
+    echo "== compose logs of the TLS lab (last lines of each service)"
+    "${lab[@]}" logs --no-color --tail 40 2>&1 | tail -n 300 || true
+  fi
+else
+  echo "FAIL the TLS lab's certificates (docker/tls/make-certs.sh, above)"
+  tls_summary="0 passed, 1 failed"
+  tls_status=1
+fi
+echo "docker/tests/run.sh: the TLS lab took $((SECONDS - tls_start)) s"
+read -r p1 _ f1 _ <<<"$summary"
+read -r p2 _ f2 _ <<<"$tls_summary"
+echo "docker/tests/run.sh: $((SECONDS - start)) s in all, lab.py exited $status, tls.py exited $tls_status"
+echo "$((p1 + p2)) passed, $((f1 + f2)) failed"
+[[ $status == 0 && $tls_status == 0 ]]

@@ -152,6 +152,13 @@ pub struct Config {
     pub max_streams_per_session: usize,
     /// Open WebSockets on the whole server, whoever holds them.
     pub max_streams: usize,
+    /// HTTPS: the certificate chain (PEM, leaf first); with [`Config::tls_key`], every
+    /// connection (REST, WebSockets, the dashboard) is TLS.
+    pub tls_cert: Option<PathBuf>,
+    /// HTTPS: the private key of [`Config::tls_cert`] (PEM).
+    pub tls_key: Option<PathBuf>,
+    /// HTTPS with mutual TLS: clients must show a certificate this CA (PEM) signed.
+    pub tls_client_ca: Option<PathBuf>,
 }
 
 impl Default for Config {
@@ -188,6 +195,9 @@ impl Default for Config {
             stream_budget_mb: 64,
             max_streams_per_session: 256,
             max_streams: 1024,
+            tls_cert: None,
+            tls_key: None,
+            tls_client_ca: None,
         }
     }
 }
@@ -322,7 +332,33 @@ impl Config {
         if let Err(message) = self.zenoh.check() {
             return bad("zenoh", message);
         }
+        match (&self.tls_cert, &self.tls_key) {
+            (Some(_), None) => return bad(
+                "--tls-cert (tls_cert)",
+                "needs --tls-key (tls_key), the certificate's private key: give both or neither",
+            ),
+            (None, Some(_)) => return bad(
+                "--tls-key (tls_key)",
+                "needs --tls-cert (tls_cert), the certificate it belongs to: give both or neither",
+            ),
+            _ => {}
+        }
+        if self.tls_client_ca.is_some() && self.tls_cert.is_none() {
+            return bad(
+                "--tls-client-ca (tls_client_ca)",
+                "needs --tls-cert and --tls-key: client certificates are asked for only over TLS",
+            );
+        }
         Ok(())
+    }
+
+    /// `https` when the server speaks TLS, else `http`.
+    pub fn scheme(&self) -> &'static str {
+        if self.tls_cert.is_some() {
+            "https"
+        } else {
+            "http"
+        }
     }
 
     /// What the shards ask the OS for.
@@ -522,6 +558,27 @@ pub struct Args {
     /// Open WebSockets on the server [default: 1024].
     #[arg(long, env = "PENDULAB_MAX_STREAMS", value_name = "N")]
     pub max_streams: Option<usize>,
+    /// Serve HTTPS (REST, WebSockets, dashboard) with this certificate chain (PEM, leaf
+    /// first); needs --tls-key.
+    #[arg(long, env = "PENDULAB_TLS_CERT", value_name = "PEM")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of --tls-cert (PEM); needs --tls-cert.
+    #[arg(long, env = "PENDULAB_TLS_KEY", value_name = "PEM")]
+    pub tls_key: Option<PathBuf>,
+    /// Mutual TLS: refuse every HTTPS client without a certificate this CA (PEM) signed.
+    #[arg(long, env = "PENDULAB_TLS_CLIENT_CA", value_name = "PEM")]
+    pub tls_client_ca: Option<PathBuf>,
+    /// zenoh over TLS: the CA (PEM) that signed the router's and the nodes' certificates;
+    /// peers and routers this node connects to, and nodes that connect to it, must show one.
+    #[arg(long, env = "PENDULAB_ZENOH_TLS_CA", value_name = "PEM")]
+    pub zenoh_tls_ca: Option<PathBuf>,
+    /// zenoh over TLS: this node's certificate (PEM), shown on tls/ links it listens on and
+    /// connects with (mutual TLS); needs --zenoh-tls-key and --zenoh-tls-ca.
+    #[arg(long, env = "PENDULAB_ZENOH_TLS_CERT", value_name = "PEM")]
+    pub zenoh_tls_cert: Option<PathBuf>,
+    /// zenoh over TLS: the private key of --zenoh-tls-cert (PEM).
+    #[arg(long, env = "PENDULAB_ZENOH_TLS_KEY", value_name = "PEM")]
+    pub zenoh_tls_key: Option<PathBuf>,
 }
 
 impl Args {
@@ -639,6 +696,24 @@ impl Args {
         }
         if let Some(v) = self.max_streams {
             c.max_streams = v;
+        }
+        if let Some(v) = &self.tls_cert {
+            c.tls_cert = Some(v.clone());
+        }
+        if let Some(v) = &self.tls_key {
+            c.tls_key = Some(v.clone());
+        }
+        if let Some(v) = &self.tls_client_ca {
+            c.tls_client_ca = Some(v.clone());
+        }
+        if let Some(v) = &self.zenoh_tls_ca {
+            c.zenoh.tls_ca = Some(v.clone());
+        }
+        if let Some(v) = &self.zenoh_tls_cert {
+            c.zenoh.tls_cert = Some(v.clone());
+        }
+        if let Some(v) = &self.zenoh_tls_key {
+            c.zenoh.tls_key = Some(v.clone());
         }
         c.check()?;
         Ok(c)

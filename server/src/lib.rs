@@ -37,6 +37,9 @@ pub enum ServerError {
     /// A startup or shutdown task.
     #[error("task: {0}")]
     Task(#[from] tokio::task::JoinError),
+    /// The HTTPS certificate, key or client CA.
+    #[error("https: {0}")]
+    Tls(#[from] http::tls::TlsError),
 }
 
 /// Serves until `shutdown` resolves, then stops every running session with zero torque
@@ -57,6 +60,15 @@ pub async fn serve(
     shutdown: impl Future<Output = ()> + Send + 'static,
     ready: impl FnOnce(std::net::SocketAddr),
 ) -> Result<(), ServerError> {
+    // Before anything opens: a certificate that cannot be read stops the start here.
+    let tls = match (&config.tls_cert, &config.tls_key) {
+        (Some(cert), Some(key)) => Some(http::tls::server_config(&http::tls::TlsFiles {
+            cert: cert.clone(),
+            key: key.clone(),
+            client_ca: config.tls_client_ca.clone(),
+        })?),
+        _ => None,
+    };
     let lab_config = pendulab_lab::lab::LabConfig {
         data_dir: config.data_dir.clone(),
         recorder_queue_batches: config.recorder_queue_batches,
@@ -125,7 +137,8 @@ pub async fn serve(
     }
     let app = http::router_with(state, config.max_body_bytes, config.test_hooks);
     let addr = listener.local_addr()?;
-    tracing::info!(%addr, node = %config.node, db = %lab.db_path().display(), shards = config.shard_count(), "pendulab-server listening on http://{addr}");
+    let scheme = config.scheme();
+    tracing::info!(%addr, node = %config.node, db = %lab.db_path().display(), shards = config.shard_count(), client_certificates = config.tls_client_ca.is_some(), "pendulab-server listening on {scheme}://{addr}");
     let listen = http::listen::ListenOptions {
         max_connections: match config.max_connections {
             0 => http::listen::default_max_connections(),
@@ -146,6 +159,7 @@ pub async fn serve(
         listen,
         conns,
         http::ws::tune_socket,
+        tls,
         shutdown,
     )
     .await;

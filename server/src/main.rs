@@ -32,7 +32,14 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let args = pendulab_server::config::Args::parse();
-    let mut config = args.resolve()?;
+    // A bad option is a usage error: its message alone (no backtrace) and exit status 2.
+    let mut config = match args.resolve() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("pendulab-server: {e}");
+            std::process::exit(2);
+        }
+    };
     // Decided once, here: the shard count and `auto` read the CPUs this thread may use,
     // which keep_off narrows.
     config.rt_threads = config.shard_count();
@@ -56,16 +63,17 @@ fn main() -> anyhow::Result<()> {
         // once the admin token file exists, so whoever reads the line can read the token.
         let token_file =
             (!config.no_auth).then(|| config.data_dir.join(pendulab_lab::tokens::ADMIN_FILE));
+        let scheme = config.scheme();
         let ready = move |addr: std::net::SocketAddr| {
-            println!("listening on http://{addr}");
+            println!("listening on {scheme}://{addr}");
             // For the person who just started it: where to point a browser and what to
             // log in with (the path, never the token itself).
             match &token_file {
                 Some(file) => eprintln!(
-                    "dashboard: http://{addr}/  (log in with the admin token in {})",
+                    "dashboard: {scheme}://{addr}/  (log in with the admin token in {})",
                     file.display()
                 ),
-                None => eprintln!("dashboard: http://{addr}/  (auth is off)"),
+                None => eprintln!("dashboard: {scheme}://{addr}/  (auth is off)"),
             }
         };
         pendulab_server::serve(listener, config, pendulab_server::shutdown::signal(), ready)

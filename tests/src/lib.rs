@@ -152,12 +152,18 @@ impl Server {
 
     /// Same, with extra flags.
     pub fn start_with(data_dir: &Path, extra: &[&str]) -> HarnessResult<Server> {
-        Self::spawn(data_dir, extra, None)
+        Self::spawn(data_dir, extra, None, None)
+    }
+
+    /// Same, for a server that serves HTTPS (`extra` has `--tls-cert` and `--tls-key`): its
+    /// requests trust the CA `ca_pem` only, not the system's roots.
+    pub fn start_tls(data_dir: &Path, extra: &[&str], ca_pem: &[u8]) -> HarnessResult<Server> {
+        Self::spawn(data_dir, extra, None, Some(ca_pem))
     }
 
     /// Same, with the server's log (at `info`) written to `log` instead of the test's stderr.
     pub fn start_logged(data_dir: &Path, extra: &[&str], log: &Path) -> HarnessResult<Server> {
-        Self::spawn(data_dir, extra, Some((log, "info")))
+        Self::spawn(data_dir, extra, Some((log, "info")), None)
     }
 
     /// Same, with the log at `level` (a `PENDULAB_LOG` filter, e.g. `debug`): for tests
@@ -168,10 +174,15 @@ impl Server {
         log: &Path,
         level: &str,
     ) -> HarnessResult<Server> {
-        Self::spawn(data_dir, extra, Some((log, level)))
+        Self::spawn(data_dir, extra, Some((log, level)), None)
     }
 
-    fn spawn(data_dir: &Path, extra: &[&str], log: Option<(&Path, &str)>) -> HarnessResult<Server> {
+    fn spawn(
+        data_dir: &Path,
+        extra: &[&str],
+        log: Option<(&Path, &str)>,
+        ca_pem: Option<&[u8]>,
+    ) -> HarnessResult<Server> {
         let bin = server_binary()?;
         let (stderr, level) = match log {
             Some((path, level)) => (
@@ -213,14 +224,20 @@ impl Server {
                 return Err("the server did not print its address in time".into());
             }
         };
-        let client = reqwest::blocking::Client::builder()
+        let mut client = reqwest::blocking::Client::builder()
             .timeout(REQUEST_TIMEOUT)
             // Below the server's idle timeout (its 10 s header timeout): a test that waits
             // must not reuse a connection the server is closing ("connection reset").
             .pool_idle_timeout(Duration::from_secs(5))
-            .no_proxy()
-            .build()
-            .map_err(|e| format!("http client: {e}"))?;
+            .no_proxy();
+        if let Some(pem) = ca_pem {
+            let ca = reqwest::Certificate::from_pem(pem).map_err(|e| format!("CA: {e}"))?;
+            client = client
+                .use_rustls_tls()
+                .tls_built_in_root_certs(false)
+                .add_root_certificate(ca);
+        }
+        let client = client.build().map_err(|e| format!("http client: {e}"))?;
         // The server writes its admin token before it prints its address.
         let token = std::fs::read_to_string(data_dir.join("admin.token"))
             .ok()

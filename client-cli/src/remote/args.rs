@@ -1,5 +1,5 @@
 //! The command line of the server commands (`session`, `run`, `runs`) and the global
-//! `--server` / `--token` every command that talks to a server reads.
+//! `--server` / `--token` / `--ca-cert` every command that talks to a server reads.
 
 use std::path::PathBuf;
 
@@ -42,6 +42,16 @@ pub struct ServerArgs {
         help_heading = "Server"
     )]
     pub token: Option<String>,
+    /// A CA certificate (PEM) to trust for an https:// server besides the web's roots,
+    /// e.g. the lab's own CA.
+    #[arg(
+        long,
+        global = true,
+        env = "PENDULAB_CA_CERT",
+        value_name = "PEM",
+        help_heading = "Server"
+    )]
+    pub ca_cert: Option<PathBuf>,
 }
 
 /// `--json`: the server's document as it sent it, for scripts.

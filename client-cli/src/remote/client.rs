@@ -1,5 +1,5 @@
-//! The one HTTP and WebSocket client every server command uses: the server's URL, the
-//! bearer token (`--token`, `PENDULAB_TOKEN`, or `<data dir>/admin.token`), requests whose
+//! The one HTTP and WebSocket client every server command uses: the server's URL (`http://`
+//! or `https://`, checked against the web's roots and `--ca-cert`), the bearer token (`--token`, `PENDULAB_TOKEN`, or `<data dir>/admin.token`), requests whose
 //! refusals become [`ServerError`]s, and the stream's upgrade with the same token.
 //!
 //! The token is never printed, logged or put in a URL: it travels only in the
@@ -8,6 +8,7 @@
 use std::io::Write;
 use std::net::TcpStream;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{anyhow, Context as _};
@@ -21,6 +22,7 @@ use tungstenite::WebSocket;
 
 use super::args::ServerArgs;
 use super::problem::ServerError;
+use super::tls::{self, Conn};
 use crate::CliError;
 
 /// Most requests answer at once; `stop` and `DELETE` wait for the loop's end (seconds).
@@ -36,8 +38,12 @@ const MERGE_PATCH: &str = "application/merge-patch+json";
 
 /// Where the server is and who the CLI is to it.
 pub struct Remote {
-    /// `http://host:port` plus any path prefix, without a trailing `/`.
+    /// `http://host:port` or `https://host:port` plus any path prefix, without a trailing `/`.
     base: String,
+    /// The host of `base` as its certificate names it (TLS).
+    host: String,
+    /// For `https://`: the WebSocket's TLS configuration (the web's roots and `--ca-cert`).
+    tls: Option<Arc<rustls::ClientConfig>>,
     /// `host:port` of `base`, for the WebSocket's TCP connection.
     authority: String,
     /// The path prefix of `base` (`""` or `/prefix`), for the WebSocket's URL.
@@ -59,12 +65,16 @@ impl std::fmt::Debug for Remote {
 }
 
 impl Remote {
-    /// Checks `--server` (plain `http://` only: this client has no TLS) and finds the token.
+    /// Checks `--server` (`http://` or `https://`), reads `--ca-cert`, finds the token.
     pub fn new(args: &ServerArgs) -> Result<Remote, CliError> {
         let raw = args.server.trim();
-        let Some(rest) = raw.strip_prefix("http://") else {
+        let (scheme, rest, default_port) = if let Some(rest) = raw.strip_prefix("http://") {
+            ("http", rest, 80)
+        } else if let Some(rest) = raw.strip_prefix("https://") {
+            ("https", rest, 443)
+        } else {
             return Err(CliError::usage(format!(
-                "--server must be an http://HOST:PORT URL (no TLS in this client), not '{raw}'"
+                "--server must be an http:// or https://HOST[:PORT] URL, not '{raw}'"
             )));
         };
         let rest = rest.trim_end_matches('/');
@@ -77,21 +87,36 @@ impl Remote {
         }
         // An IPv6 literal ends in `]`; a port after it, or after a name, follows a `:`.
         let has_port = host.rsplit_once(':').is_some_and(|(_, p)| !p.contains(']'));
-        let authority = if has_port {
-            host.to_string()
+        let (authority, name) = if has_port {
+            let (name, _) = host.rsplit_once(':').unwrap_or((host, ""));
+            (host.to_string(), name.to_string())
         } else {
-            format!("{host}:80")
+            (format!("{host}:{default_port}"), host.to_string())
         };
-        let http = reqwest::blocking::Client::builder()
+        let mut http = reqwest::blocking::Client::builder()
             .timeout(REQUEST_TIMEOUT)
             .connect_timeout(CONNECT_TIMEOUT)
             // The server closes a kept-alive connection idle for its header timeout (10 s
             // by default); reusing one it is closing is a "connection reset".
-            .pool_idle_timeout(Duration::from_secs(5))
-            .build()
-            .context("HTTP client")?;
+            .pool_idle_timeout(Duration::from_secs(5));
+        let extra = match &args.ca_cert {
+            Some(path) => tls::ca_certificates(path)?,
+            None => Vec::new(),
+        };
+        for c in &extra {
+            let c = reqwest::Certificate::from_der(c)
+                .map_err(|e| CliError::usage(format!("--ca-cert: {e}")))?;
+            http = http.add_root_certificate(c);
+        }
+        let tls = match scheme {
+            "https" => Some(tls::client_config(&extra)?),
+            _ => None,
+        };
+        let http = http.build().context("HTTP client")?;
         Ok(Remote {
-            base: format!("http://{rest}"),
+            base: format!("{scheme}://{rest}"),
+            host: name,
+            tls,
             authority,
             prefix: prefix.to_string(),
             token: resolve_token(args.token.as_deref()),
@@ -204,8 +229,12 @@ impl Remote {
         &self,
         path_and_query: &str,
         read_timeout: Duration,
-    ) -> Result<WebSocket<TcpStream>, CliError> {
-        let url = format!("ws://{}{}{path_and_query}", self.authority, self.prefix);
+    ) -> Result<WebSocket<Conn>, CliError> {
+        let scheme = if self.tls.is_some() { "wss" } else { "ws" };
+        let url = format!(
+            "{scheme}://{}{}{path_and_query}",
+            self.authority, self.prefix
+        );
         let mut req = url
             .as_str()
             .into_client_request()
@@ -222,7 +251,11 @@ impl Remote {
         tcp.set_write_timeout(Some(read_timeout))
             .context("socket")?;
         let what = format!("GET {path_and_query} (WebSocket)");
-        match tungstenite::client::client(req, tcp) {
+        let conn = match &self.tls {
+            Some(config) => Conn::tls(config.clone(), &self.host, tcp)?,
+            None => Conn::Plain(tcp),
+        };
+        match tungstenite::client::client(req, conn) {
             Ok((ws, _)) => Ok(ws),
             Err(tungstenite::HandshakeError::Failure(tungstenite::Error::Http(r))) => {
                 let body = r.body().clone().unwrap_or_default();
@@ -346,6 +379,7 @@ mod tests {
         Remote::new(&ServerArgs {
             server: server.into(),
             token: Some("plb_test".into()),
+            ca_cert: None,
         })
     }
 
@@ -365,7 +399,18 @@ mod tests {
         assert_eq!(r.authority, "[::1]:9000");
         let r = remote("http://[::1]").unwrap();
         assert_eq!(r.authority, "[::1]:80");
-        for bad in ["https://lab:443", "127.0.0.1:8080", "http://", "http:///x"] {
+        let r = remote("https://lab.example").unwrap();
+        assert_eq!(
+            (r.base(), r.authority.as_str(), r.host.as_str()),
+            ("https://lab.example", "lab.example:443", "lab.example")
+        );
+        assert!(r.tls.is_some());
+        let r = remote("https://127.0.0.1:8443/x").unwrap();
+        assert_eq!(
+            (r.authority.as_str(), r.host.as_str()),
+            ("127.0.0.1:8443", "127.0.0.1")
+        );
+        for bad in ["ftp://lab:21", "127.0.0.1:8080", "http://", "https:///x"] {
             let e = remote(bad).unwrap_err();
             assert_eq!(e.exit_code(), 2, "{bad}");
         }

@@ -5,6 +5,7 @@
 //! Each module imports only from those listed above it.
 //! - [`problem`]: a refused request (status, problem detail) and the exit code it means.
 //! - [`args`]: the clap types of these commands and the global `--server` / `--token`.
+//! - [`tls`]: the roots an https:// server is checked against, the TLS stream under wss.
 //! - [`client`]: [`client::Remote`]: requests with the bearer token, the WebSocket upgrade.
 //! - [`table`]: aligned tables, key/value blocks, ages and UTC times.
 //! - [`progress`]: following a real-time run's stream with an `indicatif` bar.
@@ -16,6 +17,7 @@ pub mod problem;
 
 pub mod args;
 pub mod client;
+pub mod tls;
 
 pub mod table;
 

@@ -8,7 +8,6 @@
 //! session's state over REST, as a last resort.
 
 use std::io::IsTerminal as _;
-use std::net::TcpStream;
 use std::time::Duration;
 
 use anyhow::anyhow;
@@ -19,6 +18,7 @@ use serde_json::Value;
 use tungstenite::{Message, WebSocket};
 
 use super::client::{seg, Remote};
+use super::tls::Conn;
 use crate::CliError;
 
 /// A silent stream for this long: the follower asks the session's state (a paused run
@@ -70,7 +70,7 @@ const BAR_TEMPLATE: &str = "{spinner} [{bar:32}] {prefix} {msg}";
 
 /// The stream of session `id`, subscribed (the server's `subscribed` reply read), ready
 /// before the run starts so no event is missed; `ts` (s) sets the decimation.
-pub fn subscribe(remote: &Remote, id: &str, ts: f64) -> Result<WebSocket<TcpStream>, CliError> {
+pub fn subscribe(remote: &Remote, id: &str, ts: f64) -> Result<WebSocket<Conn>, CliError> {
     let decimation = ((1.0 / ts) / SAMPLES_PER_S).clamp(1.0, 1e6) as u32;
     let mut ws = remote.websocket(
         &format!(
@@ -98,7 +98,7 @@ pub fn subscribe(remote: &Remote, id: &str, ts: f64) -> Result<WebSocket<TcpStre
 /// of `duration_s` simulated seconds.
 pub fn follow(
     remote: &Remote,
-    mut ws: WebSocket<TcpStream>,
+    mut ws: WebSocket<Conn>,
     id: &str,
     run_id: &str,
     duration_s: f64,

@@ -12,6 +12,10 @@
 //!   new connection, and between requests on a kept-alive one, so it is the idle timeout
 //!   too. A WebSocket, once upgraded, is out of hyper's hands and keeps its own ping/pong
 //!   deadline (`ws::PONG_TIMEOUT`); it still holds its place under the cap until it closes.
+//! - Under TLS the handshake runs in the connection's own task, within the same deadline as
+//!   a request head, so a client that stalls mid-handshake holds one place for at most that
+//!   long and never holds up the accept loop. A failed handshake (an untrusted or missing
+//!   client certificate, plain HTTP to the TLS port) closes the connection.
 
 use std::future::Future;
 use std::io;
@@ -51,6 +55,8 @@ pub struct ConnStats {
     pub refused: AtomicU64,
     /// Accept errors (out of file descriptors, …), each followed by a back-off.
     pub accept_errors: AtomicU64,
+    /// TLS handshakes that failed or did not finish within the header timeout.
+    pub tls_refused: AtomicU64,
 }
 
 /// How long the loop waits after an accept error before accepting again.
@@ -72,18 +78,19 @@ fn refusal(max: usize) -> Vec<u8> {
     .into_bytes()
 }
 
-/// A connection that holds its place under the cap until it is dropped (after an upgrade,
-/// the WebSocket owns it), and whose bodiless automatic error answers get a problem body.
-struct Counted {
-    io: TcpStream,
+/// A connection (plain TCP or TLS over it) that holds its place under the cap until it is
+/// dropped (after an upgrade, the WebSocket owns it), and whose bodiless automatic error
+/// answers get a problem body.
+struct Counted<S> {
+    io: S,
     _place: OwnedSemaphorePermit,
     /// A problem answer replacing hyper's, still being written: (bytes, written so far,
     /// the length of hyper's head to report once done).
     rewrite: Option<(Vec<u8>, usize, usize)>,
 }
 
-impl Counted {
-    fn new(io: TcpStream, place: OwnedSemaphorePermit) -> Counted {
+impl<S: AsyncWrite + Unpin> Counted<S> {
+    fn new(io: S, place: OwnedSemaphorePermit) -> Counted<S> {
         Counted {
             io,
             _place: place,
@@ -181,7 +188,7 @@ fn problem_for_auto_error(head: &[u8]) -> Option<Vec<u8>> {
     )
 }
 
-impl AsyncRead for Counted {
+impl<S: AsyncRead + Unpin> AsyncRead for Counted<S> {
     fn poll_read(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
@@ -191,7 +198,7 @@ impl AsyncRead for Counted {
     }
 }
 
-impl AsyncWrite for Counted {
+impl<S: AsyncWrite + Unpin> AsyncWrite for Counted<S> {
     fn poll_write(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
@@ -243,15 +250,18 @@ fn is_resource_error(e: &io::Error) -> bool {
 }
 
 /// Serves `app` on `listener` until `shutdown` resolves, then lets open connections finish
-/// (bounded by a drain time). `tune` sets each accepted socket's options.
+/// (bounded by a drain time). `tune` sets each accepted socket's options; with `tls`, every
+/// connection is TLS (HTTPS, WSS).
 pub async fn serve(
     listener: TcpListener,
     app: Router,
     opts: ListenOptions,
     stats: Arc<ConnStats>,
     tune: fn(&mut TcpStream),
+    tls: Option<Arc<rustls::ServerConfig>>,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> io::Result<()> {
+    let tls = tls.map(tokio_rustls::TlsAcceptor::from);
     let places = Arc::new(Semaphore::new(opts.max_connections.max(1)));
     let (stop_tx, stop_rx) = watch::channel(false);
     let mut shutdown = std::pin::pin!(shutdown);
@@ -292,34 +302,39 @@ pub async fn serve(
         };
         stats.accepted.fetch_add(1, Ordering::Relaxed);
         tune(&mut tcp);
-        let io = TokioIo::new(Counted::new(tcp, place));
-        let service = TowerToHyperService::new(
-            app.clone()
-                .map_request(|req: hyper::Request<Incoming>| req.map(Body::new)),
-        );
-        let mut stop = stop_rx.clone();
+        let app = app.clone();
+        let stop = stop_rx.clone();
         let header_timeout = opts.header_timeout;
-        tasks.spawn(async move {
-            let mut builder = Builder::new(TokioExecutor::new());
-            builder
-                .http1()
-                .timer(TokioTimer::new())
-                .header_read_timeout(header_timeout);
-            let conn = builder.serve_connection_with_upgrades(io, service);
-            let mut conn = std::pin::pin!(conn);
-            tokio::select! {
-                r = conn.as_mut() => {
-                    if let Err(e) = r {
-                        tracing::trace!(error = %e, "connection ended with an error");
-                    }
-                    return;
-                }
-                _ = stop.wait_for(|s| *s) => conn.as_mut().graceful_shutdown(),
+        match &tls {
+            None => {
+                tasks.spawn(serve_connection(
+                    Counted::new(tcp, place),
+                    app,
+                    header_timeout,
+                    stop,
+                ));
             }
-            if let Err(e) = conn.await {
-                tracing::trace!(error = %e, "connection ended with an error");
+            Some(acceptor) => {
+                let handshake = acceptor.accept(tcp);
+                let stats = stats.clone();
+                tasks.spawn(async move {
+                    let stream = match tokio::time::timeout(header_timeout, handshake).await {
+                        Ok(Ok(s)) => s,
+                        Ok(Err(e)) => {
+                            stats.tls_refused.fetch_add(1, Ordering::Relaxed);
+                            tracing::debug!(error = %e, "TLS handshake failed");
+                            return;
+                        }
+                        Err(_) => {
+                            stats.tls_refused.fetch_add(1, Ordering::Relaxed);
+                            tracing::debug!("TLS handshake not finished within the header timeout");
+                            return;
+                        }
+                    };
+                    serve_connection(Counted::new(stream, place), app, header_timeout, stop).await;
+                });
             }
-        });
+        }
     }
     drop(listener);
     let _ = stop_tx.send(true);
@@ -333,6 +348,40 @@ pub async fn serve(
         tasks.abort_all();
     }
     Ok(())
+}
+
+/// Serves one connection with hyper (upgrades on) until it ends, or gracefully once `stop`
+/// turns true.
+async fn serve_connection<S>(
+    io: Counted<S>,
+    app: Router,
+    header_timeout: Duration,
+    mut stop: watch::Receiver<bool>,
+) where
+    S: AsyncRead + AsyncWrite + Unpin + Send + 'static,
+{
+    let service = TowerToHyperService::new(
+        app.map_request(|req: hyper::Request<Incoming>| req.map(Body::new)),
+    );
+    let mut builder = Builder::new(TokioExecutor::new());
+    builder
+        .http1()
+        .timer(TokioTimer::new())
+        .header_read_timeout(header_timeout);
+    let conn = builder.serve_connection_with_upgrades(TokioIo::new(io), service);
+    let mut conn = std::pin::pin!(conn);
+    tokio::select! {
+        r = conn.as_mut() => {
+            if let Err(e) = r {
+                tracing::trace!(error = %e, "connection ended with an error");
+            }
+            return;
+        }
+        _ = stop.wait_for(|s| *s) => conn.as_mut().graceful_shutdown(),
+    }
+    if let Err(e) = conn.await {
+        tracing::trace!(error = %e, "connection ended with an error");
+    }
 }
 
 /// The soft limit on open file descriptors, from `/proc/self/limits` (none when unreadable).

@@ -11,8 +11,9 @@
 //!   controllers, devices), and the request counter.
 //! - [`auth`]: the one check every request passes through: origin, token, the route's
 //!   rule, session ownership, rate; and the WebSocket first-message login.
+//! - [`tls`]: HTTPS: the certificate, key and client CA read into a rustls configuration.
 //! - [`listen`]: the accept loop: a connection cap, a header-read (and idle) deadline,
-//!   back-off on `EMFILE`.
+//!   back-off on `EMFILE`, the TLS handshake.
 //! - [`state`]: [`AppState`], what every handler sees.
 //! - [`prefix`]: shortened ids in paths, rewritten to the full id before routing.
 //! - [`routes`]: [`routes::Api`], the route table the handlers' modules add to.
@@ -38,6 +39,7 @@ pub mod problem;
 pub mod routes;
 pub mod state;
 pub mod studies;
+pub mod tls;
 pub mod tokens;
 pub mod web;
 pub mod ws;
@@ -255,6 +257,11 @@ async fn metrics(State(st): State<AppState>) -> Response {
             "pendulab_accept_errors_total",
             "Accept errors (e.g. out of file descriptors), each followed by a back-off.",
             c.accept_errors.load(Relaxed),
+        ),
+        (
+            "pendulab_tls_handshakes_refused_total",
+            "TLS handshakes that failed (untrusted or missing client certificate, not TLS) or timed out.",
+            c.tls_refused.load(Relaxed),
         ),
     ] {
         let _ = write!(

@@ -5,6 +5,12 @@
 //! JSON5 file (`--zenoh-config`) replaces the defaults; the flags then override the file
 //! (mode, listen, connect), and scouting stays off unless the file or `--zenoh-scouting`
 //! turns it on.
+//!
+//! TLS (`tls/HOST:PORT` endpoints): the CA goes to `transport/link/tls/root_ca_certificate`;
+//! the node's certificate and key serve both sides of a link (`listen_*` when a peer
+//! connects to it, `connect_*` when it connects to a router), and `enable_mtls` makes the
+//! listening side ask every peer for a certificate the CA signed. One certificate for both
+//! sides: a node is the same identity whichever end opened the link.
 
 use std::path::PathBuf;
 
@@ -59,6 +65,13 @@ pub struct ZenohOptions {
     pub scouting: bool,
     /// Telemetry batches per second per session on `…/telemetry` (1..=1000).
     pub batch_hz: f64,
+    /// TLS links: the CA (PEM) that signed the router's and nodes' certificates.
+    pub tls_ca: Option<PathBuf>,
+    /// TLS links: this node's certificate (PEM), shown on links it listens on and opens;
+    /// with it, peers that connect must show one too (mutual TLS).
+    pub tls_cert: Option<PathBuf>,
+    /// TLS links: the private key of [`ZenohOptions::tls_cert`] (PEM).
+    pub tls_key: Option<PathBuf>,
 }
 
 impl Default for ZenohOptions {
@@ -71,6 +84,9 @@ impl Default for ZenohOptions {
             connect: Vec::new(),
             scouting: false,
             batch_hz: DEFAULT_BATCH_HZ,
+            tls_ca: None,
+            tls_cert: None,
+            tls_key: None,
         }
     }
 }
@@ -119,6 +135,18 @@ impl ZenohOptions {
         if !(self.batch_hz.is_finite() && (1.0..=1000.0).contains(&self.batch_hz)) {
             return Err("zenoh.batch_hz must be within 1..=1000");
         }
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            return Err(
+                "--zenoh-tls-cert and --zenoh-tls-key (zenoh.tls_cert, zenoh.tls_key) \
+                        go together: give both or neither",
+            );
+        }
+        if self.tls_cert.is_some() && self.tls_ca.is_none() {
+            return Err(
+                "--zenoh-tls-cert (zenoh.tls_cert) needs --zenoh-tls-ca (zenoh.tls_ca): \
+                        mutual TLS checks every peer's certificate against that CA",
+            );
+        }
         Ok(())
     }
 
@@ -153,6 +181,7 @@ impl ZenohOptions {
                 set(&mut c, key, false.into())?;
             }
         }
+        self.set_tls(&mut c)?;
         if unset(&c, "metadata") {
             set(
                 &mut c,
@@ -164,6 +193,42 @@ impl ZenohOptions {
             config: c,
             default_listen,
         })
+    }
+}
+
+impl ZenohOptions {
+    /// The TLS keys under `transport/link/tls` for the files given (the file's own are kept
+    /// where no flag names one).
+    fn set_tls(&self, c: &mut zenoh::Config) -> Result<(), ConfError> {
+        const TLS: &str = "transport/link/tls";
+        let path = |p: &PathBuf, flag: &str| -> Result<serde_json::Value, ConfError> {
+            p.to_str()
+                .map(|s| s.into())
+                .ok_or_else(|| ConfError(format!("{flag} {}: not UTF-8", p.display())))
+        };
+        if let Some(ca) = &self.tls_ca {
+            set(
+                c,
+                &format!("{TLS}/root_ca_certificate"),
+                path(ca, "--zenoh-tls-ca")?,
+            )?;
+        }
+        if let (Some(cert), Some(key)) = (&self.tls_cert, &self.tls_key) {
+            let cert = path(cert, "--zenoh-tls-cert")?;
+            let key = path(key, "--zenoh-tls-key")?;
+            for side in ["listen", "connect"] {
+                set(c, &format!("{TLS}/{side}_certificate"), cert.clone())?;
+                set(c, &format!("{TLS}/{side}_private_key"), key.clone())?;
+            }
+            set(c, &format!("{TLS}/enable_mtls"), true.into())?;
+        }
+        Ok(())
+    }
+
+    /// Whether zenoh here has a certificate of its own and still listens on plain TCP,
+    /// where peers are neither encrypted nor authenticated.
+    pub fn plain_beside_tls(&self, listen: &str) -> bool {
+        self.tls_cert.is_some() && listen.contains("tcp/")
     }
 }
 
@@ -242,6 +307,54 @@ mod tests {
             serde_json::json!(["tcp/127.0.0.1:7998"])
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn tls_files_become_zenohs_tls_keys_with_mutual_tls() {
+        let o = ZenohOptions {
+            listen: vec!["tls/127.0.0.1:7446".into()],
+            tls_ca: Some("/certs/ca.pem".into()),
+            tls_cert: Some("/certs/node.pem".into()),
+            tls_key: Some("/certs/node.key".into()),
+            ..ZenohOptions::default()
+        };
+        assert!(o.check().is_ok());
+        let c = o.build("n").unwrap().config;
+        let tls = get(&c, "transport/link/tls");
+        assert_eq!(tls["root_ca_certificate"], "/certs/ca.pem");
+        assert_eq!(tls["listen_certificate"], "/certs/node.pem");
+        assert_eq!(tls["listen_private_key"], "/certs/node.key");
+        assert_eq!(tls["connect_certificate"], "/certs/node.pem");
+        assert_eq!(tls["connect_private_key"], "/certs/node.key");
+        assert_eq!(tls["enable_mtls"], true);
+        // A CA alone: this node checks the router, shows nothing, asks nothing of peers.
+        let ca_only = ZenohOptions {
+            tls_ca: Some("/certs/ca.pem".into()),
+            ..ZenohOptions::default()
+        };
+        let tls = get(&ca_only.build("n").unwrap().config, "transport/link/tls");
+        assert_eq!(tls["root_ca_certificate"], "/certs/ca.pem");
+        assert_ne!(tls["enable_mtls"], true);
+        assert!(tls["connect_certificate"].is_null());
+        assert!(!ca_only.plain_beside_tls("[\"tcp/127.0.0.1:7447\"]"));
+        assert!(o.plain_beside_tls("[\"tls/0.0.0.0:7446\",\"tcp/127.0.0.1:7447\"]"));
+        assert!(!o.plain_beside_tls("[\"tls/0.0.0.0:7446\"]"));
+    }
+
+    #[test]
+    fn tls_cert_and_key_go_together_and_need_the_ca() {
+        let cert_only = ZenohOptions {
+            tls_ca: Some("/c/ca.pem".into()),
+            tls_cert: Some("/c/n.pem".into()),
+            ..ZenohOptions::default()
+        };
+        assert!(cert_only.check().unwrap_err().contains("--zenoh-tls-key"));
+        let no_ca = ZenohOptions {
+            tls_cert: Some("/c/n.pem".into()),
+            tls_key: Some("/c/n.key".into()),
+            ..ZenohOptions::default()
+        };
+        assert!(no_ca.check().unwrap_err().contains("--zenoh-tls-ca"));
     }
 
     #[test]

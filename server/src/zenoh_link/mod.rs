@@ -236,6 +236,13 @@ async fn open(opts: &ZenohOptions, node: &str) -> Result<(zenoh::Session, String
     let listen = config
         .get_json("listen/endpoints")
         .unwrap_or_else(|_| "?".into());
+    if opts.plain_beside_tls(&listen) {
+        tracing::warn!(
+            %listen,
+            "zenoh has a TLS certificate but also listens on plain tcp/: peers there are \
+             neither encrypted nor checked (list only tls/ endpoints in --zenoh-listen)"
+        );
+    }
     let session = zenoh::open(config)
         .await
         .map_err(zerr("opening the session"))?;

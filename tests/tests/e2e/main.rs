@@ -25,6 +25,7 @@ mod sessions;
 mod studies;
 mod swing;
 mod telemetry;
+mod tls;
 mod web;
 mod zenoh;
 mod zenoh_acl;

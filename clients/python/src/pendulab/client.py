@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import ssl
 import time
 import urllib.parse
 from collections.abc import Iterator
@@ -193,6 +194,10 @@ class Lab:
     ``token=""`` sends none),
     and sends it as ``Authorization: Bearer …`` on every request and stream. Use it as a
     context manager, or call :meth:`close`.
+
+    An ``https://`` server's certificate is checked against the system's roots, or against
+    the CA file ``ca_cert`` (PEM; default ``PENDULAB_CA_CERT``), e.g. the lab's own CA; for
+    requests and streams alike.
     """
 
     def __init__(
@@ -202,6 +207,7 @@ class Lab:
         *,
         timeout: float = 30.0,
         transport: httpx.BaseTransport | None = None,
+        ca_cert: str | os.PathLike[str] | None = None,
     ) -> None:
         self.url = url.rstrip("/")
         parsed = httpx.URL(self.url)
@@ -209,7 +215,13 @@ class Lab:
             raise ValueError(f"the lab URL must be http(s)://host[:port], not {url!r}")
         self.token = resolve_token(token)
         headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
-        self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout, transport=transport)
+        ca = ca_cert if ca_cert is not None else os.environ.get("PENDULAB_CA_CERT") or None
+        #: The TLS context of requests and streams when a CA file is given (else the defaults).
+        self._ssl: ssl.SSLContext | None = ssl.create_default_context(cafile=os.fspath(ca)) if ca else None
+        verify: ssl.SSLContext | bool = self._ssl if self._ssl is not None else True
+        self._http = httpx.Client(
+            base_url=self.url, headers=headers, timeout=timeout, transport=transport, verify=verify
+        )
         self.sessions = Sessions(self)
         self.runs = Runs(self)
         self.tokens = Tokens(self)

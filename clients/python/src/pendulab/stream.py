@@ -122,6 +122,8 @@ class Stream:
                     max_size=MAX_MESSAGE,
                     # The server pings every 5 s; the library answers from its own thread.
                     ping_interval=None,
+                    # wss: the lab's CA when one was given (websockets refuses ssl= for ws://).
+                    **({"ssl": lab._ssl} if lab._ssl is not None and self.url.startswith("wss:") else {}),
                 )
             )
         except InvalidStatus as e:
