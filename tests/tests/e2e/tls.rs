@@ -553,6 +553,8 @@ fn zenoh_over_mutual_tls_carries_telemetry_and_refuses_nodes_without_a_signed_ce
         .unwrap()
         .expect("telemetry through the router over TLS");
     assert!(!sample.payload().is_empty());
+    // Undeclared now: its bounded queue, full and unread, would block the watcher's receive.
+    drop(telemetry);
     wait_for(Duration::from_secs(10), || {
         let (_, v) = json_of(srv.get(&format!("/api/v1/sessions/{id}"))?)?;
         Ok((v["state"] != "running").then_some(()))
