@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import json
 import socket
+import ssl
 import urllib.parse
 from collections.abc import Iterator
 from typing import Any, Protocol, cast
@@ -38,6 +39,8 @@ class Endpoint(Protocol):
 
     url: str
     token: str | None
+    #: The TLS context for ``wss://`` (the lab's CA), or ``None`` for the system's.
+    _ssl: ssl.SSLContext | None
 
 __all__ = ["Stream", "frames_until_end"]
 
