@@ -15,7 +15,8 @@
 # (may put on …/cmd/**). Replace every password of zenoh-users.txt and of the
 # zenoh-rig-*.json5 / client files before the lab leaves one machine.
 # Ports are published on the host's loopback only; PENDULAB_PUBLISH_ADDR and the
-# PENDULAB_*_PORT variables below move them.
+# PENDULAB_*_PORT variables below move them, PENDULAB_PUBLIC_HOST names the host in the
+# URL each node advertises to the other's dashboard (its Sites view).
 #
 # Networks: `lab` carries zenoh between the nodes and the router; each rig has its own
 # network to its node, as a rig's cable would, so a cut of the lab network leaves every
@@ -79,6 +80,9 @@ services:
       - --zenoh-listen=tcp/127.0.0.1:7447
     ports:
       - "${PENDULAB_PUBLISH_ADDR:-127.0.0.1}:${PENDULAB_RIG_A_PORT:-8081}:8080"
+    # Where other nodes' dashboards link to this one (GET /api/v1/sites).
+    environment:
+      PENDULAB_PUBLIC_URL: http://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_A_PORT:-8081}
     volumes:
       - rig-a-data:/var/lib/pendulab
       - ./zenoh-rig-a.json5:/etc/pendulab/zenoh.json5:ro
@@ -94,6 +98,9 @@ services:
       - --zenoh-listen=tcp/127.0.0.1:7447
     ports:
       - "${PENDULAB_PUBLISH_ADDR:-127.0.0.1}:${PENDULAB_RIG_B_PORT:-8082}:8080"
+    # Where other nodes' dashboards link to this one (GET /api/v1/sites).
+    environment:
+      PENDULAB_PUBLIC_URL: http://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_B_PORT:-8082}
     volumes:
       - rig-b-data:/var/lib/pendulab
       - ./zenoh-rig-b.json5:/etc/pendulab/zenoh.json5:ro

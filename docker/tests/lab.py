@@ -460,6 +460,69 @@ class Lab:
             f"get pendulab/*/sessions → one reply per node {sorted(replies)}"
         )
 
+    # -- 1b: one dashboard over both sites, in Chromium --------------------------------
+
+    def dashboard_over_sites(self) -> str:
+        """rig-a's dashboard, in Debian's Chromium on the host (its published port), shows
+        rig-b's running session live from zenoh, and links to rig-b's own dashboard."""
+        from playwright.sync_api import sync_playwright  # the checks' venv has it (run.sh)
+
+        a, b = self.a(), self.b()
+        doc = b.ok("POST", "/api/v1/sessions", {"preset": "table1", "maneuver": {"duration_s": 60.0}})
+        sid = str(doc["id"])
+        try:
+            sites = wait_for(
+                "rig-b's session in rig-a's GET /api/v1/sites",
+                10,
+                lambda: s
+                if any(
+                    x["node"] == "rig-b" and any(y["id"] == sid for y in x["sessions"])
+                    for x in (s := a.ok("GET", "/api/v1/sites"))["sites"]
+                )
+                else None,
+            )
+            urls = {x["node"]: x.get("url") for x in sites["sites"]}
+            require(urls.get("rig-b") == b.base, f"rig-b advertises {urls.get('rig-b')}, not {b.base}")
+            b.ok("POST", f"/api/v1/sessions/{sid}/start", {})
+            exe = os.environ.get("CHROMIUM", "/usr/bin/chromium")
+            require(Path(exe).exists(), f"{exe} is missing: apt-get install -y chromium")
+            with sync_playwright() as pw:
+                browser = pw.chromium.launch(executable_path=exe, args=["--headless", "--no-sandbox"])
+                try:
+                    page = browser.new_page()
+                    errors: list[str] = []
+                    page.on("pageerror", lambda e: errors.append(str(e)))
+                    page.goto(f"{a.base}/#/sites")
+                    page.wait_for_selector('body[data-ready="true"]', timeout=20_000)
+                    page.fill("#token", a.token)
+                    page.click('#login button[type="submit"]')
+                    row = f'article.site[data-node="rig-b"] tr[data-session="{sid}"]'
+                    page.wait_for_selector(row, timeout=20_000)
+                    page.click(f"{row} a")
+                    page.wait_for_selector(".remote-session", timeout=20_000)
+                    href = page.get_attribute(".remote-session a.open-remote", "href")
+                    require(href == f"{b.base}/#/s/{sid}", f"the link to rig-b is {href}")
+                    received = (
+                        "() => Number(document.querySelector('.remote-session .plot-box').dataset.received || 0)"
+                    )
+                    t = time.monotonic()
+                    page.wait_for_function(f"({received})() > 1000", timeout=20_000)
+                    first_s = time.monotonic() - t
+                    n0 = page.evaluate(received)
+                    time.sleep(2.0)
+                    n1 = page.evaluate(received)
+                    require(n1 > n0 + 500, f"the remote plot stalled: {n0} then {n1} samples 2 s later")
+                    require(not errors, f"the page threw: {errors}")
+                finally:
+                    browser.close()
+        finally:
+            b.call("DELETE", f"/api/v1/sessions/{sid}", timeout=15)
+        return (
+            f"rig-a's Sites view in Chromium: rig-b's session {sid[:8]} live "
+            f"(1000 samples {first_s:.1f} s after opening, {n1 - n0} more in 2 s), "
+            f"linked to {b.base}"
+        )
+
     # -- 2: a device session to the end on each node -----------------------------------
 
     def sessions_to_the_end(self) -> str:
@@ -730,6 +793,7 @@ def main() -> int:
     if not lab.results[-1][1]:
         for name in (
             "both nodes visible through the router",
+            "a node's dashboard shows the other's session live (Chromium)",
             "a device session to the end on each node",
             "the router restarted is rejoined",
             "a node cut off the network",
@@ -740,6 +804,7 @@ def main() -> int:
             lab.results.append((name, False, "not run: the lab did not come up"))
         return lab.report()
     lab.check("both nodes visible through the router", lab.visible)
+    lab.check("a node's dashboard shows the other's session live (Chromium)", lab.dashboard_over_sites)
     lab.check("a device session to the end on each node", lab.sessions_to_the_end)
     lab.check("the router restarted is rejoined", lab.router_restart)
     lab.check("a node cut off the network", lab.network_cut)

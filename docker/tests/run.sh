@@ -9,7 +9,8 @@
 # PROFILE (debug): whose binaries go into the images. BASE_IMAGE (pendulab-base:bookworm,
 # made here with debootstrap when missing): the images' base. PENDULAB_NO_CARGO=1: take
 # the binaries in target/PROFILE as they are. The zenoh client runs in a venv under
-# target/ (eclipse-zenoh from PyPI, the version of the lab's router).
+# target/ (eclipse-zenoh from PyPI, the version of the lab's router), with playwright
+# driving Debian's /usr/bin/chromium for the dashboard check.
 # The last line is `N passed, M failed`; any failure exits 1.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -50,9 +51,12 @@ if ! docker run --rm --ulimit rtprio=99 --ulimit memlock=-1 "$base" true >/dev/n
 fi
 
 venv=target/docker-venv
-if [[ ! -x $venv/bin/python ]] || ! "$venv/bin/python" -c 'import zenoh' 2>/dev/null; then
-  { python3 -m venv "$venv" && "$venv/bin/pip" install --quiet --disable-pip-version-check eclipse-zenoh==1.10.2; } ||
-    fail "the checks' zenoh client did not install into $venv"
+if [[ ! -x $venv/bin/python ]] || ! "$venv/bin/python" -c 'import zenoh, playwright' 2>/dev/null; then
+  # playwright (its own driver; the browser is Debian's chromium, never a download) for the
+  # dashboard check, at the version the browser tests pin.
+  { python3 -m venv "$venv" && PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 "$venv/bin/pip" install --quiet \
+      --disable-pip-version-check -c web/tests/constraints.txt eclipse-zenoh==1.10.2 playwright; } ||
+    fail "the checks' zenoh client and playwright did not install into $venv"
 fi
 
 # Free loopback ports for the published services: fixed per run, so a restarted container

@@ -2,6 +2,7 @@
 //!
 //! ```text
 //! pendulab/<node>                               liveliness token while the node runs
+//! pendulab/<node>/info                          queryable: the node's URL, version and rigs (JSON, NodeInfo)
 //! pendulab/<node>/sessions                      queryable: the session list (JSON, as GET /api/v1/sessions)
 //! pendulab/<node>/sessions/<id>                 liveliness token while the session exists
 //! pendulab/<node>/sessions/<id>/telemetry       put: batched frames (JSON, type "frames")
@@ -32,6 +33,17 @@ pub fn is_valid_chunk(chunk: &str) -> bool {
 /// `pendulab/<node>`: the node's liveliness token.
 pub fn node(node: &str) -> String {
     format!("{ROOT}/{node}")
+}
+
+/// `pendulab/<node>/info`: the node-info queryable.
+pub fn info(node: &str) -> String {
+    format!("{ROOT}/{node}/info")
+}
+
+/// Splits a node token `pendulab/<node>` into the node's name.
+pub fn parse_node(key: &str) -> Option<&str> {
+    let node = key.strip_prefix(ROOT)?.strip_prefix('/')?;
+    (is_valid_chunk(node)).then_some(node)
 }
 
 /// `pendulab/<node>/sessions`: the session-list queryable.
@@ -131,6 +143,10 @@ mod tests {
         assert_eq!(study_progress("a", "x"), "pendulab/a/studies/x/progress");
         assert_eq!(parse_session("pendulab/a/sessions/s1/state"), None);
         assert_eq!(parse_session("pendulab/a"), None);
+        assert_eq!(info("a"), "pendulab/a/info");
+        assert_eq!(parse_node("pendulab/a"), Some("a"));
+        assert_eq!(parse_node("pendulab/a/sessions"), None);
+        assert_eq!(parse_node("pendulab"), None);
     }
 
     #[test]

@@ -51,6 +51,7 @@ pub mod rig;
 pub mod run;
 pub mod sensor;
 pub mod session;
+pub mod sites;
 pub mod study;
 pub mod swing_up;
 pub mod telemetry;

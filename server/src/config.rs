@@ -118,6 +118,10 @@ pub struct Config {
     pub public_read: bool,
     /// Origins besides the server's own whose pages may act on it (`scheme://host[:port]`).
     pub allowed_origins: Vec<String>,
+    /// The base URL other nodes' dashboards link to (`scheme://host[:port][/path]`), put
+    /// on `pendulab/<node>/info`; default: `http://` and the bound address (the host name
+    /// when it listens on every address).
+    pub public_url: Option<String>,
     /// Requests per second per token below admin.
     pub rate_limit_per_s: u32,
     /// Requests at once per token below admin, before the rate applies.
@@ -173,6 +177,7 @@ impl Default for Config {
             no_auth: false,
             public_read: false,
             allowed_origins: Vec::new(),
+            public_url: None,
             rate_limit_per_s: 100,
             rate_limit_burst: 200,
             max_streams_per_token: 32,
@@ -319,6 +324,14 @@ impl Config {
                 "each must be scheme://host[:port] with http or https and no path",
             );
         }
+        if let Some(u) = &self.public_url {
+            if !public_url_ok(u) {
+                return bad(
+                    "public_url",
+                    "must be http://host[:port][/path] or https://…, with no query, fragment or trailing '/'",
+                );
+            }
+        }
         if let Err(message) = self.zenoh.check() {
             return bad("zenoh", message);
         }
@@ -367,6 +380,35 @@ impl Config {
                 .unwrap_or(1);
             (cores / 2).max(1)
         }
+    }
+}
+
+/// Whether `u` can be the base of the node's URLs: http(s), a host, no query or fragment,
+/// no trailing `/`.
+fn public_url_ok(u: &str) -> bool {
+    let Some(rest) = u
+        .strip_prefix("http://")
+        .or_else(|| u.strip_prefix("https://"))
+    else {
+        return false;
+    };
+    let host = rest.split('/').next().unwrap_or_default();
+    !host.is_empty()
+        && !u.ends_with('/')
+        && !u.contains(['?', '#'])
+        && !u.chars().any(|c| c.is_whitespace() || c.is_control())
+}
+
+/// The URL a node advertises: `public_url`, else `http://` and the bound address (the host
+/// name in place of an unspecified address).
+pub fn advertised_url(public_url: Option<&str>, bound: SocketAddr) -> String {
+    if let Some(u) = public_url {
+        return u.to_string();
+    }
+    if bound.ip().is_unspecified() {
+        format!("http://{}:{}", default_node(), bound.port())
+    } else {
+        format!("http://{bound}")
     }
 }
 
@@ -479,6 +521,9 @@ pub struct Args {
         value_delimiter = ','
     )]
     pub allowed_origins: Vec<String>,
+    /// The base URL other nodes' dashboards link to [default: http:// and the bound address].
+    #[arg(long, env = "PENDULAB_PUBLIC_URL", value_name = "URL")]
+    pub public_url: Option<String>,
     /// Requests per second per token below admin [default: 100].
     #[arg(long, env = "PENDULAB_RATE_LIMIT_PER_S", value_name = "N")]
     pub rate_limit_per_s: Option<u32>,
@@ -607,6 +652,9 @@ impl Args {
         if !self.allowed_origins.is_empty() {
             c.allowed_origins = self.allowed_origins.clone();
         }
+        if let Some(v) = &self.public_url {
+            c.public_url = Some(v.clone());
+        }
         if let Some(v) = self.rate_limit_per_s {
             c.rate_limit_per_s = v;
         }
@@ -649,6 +697,41 @@ impl Args {
 mod tests {
     use super::*;
     use clap::Parser as _;
+
+    #[test]
+    fn public_url_rule() {
+        for ok in [
+            "http://a:8080",
+            "https://lab.example.org/pendulab",
+            "http://10.0.0.2",
+        ] {
+            assert!(public_url_ok(ok), "{ok}");
+        }
+        for bad in [
+            "a:8080",
+            "http://",
+            "http://a/",
+            "http://a?x",
+            "ftp://a",
+            "http://a b",
+        ] {
+            assert!(!public_url_ok(bad), "{bad}");
+        }
+        let c = Config {
+            public_url: Some("http://a/".into()),
+            ..Config::default()
+        };
+        assert!(matches!(
+            c.check(),
+            Err(ConfigError::Invalid {
+                name: "public_url",
+                ..
+            })
+        ));
+        let bound = SocketAddr::from(([127, 0, 0, 1], 8081));
+        assert_eq!(advertised_url(None, bound), "http://127.0.0.1:8081");
+        assert_eq!(advertised_url(Some("https://x"), bound), "https://x");
+    }
 
     #[test]
     fn rt_cpus_is_auto_none_or_a_list_on_the_command_line_and_in_the_file() {

@@ -103,6 +103,13 @@ pub async fn serve(
         max_streams_per_session: config.max_streams_per_session,
         max_streams_total: config.max_streams,
     });
+    let addr = listener.local_addr()?;
+    let mut zenoh =
+        zenoh_link::ZenohLink::start(&config.zenoh, &config.node, lab.sessions.clone()).await?;
+    if let Some(z) = zenoh.as_mut() {
+        z.publish_studies(&config.node, lab.studies.events());
+        z.publish_info(node_info(&config, addr, &lab)).await?;
+    }
     let conns = Arc::new(http::listen::ConnStats::default());
     let state = http::AppState {
         conns: conns.clone(),
@@ -111,12 +118,8 @@ pub async fn serve(
         metrics: Arc::new(http::metrics::Metrics::default()),
         node: config.node.clone().into(),
         openapi: Arc::new(http::openapi::document()),
+        sites: zenoh.as_ref().map(|z| z.sites()),
     };
-    let mut zenoh =
-        zenoh_link::ZenohLink::start(&config.zenoh, &config.node, lab.sessions.clone()).await?;
-    if let Some(z) = zenoh.as_mut() {
-        z.publish_studies(&config.node, lab.studies.events());
-    }
     if config.test_hooks {
         tracing::warn!(
             "TEST HOOKS ARE ON (--test-hooks): an admin may freeze a session's control loop \
@@ -124,7 +127,6 @@ pub async fn serve(
         );
     }
     let app = http::router_with(state, config.max_body_bytes, config.test_hooks);
-    let addr = listener.local_addr()?;
     tracing::info!(%addr, node = %config.node, db = %lab.db_path().display(), shards = config.shard_count(), "pendulab-server listening on http://{addr}");
     let listen = http::listen::ListenOptions {
         max_connections: match config.max_connections {
@@ -157,4 +159,21 @@ pub async fn serve(
     served?;
     tracing::info!("pendulab-server stopped");
     Ok(())
+}
+
+/// What the node answers on `pendulab/<node>/info`: its advertised URL, version and rigs.
+fn node_info(
+    config: &Config,
+    bound: std::net::SocketAddr,
+    lab: &Arc<pendulab_lab::Lab>,
+) -> zenoh_link::sites::InfoSource {
+    let url = config::advertised_url(config.public_url.as_deref(), bound);
+    let (node, lab) = (config.node.clone(), lab.clone());
+    Arc::new(move || pendulab_protocol::sites::NodeInfo {
+        v: pendulab_protocol::SCHEMA_VERSION,
+        node: node.clone(),
+        url: url.clone(),
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        devices: lab.devices.list().unwrap_or_default(),
+    })
 }

@@ -158,6 +158,7 @@ impl Fixture {
             metrics: Arc::new(http::metrics::Metrics::default()),
             node: "hostile".into(),
             openapi: Arc::new(http::openapi::document()),
+            sites: None,
         };
         let app = http::router(state, MAX_BODY);
         let token = |name: &str, role| {

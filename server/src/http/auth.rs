@@ -269,7 +269,12 @@ pub fn need(method: &Method, route: &str) -> Need {
     match route {
         "/healthz" | "/api/v1/openapi.json" => Need::Public,
         _ if *method == Method::OPTIONS => Need::Public,
-        "/api/v1/sessions/{id}/stream" | "/api/v1/studies/{id}/events" | "/foxglove" if read => {
+        "/api/v1/sessions/{id}/stream"
+        | "/api/v1/studies/{id}/events"
+        | "/api/v1/sites/{node}/sessions/{id}/stream"
+        | "/foxglove"
+            if read =>
+        {
             Need::Stream
         }
         r if r.starts_with("/api/v1/tokens") => Need::Role(Role::Admin),

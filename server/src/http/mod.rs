@@ -20,6 +20,8 @@
 //! - [`foxglove`]: the Foxglove WebSocket protocol at `/foxglove`.
 //! - [`tokens`]: token management (`/api/v1/tokens`) and `/api/v1/whoami`.
 //! - [`devices`]: the rigs' handlers (`/api/v1/devices`) and the session e-stop.
+//! - [`sites`]: every node of the zenoh network (`/api/v1/sites`) and a remote session's
+//!   read-only stream.
 //! - [`studies`]: design studies (`/api/v1/studies`): create, list, get, cancel, results,
 //!   and their progress WebSocket.
 //! - [`openapi`]: the OpenAPI 3.1 document, assembled from the route table and the JSON
@@ -36,6 +38,7 @@ pub mod openapi;
 pub mod prefix;
 pub mod problem;
 pub mod routes;
+pub mod sites;
 pub mod state;
 pub mod studies;
 pub mod tokens;
@@ -107,6 +110,7 @@ fn routes() -> Api {
         .with(devices::routes)
         .with(tokens::routes)
         .with(studies::routes)
+        .with(sites::routes)
 }
 
 /// Every (method, path) the router serves.

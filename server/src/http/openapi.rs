@@ -495,6 +495,8 @@ fn components() -> Map<String, Value> {
         g.subschema_for::<pendulab_protocol::rig::LeaseRequest>(),
         g.subschema_for::<pendulab_protocol::rig::LeaseInfo>(),
         g.subschema_for::<pendulab_protocol::health::Health>(),
+        g.subschema_for::<pendulab_protocol::sites::SiteList>(),
+        g.subschema_for::<pendulab_protocol::sites::NodeInfo>(),
     );
     let _ = (
         g.subschema_for::<TelemetryMsg>(),
@@ -662,14 +664,58 @@ fn body_media_type(method: &str) -> &'static str {
 }
 
 /// Every documented operation: [`OPERATIONS`], [`DEVICE_OPERATIONS`],
-/// [`ACCESS_OPERATIONS`] and [`STUDY_OPERATIONS`].
+/// [`ACCESS_OPERATIONS`], [`STUDY_OPERATIONS`] and [`SITE_OPERATIONS`].
 pub fn operations() -> impl Iterator<Item = &'static Operation> {
     OPERATIONS
         .iter()
         .chain(DEVICE_OPERATIONS)
         .chain(ACCESS_OPERATIONS)
         .chain(STUDY_OPERATIONS)
+        .chain(SITE_OPERATIONS)
 }
+
+/// The zenoh network's nodes and a remote session's stream.
+const SITE_OPERATIONS: &[Operation] = &[
+    Operation {
+        description: "Every node whose liveliness token `pendulab/<node>` is on the zenoh \
+network, asked now (nothing cached), each with its session list (`pendulab/<node>/sessions`), \
+its rigs and the base URL of its own API and dashboard (`pendulab/<node>/info`, the node's \
+`--public-url`). A node that stops leaves at once; one that dies or is cut off leaves within \
+zenoh's lease (10 s by default). A node that does not answer a query within 1 s is listed \
+with `error` saying which. Under `--no-zenoh` the list is this node alone (`zenoh`: false).",
+        ..op(
+            "GET",
+            "/api/v1/sites",
+            "list_sites",
+            "Every node of the zenoh network, with its rigs and sessions",
+            None,
+            (200, Some("SiteList")),
+            &[503],
+        )
+    },
+    Operation {
+        query: &[(
+            "queue",
+            r#"{"type":"integer","minimum":1,"maximum":4096}"#,
+            "messages held for a slow reader before the newest are dropped (default 256)",
+        )],
+        description: "Upgrades to a read-only WebSocket of session `id` of node `node`, fed \
+from zenoh: the TelemetryMsg JSON the owning node puts on `…/telemetry` and `…/events` (every \
+sample, at that node's zenoh batch rate), and `dropped` notices for messages this reader lost. \
+Commands are refused with an `error` message: they go to the owning node's own API, with a \
+token of that node. Closed normally (1000) when the session's liveliness token goes. A token \
+in the Authorization header or `{\"type\":\"auth\",\"token\":…}` first; an observer's is enough.",
+        ..op(
+            "GET",
+            "/api/v1/sites/{node}/sessions/{id}/stream",
+            "site_session_stream",
+            "WebSocket: a remote session's live telemetry, read-only",
+            None,
+            (101, Some("websocket")),
+            &[400, 404, 426, 503],
+        )
+    },
+];
 
 const STUDY_DESCRIPTION: &str = "A design study: a base run (`preset` or `base`, optionally \
 a `rig` by materials) swept over `axes` (l1, l2, m1, m2, material1/2, section1/2, rho, eta, \

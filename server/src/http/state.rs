@@ -24,4 +24,6 @@ pub struct AppState {
     pub auth: Arc<Auth>,
     /// The accept loop's counters.
     pub conns: Arc<ConnStats>,
+    /// The zenoh network's nodes (`None` under `--no-zenoh`).
+    pub sites: Option<crate::zenoh_link::sites::SitesView>,
 }

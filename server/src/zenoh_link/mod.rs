@@ -15,9 +15,12 @@
 //! session that exists and stops it when the session is deleted (it follows
 //! [`Sessions::changes`]). [`ZenohLink::shutdown`] stops the node task, which stops
 //! every session task, and then closes the zenoh session. [`ZenohLink::publish_studies`]
-//! puts design studies' progress on `pendulab/<node>/studies/<id>/progress`.
+//! puts design studies' progress on `pendulab/<node>/studies/<id>/progress`;
+//! [`ZenohLink::publish_info`] answers `pendulab/<node>/info`; [`ZenohLink::sites`] is the
+//! view of every node ([`sites`]). Both tasks are aborted at shutdown.
 
 pub mod conf;
+pub mod sites;
 
 mod commands;
 mod feed;
@@ -87,6 +90,9 @@ pub struct ZenohLink {
     task: JoinHandle<()>,
     /// Publishes design-study progress ([`ZenohLink::publish_studies`]); aborted at shutdown.
     studies: Option<JoinHandle<()>>,
+    /// Answers `pendulab/<node>/info` ([`ZenohLink::publish_info`]); aborted at shutdown.
+    info: Option<JoinHandle<()>>,
+    node: Arc<str>,
 }
 
 impl ZenohLink {
@@ -150,12 +156,26 @@ impl ZenohLink {
             stop,
             task,
             studies: None,
+            info: None,
+            node: node.into(),
         }))
     }
 
     /// The zenoh session (for tests and benchmarks in-process).
     pub fn session(&self) -> &zenoh::Session {
         &self.session
+    }
+
+    /// Answers `pendulab/<node>/info` with what `info` makes at each query.
+    pub async fn publish_info(&mut self, info: sites::InfoSource) -> Result<(), ZenohError> {
+        let task = sites::serve_info(self.session.clone(), self.node.to_string(), info).await?;
+        self.info = Some(task);
+        Ok(())
+    }
+
+    /// The view of every node on the network, for the HTTP API.
+    pub fn sites(&self) -> sites::SitesView {
+        sites::SitesView::new(self.session.clone(), self.node.clone())
     }
 
     /// Puts every design study's progress on `pendulab/<node>/studies/<id>/progress`
@@ -194,7 +214,7 @@ impl ZenohLink {
 
     /// Stops every session task, undeclares the node's entities and closes the session.
     pub async fn shutdown(self) {
-        if let Some(t) = &self.studies {
+        for t in [&self.studies, &self.info].into_iter().flatten() {
             t.abort();
         }
         // The node task may have ended already; then there is nothing to tell.

@@ -494,6 +494,25 @@ fn every_operation_answers_as_documented() {
         StatusCode::BAD_REQUEST
     );
 
+    // The zenoh network: this node alone, and a remote stream asked without an upgrade.
+    let (st, sites) = c.get(&srv, "/api/v1/sites", "/api/v1/sites");
+    assert_eq!(st, StatusCode::OK, "{sites}");
+    let remote = "/api/v1/sites/{node}/sessions/{id}/stream";
+    assert_eq!(
+        c.get(&srv, remote, "/api/v1/sites/elsewhere/sessions/s1/stream")
+            .0,
+        StatusCode::UPGRADE_REQUIRED
+    );
+    assert_eq!(
+        c.get(
+            &srv,
+            remote,
+            "/api/v1/sites/elsewhere/sessions/s1/stream?queue=0"
+        )
+        .0,
+        StatusCode::BAD_REQUEST
+    );
+
     // Rigs: an emulated device registered, listed, connected, deleted; and the REST e-stop
     // of a running session.
     let emu = pendulab_tests::emulator::Emulator::start(&[]).unwrap();

@@ -22,6 +22,7 @@ mod rig;
 mod runs;
 mod security;
 mod sessions;
+mod sites;
 mod studies;
 mod swing;
 mod telemetry;

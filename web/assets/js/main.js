@@ -3,7 +3,7 @@
 // page says when the server refuses its token or cannot be reached.
 //
 // Views: #/sessions · #/s/ID (configure and run) · #/s/ID/analysis · #/s/ID/runs[/RUN] ·
-// #/devices.
+// #/devices · #/sites[/NODE/ID] (every node of the zenoh network; a remote session read-only).
 
 import * as api from './api.js';
 import * as schema from './schema.js';
@@ -11,6 +11,7 @@ import { h, mount } from './dom.js';
 import { renderSessions } from './views/sessions.js';
 import { renderSession } from './views/session.js';
 import { renderDevices } from './views/devices.js';
+import { renderSites } from './views/sites.js';
 
 const main = document.getElementById('main');
 const banner = document.getElementById('banner');
@@ -250,6 +251,7 @@ async function route() {
     if (!schema.document_()) await schema.load();
     if (parts[0] === 's' && parts[1]) await renderSession(main, ctx, parts[1], parts[2] || 'run', parts[3]);
     else if (parts[0] === 'devices') await renderDevices(main, ctx);
+    else if (parts[0] === 'sites') await renderSites(main, ctx, parts[1], parts[2]);
     else await renderSessions(main, ctx);
   } catch (e) {
     viewFailed = true;

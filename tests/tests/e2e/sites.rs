@@ -1,0 +1,223 @@
+//! One dashboard over many sites: two real servers as zenoh peers on loopback; one lists
+//! both (`GET /api/v1/sites`) and streams the other's session read-only from zenoh.
+
+use std::net::TcpStream;
+use std::time::{Duration, Instant};
+
+use pendulab_tests::zenoh_peer::{endpoint, free_port};
+use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use tungstenite::{Message, WebSocket};
+
+use crate::serial;
+
+const WAIT: Duration = Duration::from_secs(20);
+
+type Ws = WebSocket<TcpStream>;
+
+fn sites(srv: &Server) -> Value {
+    let (st, v) = json_of(srv.get("/api/v1/sites").unwrap()).unwrap();
+    assert_eq!(st, StatusCode::OK, "{v}");
+    v
+}
+
+fn site<'a>(list: &'a Value, node: &str) -> Option<&'a Value> {
+    list["sites"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["node"] == node)
+}
+
+/// The remote stream's upgrade, answered 101 or the HTTP status it was refused with.
+fn connect(srv: &Server, path: &str) -> Result<Ws, u16> {
+    let hostport = srv.base.trim_start_matches("http://");
+    let tcp = TcpStream::connect(hostport).unwrap();
+    tcp.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    tcp.set_write_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let uri = format!("ws://{hostport}{path}").parse().unwrap();
+    let mut req = tungstenite::client::ClientRequestBuilder::new(uri);
+    if let Some(t) = srv.token() {
+        req = req.with_header("Authorization", format!("Bearer {t}"));
+    }
+    match tungstenite::client::client(req, tcp) {
+        Ok((ws, _)) => Ok(ws),
+        Err(tungstenite::HandshakeError::Failure(tungstenite::Error::Http(r))) => {
+            Err(r.status().as_u16())
+        }
+        Err(e) => panic!("handshake: {e}"),
+    }
+}
+
+/// The next JSON text message, or `None` once the server closed the socket.
+fn next(ws: &mut Ws) -> Option<Value> {
+    loop {
+        match ws.read() {
+            Ok(Message::Text(t)) => return Some(serde_json::from_str(t.as_str()).unwrap()),
+            Ok(Message::Close(_)) => return None,
+            Ok(_) => {}
+            Err(tungstenite::Error::ConnectionClosed) => return None,
+            Err(e) => panic!("read: {e}"),
+        }
+    }
+}
+
+#[test]
+fn a_node_lists_both_sites_and_streams_the_other_nodes_session() {
+    let _s = serial();
+    let (da, db) = (
+        TempDir::new("sites-a").unwrap(),
+        TempDir::new("sites-b").unwrap(),
+    );
+    let (pa, pb) = (
+        endpoint(free_port().unwrap()),
+        endpoint(free_port().unwrap()),
+    );
+    let a = Server::start_with(da.path(), &["--node", "site-a", "--zenoh-listen", &pa]).unwrap();
+    let b = Server::start_with(
+        db.path(),
+        &[
+            "--node",
+            "site-b",
+            "--zenoh-listen",
+            &pb,
+            "--zenoh-connect",
+            &pa,
+            "--public-url",
+            "https://b.lab.example/pendulab",
+        ],
+    )
+    .unwrap();
+    let (st, v) = json_of(
+        b.post(
+            "/api/v1/sessions",
+            &json!({"maneuver": {"duration_s": 1.5}}),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    let id = v["id"].as_str().unwrap().to_string();
+
+    // Node a sees both: itself (marked, at its bound address) and b (its --public-url,
+    // its session).
+    let list = wait_for(WAIT, || {
+        let l = sites(&a);
+        let ready =
+            site(&l, "site-b").is_some_and(|s| s["sessions"].as_array().unwrap().len() == 1);
+        Ok(ready.then_some(l))
+    })
+    .unwrap();
+    assert_eq!(list["zenoh"], true, "{list}");
+    let here = site(&list, "site-a").unwrap();
+    assert_eq!(here["this_node"], true, "{list}");
+    assert_eq!(here["url"], a.base.as_str(), "{list}");
+    let there = site(&list, "site-b").unwrap();
+    assert_eq!(there["this_node"], false, "{list}");
+    assert_eq!(there["url"], "https://b.lab.example/pendulab", "{list}");
+    assert_eq!(there["sessions"][0]["id"], id.as_str(), "{list}");
+    assert_eq!(there["sessions"][0]["state"], "idle", "{list}");
+    assert!(there.get("error").is_none(), "{list}");
+
+    // An observer of node a may read the view.
+    let (st, tok) = json_of(
+        a.post(
+            "/api/v1/tokens",
+            &json!({"name": "watcher", "role": "observer"}),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::CREATED, "{tok}");
+    let observer = a.as_token(tok["token"].as_str());
+    assert_eq!(
+        observer.get("/api/v1/sites").unwrap().status(),
+        StatusCode::OK
+    );
+    let anonymous = a.as_token(None);
+    assert_eq!(
+        anonymous.get("/api/v1/sites").unwrap().status(),
+        StatusCode::UNAUTHORIZED
+    );
+
+    // Bad input is refused before any upgrade.
+    let stream = format!("/api/v1/sites/site-b/sessions/{id}/stream");
+    assert_eq!(connect(&a, &format!("{stream}?queue=0")).err(), Some(400));
+    assert_eq!(
+        connect(&a, "/api/v1/sites/site-b/sessions/nope/stream").err(),
+        Some(404)
+    );
+    assert_eq!(
+        connect(&a, &format!("/api/v1/sites/site-c/sessions/{id}/stream")).err(),
+        Some(404)
+    );
+
+    // The remote stream, through node a, of a run on node b.
+    let mut ws = connect(&observer, &stream).unwrap();
+    ws.send(Message::text(r#"{"type":"estop"}"#)).unwrap();
+    let refusal = next(&mut ws).unwrap();
+    assert_eq!(refusal["type"], "error", "{refusal}");
+    assert!(
+        refusal["message"].as_str().unwrap().contains("read-only"),
+        "{refusal}"
+    );
+    let (st, v) = json_of(
+        b.post(&format!("/api/v1/sessions/{id}/start"), &json!({}))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let run = v["run_id"].as_str().unwrap().to_string();
+    let (mut ks, mut events, mut dropped) = (Vec::new(), Vec::new(), 0);
+    let deadline = Instant::now() + WAIT;
+    while !events.iter().any(|e| e == "run_ended") {
+        assert!(
+            Instant::now() < deadline,
+            "no end of run; events {events:?}"
+        );
+        let m = next(&mut ws).expect("the stream closed during the run");
+        match m["type"].as_str().unwrap() {
+            "frames" if m["run"] == run.as_str() => {
+                for s in m["samples"].as_array().unwrap() {
+                    ks.push(s["k"].as_u64().unwrap());
+                }
+            }
+            "event" => events.push(m["event"].as_str().unwrap().to_string()),
+            "dropped" => dropped += m["count"].as_u64().unwrap(),
+            _ => {}
+        }
+    }
+    assert!(events.contains(&"run_started".to_string()), "{events:?}");
+    assert!(
+        ks.len() > 1000,
+        "{} samples of a 1.5 s run at 1 kHz",
+        ks.len()
+    );
+    if dropped == 0 {
+        assert!(
+            ks.windows(2).all(|w| w[1] == w[0] + 1),
+            "a gap with no drop notice"
+        );
+    }
+
+    // The session deleted on b: the stream closes; b stopped: a forgets it.
+    assert_eq!(
+        b.delete(&format!("/api/v1/sessions/{id}"))
+            .unwrap()
+            .status(),
+        StatusCode::NO_CONTENT
+    );
+    let end = Instant::now() + WAIT;
+    while next(&mut ws).is_some() {
+        assert!(
+            Instant::now() < end,
+            "the stream stayed open after the session went"
+        );
+    }
+    assert!(b.terminate().unwrap());
+    wait_for(WAIT, || {
+        Ok(site(&sites(&a), "site-b").is_none().then_some(()))
+    })
+    .unwrap();
+    assert!(a.terminate().unwrap());
+}
