@@ -1283,7 +1283,10 @@ impl Fixture {
             all[c.method.index(all.len())].clone()
         };
         let id = self.id(&c.id, route);
-        let mut uri = route.replace("{id}", &id).replace("{name}", &id);
+        let mut uri = route
+            .replace("{id}", &id)
+            .replace("{name}", &id)
+            .replace("{node}", &id);
         if let Some(pairs) = &c.query {
             let q: Vec<String> = pairs
                 .iter()
@@ -1466,7 +1469,10 @@ fn every_route_and_method_answers_with_a_problem_or_success() {
                     (Some("application/json"), &b"{\"params\":"[..]),
                 ] {
                     let before = f.snapshot();
-                    let uri = route.replace("{id}", &f.paused).replace("{name}", "table1");
+                    let uri = route
+                        .replace("{id}", &f.paused)
+                        .replace("{name}", "table1")
+                        .replace("{node}", "hostile");
                     let mut b = Request::builder()
                         .method(method.clone())
                         .uri(&uri)

@@ -506,6 +506,7 @@ mod tests {
                 (_, "/healthz") | ("GET", "/api/v1/openapi.json") => Public,
                 ("GET", "/api/v1/sessions/{id}/stream")
                 | ("GET", "/api/v1/studies/{id}/events")
+                | ("GET", "/api/v1/sites/{node}/sessions/{id}/stream")
                 | ("GET", "/foxglove") => Stream,
                 (_, p) if p.starts_with("/api/v1/tokens") => {
                     Role(pendulab_protocol::access::Role::Admin)
