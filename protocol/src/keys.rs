@@ -43,7 +43,7 @@ pub fn info(node: &str) -> String {
 /// Splits a node token `pendulab/<node>` into the node's name.
 pub fn parse_node(key: &str) -> Option<&str> {
     let node = key.strip_prefix(ROOT)?.strip_prefix('/')?;
-    (is_valid_chunk(node)).then_some(node)
+    is_valid_chunk(node).then_some(node)
 }
 
 /// `pendulab/<node>/sessions`: the session-list queryable.
