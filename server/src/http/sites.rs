@@ -78,11 +78,15 @@ pub struct RemoteQuery {
 
 async fn stream(
     State(st): State<AppState>,
-    Path((node, id)): Path<(String, String)>,
+    path: Result<Path<(String, String)>, axum::extract::rejection::PathRejection>,
     Extension(caller): Extension<Caller>,
     q: Result<Query<RemoteQuery>, QueryRejection>,
     upgrade: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Response {
+    let (node, id) = match path {
+        Ok(Path(p)) => p,
+        Err(e) => return bad_query(format!("path: {e}"), None),
+    };
     let queue = match q {
         Ok(Query(q)) => q.queue.unwrap_or(DEFAULT_QUEUE),
         Err(e) => return bad_query(e.to_string(), None),
