@@ -46,6 +46,7 @@ services:
       - --zenoh-tls-key=/etc/pendulab/tls/node/key.pem
       - --tls-cert=/etc/pendulab/tls/node/cert.pem
       - --tls-key=/etc/pendulab/tls/node/key.pem
+      - --public-url=https://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_A_PORT:-8081}
     volumes:
       - ${PENDULAB_TLS_DIR:-./certs}/ca.pem:/etc/pendulab/tls/ca.pem:ro
       - ${PENDULAB_TLS_DIR:-./certs}/rig-a:/etc/pendulab/tls/node:ro
@@ -62,6 +63,7 @@ services:
       - --zenoh-tls-key=/etc/pendulab/tls/node/key.pem
       - --tls-cert=/etc/pendulab/tls/node/cert.pem
       - --tls-key=/etc/pendulab/tls/node/key.pem
+      - --public-url=https://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_B_PORT:-8082}
     volumes:
       - ${PENDULAB_TLS_DIR:-./certs}/ca.pem:/etc/pendulab/tls/ca.pem:ro
       - ${PENDULAB_TLS_DIR:-./certs}/rig-b:/etc/pendulab/tls/node:ro
