@@ -187,6 +187,9 @@ fn print(fit: &Identification, out: &mut impl Write) -> std::io::Result<()> {
     )
 }
 
+/// A plotted series: (t, value) points.
+type Curve = Vec<(f64, f64)>;
+
 /// Two panels: the torque at O and at A, measured (filtered) and the identified model's.
 fn plot(path: &Path, fit: &Identification) -> anyhow::Result<()> {
     ensure_font()?;
@@ -201,7 +204,7 @@ fn plot(path: &Path, fit: &Identification) -> anyhow::Result<()> {
     let blue = RGBColor(0, 90, 181);
     let red = RGBColor(220, 50, 32);
     for (i, area) in panels.iter().enumerate() {
-        let (meas, pred): (Vec<(f64, f64)>, Vec<(f64, f64)>) = s
+        let (meas, pred): (Curve, Curve) = s
             .iter()
             .map(|p| {
                 if i == 0 {

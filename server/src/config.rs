@@ -805,8 +805,14 @@ mod tests {
         ));
         let bound = SocketAddr::from(([127, 0, 0, 1], 8081));
         assert_eq!(advertised_url(None, "http", bound), "http://127.0.0.1:8081");
-        assert_eq!(advertised_url(None, "https", bound), "https://127.0.0.1:8081");
-        assert_eq!(advertised_url(Some("https://x"), "http", bound), "https://x");
+        assert_eq!(
+            advertised_url(None, "https", bound),
+            "https://127.0.0.1:8081"
+        );
+        assert_eq!(
+            advertised_url(Some("https://x"), "http", bound),
+            "https://x"
+        );
     }
 
     #[test]

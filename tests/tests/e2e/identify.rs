@@ -119,7 +119,7 @@ fn a_recorded_run_is_identified_back_to_its_plant() {
 
     // Offline, the CLI fits the exported file to the same numbers.
     let csv = dir.path().join("run.csv");
-    let mut export = srv.get(&format!("/api/v1/runs/{run}/samples")).unwrap();
+    let export = srv.get(&format!("/api/v1/runs/{run}/samples")).unwrap();
     std::fs::write(&csv, export.text().unwrap()).unwrap();
     let png = dir.path().join("fit.png");
     let out = srv
@@ -152,11 +152,12 @@ fn unexcited_short_and_recording_runs_are_refused() {
     let dir = TempDir::new("identify-bad").unwrap();
     let srv = Server::start(dir.path()).unwrap();
     // Hanging at rest under zero torque: nothing moves.
+    let hang = -std::f64::consts::FRAC_PI_2;
     let (st, sim) = json_of(
         srv.post(
             "/api/v1/runs/simulate",
             &json!({"config": {"controller": {"kind": "open_loop", "u": 0.0},
-                               "maneuver": {"initial": [-1.5707963267948966, 0.0, -1.5707963267948966, 0.0],
+                               "maneuver": {"initial": [hang, 0.0, hang, 0.0],
                                             "duration_s": 3.0}}}),
         )
         .unwrap(),
