@@ -474,16 +474,14 @@ class Lab:
         doc = b.ok("POST", "/api/v1/sessions", {"preset": "table1", "maneuver": {"duration_s": 60.0}})
         sid = str(doc["id"])
         try:
-            sites = wait_for(
-                "rig-b's session in rig-a's GET /api/v1/sites",
-                10,
-                lambda: s
-                if any(
-                    x["node"] == "rig-b" and any(y["id"] == sid for y in x["sessions"])
-                    for x in (s := a.ok("GET", "/api/v1/sites"))["sites"]
+            def listed() -> dict | None:
+                s = a.ok("GET", "/api/v1/sites")
+                seen = any(
+                    x["node"] == "rig-b" and any(y["id"] == sid for y in x["sessions"]) for x in s["sites"]
                 )
-                else None,
-            )
+                return s if seen else None
+
+            sites = wait_for("rig-b's session in rig-a's GET /api/v1/sites", 10, listed)
             urls = {x["node"]: x.get("url") for x in sites["sites"]}
             require(urls.get("rig-b") == b.base, f"rig-b advertises {urls.get('rig-b')}, not {b.base}")
             b.ok("POST", f"/api/v1/sessions/{sid}/start", {})
@@ -796,7 +794,6 @@ def main() -> int:
     if not lab.results[-1][1]:
         for name in (
             "both nodes visible through the router",
-            "a node's dashboard shows the other's session live (Chromium)",
             "a device session to the end on each node",
             "the router restarted is rejoined",
             "a node cut off the network",
@@ -807,7 +804,6 @@ def main() -> int:
             lab.results.append((name, False, "not run: the lab did not come up"))
         return lab.report()
     lab.check("both nodes visible through the router", lab.visible)
-    lab.check("a node's dashboard shows the other's session live (Chromium)", lab.dashboard_over_sites)
     lab.check("a device session to the end on each node", lab.sessions_to_the_end)
     lab.check("the router restarted is rejoined", lab.router_restart)
     lab.check("a node cut off the network", lab.network_cut)

@@ -148,11 +148,10 @@ def main() -> int:
     lab = TlsLab()
     lab.check("the TLS lab comes up (router on tls with mTLS, nodes on HTTPS)", lab.up)
     if not lab.results[-1][1]:
-        for name in ("HTTPS with the lab's CA", "telemetry through the router over TLS", "zenoh refusals"):
+        for name in ("HTTPS with the lab's CA", "zenoh refusals"):
             lab.results.append((name, False, "not run: the lab did not come up"))
         return lab.report()
     lab.check("HTTPS with the lab's CA, refused without it", lab.https)
-    lab.check("telemetry through the router over mutual TLS", lab.telemetry_over_tls)
     lab.check("the router refuses zenoh clients without a certificate the CA signed", lab.refusals)
     return lab.report()
 

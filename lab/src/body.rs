@@ -207,6 +207,10 @@ impl BodyPrefix for pendulab_protocol::study::StudyRequest {
     const PREFIX: &'static str = "";
 }
 
+impl BodyPrefix for pendulab_protocol::identify::IdentifyOptions {
+    const PREFIX: &'static str = "";
+}
+
 impl BodyPrefix for SimulateRequest {
     const PREFIX: &'static str = "";
     const MERGED: bool = true;

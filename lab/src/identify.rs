@@ -232,10 +232,6 @@ fn join(job: &Job) {
     }
 }
 
-impl crate::body::BodyPrefix for IdentifyOptions {
-    const PREFIX: &'static str = "";
-}
-
 fn poisoned() -> LabError {
     LabError::Internal("the identification jobs' lock is poisoned".into())
 }

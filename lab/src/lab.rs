@@ -26,6 +26,11 @@ use crate::store::{now_ms, PrefixTable, Reader, RunKind, Store, StoreError, Stor
 use crate::studies::Studies;
 use crate::tokens::Tokens;
 
+/// How often, and how many times, an identification asks whether its run is wholly in
+/// the store.
+const RECORDED_POLL: std::time::Duration = std::time::Duration::from_millis(50);
+const RECORDED_TRIES: u32 = 100;
+
 /// Samples per recorder batch of a batch run.
 const BATCH_SAMPLES: usize = 2_000;
 /// How long a batch run waits for the store to confirm it.
@@ -430,7 +435,29 @@ impl Lab {
                 ),
             });
         }
-        let (run, samples) = self.run_samples(&run.id).await?;
+        // The recorder writes a run's last samples after the run has ended: wait (bounded)
+        // until all that the run made is in the store, so a fit never sees half a run.
+        let mut tries = 0;
+        let (run, samples) = loop {
+            let (run, samples) = self.run_samples(&run.id).await?;
+            let made = run.summary.as_ref().map(|s| s.steps);
+            let whole =
+                run.ended_at_ms.is_some() && made.is_some_and(|n| samples.len() as u64 >= n);
+            if whole {
+                break (run, samples);
+            }
+            tries += 1;
+            if tries > RECORDED_TRIES {
+                return Err(LabError::Conflict {
+                    state: run.state,
+                    detail: format!(
+                        "run {} is still being written to the store: identify it in a moment",
+                        run.id
+                    ),
+                });
+            }
+            tokio::time::sleep(RECORDED_POLL).await;
+        };
         let span = match (samples.first(), samples.last()) {
             (Some(a), Some(b)) => b.t - a.t,
             _ => 0.0,

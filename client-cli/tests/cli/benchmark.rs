@@ -19,7 +19,7 @@ fn sim_v1_prints_a_successful_score_and_writes_their_csv() {
     let v = stdout_json(&out);
     assert_eq!(v["board"], "sim-v1");
     assert_eq!(v["controller"]["kind"], "trajectory_swing_up");
-    assert_eq!(v["table"]["success"], true);
+    assert_eq!(v["table"]["metrics"]["success"], true);
     let score = v["table"]["score"].as_f64().unwrap();
     assert!(score > 0.85 && score < 1.0, "{score}");
     assert_eq!(entries(&csv), ["trajectory.csv"]);

@@ -518,7 +518,9 @@ mod tests {
                 ("POST", "/api/v1/sessions")
                 | ("POST", "/api/v1/runs/simulate")
                 | ("POST", "/api/v1/studies")
-                | ("POST", "/api/v1/studies/{id}/cancel") => {
+                | ("POST", "/api/v1/studies/{id}/cancel")
+                | ("POST", "/api/v1/runs/{id}/identify")
+                | ("POST", "/api/v1/identify/{id}/cancel") => {
                     Role(pendulab_protocol::access::Role::Operator)
                 }
                 (_, p) if p.starts_with("/api/v1/sessions/{id}") => Session(Act::Drive),

@@ -88,7 +88,7 @@ fn openapi_documents_every_served_route() {
             "{m} {p} missing from the OpenAPI document"
         );
     }
-    assert_eq!(count, 49);
+    assert_eq!(count, 54);
     for name in [
         "RunConfig",
         "PendulumParams",

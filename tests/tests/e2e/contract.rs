@@ -513,6 +513,50 @@ fn every_operation_answers_as_documented() {
         StatusCode::BAD_REQUEST
     );
 
+    // Identification: a job from a recorded run, read and cancelled; a run too short.
+    let ident = "/api/v1/runs/{id}/identify";
+    let (st, long) = c.post(
+        &srv,
+        sim,
+        sim,
+        json!({"preset": "table1", "config": {"maneuver": {"duration_s": 2.0}}}),
+    );
+    assert_eq!(st, StatusCode::CREATED, "{long}");
+    let long = long["run_id"].as_str().unwrap().to_string();
+    let (st, job) = c.post(
+        &srv,
+        ident,
+        &format!("/api/v1/runs/{long}/identify"),
+        json!({}),
+    );
+    assert_eq!(st, StatusCode::ACCEPTED, "{job}");
+    let job = job["id"].as_str().unwrap().to_string();
+    let (st, v) = c.get(
+        &srv,
+        "/api/v1/identify/{id}",
+        &format!("/api/v1/identify/{job}"),
+    );
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let (st, v) = c.post(
+        &srv,
+        "/api/v1/identify/{id}/cancel",
+        &format!("/api/v1/identify/{job}/cancel"),
+        json!({}),
+    );
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(
+        c.get(&srv, "/api/v1/identify/{id}", "/api/v1/identify/nope")
+            .0,
+        StatusCode::NOT_FOUND
+    );
+    let (st, v) = c.post(
+        &srv,
+        ident,
+        &format!("/api/v1/runs/{run_id}/identify"),
+        json!({}),
+    );
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+
     // Rigs: an emulated device registered, listed, connected, deleted; and the REST e-stop
     // of a running session.
     let emu = pendulab_tests::emulator::Emulator::start(&[]).unwrap();

@@ -16,7 +16,6 @@ mod durability;
 mod external;
 mod foxglove;
 mod hardening;
-mod identify;
 mod layers;
 mod limits;
 mod rig;
