@@ -7,6 +7,8 @@
 
 use pendulab_protocol::EkfSpec;
 
+mod structured;
+
 use crate::lqr::{dare_sda, RiccatiError};
 use crate::{h_matrix, mat2_from_rows, mat4_from_rows, Mat2, Mat4, Mat42, Model, Vec2, Vec4};
 
@@ -43,25 +45,25 @@ impl Ekf {
     /// Prediction (eqs. 31, 37): x⁻ = x̂ + Ts f(x̂, u), P⁻ = Φk P Φkᵀ + Q.
     #[inline]
     pub fn predict(&mut self, model: &Model, u_prev: f64) {
-        let (fx, _) = model.jacobians(&self.x, u_prev);
+        let (fx, _, f) = model.jacobians_and_f(&self.x, u_prev);
         let phi = Mat4::identity() + fx * self.ts;
-        self.x += model.f(&self.x, u_prev) * self.ts;
-        self.p = phi * self.p * phi.transpose() + self.q;
+        self.x += f * self.ts;
+        self.p = structured::phi_p_phi_t(&phi, &self.p) + self.q;
     }
 
     /// Correction with the measured angles y (eqs. 33, 39): gain, innovation, Joseph update.
     #[inline]
     pub fn correct(&mut self, y: &Vec2) {
-        let h = h_matrix();
-        let s = h * self.p * h.transpose() + self.r;
+        // H selects θ1 and θ2 (eq. 19), so HPHᵀ, PHᵀ, Hx and LH are entries of P, x and L.
+        let s = structured::h_p_ht(&self.p) + self.r;
         // S is 2×2 and positive definite (R is); invert it in closed form.
         let det = s[(0, 0)] * s[(1, 1)] - s[(0, 1)] * s[(1, 0)];
         let s_inv = Mat2::new(s[(1, 1)], -s[(0, 1)], -s[(1, 0)], s[(0, 0)]) / det;
-        let l: Mat42 = self.p * h.transpose() * s_inv;
-        let innovation = y - h * self.x;
+        let l: Mat42 = structured::p_ht(&self.p) * s_inv;
+        let innovation = y - Vec2::new(self.x[0], self.x[2]);
         self.x += l * innovation;
-        let i_lh = Mat4::identity() - l * h;
-        let p = i_lh * self.p * i_lh.transpose() + l * self.r * l.transpose();
+        let i_lh = Mat4::identity() - structured::l_h(&l);
+        let p = structured::joseph(&i_lh, &self.p) + l * self.r * l.transpose();
         self.p = (p + p.transpose()) * 0.5;
     }
 

@@ -154,9 +154,10 @@ impl Model {
         self.accelerations_with::<true>(x, u, u2)
     }
 
-    /// The friction variant of [`Model::jacobians`], out of line as `accelerations_coulomb`.
+    /// The friction variant of [`Model::jacobians_and_f`], out of line as
+    /// `accelerations_coulomb`.
     #[inline(never)]
-    fn jacobians_coulomb(&self, x: &Vec4, u: f64) -> (Mat4, Vec4) {
+    fn jacobians_coulomb(&self, x: &Vec4, u: f64) -> (Mat4, Vec4, Vec4) {
         self.jacobians_with::<true>(x, u)
     }
 
@@ -247,6 +248,17 @@ impl Model {
     /// Coulomb friction adds to each joint's damping its slope d/dq̇ cf atan(k q̇) =
     /// cf k / (1 + k² q̇²).
     pub fn jacobians(&self, x: &Vec4, u: f64) -> (Mat4, Vec4) {
+        let (fx, fu, _) = self.jacobians_and_f(x, u);
+        (fx, fu)
+    }
+
+    /// [`Model::jacobians`] and f(x, u) from one evaluation of the state's trigonometry.
+    ///
+    /// f equals [`Model::f`] bit for bit: the same forces and solve on the same sines and
+    /// cosines (a `sin_cos` pair is the pair `sin`, `cos` returns). The EKF's prediction
+    /// (eqs. 31, 37) needs both at x̂, and the trigonometry is most of their cost.
+    #[inline]
+    pub fn jacobians_and_f(&self, x: &Vec4, u: f64) -> (Mat4, Vec4, Vec4) {
         if self.coulomb {
             self.jacobians_coulomb(x, u)
         } else {
@@ -254,9 +266,9 @@ impl Model {
         }
     }
 
-    /// [`Model::jacobians`], the friction chosen at compile time (see `forces`).
+    /// [`Model::jacobians_and_f`], the friction chosen at compile time (see `forces`).
     #[inline]
-    fn jacobians_with<const COULOMB: bool>(&self, x: &Vec4, u: f64) -> (Mat4, Vec4) {
+    fn jacobians_with<const COULOMB: bool>(&self, x: &Vec4, u: f64) -> (Mat4, Vec4, Vec4) {
         let (th1, w1, th2, w2) = (x[0], x[1], x[2], x[3]);
         let (s, c) = (th2 - th1).sin_cos();
         let (s1, c1) = th1.sin_cos();
@@ -302,7 +314,7 @@ impl Model {
             fx[(3, j)] = -(i12 * r1 + i22 * r2);
         }
         let fu = Vec4::new(0.0, i11, 0.0, i12);
-        (fx, fu)
+        (fx, fu, Vec4::new(w1, a1, w2, a2))
     }
 
     /// f(x, u) in the printed uniform-rod form, eqs. (7)–(12), with g in N3.
@@ -715,6 +727,29 @@ mod general_tests {
             }
         }
         assert_eq!(checked, 23_000);
+    }
+
+    #[test]
+    fn jacobians_and_f_gives_f_bit_for_bit() {
+        // The EKF takes f from here: its sin_cos pairs must be the sin and cos f calls.
+        for p in [
+            presets::table1().params,
+            presets::figure6().params,
+            general(),
+        ] {
+            let m = Model::new(&p);
+            for (x, u) in states(20_000, 13) {
+                let (fx, fu, f) = m.jacobians_and_f(&x, u);
+                let (jx, ju) = m.jacobians(&x, u);
+                assert_eq!(
+                    f.map(f64::to_bits),
+                    m.f(&x, u).map(f64::to_bits),
+                    "at {x:?}"
+                );
+                assert_eq!(fx.map(f64::to_bits), jx.map(f64::to_bits));
+                assert_eq!(fu.map(f64::to_bits), ju.map(f64::to_bits));
+            }
+        }
     }
 
     #[test]

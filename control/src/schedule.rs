@@ -144,6 +144,9 @@ pub struct Schedule {
     path_start: f64,
     /// θ1 where the path begins.
     from: f64,
+    /// The last reference θ1 and its u_ss: the reference holds for whole stages, and its
+    /// cosine would otherwise be taken again every period.
+    u_ss_memo: (f64, f64),
 }
 
 /// What the schedule commands at one instant.
@@ -180,6 +183,7 @@ impl Schedule {
             stage_start: t0,
             path_start: t0,
             from: from_theta1,
+            u_ss_memo: (f64::NAN, f64::NAN),
         };
         s.points = s.design_points(from_theta1, to_theta1)?;
         Ok(s)
@@ -266,10 +270,13 @@ impl Schedule {
             }
         };
         let r = upright(r1);
+        if self.u_ss_memo.0.to_bits() != r1.to_bits() {
+            self.u_ss_memo = (r1, u0(&self.model, r1));
+        }
         Command {
             r,
             k: self.points[j].k,
-            u_ss: u0(&self.model, r1),
+            u_ss: self.u_ss_memo.1,
             lin_theta1: self.points[j].theta1,
         }
     }
