@@ -137,6 +137,16 @@ pub fn describe_controller(c: &ControllerSpec) -> String {
             "trajectory swing-up ({feed}), iLQR plan {} s, TVLQR, u_max = {} N·m",
             s.horizon_s, s.u_max_nm
         ),
+        ControllerSpec::Excitation(s) => format!(
+            "excitation ({}) from hanging, {} N·m peak, {}–{} Hz",
+            serde_json::to_value(s.signal)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default(),
+            s.amplitude_nm,
+            s.f_lo_hz,
+            s.f_hi_hz
+        ),
     }
 }
 
@@ -181,6 +191,12 @@ pub fn write_summary(
             w,
             "  maneuver      swing-up from θ1 = {:.4} rad, θ2 = {:.4} rad to upright in {} s",
             x0[0], x0[2], cfg.maneuver.duration_s
+        )?;
+    } else if matches!(cfg.controller, ControllerSpec::Excitation(_)) {
+        writeln!(
+            w,
+            "  maneuver      excitation from hanging for {} s",
+            cfg.maneuver.duration_s
         )?;
     } else {
         writeln!(

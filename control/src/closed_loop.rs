@@ -14,7 +14,9 @@
 //!
 //! A swing-up (`Law::SwingUp`) has no schedule: r = upright, and u_k comes from
 //! [`crate::swing_up::SwingUp`] (energy law, or the balance LQR after the catch), saturated
-//! here; the θ2 envelope, wrapped, guards only a converged balance.
+//! here; the θ2 envelope, wrapped, guards only a converged balance. An excitation
+//! (`Law::Excitation`) has none either: r = hanging, u_k the signal of
+//! [`crate::identify::excite`], and the θ2 envelope is off (θ1's and the speeds' hold).
 
 use std::f64::consts::FRAC_PI_2;
 
@@ -132,9 +134,10 @@ impl LoopCore {
     /// The reference and gain of period `t` for the controlled state `x`.
     #[inline]
     fn command(&mut self, t: f64, x: &Vec4) -> Command {
-        match &mut self.schedule {
-            Some(s) => s.command(t, x),
-            None => UPRIGHT_COMMAND,
+        match (&mut self.schedule, &self.law) {
+            (Some(s), _) => s.command(t, x),
+            (None, Law::Excitation(_)) => HANGING_COMMAND,
+            (None, _) => UPRIGHT_COMMAND,
         }
     }
 
@@ -154,10 +157,12 @@ impl LoopCore {
         let current = self.command(t, &x).r[0];
         let Some(schedule) = &mut self.schedule else {
             let mut e = pendulab_protocol::ValidationErrors::new();
-            e.push(
-                "final[0]",
-                "a swing_up run has no reference path: its target is upright",
-            );
+            let why = if matches!(self.law, Law::Excitation(_)) {
+                "an excitation run has no reference path: it swings about hanging"
+            } else {
+                "a swing_up run has no reference path: its target is upright"
+            };
+            e.push("final[0]", why);
             return Err(e.into());
         };
         schedule.retarget(current, theta1_final, t)
@@ -226,8 +231,10 @@ impl LoopCore {
         let law = |p: &Pending| p.cmd.u_ss - (p.cmd.k * (p.x_ctrl - p.cmd.r))[(0, 0)];
         let mut fallback = false;
         let mut mode = None;
+        let t = self.t();
         let u_raw = match (&mut self.law, u_external) {
             (Law::OpenLoop(u), _) => *u,
+            (Law::Excitation(e), _) => e.torque(t, &p.x_ctrl, &self.model),
             (Law::Feedback, _) => law(&p),
             (Law::SwingUp(c), _) => {
                 let (u, m) = c.control_unsaturated(&p.x_ctrl);
@@ -263,6 +270,8 @@ impl LoopCore {
         // u_max, and a converging catch by the release level. θ1 and the speeds are the
         // rig's limits and hold in every mode.
         let theta2 = match mode {
+            // An excitation swings about hanging, far from upright by design.
+            None if matches!(self.law, Law::Excitation(_)) => Theta2Check::Off,
             None => Theta2Check::Plain,
             Some(Mode::Balance) => {
                 self.envelope_armed |= is_balanced(&x_seen);
@@ -326,6 +335,14 @@ const UPRIGHT_COMMAND: Command = Command {
     k: Row4::new(0.0, 0.0, 0.0, 0.0),
     u_ss: 0.0,
     lin_theta1: FRAC_PI_2,
+};
+
+/// An excitation's reference: hanging at rest, where it starts and swings about.
+const HANGING_COMMAND: Command = Command {
+    r: Vec4::new(-FRAC_PI_2, 0.0, -FRAC_PI_2, 0.0),
+    k: Row4::new(0.0, 0.0, 0.0, 0.0),
+    u_ss: 0.0,
+    lin_theta1: -FRAC_PI_2,
 };
 
 /// What the loop knows at the start of a period: sent to an external controller.
@@ -1367,5 +1384,43 @@ mod actuator_sensor_tests {
         other.sensor.seed = 2;
         assert_ne!(u_bits(&run(&other).0), u_bits(&a));
         assert!(!sa.diverged, "{sa:?}");
+    }
+
+    #[test]
+    fn an_excitation_starts_hanging_swings_within_its_limits_and_repeats_bit_for_bit() {
+        use pendulab_protocol::excite::{ExciteSignal, ExciteSpec};
+        use std::f64::consts::PI;
+        let mut cfg = RunConfig {
+            controller: ControllerSpec::Excitation(ExciteSpec {
+                signal: ExciteSignal::Swing,
+                amplitude_nm: 1.2,
+                seed: Some(4),
+                use_true_state: true,
+                ..ExciteSpec::default()
+            }),
+            ..presets::table1()
+        };
+        cfg.maneuver.duration_s = 10.0;
+        cfg.loop_.u_max = Some(0.8);
+        cfg.sensor.seed = 9;
+        let (a, sa) = run(&cfg);
+        assert!(!sa.diverged, "{sa:?}");
+        assert_eq!(sa.steps, 10_000);
+        assert_eq!(a[0].x, [-FRAC_PI_2, 0.0, -FRAC_PI_2, 0.0]);
+        assert_eq!(a[0].r, [-FRAC_PI_2, 0.0, -FRAC_PI_2, 0.0]);
+        // The tighter of the loop's limit and the amplitude, and it swings wide.
+        assert!(sa.max_abs_u <= 0.8 && sa.max_abs_u > 0.7, "{sa:?}");
+        let swing = a.iter().fold(0.0f64, |m, s| m.max((s.x[0] + FRAC_PI_2).abs()));
+        assert!(swing > 0.5 && swing < PI, "{swing}");
+        let (b, _) = run(&cfg);
+        assert_eq!(u_bits(&a), u_bits(&b));
+        // The speed limits hold: a limit the swing passes ends the run.
+        cfg.loop_.omega1_limit_rad_s = Some(1.0);
+        let (_, sc) = run(&cfg);
+        assert!(sc.diverged && sc.steps < 10_000, "{sc:?}");
+        // A reference change has no path to follow.
+        let mut core = LoopCore::new(&cfg).unwrap();
+        let err = core.set_target(1.0).unwrap_err().to_string();
+        assert!(err.contains("excitation"), "{err}");
     }
 }

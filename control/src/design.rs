@@ -7,6 +7,7 @@ use pendulab_protocol::{ControllerSpec, EkfSpec, Fallback, RunConfig, Validate};
 
 use crate::actuator::Motor;
 use crate::envelope::Envelope;
+use crate::identify::excite::Excitation;
 use crate::model::Model;
 use crate::schedule::{GainDesign, Schedule};
 use crate::sensing::Sensing;
@@ -29,6 +30,9 @@ pub enum Law {
     /// The optimised swing-up plan tracked by TVLQR, then the LQR at the top
     /// ([`crate::trajopt`]); the plan is shared, the time index is this run's.
     TrajectorySwingUp(Box<TrajectorySwingUp>),
+    /// An identification excitation from hanging ([`crate::identify::excite`]): a torque
+    /// of time (and, for the swing, of the state), no reference to track.
+    Excitation(Box<Excitation>),
 }
 
 /// How an external controller is waited for.
@@ -57,7 +61,7 @@ pub struct LoopDesign {
     /// swing-up checks θ2, wrapped, only while balancing and once the balance has converged.
     pub envelope: Envelope,
     /// The gain schedule along the reference path, every grid gain designed (eqs. 22–30);
-    /// `None` for a swing-up, which has no path.
+    /// `None` for a swing-up or an excitation, which have no path.
     pub schedule: Option<Schedule>,
     /// The EKF's covariances (eqs. 43–44 unless given); every controller runs it.
     pub ekf: EkfSpec,
@@ -111,6 +115,11 @@ impl TryFrom<&RunConfig> for LoopDesign {
                     None,
                 )
             }
+            ControllerSpec::Excitation(s) => {
+                u_max = Some(u_max.map_or(s.amplitude_nm, |l| l.min(s.amplitude_nm)));
+                let signal = Excitation::from_spec(s, m.duration_s, &model);
+                (Law::Excitation(Box::new(signal)), None)
+            }
             spec => {
                 let gains = GainDesign::from_spec(spec, ts);
                 let schedule = Schedule::new(
@@ -133,7 +142,8 @@ impl TryFrom<&RunConfig> for LoopDesign {
                     | ControllerSpec::Lqg(_)
                     | ControllerSpec::PolePlacement(_)
                     | ControllerSpec::SwingUp(_)
-                    | ControllerSpec::TrajectorySwingUp(_) => Law::Feedback,
+                    | ControllerSpec::TrajectorySwingUp(_)
+                    | ControllerSpec::Excitation(_) => Law::Feedback,
                 };
                 (law, Some(schedule))
             }

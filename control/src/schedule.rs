@@ -63,6 +63,8 @@ impl GainDesign {
                 q1: crate::Mat4::from_diagonal(&crate::Vec4::from(s.tracking_q)),
                 q2: s.tracking_r,
             },
+            // It has no schedule ([`crate::design::LoopDesign`]); its torque is open loop.
+            ControllerSpec::Excitation(_) => GainDesign::OpenLoop { u: 0.0 },
         }
     }
 

@@ -464,9 +464,16 @@ impl Lab {
         };
         let need = pendulab_control::identify::MIN_USABLE_S + 2.0 * options.half_window_s;
         if span < need {
+            // A run the envelope ended early says so: its length is not the maneuver's.
+            let ended = match &run.reason {
+                Some(why) => format!(" (it ended after {} steps: {why})", samples.len()),
+                None => String::new(),
+            };
             return Err(LabError::invalid(
                 "run",
-                format!("too short to identify: {span:.3} s recorded, at least {need:.3} s needed"),
+                format!(
+                    "too short to identify: {span:.3} s recorded, at least {need:.3} s needed{ended}"
+                ),
             ));
         }
         let cols = crate::identify::columns_of(&samples);

@@ -3,6 +3,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::excite::ExciteSpec;
 use crate::swing_up::SwingUpSpec;
 use crate::trajectory_swing_up::TrajectorySwingUpSpec;
 use crate::validate::{join, Bound, Validate, ValidationErrors};
@@ -32,6 +33,9 @@ pub enum ControllerSpec {
     /// A swing-up trajectory optimised on the design model (iLQR, smooth torque), tracked
     /// by time-varying LQR, then the LQR catch at upright; no gain schedule.
     TrajectorySwingUp(TrajectorySwingUpSpec),
+    /// An excitation for identification from hanging: a multisine, a chirp or a wide
+    /// swing, within the torque limit and the envelope; no feedback to a reference.
+    Excitation(ExciteSpec),
 }
 
 impl Default for ControllerSpec {
@@ -52,6 +56,7 @@ impl ControllerSpec {
             ControllerSpec::External(_) => "external",
             ControllerSpec::SwingUp(_) => "swing_up",
             ControllerSpec::TrajectorySwingUp(_) => "trajectory_swing_up",
+            ControllerSpec::Excitation(_) => "excitation",
         }
     }
 
@@ -65,6 +70,7 @@ impl ControllerSpec {
             ControllerSpec::External(_) => false,
             ControllerSpec::SwingUp(s) => s.use_true_state,
             ControllerSpec::TrajectorySwingUp(s) => s.use_true_state,
+            ControllerSpec::Excitation(s) => s.use_true_state,
         }
     }
 
@@ -85,6 +91,12 @@ impl ControllerSpec {
             }),
             // The swing-up filter: the same motion from hanging.
             ControllerSpec::TrajectorySwingUp(s) if !s.use_true_state => Some(EkfSpec {
+                p0: SwingUpSpec::EKF_P0,
+                q: SwingUpSpec::EKF_Q,
+                r: SwingUpSpec::default().ekf_r([PAPER_SENSOR_ERROR; 2]),
+            }),
+            // The swing-up's filter too: motion around hanging, swinging wide.
+            ControllerSpec::Excitation(s) if !s.use_true_state => Some(EkfSpec {
                 p0: SwingUpSpec::EKF_P0,
                 q: SwingUpSpec::EKF_Q,
                 r: SwingUpSpec::default().ekf_r([PAPER_SENSOR_ERROR; 2]),
@@ -475,6 +487,7 @@ impl Validate for ControllerSpec {
             ),
             ControllerSpec::SwingUp(s) => s.validate_into(prefix, e),
             ControllerSpec::TrajectorySwingUp(s) => s.validate_into(prefix, e),
+            ControllerSpec::Excitation(s) => s.validate_into(prefix, e),
         }
     }
 }

@@ -11,6 +11,8 @@
 //! - [`maneuver`]: where the pendulum goes: initial and final state, gain-schedule rule, duration.
 //! - [`study`]: design-study requests (a base run, axes, seeds, bisection) and results.
 //! - [`benchmark`]: a RealAIGym board run as a study, and the board's table.
+//! - [`excite`]: the excitation controller's signal (multisine, chirp, wide swing) and
+//!   its limits, for identification runs.
 //! - [`swing_up`]: the swing-up controller's tuning (energy law gains, catch levels, u_max).
 //! - [`trajectory_swing_up`]: the trajectory swing-up's weights (iLQR plan, TVLQR tracking).
 //! - [`sensor`]: the simulated sensors (angle noise, speed noise, delay, seed).
@@ -46,6 +48,7 @@ pub mod benchmark;
 pub mod columns;
 pub mod controller;
 pub mod device;
+pub mod excite;
 pub mod external;
 pub mod geometry;
 pub mod health;

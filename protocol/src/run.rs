@@ -181,6 +181,15 @@ impl Validate for RunConfig {
                 );
             }
         }
+        if let ControllerSpec::Excitation(s) = &self.controller {
+            let top = crate::excite::ExciteSpec::max_frequency_hz(self.loop_.ts);
+            if e.is_empty() && s.f_hi_hz > top {
+                e.push(
+                    join(prefix, "controller.f_hi_hz"),
+                    format!("must be <= a quarter of the sampling rate 1/loop.ts, {top} Hz"),
+                );
+            }
+        }
         if e.is_empty() && self.maneuver.duration_s / self.loop_.ts > 1.0e9 {
             e.push(
                 join(prefix, "maneuver.duration_s"),
@@ -196,7 +205,9 @@ impl RunConfig {
     pub fn initial_state(&self) -> State {
         match &self.controller {
             ControllerSpec::SwingUp(s) if s.start == SwingUpStart::Hanging => SwingUpSpec::HANGING,
-            ControllerSpec::TrajectorySwingUp(_) => SwingUpSpec::HANGING,
+            ControllerSpec::TrajectorySwingUp(_) | ControllerSpec::Excitation(_) => {
+                SwingUpSpec::HANGING
+            }
             _ => self.maneuver.initial,
         }
     }
@@ -216,6 +227,11 @@ impl RunConfig {
                 r: s.ekf_r(self.sensor.noise_std_rad),
             },
             ControllerSpec::TrajectorySwingUp(_) => EkfSpec {
+                p0: SwingUpSpec::EKF_P0,
+                q: SwingUpSpec::EKF_Q,
+                r: SwingUpSpec::default().ekf_r(self.sensor.noise_std_rad),
+            },
+            ControllerSpec::Excitation(_) => EkfSpec {
                 p0: SwingUpSpec::EKF_P0,
                 q: SwingUpSpec::EKF_Q,
                 r: SwingUpSpec::default().ekf_r(self.sensor.noise_std_rad),

@@ -3,7 +3,8 @@
 //!
 //! - A multisine around hanging: u(t) = A Σ_k a sin(2π f_k t + φ_k) over harmonics f_k of
 //!   1/T_p between `f_lo` and `f_hi`, Schroeder's phases φ_k = −π k (k − 1)/K (Schroeder
-//!   1970, a low crest factor), scaled so that its peak over a period is A. It spreads the
+//!   1970, a low crest factor), or uniform random phases from a seed, scaled so that its
+//!   peak over a period is A. It spreads the
 //!   torque's power over the band of both links' modes: inertias and damping separate by
 //!   frequency.
 //! - A linear chirp A sin(2π (f_lo t + (f_hi − f_lo) t²/(2T))) over the run's length T.
@@ -13,10 +14,14 @@
 //!   multisine. The speeds then sweep from zero to large and back, so viscous friction
 //!   (∝ speed) and Coulomb friction (∝ its sign) separate from each other and from inertia.
 //!
-//! The loop's torque limit and envelope apply on top, as for every controller.
+//! The loop's torque limit and envelope apply on top, as for every controller
+//! (`controller.kind = "excitation"`, [`ExciteSpec`]).
 
 use std::f64::consts::PI;
 
+use pendulab_protocol::excite::{ExciteSignal, ExciteSpec};
+
+use crate::noise::Rng;
 use crate::{Model, Vec4};
 
 /// Which excitation.
@@ -55,7 +60,7 @@ const PERIOD: f64 = 10.0;
 
 impl Excitation {
     /// An excitation of peak torque `amplitude` (N·m) over [f_lo, f_hi] (Hz) for a run of
-    /// `duration` (s); `model` gives a swing its energies.
+    /// `duration` (s), Schroeder-phased; `model` gives a swing its energies.
     pub fn new(
         shape: Shape,
         amplitude: f64,
@@ -64,13 +69,53 @@ impl Excitation {
         duration: f64,
         model: &Model,
     ) -> Self {
+        Self::with_phases(shape, amplitude, f_lo, f_hi, duration, None, model)
+    }
+
+    /// A controller's excitation: `spec` for a run of `duration` (s) on the design `model`.
+    pub fn from_spec(spec: &ExciteSpec, duration: f64, model: &Model) -> Self {
+        let shape = match spec.signal {
+            ExciteSignal::Multisine => Shape::Multisine,
+            ExciteSignal::Chirp => Shape::Chirp,
+            ExciteSignal::Swing => Shape::Swing {
+                level: spec.level,
+                k_e: spec.k_e,
+            },
+        };
+        Self::with_phases(
+            shape,
+            spec.amplitude_nm,
+            spec.f_lo_hz,
+            spec.f_hi_hz,
+            duration,
+            spec.seed,
+            model,
+        )
+    }
+
+    /// [`Excitation::new`] with the multisine's phases uniform in [0, 2π) from `seed`
+    /// (`None`: Schroeder's).
+    pub fn with_phases(
+        shape: Shape,
+        amplitude: f64,
+        f_lo: f64,
+        f_hi: f64,
+        duration: f64,
+        seed: Option<u64>,
+        model: &Model,
+    ) -> Self {
         let k_lo = (f_lo * PERIOD).ceil().max(1.0) as u32;
         let k_hi = ((f_hi * PERIOD).floor() as u32).max(k_lo);
         let count = f64::from(k_hi - k_lo + 1);
+        let mut rng = seed.map(Rng::new);
         let mut tones: Vec<(f64, f64, f64)> = (k_lo..=k_hi)
             .map(|k| {
                 let i = f64::from(k - k_lo + 1);
-                (f64::from(k) / PERIOD, -PI * i * (i - 1.0) / count, 1.0)
+                let phase = match &mut rng {
+                    Some(r) => r.uniform(0.0, 2.0 * PI),
+                    None => -PI * i * (i - 1.0) / count,
+                };
+                (f64::from(k) / PERIOD, phase, 1.0)
             })
             .collect();
         // The peak over one period, on a grid fine for the top harmonic.
@@ -164,5 +209,33 @@ mod tests {
         // The swing goes wide (beyond a quarter turn) but stays below upright.
         assert!(swing > 1.0 && swing < PI, "{swing}");
         assert!(wmax > 3.0, "{wmax}");
+    }
+
+    #[test]
+    fn a_seed_names_one_signal_and_another_seed_another_of_the_same_peak() {
+        let m = Model::new(&PendulumParams::default());
+        let spec = |seed| ExciteSpec {
+            seed,
+            amplitude_nm: 0.4,
+            ..ExciteSpec::default()
+        };
+        let x = Vec4::new(-PI / 2.0, 0.0, -PI / 2.0, 0.0);
+        let series = |e: &Excitation| -> Vec<f64> {
+            (0..10_000)
+                .map(|k| e.torque(f64::from(k) * 1e-3, &x, &m))
+                .collect()
+        };
+        let a = series(&Excitation::from_spec(&spec(Some(7)), 20.0, &m));
+        let b = series(&Excitation::from_spec(&spec(Some(7)), 20.0, &m));
+        let c = series(&Excitation::from_spec(&spec(Some(8)), 20.0, &m));
+        let schroeder = series(&Excitation::from_spec(&spec(None), 20.0, &m));
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+        assert_ne!(a, schroeder);
+        for s in [&a, &c, &schroeder] {
+            let peak = s.iter().fold(0.0f64, |m, u| m.max(u.abs()));
+            // Scaled to its own peak over a period (sampled on a grid finer than 1 ms).
+            assert!(peak <= 0.4 + 1e-12 && peak > 0.38, "{peak}");
+        }
     }
 }

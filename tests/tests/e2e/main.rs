@@ -16,6 +16,8 @@ mod durability;
 mod external;
 mod foxglove;
 mod hardening;
+mod identify;
+mod identify_rig;
 mod layers;
 mod limits;
 mod rig;
