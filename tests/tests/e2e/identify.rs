@@ -1,7 +1,8 @@
-//! System identification over REST on the real server: a run recorded on a plant apart
-//! from its design model is fitted back to that plant; a run that is still recording is a
-//! 409, one that excites nothing a 422 naming the parameters, and the CLI fits an exported
-//! file offline to the same numbers.
+//! System identification over REST on the real server: an excitation run recorded on a
+//! plant apart from its design model is fitted back to that plant; a run that is still
+//! recording is a 409, one that excites nothing a 422 naming the parameters, one the
+//! envelope ended at once a 422 saying so, and the CLI fits an exported file offline to
+//! the same numbers.
 
 use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 
@@ -31,22 +32,26 @@ fn plant_base() -> [(&'static str, f64); 4] {
 }
 
 fn excitation_run(srv: &Server) -> String {
-    // The swing-up's energy pumping at a torque too weak to catch swings both links wide
-    // for the whole run: rich excitation from a controller every lab has.
+    // The excitation controller's wide swing: the speeds sweep from rest to large and back
+    // below upright energy. (The swing-up's pumping at a torque too weak to catch spins
+    // both links whole turns at up to 30 rad/s, where the ±25 ms windows' parallel
+    // filtering no longer holds and the fit is biased past a physical model.)
     let (st, sim) = json_of(
         srv.post(
             "/api/v1/runs/simulate",
             &json!({"config": {
                 "params": {"gr": 6.0},
                 "plant": plant(),
-                "controller": {"kind": "swing_up", "u_max_nm": 0.45, "use_true_state": true},
-                "sensor": {"noise_std_rad": 4.4e-4, "seed": 3},
+                "controller": {"kind": "excitation", "signal": "swing", "amplitude_nm": 2.0,
+                               "level": 0.9, "f_hi_hz": 6.0, "use_true_state": true},
+                "sensor": {"noise_std_rad": [4.4e-4, 4.4e-4], "seed": 3},
                 "maneuver": {"duration_s": 20.0}}}),
         )
         .unwrap(),
     )
     .unwrap();
     assert_eq!(st, StatusCode::CREATED, "{sim}");
+    assert_eq!(sim["summary"]["steps"], 20_000, "{sim}");
     sim["run_id"].as_str().unwrap().to_string()
 }
 
@@ -151,13 +156,13 @@ fn unexcited_short_and_recording_runs_are_refused() {
     let _s = serial();
     let dir = TempDir::new("identify-bad").unwrap();
     let srv = Server::start(dir.path()).unwrap();
-    // Hanging at rest under zero torque: nothing moves.
+    // Hanging under a torque far below the joints' friction: nothing moves. (An open loop
+    // cannot hang: the envelope's θ2 limit about upright ends it at its first step.)
     let (st, sim) = json_of(
         srv.post(
             "/api/v1/runs/simulate",
-            &json!({"config": {"controller": {"kind": "open_loop", "u": 0.0},
-                               "maneuver": {"initial": [-1.5707963267948966, 0.0, -1.5707963267948966, 0.0],
-                                            "duration_s": 3.0}}}),
+            &json!({"config": {"controller": {"kind": "excitation", "amplitude_nm": 0.001},
+                               "maneuver": {"duration_s": 3.0}}}),
         )
         .unwrap(),
     )
@@ -180,6 +185,37 @@ fn unexcited_short_and_recording_runs_are_refused() {
         .map(|e| e["field"].as_str().unwrap())
         .collect();
     assert!(fields.contains(&"identify.M11"), "{p}");
+    // A run the envelope ended at once says so.
+    let (_, sim) = json_of(
+        srv.post(
+            "/api/v1/runs/simulate",
+            &json!({"config": {"controller": {"kind": "open_loop", "u": 0.0},
+                               "maneuver": {"initial": [-1.5707963267948966, 0.0, -1.5707963267948966, 0.0],
+                                            "duration_s": 3.0}}}),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let fell = sim["run_id"].as_str().unwrap();
+    let (st, p) = json_of(
+        srv.post(&format!("/api/v1/runs/{fell}/identify"), &json!({}))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{p}");
+    let why = p["errors"][0]["message"].as_str().unwrap();
+    assert!(why.contains("theta2 left the safety envelope"), "{p}");
+    // A bad excitation names its field.
+    let (st, p) = json_of(
+        srv.post(
+            "/api/v1/runs/simulate",
+            &json!({"config": {"controller": {"kind": "excitation", "f_lo_hz": 2.0, "f_hi_hz": 1.0}}}),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{p}");
+    assert_eq!(p["errors"][0]["field"], "config.controller.f_hi_hz", "{p}");
 
     // Too short: refused before a job starts, naming the run.
     let (_, sim) = json_of(
