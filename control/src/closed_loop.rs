@@ -1410,7 +1410,9 @@ mod actuator_sensor_tests {
         assert_eq!(a[0].r, [-FRAC_PI_2, 0.0, -FRAC_PI_2, 0.0]);
         // The tighter of the loop's limit and the amplitude, and it swings wide.
         assert!(sa.max_abs_u <= 0.8 && sa.max_abs_u > 0.7, "{sa:?}");
-        let swing = a.iter().fold(0.0f64, |m, s| m.max((s.x[0] + FRAC_PI_2).abs()));
+        let swing = a
+            .iter()
+            .fold(0.0f64, |m, s| m.max((s.x[0] + FRAC_PI_2).abs()));
         assert!(swing > 0.5 && swing < PI, "{swing}");
         let (b, _) = run(&cfg);
         assert_eq!(u_bits(&a), u_bits(&b));

@@ -130,8 +130,7 @@ impl Validate for ExciteSpec {
             Bound::Incl(0.1),
             Bound::Incl(50.0),
         );
-        if self.f_lo_hz.is_finite() && self.f_hi_hz.is_finite() && self.f_hi_hz <= self.f_lo_hz
-        {
+        if self.f_lo_hz.is_finite() && self.f_hi_hz.is_finite() && self.f_hi_hz <= self.f_lo_hz {
             e.push(join(prefix, "f_hi_hz"), "must be > f_lo_hz");
         }
         e.range(

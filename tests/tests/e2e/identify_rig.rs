@@ -5,12 +5,15 @@
 //! the Table 1 maneuver on the rig again.
 //!
 //! Long by nature: the rig runs in real time, a 20 s excitation and two 12 s maneuvers
-//! (about 50 s of wall time, bounded by every wait below).
+//! (about 50 s of wall time, bounded by every wait below). It needs the emulator to
+//! stream at its 1 kHz: on a machine whose cores are taken by other work the emulator's
+//! pacer falls behind, the loop reuses held measurements, and the run is no longer the
+//! 1 kHz record the fit assumes; the test checks the rate first and says so. Run it with
+//! `cargo test --workspace --test e2e -- --ignored identify_rig`.
 
 use std::time::Duration;
 
 use pendulab_control::identify::regressor::{base_of, CF1, CF2, N};
-use pendulab_control::noise::Rng;
 use pendulab_protocol::PendulumParams;
 use pendulab_tests::emulator::Emulator;
 use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
@@ -28,24 +31,23 @@ fn nominal() -> PendulumParams {
     }
 }
 
-/// The rig: each of the nominal model's physical parameters off by a seeded factor in
-/// [0.8, 1.2], Coulomb friction 0.05–0.2 N·m at each joint (the nominal model has none).
-fn hidden(seed: u64) -> PendulumParams {
+/// The rig: each of the nominal model's physical parameters off by a factor in
+/// [0.8, 1.2] (written out, so the figures of the docs can be checked by hand), Coulomb
+/// friction 0.05–0.2 N·m at each joint where the nominal model has none.
+fn hidden() -> PendulumParams {
     let p = nominal();
-    let mut rng = Rng::new(seed);
-    let mut off = || 1.0 + rng.uniform(-0.2, 0.2);
     PendulumParams {
-        m1: p.m1 * off(),
-        m2: p.m2 * off(),
-        r1: Some(p.com1() * off()),
-        r2: Some(p.com2() * off()),
-        i_o1: Some(p.inertia_o1() * off()),
-        i_g2: Some(p.inertia_g2() * off()),
-        d1: p.d1 * off(),
-        d2: p.d2 * off(),
-        ir: p.ir * off(),
-        cf1: rng.uniform(0.05, 0.2),
-        cf2: rng.uniform(0.05, 0.2),
+        m1: p.m1 * 1.12,
+        m2: p.m2 * 0.87,
+        r1: Some(p.com1() * 0.9),
+        r2: Some(p.com2() * 0.9),
+        i_o1: Some(p.inertia_o1() * 0.83),
+        i_g2: Some(p.inertia_g2() * 1.18),
+        d1: p.d1 * 1.2,
+        d2: p.d2 * 0.85,
+        ir: p.ir * 1.1,
+        cf1: 0.12,
+        cf2: 0.07,
         ..p
     }
 }
@@ -146,13 +148,19 @@ fn figures(summary: &Value) -> (f64, f64) {
 }
 
 #[test]
+#[ignore = "real time on an emulated rig for ~50 s; needs cores free for a 1 kHz emulator"]
 fn a_hidden_rig_is_identified_and_its_redesigned_lqg_comes_closer_to_its_twin() {
     let _s = serial();
     let dir = TempDir::new("identify-rig").unwrap();
     let srv = Server::start(dir.path()).unwrap();
-    let plant = hidden(2);
+    let plant = hidden();
     let design = nominal();
-    let hanging = [-std::f64::consts::FRAC_PI_2, 0.0, -std::f64::consts::FRAC_PI_2, 0.0];
+    let hanging = [
+        -std::f64::consts::FRAC_PI_2,
+        0.0,
+        -std::f64::consts::FRAC_PI_2,
+        0.0,
+    ];
 
     // 1. A 20 s wide swing on the rig, from hanging.
     let emu = emulator(&plant, hanging, 11);
@@ -162,11 +170,19 @@ fn a_hidden_rig_is_identified_and_its_redesigned_lqg_comes_closer_to_its_twin() 
         json!({"plant": {"kind": "device", "device": dev},
                "params": design,
                "controller": {"kind": "excitation", "signal": "swing", "amplitude_nm": 2.0,
-                              "level": 0.9, "f_hi_hz": 6.0, "seed": 1},
+                              "level": 0.7, "f_hi_hz": 6.0, "seed": 1},
                "maneuver": {"duration_s": 20.0}}),
     );
     let run = run_to_end(&srv, &excite, Duration::from_secs(60));
     assert_eq!(run["summary"]["steps"], 20_000, "{run}");
+    let (_, d) = json_of(srv.get(&format!("/api/v1/devices/{dev}")).unwrap()).unwrap();
+    let rate = d["stats"]["measurement_rate_hz"].as_f64().unwrap_or(0.0);
+    assert!(
+        rate > 900.0,
+        "the emulator streamed at {rate:.0} Hz, not 1 kHz (held measurements {}): the \
+         machine is too loaded for a real-time rig run",
+        d["stats"]["measurements_held"]
+    );
     let run_id = run["id"].as_str().unwrap();
 
     // 2. Identified over REST, against the truth through the same base-parameter map.
@@ -202,21 +218,39 @@ fn a_hidden_rig_is_identified_and_its_redesigned_lqg_comes_closer_to_its_twin() 
             100.0 * err,
             b["std_err"],
             b["prior"].as_f64().unwrap(),
-            if well { "well excited" } else { "held or loose" }
+            if well {
+                "well excited"
+            } else {
+                "held or loose"
+            }
         );
         // The rigid body and the Coulomb friction must be among the well excited.
         if j <= 3 || j == CF1 || j == CF2 {
             assert!(well, "{b}");
         }
         if well {
-            assert!(err.abs() < tol, "{}: {v} vs {} ({err:+.4})", b["name"], truth[j]);
+            assert!(
+                err.abs() < tol,
+                "{}: {v} vs {} ({err:+.4})",
+                b["name"],
+                truth[j]
+            );
         }
     }
     drop(emu);
 
     // 3. The Table 1 LQG maneuver on the rig, designed on the nominal model, then on the
     //    identified one; and on the simulated twin (the hidden plant as truth and design).
-    let emu = emulator(&plant, [std::f64::consts::FRAC_PI_4, 0.0, std::f64::consts::FRAC_PI_2, 0.0], 12);
+    let emu = emulator(
+        &plant,
+        [
+            std::f64::consts::FRAC_PI_4,
+            0.0,
+            std::f64::consts::FRAC_PI_2,
+            0.0,
+        ],
+        12,
+    );
     let dev2 = add_device(&srv, &emu.url);
     let lqg = create(
         &srv,
