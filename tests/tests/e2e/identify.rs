@@ -186,11 +186,12 @@ fn unexcited_short_and_recording_runs_are_refused() {
         .collect();
     assert!(fields.contains(&"identify.M11"), "{p}");
     // A run the envelope ended at once says so.
+    let hanging = -std::f64::consts::FRAC_PI_2;
     let (_, sim) = json_of(
         srv.post(
             "/api/v1/runs/simulate",
             &json!({"config": {"controller": {"kind": "open_loop", "u": 0.0},
-                               "maneuver": {"initial": [-1.5707963267948966, 0.0, -1.5707963267948966, 0.0],
+                               "maneuver": {"initial": [hanging, 0.0, hanging, 0.0],
                                             "duration_s": 3.0}}}),
         )
         .unwrap(),
