@@ -594,6 +594,7 @@ mod tests {
                 r: None,
                 u: Some(-1.0 / 3.0),
                 ns: Some(1_000 + k),
+                residual: None,
             })
             .collect();
         serde_json::to_string(&TelemetryMsg::Frames(FramesMsg {

@@ -35,7 +35,9 @@
 //!   linearize + ZOH/s, each beside a naive twin (the same mathematics on heap `DMatrix`
 //!   matrices) timed in the same run; the ratios are the stable figures. Beside them
 //!   [`identify`]: the fit of a 20 s, 1 kHz run (`identify_20s_ms`, goal < 1000 on one
-//!   core) and the RK4 simulation of the same run timed alongside.
+//!   core) and the RK4 simulation of the same run timed alongside; and [`residual`]: the
+//!   Table 1 LQG loop with and without the live residual beside it, alternated in rounds
+//!   (`residual_loop_ratio`, `residual_ns_per_step` against the 1 ms period).
 //! - `sessions N` ([`scenarios::sessions`]): first the **empty loop** (a thread of this
 //!   process pacing itself to 1 ms deadlines like a shard: sleep to 150 µs before, spin,
 //!   same miss rule, at the SCHED_FIFO priority the server's shards got, on the CPUs they
@@ -87,6 +89,7 @@
 //! - [`pace`]: the empty-loop baseline and percentiles.
 //! - [`host`]: the time the hypervisor steals from each CPU.
 //! - [`core`]: the numerical core and its naive twins.
+//! - [`residual`]: the loop with and without the live residual.
 //! - [`server`]: one real server process: start, REST, `/proc` figures, stop.
 //! - [`client`]: the child-process clients (WebSocket, zenoh, HTTP load).
 //! - [`scenarios`]: the scenarios that drive a server.
@@ -97,5 +100,6 @@ pub mod host;
 pub mod identify;
 pub mod pace;
 pub mod report;
+pub mod residual;
 pub mod scenarios;
 pub mod server;

@@ -7,7 +7,7 @@ use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use pendulab_bench::report::{load_average, Report, Runs};
 use pendulab_bench::scenarios::{self, Ctx};
-use pendulab_bench::{client, core, identify, server};
+use pendulab_bench::{client, core, identify, residual, server};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -224,6 +224,7 @@ fn main() -> anyhow::Result<()> {
         for _ in 0..ctx.runs {
             core::run_once(per, &mut runs);
             identify::run_once(&mut runs);
+            residual::run_once(per, &mut runs);
         }
         report.figures.extend(runs.figures("core"));
     };

@@ -32,6 +32,8 @@
 //! - [`envelope`]: the one safety envelope (θ1 range, θ2, speed limits) every plant kind
 //!   is checked by, and the wire text of each breach.
 //! - [`closed_loop`]: one control period, whole runs and their summary.
+//! - [`residual`]: the design model's one-step-ahead prediction error, and its RMS over a
+//!   window: how far the plant departs from the model, live.
 //! - [`analysis`]: the linear analysis at an equilibrium, as a wire document.
 //! - [`benchmark`]: RealAIGym's pendubot leaderboards: trajectory, metrics, RealAI scores,
 //!   robustness runs, the four boards, their CSV.
@@ -56,6 +58,7 @@ pub mod model;
 pub mod noise;
 pub mod place;
 pub mod plant;
+pub mod residual;
 pub mod schedule;
 pub mod sensing;
 pub mod study;

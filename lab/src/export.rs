@@ -110,6 +110,9 @@ pub struct Encoder {
     mcap: Option<(mcap::Writer<mcap::write::NoSeek<Shared>>, u16, Shared)>,
     base_ns: u64,
     run: RunInfo,
+    /// The torque at A by step, for a run that recorded one: a CSV export carries it as a
+    /// last column `u2`, so an imported run exports as it came in.
+    torque2: Option<Vec<f64>>,
 }
 
 impl Encoder {
@@ -121,13 +124,23 @@ impl Encoder {
             mcap: None,
             base_ns: (run.started_at_ms.max(0) as u64).saturating_mul(1_000_000),
             run: run.clone(),
+            torque2: None,
         }
+    }
+
+    /// The same encoder, with the run's torque at A by step (see [`Encoder::torque2`]).
+    pub fn with_torque2(mut self, torque2: Option<Vec<f64>>) -> Encoder {
+        self.torque2 = torque2;
+        self
     }
 
     /// The bytes before the first sample.
     pub fn begin(&mut self) -> Result<Vec<u8>, ExportError> {
         match self.format {
-            Format::Csv => Ok(format!("{}\n", columns::csv_header()).into_bytes()),
+            Format::Csv => {
+                let extra = if self.torque2.is_some() { ",u2" } else { "" };
+                Ok(format!("{}{extra}\n", columns::csv_header()).into_bytes())
+            }
             Format::Json => Ok(b"[".to_vec()),
             Format::Mcap => {
                 let out = Shared::default();
@@ -154,9 +167,18 @@ impl Encoder {
     pub fn page(&mut self, samples: &[Sample]) -> Result<Vec<u8>, ExportError> {
         match self.format {
             Format::Csv => {
-                let mut o = String::with_capacity(samples.len() * 200);
+                let mut o = String::with_capacity(samples.len() * 220);
                 for s in samples {
                     columns::csv_row(&mut o, s);
+                    if let Some(u2) = &self.torque2 {
+                        o.pop();
+                        let v = usize::try_from(s.k)
+                            .ok()
+                            .and_then(|k| u2.get(k))
+                            .copied()
+                            .unwrap_or(f64::NAN);
+                        o.push_str(&format!(",{v}\n"));
+                    }
                 }
                 Ok(o.into_bytes())
             }

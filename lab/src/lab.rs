@@ -470,11 +470,13 @@ impl Lab {
             ));
         }
         let cols = crate::identify::columns_of(&samples);
+        let key = run.id.clone();
+        let torque2 = self.read(move |r| r.torque2(&key)).await?;
         let jobs = self.identify.clone();
         let prior = run.config.params;
         let run_id = run.id.clone();
         tokio::task::spawn_blocking(move || {
-            let job = jobs.start(&run_id, prior, cols, None, options)?;
+            let job = jobs.start(&run_id, prior, cols, torque2, options)?;
             if wait {
                 jobs.wait(&job.id)
             } else {
@@ -483,6 +485,55 @@ impl Lab {
         })
         .await
         .map_err(|e| LabError::Internal(format!("identify task: {e}")))?
+    }
+
+    /// Imports a trajectory recorded elsewhere (pendulab's CSV export or RealAIGym's layout,
+    /// [`pendulab_protocol::trajectory`]) as a finished run, filed under `session` (which
+    /// `who` must be allowed to drive; its design model becomes the run's) or under none
+    /// (Table 1's). A malformed file is refused naming its line and column, and nothing is
+    /// stored; a stored run is wholly there (one transaction).
+    pub async fn import_run(
+        &self,
+        text: String,
+        session: Option<String>,
+        who: &crate::access::Principal,
+    ) -> Result<RunInfo, LabError> {
+        let config = match &session {
+            Some(id) => {
+                self.sessions
+                    .authorize(who, id, crate::access::Act::Drive)?;
+                self.sessions.config(id)?
+            }
+            None => RunConfig::default(),
+        };
+        let id = uuid::Uuid::new_v4().to_string();
+        let store = self.store.clone();
+        let run_id = id.clone();
+        let ack = tokio::task::spawn_blocking(move || {
+            let rec = pendulab_protocol::trajectory::parse_csv(&text)
+                .map_err(|e| LabError::invalid("csv", e.to_string()))?;
+            let run = crate::import::run_of(&rec, run_id, session, config, crate::store::now_ms());
+            let (ack, rx) = tokio::sync::oneshot::channel();
+            store
+                .send_blocking(StoreMsg::Import {
+                    run: Box::new(run),
+                    ack,
+                })
+                .map_err(|e| LabError::Unavailable(e.to_string()))?;
+            Ok::<_, LabError>(rx)
+        })
+        .await
+        .map_err(|e| LabError::Internal(format!("import task: {e}")))??;
+        match tokio::time::timeout(CONFIRM_WAIT, ack).await {
+            Ok(Ok(Ok(()))) => {}
+            Ok(Ok(Err(e))) => return Err(LabError::Internal(format!("storing the import: {e}"))),
+            Ok(Err(_)) | Err(_) => {
+                return Err(LabError::Internal(
+                    "the run store did not confirm the import".into(),
+                ))
+            }
+        }
+        self.run(&id).await
     }
 
     /// A recorded run and all its samples.
@@ -542,7 +593,11 @@ impl Lab {
                 Ok(r) => r,
                 Err(e) => return fail(e.to_string()),
             };
-            let mut enc = crate::export::Encoder::new(&info, format);
+            let torque2 = match reader.torque2(&info.id) {
+                Ok(t) => t,
+                Err(e) => return fail(e.to_string()),
+            };
+            let mut enc = crate::export::Encoder::new(&info, format).with_torque2(torque2);
             match enc.begin() {
                 Ok(b) => {
                     if !send(Ok(b)) {

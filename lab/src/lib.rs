@@ -20,6 +20,8 @@
 //! - [`pacer`]: one loop's deadlines: grid, miss rule, catch-up; unit-tested under a
 //!   manual clock.
 //! - [`stats`]: the loop's timing histograms and counters.
+//! - [`residual`]: the live residual: the design model's one-step-ahead prediction error
+//!   as a consumer of the loop's samples, and the cell `/metrics` reads it from.
 //! - [`run`]: a run's one state machine, its [`run::EndReason`], and the [`run::RunHandle`]
 //!   (and the loop-freeze test hook the server serves under `--test-hooks`).
 //! - [`batch`]: one recorder batch of samples as one compact blob (a store row).
@@ -27,6 +29,7 @@
 //! - [`tokens`]: API tokens (hashed in the store, verified in constant time, revocable)
 //!   and the first start's admin token file.
 //! - [`export`]: a run's samples as CSV or MCAP.
+//! - [`import`]: a trajectory recorded elsewhere as a run the store keeps.
 //! - [`studies`]: design studies as a service: a bounded queue, the `rayon` worker pool
 //!   (low priority, never the shards or the async runtime), points stored in SQLite,
 //!   cancellation, progress events, CSV/JSON results.
@@ -54,10 +57,12 @@ pub mod export;
 pub mod external;
 pub mod identify;
 pub mod ids;
+pub mod import;
 pub mod lab;
 pub mod lease;
 pub mod pacer;
 pub mod plant;
+pub mod residual;
 pub mod rt;
 pub mod run;
 pub mod session;

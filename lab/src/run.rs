@@ -25,6 +25,7 @@ use std::time::Duration;
 use pendulab_protocol::{Sample, SessionState};
 use tokio::sync::watch;
 
+use crate::residual::ResidualCell;
 use crate::stats::LoopStats;
 
 /// Why a run ended.
@@ -149,6 +150,8 @@ pub struct RunShared {
     latest: Mutex<Option<Sample>>,
     /// Timing statistics.
     pub stats: LoopStats,
+    /// The live residual the loop leaves for `/metrics`.
+    pub residual: ResidualCell,
     /// The status announcements; only the loop sends.
     status: watch::Sender<RunStatus>,
     /// test hooks: a freeze of the loop the server's `--test-hooks` asked for (ns; 0:
@@ -166,6 +169,7 @@ impl RunShared {
             reason: OnceLock::new(),
             latest: Mutex::new(None),
             stats: LoopStats::new(target_period.as_nanos() as u64),
+            residual: ResidualCell::default(),
             status: watch::Sender::new(RunStatus {
                 state: SessionState::Running,
                 reason: None,

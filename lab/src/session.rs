@@ -902,6 +902,26 @@ impl Sessions {
     }
 }
 
+impl Sessions {
+    /// The RMS over the last second of each component of the design model's one-step
+    /// prediction error ([`crate::residual`]), of every session whose current or last
+    /// run has one, by session id.
+    pub fn residuals(&self) -> Vec<(String, [f64; 4])> {
+        let mut v: Vec<(String, [f64; 4])> = match self.table.lock() {
+            Ok(t) => t
+                .values()
+                .filter_map(|s| {
+                    let rms = s.run.as_ref()?.shared.residual.rms()?;
+                    Some((s.id.clone(), rms))
+                })
+                .collect(),
+            Err(_) => Vec::new(),
+        };
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+}
+
 // telemetry: the hub of each session and the commands the stream accepts.
 impl Sessions {
     /// The telemetry hub of a session.

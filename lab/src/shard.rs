@@ -79,6 +79,8 @@ struct Sinks {
     store: StoreSender,
     /// telemetry: the run's tap into its session's hub (see [`Job::with_telemetry`]).
     tele: Option<crate::telemetry::Tap>,
+    /// The design model's one-step-ahead prediction error, streamed beside each sample.
+    residual: crate::residual::ResidualSink,
 }
 
 impl Sinks {
@@ -89,8 +91,9 @@ impl Sinks {
             s.push(&out.sample, out.saturated);
         }
         self.batch.push(out.sample);
+        let residual = self.residual.sample(&out.sample, &shared.residual);
         if let Some(t) = self.tele.as_mut() {
-            t.push(&out.sample, ns, &shared.stats); // telemetry
+            t.push(&out.sample, residual, ns, &shared.stats); // telemetry
         }
     }
 
@@ -189,6 +192,8 @@ impl Job {
     pub fn new(parts: JobParts, cfg: &RunConfig, now: Instant) -> Self {
         let period = wall_period(cfg, parts.real_time_factor);
         let max_behind = if parts.catch_up { MAX_BEHIND } else { 0 };
+        // A simulation records its true state; a rig, its estimate.
+        let truth = parts.plant.kind() == "simulated";
         Self {
             shared: parts.shared,
             commands: parts.commands,
@@ -203,6 +208,7 @@ impl Job {
                 backlog: VecDeque::new(),
                 store: parts.store,
                 tele: None,
+                residual: crate::residual::ResidualSink::new(cfg, truth),
             },
             pending: Vec::with_capacity(PENDING_MAX),
             poll_at: now,

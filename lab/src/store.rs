@@ -66,19 +66,49 @@ pub enum RunKind {
     Batch,
     /// Paced by the real-time loop.
     RealTime,
+    /// Recorded elsewhere and imported from a file.
+    Imported,
 }
 
 impl RunKind {
-    fn as_str(self) -> &'static str {
+    /// The kind's name in the store and on the wire (`RunInfo::kind`).
+    pub fn as_str(self) -> &'static str {
         match self {
             RunKind::Batch => "batch",
             RunKind::RealTime => "real_time",
+            RunKind::Imported => "imported",
         }
     }
 }
 
 /// A reply from the writer once a message is committed.
 pub type Ack = tokio::sync::oneshot::Sender<Result<(), String>>;
+
+/// A run recorded elsewhere, complete: the writer stores it in one transaction, so it is
+/// either wholly there or not at all.
+#[derive(Debug, Clone)]
+pub struct ImportedRun {
+    /// Run id.
+    pub id: String,
+    /// The session it is filed under, if any (its design model is the run's `config`).
+    pub session_id: Option<String>,
+    /// What it was recorded on (the file's layout, e.g. `imported:realaigym`).
+    pub plant: String,
+    /// When it was imported (ms): the run's start and end.
+    pub imported_ms: i64,
+    /// The design model it is identified against.
+    pub config: RunConfig,
+    /// Its summary.
+    pub summary: RunSummary,
+    /// Every row, in step order (k = 0, 1, …).
+    pub samples: Vec<Sample>,
+    /// The torque at A of every row (N·m), when the file recorded one: the [`Sample`] has
+    /// only the torque at O, and a rig's elbow motor is not always idle.
+    pub torque2: Option<Vec<f64>>,
+}
+
+/// Samples per stored batch of an imported run (about what a loop's recorder writes).
+const IMPORT_BATCH: usize = 1000;
 
 /// One message to the writer thread.
 pub enum StoreMsg {
@@ -154,6 +184,13 @@ pub enum StoreMsg {
         summary: Box<RunSummary>,
         /// Told once committed durably.
         ack: Option<Ack>,
+    },
+    /// A whole run recorded elsewhere (committed durably).
+    Import {
+        /// The run.
+        run: Box<ImportedRun>,
+        /// Told once committed.
+        ack: Ack,
     },
 }
 
@@ -355,6 +392,10 @@ CREATE TABLE IF NOT EXISTS studies (
     request TEXT NOT NULL,
     summary TEXT,
     error TEXT
+);
+CREATE TABLE IF NOT EXISTS run_torque2 (
+    run INTEGER PRIMARY KEY,
+    data BLOB NOT NULL
 );
 CREATE TABLE IF NOT EXISTS sample_batches (
     run INTEGER NOT NULL,
@@ -584,7 +625,9 @@ fn writer_loop(mut conn: Connection, rx: Receiver<StoreMsg>, owed: &Backlog) {
                 }
             }
         }
-        let durable = batch.iter().any(|m| matches!(m, StoreMsg::RunEnd { .. }));
+        let durable = batch
+            .iter()
+            .any(|m| matches!(m, StoreMsg::RunEnd { .. } | StoreMsg::Import { .. }));
         let result = commit(&mut conn, &mut seqs, &mut blob, &mut batch, durable);
         let reply = result.as_ref().map(|_| ()).map_err(|e| e.to_string());
         if let Err(e) = &result {
@@ -592,7 +635,7 @@ fn writer_loop(mut conn: Connection, rx: Receiver<StoreMsg>, owed: &Backlog) {
         }
         for m in batch {
             match m {
-                StoreMsg::RunEnd { ack: Some(ack), .. } => {
+                StoreMsg::RunEnd { ack: Some(ack), .. } | StoreMsg::Import { ack, .. } => {
                     // The requester may have gone away (timeout); nothing to tell then.
                     let _ = ack.send(reply.clone());
                 }
@@ -739,11 +782,58 @@ fn commit(
                     tracing::warn!(%id, "end of a run the writer never saw start");
                 }
             }
+            StoreMsg::Import { run, .. } => insert_import(&tx, blob, run)?,
         }
     }
     tx.commit()?;
     if durable {
         conn.pragma_update(None, "synchronous", "NORMAL")?;
+    }
+    Ok(())
+}
+
+/// One imported run: its row, its samples in batches, its torque at A.
+fn insert_import(
+    tx: &rusqlite::Transaction<'_>,
+    blob: &mut Vec<u8>,
+    run: &ImportedRun,
+) -> Result<(), StoreError> {
+    tx.prepare_cached(
+        "INSERT INTO runs (id, session_id, kind, plant, state, started_ms, ended_ms, samples,
+                           config, summary)
+         VALUES (?1, ?2, ?3, ?4, 'finished', ?5, ?5, ?6, ?7, ?8)",
+    )?
+    .execute(params![
+        run.id,
+        run.session_id,
+        RunKind::Imported.as_str(),
+        run.plant,
+        run.imported_ms,
+        run.samples.len() as i64,
+        serde_json::to_string(&run.config)?,
+        serde_json::to_string(&run.summary)?
+    ])?;
+    let seq = tx.last_insert_rowid();
+    for chunk in run.samples.chunks(IMPORT_BATCH) {
+        let (Some(first), Some(last)) = (chunk.first(), chunk.last()) else {
+            continue;
+        };
+        crate::batch::encode_into(chunk, blob);
+        tx.prepare_cached(
+            "INSERT INTO sample_batches (run, k0, k_end, n, data) VALUES (?1, ?2, ?3, ?4, ?5)",
+        )?
+        .execute(params![
+            seq,
+            first.k as i64,
+            last.k as i64,
+            chunk.len() as i64,
+            &blob[..]
+        ])?;
+    }
+    if let Some(u2) = &run.torque2 {
+        let bytes: Vec<u8> = u2.iter().flat_map(|v| v.to_le_bytes()).collect();
+        tx.prepare_cached("INSERT INTO run_torque2 (run, data) VALUES (?1, ?2)")?
+            .execute(params![seq, bytes])?;
     }
     Ok(())
 }
@@ -962,6 +1052,27 @@ impl Reader {
     /// Every sample of a run, in step order.
     pub fn samples(&self, id: &str) -> Result<Vec<Sample>, StoreError> {
         self.samples_from(id, 0, usize::MAX)
+    }
+
+    /// The torque at A of every sample of a run (N·m, in step order), for a run that
+    /// recorded one (an import whose file had it); `None` otherwise.
+    pub fn torque2(&self, id: &str) -> Result<Option<Vec<f64>>, StoreError> {
+        let blob: Option<Vec<u8>> = self
+            .conn
+            .prepare_cached(
+                "SELECT t.data FROM run_torque2 t JOIN runs r ON r.seq = t.run WHERE r.id = ?1",
+            )?
+            .query_row(params![id], |r| r.get(0))
+            .optional()?;
+        Ok(blob.map(|b| {
+            b.chunks_exact(8)
+                .map(|c| {
+                    let mut a = [0u8; 8];
+                    a.copy_from_slice(c);
+                    f64::from_le_bytes(a)
+                })
+                .collect()
+        }))
     }
 
     /// Devices stored by an earlier process, oldest first. A row that does not parse is

@@ -344,6 +344,8 @@ pub struct TapBatch {
     samples: [Sample; TAP_BATCH],
     /// When each sample was produced (Unix ns).
     ns: [u64; TAP_BATCH],
+    /// Each sample's residual ([`crate::residual`]); NaN where it has none.
+    residual: [[f64; 4]; TAP_BATCH],
 }
 
 const ZERO_SAMPLE: Sample = Sample {
@@ -361,12 +363,15 @@ impl TapBatch {
         len: 0,
         samples: [ZERO_SAMPLE; TAP_BATCH],
         ns: [0; TAP_BATCH],
+        residual: [[f64::NAN; 4]; TAP_BATCH],
     };
 
-    fn iter(&self) -> impl Iterator<Item = (&Sample, u64)> {
+    fn iter(&self) -> impl Iterator<Item = (&Sample, u64, Option<[f64; 4]>)> {
         self.samples[..self.len]
             .iter()
             .zip(self.ns[..self.len].iter().copied())
+            .zip(self.residual[..self.len].iter())
+            .map(|((s, ns), e)| (s, ns, e.iter().all(|v| v.is_finite()).then_some(*e)))
     }
 }
 
@@ -390,7 +395,13 @@ impl Tap {
     /// Adds one sample produced at `ns` (Unix ns of the loop's clock); hands the batch
     /// over when it is due.
     #[inline]
-    pub fn push(&mut self, sample: &Sample, ns: u64, stats: &LoopStats) {
+    pub fn push(
+        &mut self,
+        sample: &Sample,
+        residual: Option<[f64; 4]>,
+        ns: u64,
+        stats: &LoopStats,
+    ) {
         let every = self.every.load(Ordering::Relaxed);
         if every == 0 {
             // Nobody wants frames: no copy and no hand-over, so a session nobody watches
@@ -402,6 +413,7 @@ impl Tap {
         if i < TAP_BATCH {
             self.batch.samples[i] = *sample;
             self.batch.ns[i] = ns;
+            self.batch.residual[i] = residual.unwrap_or([f64::NAN; 4]);
             self.batch.len = i + 1;
         }
         if self.batch.len >= every.min(TAP_BATCH) {
@@ -938,7 +950,7 @@ impl Builder {
     ) {
         self.steps_per_msg = opts.steps_per_msg(wall_period);
         let f = opts.fields;
-        for (s, ns) in batch.iter() {
+        for (s, ns, residual) in batch.iter() {
             if s.k % u64::from(opts.decimation) == 0 {
                 if self.samples.is_empty() {
                     self.k0 = s.k;
@@ -954,6 +966,7 @@ impl Builder {
                     r: f.contains(Fields::R).then_some(s.r),
                     u: f.contains(Fields::U).then_some(s.u),
                     ns: f.contains(Fields::NS).then_some(ns),
+                    residual: residual.filter(|_| f.contains(Fields::RESIDUAL)),
                 });
             }
             let boundary = (s.k + 1) % self.steps_per_msg == 0;
@@ -1082,7 +1095,7 @@ mod tests {
         assert_eq!(hub.tuning.every.load(Ordering::Relaxed), 1);
         let stats = LoopStats::new(1_000_000);
         for k in 0..100 {
-            tap.push(&sample(k), unix_ns(Instant::now()), &stats);
+            tap.push(&sample(k), None, unix_ns(Instant::now()), &stats);
         }
         tap.flush(&stats);
         run.transition(SessionState::Running, SessionState::Stopped)
@@ -1155,7 +1168,7 @@ mod tests {
             last_k
         };
         for k in 0..n {
-            tap.push(&sample(k), unix_ns(Instant::now()), &stats);
+            tap.push(&sample(k), None, unix_ns(Instant::now()), &stats);
             if k % 32 == 0 {
                 // Let the hub task keep up with the tap queue, and the watcher read.
                 tokio::time::sleep(Duration::from_millis(1)).await;
@@ -1224,7 +1237,7 @@ mod tests {
         assert_eq!(hub.tuning.every.load(Ordering::Relaxed), 0, "frames off");
         let stats = LoopStats::new(1_000_000);
         for k in 0..100 {
-            tap.push(&sample(k), unix_ns(Instant::now()), &stats);
+            tap.push(&sample(k), None, unix_ns(Instant::now()), &stats);
         }
         // Nothing was handed over: the tap's queue is as empty as it started.
         assert_eq!(tap.tx.capacity(), TAP_QUEUE);
@@ -1236,7 +1249,7 @@ mod tests {
             "frames on, 1 kHz"
         );
         for k in 100..200 {
-            tap.push(&sample(k), unix_ns(Instant::now()), &stats);
+            tap.push(&sample(k), None, unix_ns(Instant::now()), &stats);
         }
         tap.flush(&stats);
         run.transition(SessionState::Running, SessionState::Stopped)
@@ -1352,7 +1365,7 @@ mod tests {
             let mut s = sample(k);
             s.x = [0.1 * k as f64, -1.0 / 3.0, 1e-300, f64::MAX];
             s.u = (k as f64).sin();
-            tap.push(&s, unix_ns(Instant::now()), &stats);
+            tap.push(&s, None, unix_ns(Instant::now()), &stats);
         }
         tap.flush(&stats);
         let mut ks = Vec::new();

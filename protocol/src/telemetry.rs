@@ -13,7 +13,7 @@ use crate::{SessionState, State};
 
 /// Which fields of a sample a subscriber wants.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub struct Fields(u8);
+pub struct Fields(u16);
 
 impl Fields {
     /// Step index k.
@@ -32,8 +32,11 @@ impl Fields {
     pub const U: Fields = Fields(1 << 6);
     /// When the server produced the sample (Unix ns); off unless asked for.
     pub const NS: Fields = Fields(1 << 7);
+    /// The design model's one-step-ahead prediction error (docs/telemetry.md); off unless
+    /// asked for.
+    pub const RESIDUAL: Fields = Fields(1 << 8);
     /// The names, in wire order.
-    pub const NAMES: [(&'static str, Fields); 8] = [
+    pub const NAMES: [(&'static str, Fields); 9] = [
         ("k", Fields::K),
         ("t", Fields::T),
         ("x", Fields::X),
@@ -42,6 +45,7 @@ impl Fields {
         ("r", Fields::R),
         ("u", Fields::U),
         ("ns", Fields::NS),
+        ("residual", Fields::RESIDUAL),
     ];
 
     /// Every sample field (k, t, x, x_hat, y, r, u), without the timestamp.
@@ -74,7 +78,7 @@ impl Fields {
             }
             let Some((_, bit)) = Fields::NAMES.iter().find(|(n, _)| *n == name) else {
                 return Err(format!(
-                    "unknown field '{name}' (known: k, t, x, x_hat, y, r, u, ns, all)"
+                    "unknown field '{name}' (known: k, t, x, x_hat, y, r, u, ns, residual, all)"
                 ));
             };
             f = f.with(*bit);
@@ -110,7 +114,7 @@ impl JsonSchema for Fields {
     fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
         schemars::json_schema!({
             "type": "string",
-            "description": "Comma-separated sample fields: k, t, x, x_hat, y, r, u, ns, or all",
+            "description": "Comma-separated sample fields: k, t, x, x_hat, y, r, u, ns, residual, or all (k through u)",
             "examples": ["k,t,x,x_hat,y,r,u"],
         })
     }
@@ -157,6 +161,10 @@ pub struct FrameSample {
     /// When the server's loop produced this sample (ns since the Unix epoch).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ns: Option<u64>,
+    /// The design model's one-step-ahead prediction error e_k = m_k − Φ(x_{k−1}, u_{k−1})
+    /// in [θ1, ω1, θ2, ω2] (rad, rad/s); absent at a run's first sample.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual: Option<State>,
 }
 
 /// `{"type":"frames"}`: a batch of consecutive (decimated) samples of one run.

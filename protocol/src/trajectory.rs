@@ -2,7 +2,8 @@
 //! read into pendulab's coordinates for identification and import.
 //!
 //! - pendulab's export ([`crate::columns`]): the measured angles `y1`, `y2` (absolute,
-//!   from the horizontal), the torque `u` at O; the joint at A is passive.
+//!   from the horizontal), the torque `u` at O, and `u2` at A when the run recorded one
+//!   (an imported run's export); without it the joint at A is passive.
 //! - RealAIGym's (`utils/csv_trajectory.py`): `time, pos1, pos2, vel1, vel2, tau_con1,
 //!   tau_con2` and, where present, `pos_meas1/2`, `vel_meas1/2`, `tau_meas1/2` (other
 //!   columns are ignored). Their angles are relative, from hanging:
@@ -117,7 +118,7 @@ pub fn parse_csv(text: &str) -> Result<Recorded, CsvError> {
         Layout::Pendulab => {
             let c = need(&["t", "y1", "y2", "u"])?;
             let w = find("omega1").zip(find("omega2"));
-            (c[0], c[1], c[2], c[3], None, w)
+            (c[0], c[1], c[2], c[3], find("u2"), w)
         }
         Layout::RealAiGym => {
             let c = need(&["time", "pos1", "pos2", "tau_con1", "tau_con2"])?;
@@ -265,6 +266,12 @@ mod tests {
         assert_eq!(r.layout, Layout::Pendulab);
         assert_eq!((r.theta1[0], r.theta2[0], r.u1[1]), (0.5, 0.6, 0.8));
         assert!(r.u2.is_none());
+        // An imported run's export carries the torque at A after the columns.
+        let text = format!(
+            "{},u2\n0,0,0.1,0.2,0.3,0.4,0,0,0,0,0.5,0.6,0,0,0,0,0.7,-0.1\n1,0.001,0.1,0.2,0.3,0.4,0,0,0,0,0.5,0.6,0,0,0,0,0.8,0.2\n",
+            crate::columns::csv_header()
+        );
+        assert_eq!(parse_csv(&text).unwrap().u2, Some(vec![-0.1, 0.2]));
     }
 
     #[test]

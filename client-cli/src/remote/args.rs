@@ -261,6 +261,20 @@ pub struct PlotArgs {
     pub output: PathBuf,
 }
 
+/// `pendulab runs import`.
+#[derive(Debug, Clone, Args)]
+pub struct ImportArgs {
+    /// The CSV file: pendulab's export, or RealAIGym's trajectory layout.
+    #[arg(value_name = "FILE.csv")]
+    pub file: PathBuf,
+    /// File the run under this session (its design model becomes the run's).
+    #[arg(long, value_name = "ID", value_parser = parse_id)]
+    pub session: Option<String>,
+    /// Output.
+    #[command(flatten)]
+    pub out: JsonFlag,
+}
+
 /// The runs subcommands.
 #[derive(Debug, Subcommand)]
 pub enum RunsCommand {
@@ -272,4 +286,7 @@ pub enum RunsCommand {
     Export(ExportArgs),
     /// Draw a run's three panels (θ1 and its reference, θ2, u) as a PNG.
     Plot(PlotArgs),
+    /// Bring in a trajectory recorded elsewhere (CSV) as a run, to identify, plot and
+    /// export like any other.
+    Import(ImportArgs),
 }

@@ -154,6 +154,9 @@ impl Remote {
             Body::MergePatch(v) => rb
                 .header(reqwest::header::CONTENT_TYPE, MERGE_PATCH)
                 .body(v.to_string()),
+            Body::Csv(text) => rb
+                .header(reqwest::header::CONTENT_TYPE, "text/csv")
+                .body(text.to_string()),
         };
         let resp = rb.send().map_err(|e| {
             CliError::Failed(anyhow!(
@@ -189,6 +192,12 @@ impl Remote {
     /// POST with a JSON body that may take minutes to answer (a batch run).
     pub fn post_long(&self, path: &str, body: &Value) -> Result<Reply, CliError> {
         let resp = self.send(Method::POST, path, Body::Json(body), LONG_REQUEST_TIMEOUT)?;
+        Reply::read(resp, path)
+    }
+
+    /// POST with a CSV file as the body (an import; it may take a while to store).
+    pub fn post_csv(&self, path: &str, text: &str) -> Result<Reply, CliError> {
+        let resp = self.send(Method::POST, path, Body::Csv(text), LONG_REQUEST_TIMEOUT)?;
         Reply::read(resp, path)
     }
 
@@ -292,6 +301,8 @@ enum Body<'a> {
     Json(&'a Value),
     /// `application/merge-patch+json`.
     MergePatch(&'a Value),
+    /// `text/csv`.
+    Csv(&'a str),
 }
 
 /// A successful answer's body.

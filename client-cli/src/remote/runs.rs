@@ -1,4 +1,4 @@
-//! `pendulab runs list|show|export|plot`, and the run outputs `pendulab run` writes too:
+//! `pendulab runs list|show|export|plot|import`, and the run outputs `pendulab run` writes too:
 //! the server's exports (CSV, JSON, MCAP) and the three-panel plot.
 //!
 //! Every file is written to a temporary file beside it and renamed into place only when
@@ -14,7 +14,7 @@ use pendulab_protocol::{RunConfig, RunSummary, Sample};
 use serde_json::Value;
 
 use super::args::{
-    ExportArgs, ExportFormat, RunId, RunsArgs, RunsCommand, RunsListArgs, ServerArgs,
+    ExportArgs, ExportFormat, ImportArgs, RunId, RunsArgs, RunsCommand, RunsListArgs, ServerArgs,
 };
 use super::client::{seg, Remote};
 use super::table::{age, now_ms, num, utc, Table};
@@ -39,7 +39,39 @@ pub fn run(a: &RunsArgs, server: &ServerArgs, out: &mut impl Write) -> Result<()
             report(outputs.write(&remote, &run.value)?);
             Ok(())
         }
+        RunsCommand::Import(i) => import(i, server, out),
     }
+}
+
+/// Reads and checks the file here (a malformed one is refused naming its line and column
+/// before anything is sent), then uploads it as it is.
+fn import(a: &ImportArgs, server: &ServerArgs, out: &mut impl Write) -> Result<(), CliError> {
+    let name = a.file.display();
+    let text =
+        std::fs::read_to_string(&a.file).map_err(|e| CliError::usage(format!("{name}: {e}")))?;
+    let rec = pendulab_protocol::trajectory::parse_csv(&text)
+        .map_err(|e| CliError::usage(format!("{name}: {e}")))?;
+    let remote = Remote::new(server)?;
+    let mut path = "/api/v1/runs/import".to_string();
+    if let Some(s) = &a.session {
+        path.push_str(&format!("?session={}", seg(s)));
+    }
+    let reply = remote.post_csv(&path, &text)?;
+    if a.out.json {
+        return reply.print(out);
+    }
+    let torque2 = if rec.u2.is_some() {
+        ", with the torque at A"
+    } else {
+        ""
+    };
+    eprintln!(
+        "pendulab: imported {name} ({} layout, {} rows{torque2})",
+        rec.layout.name(),
+        rec.t.len()
+    );
+    writeln!(out, "{}", reply.str("id")).context("stdout")?;
+    Ok(())
 }
 
 /// `/api/v1/runs/{id}`.

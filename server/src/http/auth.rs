@@ -284,7 +284,9 @@ pub fn need(method: &Method, route: &str) -> Need {
         _ if read => Need::Public,
         // A computation that changes nothing.
         "/api/v1/analysis" => Need::Read,
-        "/api/v1/sessions" | "/api/v1/runs/simulate" => Need::Role(Role::Operator),
+        "/api/v1/sessions" | "/api/v1/runs/simulate" | "/api/v1/runs/import" => {
+            Need::Role(Role::Operator)
+        }
         // Cancelling is the owner's or an admin's: the lab checks whose study it is.
         "/api/v1/studies" | "/api/v1/studies/{id}/cancel" => Need::Role(Role::Operator),
         // A fit reads a run and changes nothing recorded; it costs a core for a moment.
@@ -517,6 +519,7 @@ mod tests {
                 ("POST", "/api/v1/analysis") => Read,
                 ("POST", "/api/v1/sessions")
                 | ("POST", "/api/v1/runs/simulate")
+                | ("POST", "/api/v1/runs/import")
                 | ("POST", "/api/v1/studies")
                 | ("POST", "/api/v1/studies/{id}/cancel")
                 | ("POST", "/api/v1/runs/{id}/identify")

@@ -159,26 +159,67 @@ pub fn sample_of(s: &FrameSample) -> Sample {
     }
 }
 
+/// The members a payload carries the live residual in, in [θ1, ω1, θ2, ω2] order.
+pub const RESIDUAL_MEMBERS: [(&str, &str); 4] = [
+    ("residual_theta1", "rad"),
+    ("residual_omega1", "rad/s"),
+    ("residual_theta2", "rad"),
+    ("residual_omega2", "rad/s"),
+];
+
 /// The channels' JSON Schema, as the string `advertise` carries: the flat sample of
-/// [`pendulab_protocol::columns`], every column one plottable field.
+/// [`pendulab_protocol::columns`], every column one plottable field, and the live
+/// residual's members (absent at a run's first sample, so not required).
 pub fn schema() -> &'static str {
     static SCHEMA: OnceLock<String> = OnceLock::new();
     SCHEMA.get_or_init(|| {
-        columns::flat_json_schema(
+        let mut schema = columns::flat_json_schema(
             SCHEMA_NAME,
             "One sample of a pendulab session's control loop",
-        )
-        .to_string()
+        );
+        if let Some(props) = schema["properties"].as_object_mut() {
+            for (name, unit) in RESIDUAL_MEMBERS {
+                props.insert(
+                    name.into(),
+                    serde_json::json!({
+                        "type": ["number", "null"],
+                        "description": format!(
+                            "the design model's one-step-ahead prediction error of {} ({unit})",
+                            &name["residual_".len()..]
+                        ),
+                    }),
+                );
+            }
+        }
+        schema.to_string()
     })
 }
 
-/// A Message Data frame: opcode, subscription id, log time, the flat JSON payload.
-pub fn message_data(subscription: u32, log_time_ns: u64, sample: &Sample) -> Vec<u8> {
-    let mut b = Vec::with_capacity(MESSAGE_DATA_HEADER + 400);
+/// A Message Data frame: opcode, subscription id, log time, the flat JSON payload (with
+/// the residual's members when the sample has one).
+pub fn message_data(
+    subscription: u32,
+    log_time_ns: u64,
+    sample: &Sample,
+    residual: Option<[f64; 4]>,
+) -> Vec<u8> {
+    let mut b = Vec::with_capacity(MESSAGE_DATA_HEADER + 500);
     b.push(OP_MESSAGE_DATA);
     b.extend_from_slice(&subscription.to_le_bytes());
     b.extend_from_slice(&log_time_ns.to_le_bytes());
     columns::flat_json_into(&mut b, sample);
+    if let Some(e) = residual {
+        // The flat object ends in '}': its members go before it.
+        b.pop();
+        for ((name, _), v) in RESIDUAL_MEMBERS.iter().zip(e) {
+            b.extend_from_slice(b",\"");
+            b.extend_from_slice(name.as_bytes());
+            b.extend_from_slice(b"\":");
+            // A number into a Vec cannot fail; a non-finite one is written as null.
+            let _ = serde_json::to_writer(&mut b, &v);
+        }
+        b.push(b'}');
+    }
     b
 }
 
@@ -269,7 +310,7 @@ pub async fn serve(
     let opts = SubscribeOpts {
         batch_hz: q.batch_hz.unwrap_or(d.batch_hz),
         decimation: q.decimation.unwrap_or(d.decimation),
-        fields: Fields::all().with(Fields::NS),
+        fields: Fields::all().with(Fields::NS).with(Fields::RESIDUAL),
         queue: q.queue.unwrap_or(d.queue),
     };
     if let Err(e) = opts.check() {
@@ -545,7 +586,7 @@ impl Conn {
                             Some(ns) if ns > 0 => ns,
                             _ => unix_ns(Instant::now()),
                         };
-                        let data = message_data(client_id, ns, &sample_of(s));
+                        let data = message_data(client_id, ns, &sample_of(s), s.residual);
                         Message::Binary(data.into())
                     })
                     .collect();
@@ -922,8 +963,9 @@ mod tests {
             r: Some([11.0, 12.0, 13.0, 14.0]),
             u: Some(0.5),
             ns: Some(1),
+            residual: None,
         });
-        let b = message_data(1, 0, &payload);
+        let b = message_data(1, 0, &payload, Some([0.1, 0.2, 0.3, 0.4]));
         let v: Value = serde_json::from_slice(&b[MESSAGE_DATA_HEADER..]).unwrap();
         let v = v.as_object().unwrap();
         let mut a: Vec<&String> = v.keys().collect();
@@ -935,7 +977,12 @@ mod tests {
         assert_eq!(v["r_theta1"], 11.0);
         assert_eq!(v["y2"], 10.0);
         assert_eq!(v["k"], 3);
+        assert_eq!(v["residual_theta2"], 0.3);
         assert_eq!(schema["required"].as_array().unwrap().len(), 17);
+        // Without a residual the payload is the flat sample alone.
+        let b = message_data(1, 0, &payload, None);
+        let v: Value = serde_json::from_slice(&b[MESSAGE_DATA_HEADER..]).unwrap();
+        assert_eq!(v.as_object().unwrap().len(), 17);
     }
 
     #[test]
@@ -944,7 +991,7 @@ mod tests {
             k: Some(42),
             ..FrameSample::default()
         });
-        let b = message_data(7, 0x0102_0304_0506_0708, &p);
+        let b = message_data(7, 0x0102_0304_0506_0708, &p, None);
         assert_eq!(b[0], OP_MESSAGE_DATA);
         assert_eq!(u32::from_le_bytes(b[1..5].try_into().unwrap()), 7);
         assert_eq!(

@@ -179,6 +179,7 @@ pub fn render(lab: &Lab, http: &Metrics, node: &str) -> String {
         budget.dropped()
     );
     render_external(&mut o, lab, &node);
+    render_residual(&mut o, lab, &node);
     render_devices(&mut o, lab, &node);
     let _ = writeln!(
         o,
@@ -236,6 +237,28 @@ fn render_rt(o: &mut String, lab: &Lab, node: &str) {
 
 /// A counter series: name, help, and how to read it.
 type Counter = (&'static str, &'static str, fn(&ExternalStats) -> u64);
+
+/// The live residual: per session and state component, its RMS over the last second.
+fn render_residual(o: &mut String, lab: &Lab, node: &str) {
+    let all = lab.sessions.residuals();
+    if all.is_empty() {
+        return;
+    }
+    let name = "pendulab_residual_rms";
+    let _ = writeln!(
+        o,
+        "# HELP {name} RMS over the last 1000 periods of the design model's one-step-ahead prediction error, by state component (rad or rad/s).\n# TYPE {name} gauge"
+    );
+    for (id, rms) in &all {
+        for (component, v) in ["theta1", "omega1", "theta2", "omega2"].iter().zip(rms) {
+            let _ = writeln!(
+                o,
+                "{name}{{node=\"{node}\",session=\"{}\",component=\"{component}\"}} {v}",
+                escape(id)
+            );
+        }
+    }
+}
 
 /// external: per-session counters and round-trip quantiles of external controllers.
 fn render_external(o: &mut String, lab: &Lab, node: &str) {

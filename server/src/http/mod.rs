@@ -20,6 +20,7 @@
 //! - [`ws`]: the WebSocket stream of a session (`/api/v1/sessions/{id}/stream`).
 //! - [`foxglove`]: the Foxglove WebSocket protocol at `/foxglove`.
 //! - [`tokens`]: token management (`/api/v1/tokens`) and `/api/v1/whoami`.
+//! - [`imports`]: runs recorded elsewhere, uploaded as CSV (`/api/v1/runs/import`).
 //! - [`devices`]: the rigs' handlers (`/api/v1/devices`) and the session e-stop.
 //! - [`sites`]: every node of the zenoh network (`/api/v1/sites`) and a remote session's
 //!   read-only stream.
@@ -34,6 +35,7 @@ pub mod auth;
 pub mod devices;
 pub mod foxglove;
 pub mod identify;
+pub mod imports;
 pub mod listen;
 pub mod metrics;
 pub mod openapi;
@@ -114,6 +116,7 @@ fn routes() -> Api {
         .with(tokens::routes)
         .with(studies::routes)
         .with(identify::routes)
+        .with(imports::routes)
         .with(sites::routes)
 }
 

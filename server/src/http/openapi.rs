@@ -36,7 +36,7 @@ pub struct Operation {
     /// One-line summary.
     pub summary: &'static str,
     /// Request body component, if any (a `…Patch` component: a partial document merged
-    /// over a preset or the session's configuration).
+    /// over a preset or the session's configuration; `"csv"`: a `text/csv` file).
     pub body: Option<&'static str>,
     /// Success status and its component (`None`: no body; `"text"`: text/plain).
     pub ok: (u16, Option<&'static str>),
@@ -329,6 +329,23 @@ pub const OPERATIONS: &[Operation] = &[
         (201, Some("SimulateResponse")),
         &[400, 404, 413, 422, 503],
     ),
+    Operation {
+        query: &[(
+            "session",
+            "string",
+            "file the run under this session (one the caller may drive): its design model is the run's, the prior an identification starts from (default: none, Table 1's)",
+        )],
+        description: IMPORT_DESCRIPTION,
+        ..op(
+            "POST",
+            "/api/v1/runs/import",
+            "import_run",
+            "Import a trajectory recorded elsewhere (CSV) as a finished run",
+            Some("csv"),
+            (201, Some("RunInfo")),
+            &[400, 403, 404, 413, 422, 503],
+        )
+    },
     Operation {
         query: &[
             ("session", "string", "only runs of this session"),
@@ -641,7 +658,7 @@ fn error_text(status: u16) -> &'static str {
         404 => "no such session, run, preset, device or study",
         409 => "invalid in the current state (the body names it)",
         413 => "body over the size limit",
-        415 => "a missing or wrong Content-Type (bodies are application/json; PATCH takes application/merge-patch+json)",
+        415 => "a missing or wrong Content-Type (bodies are application/json; PATCH takes application/merge-patch+json; an import takes text/csv)",
         422 => "validation failed; `errors` names each field",
         426 => "not a WebSocket upgrade request",
         401 => "no token, or a bad, expired or revoked one (`WWW-Authenticate: Bearer`)",
@@ -680,6 +697,8 @@ pub fn operations() -> impl Iterator<Item = &'static Operation> {
 }
 
 const IDENTIFY_DESCRIPTION: &str = "Fits the run's design model (`params`) to its recording by least squares on the model's linear-in-parameters form (docs/identification.md): nine base parameters (M11, M22, m2r2, m1r1_m2l1, ir, d1, d2, cf1, cf2) from the measured angles (Savitzky–Golay) and the torque, each with its standard error, the regressor's condition number, the RMS torque residual, predicted-versus-measured series, and `params`, a parameter block ready for `PUT /api/v1/sessions/{id}/params`. A parameter the run does not excite is held at the prior and named with its reason; if one of the four rigid-body ones is, the fit fails. The body is IdentifyOptions (`{}` for the defaults). 202 with the job (poll GET /api/v1/identify/{job}); `?wait=true` answers 200 with the ended job, or 422 naming each parameter that could not be identified (`identify.M22`, …) and why. 409 while the run is still recording; 422 for options out of range or a run too short; 429 with two fits running.";
+
+const IMPORT_DESCRIPTION: &str = "The body is a CSV file (`Content-Type: text/csv`, at most 32 MiB): pendulab's own export (`t`, `y1`, `y2`, `u`, the speeds `omega1`, `omega2` and `u2` when present) or RealAIGym's trajectory layout (`time, pos1, pos2, vel1, vel2, tau_con1, tau_con2`, and `pos_meas*`, `vel_meas*`, `tau_meas*` where present, which win; angles relative from hanging, converted to pendulab's absolute ones). Rows keep their own times (irregular sampling is kept), and the torque at A is kept beside the samples: an identification of the run uses both joints' torque, and its CSV export carries it as `u2`. The run is `kind` `imported`, `state` `finished`, `plant` `imported:<layout>`; its samples' state, estimate and reference columns all hold the recorded angles and speeds. A malformed file is a 422 whose error (field `csv`) names the line and column and the rule; nothing is stored then, and a stored run is wholly there (one transaction). 201 with the run and its `Location`.";
 
 /// identification: the operations of `super::identify`.
 const IDENTIFY_OPERATIONS: &[Operation] = &[
@@ -970,10 +989,14 @@ pub fn document() -> Value {
         }
         if let Some(body) = o.body {
             let mut content = Map::new();
-            content.insert(
-                body_media_type(o.method).into(),
-                json!({"schema": reference(body)}),
-            );
+            if body == "csv" {
+                content.insert("text/csv".into(), json!({"schema": {"type": "string"}}));
+            } else {
+                content.insert(
+                    body_media_type(o.method).into(),
+                    json!({"schema": reference(body)}),
+                );
+            }
             operation["requestBody"] = json!({"required": !o.body_optional, "content": content});
         }
         let item = paths.entry(o.path.to_string()).or_insert_with(|| json!({}));

@@ -36,7 +36,7 @@ impl Feed {
         let opts = SubscribeOpts {
             batch_hz: ctx.batch_hz,
             decimation: 1,
-            fields: Fields::all(),
+            fields: Fields::all().with(Fields::RESIDUAL),
             queue: QUEUE,
         };
         let sub = ctx.sessions.hub(id).map(|hub| hub.subscribe(opts));

@@ -52,6 +52,7 @@ fn openapi_documents_every_served_route() {
         ("get", "/api/v1/sessions/{id}/analysis"),
         ("post", "/api/v1/analysis"),
         ("post", "/api/v1/runs/simulate"),
+        ("post", "/api/v1/runs/import"),
         ("get", "/api/v1/runs"),
         ("get", "/api/v1/runs/{id}"),
         ("get", "/api/v1/runs/{id}/samples"),
@@ -88,7 +89,7 @@ fn openapi_documents_every_served_route() {
             "{m} {p} missing from the OpenAPI document"
         );
     }
-    assert_eq!(count, 54);
+    assert_eq!(count, 55);
     for name in [
         "RunConfig",
         "PendulumParams",

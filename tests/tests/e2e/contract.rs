@@ -557,6 +557,24 @@ fn every_operation_answers_as_documented() {
     );
     assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
 
+    // Imports: a file recorded elsewhere becomes a run; a malformed one names its line.
+    let imp = "/api/v1/runs/import";
+    let (st, v) = c.raw(
+        &srv,
+        "POST",
+        imp,
+        imp,
+        "text/csv",
+        "time,pos1,pos2,vel1,vel2,tau_con1,tau_con2\n0,0,0,0,0,0.1,0\n0.004,0.01,0,0,0,0.1,0.02\n",
+    );
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    assert_eq!(v["kind"], "imported");
+    let (st, v) = c.raw(&srv, "POST", imp, imp, "text/csv", "time,pos1\n0,x\n");
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(field_of(&v), "csv");
+    let (st, _) = c.raw(&srv, "POST", imp, imp, "application/json", "{}");
+    assert_eq!(st, StatusCode::UNSUPPORTED_MEDIA_TYPE);
+
     // Rigs: an emulated device registered, listed, connected, deleted; and the REST e-stop
     // of a running session.
     let emu = pendulab_tests::emulator::Emulator::start(&[]).unwrap();

@@ -94,6 +94,76 @@ export function threePanels(container, { windowS = null, height = 170, label = '
   };
 }
 
+/**
+ * One plot of several series against time in `container`: the live residual, an
+ * identification's predicted-versus-measured torque.
+ * @param {object} o  {title, y: axis label, series: [[name, colour, dash|null]], height,
+ *                    windowS: live window in s (null: fit the data), label: for the caption}
+ */
+export function linePlot(container, { title, y, series, height = 170, windowS = null, label = title }) {
+  const width = Math.max(320, container.clientWidth || 600);
+  const figure = document.createElement('figure');
+  figure.className = 'line-plot';
+  const caption = document.createElement('figcaption');
+  caption.textContent = label;
+  figure.append(caption);
+  const box = document.createElement('div');
+  box.className = 'panel';
+  box.setAttribute('role', 'img');
+  box.setAttribute('aria-label', `${title} against time (s)`);
+  figure.append(box);
+  container.append(figure);
+  const plot = new uPlot({
+    title,
+    width,
+    height,
+    pxAlign: 0,
+    cursor: { drag: { x: !windowS, y: false } },
+    legend: { show: true },
+    scales: {
+      x: {
+        time: false,
+        range: windowS
+          ? (u, min, max) => (max - min >= windowS ? [max - windowS, max] : [min, min + windowS])
+          : (u, min, max) => [min, max > min ? max : min + 1],
+      },
+      y: { range: (u, min, max) => pad(min, max) },
+    },
+    axes: [
+      { label: 'Time (s)', labelSize: 16, size: 36, stroke: AXIS, grid: { stroke: GRID, width: 1 }, ticks: { stroke: GRID } },
+      { label: y, labelSize: 18, stroke: AXIS, grid: { stroke: GRID, width: 1 }, ticks: { stroke: GRID }, size: 64, space: 22 },
+    ],
+    series: [
+      { label: 't (s)', value: (u, v) => (v == null ? '—' : v.toFixed(3)) },
+      ...series.map(([name, stroke, dash]) => ({
+        label: name,
+        stroke,
+        width: 1.5,
+        dash: dash || undefined,
+        points: { show: false },
+        value: (u, v) => (v == null ? '—' : v.toPrecision(4)),
+      })),
+    ],
+  }, [[], ...series.map(() => [])], box);
+  const resize = new ResizeObserver(() => {
+    const w = Math.max(320, figure.clientWidth);
+    if (Math.abs(plot.width - w) > 2) plot.setSize({ width: w, height });
+  });
+  resize.observe(figure);
+  return {
+    el: figure,
+    /** t and one array per series, all of one length. */
+    setData(t, ...ys) {
+      plot.setData([t, ...ys]);
+    },
+    destroy() {
+      resize.disconnect();
+      plot.destroy();
+      figure.remove();
+    },
+  };
+}
+
 function pad(min, max) {
   if (!Number.isFinite(min) || !Number.isFinite(max)) return [-1, 1];
   const span = max - min;

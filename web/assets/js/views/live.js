@@ -1,5 +1,7 @@
-// The live view of a session: the three panels fed by the WebSocket stream, the drawing
-// of the links, the run's progress, and the loop's statistics. On opening, the recorded
+// The live view of a session: the three panels fed by the WebSocket stream, the design
+// model's one-step prediction error (the residual: how far the plant departs from the
+// model the controller was designed on), the drawing of the links, the run's progress,
+// and the loop's statistics. On opening, the recorded
 // samples of the session's current or last run fill the plots, so coming back to the view
 // shows that run rather than empty axes (the stream only carries what happens from then on).
 //
@@ -12,7 +14,7 @@ import * as api from '../api.js';
 import { h, fmt } from '../dom.js';
 import { Ring } from '../ring.js';
 import { Stream } from '../stream.js';
-import { threePanels } from '../plots.js';
+import { threePanels, linePlot } from '../plots.js';
 import { PendulumDrawing } from '../drawing.js';
 import { parseNumber } from '../forms.js';
 
@@ -36,6 +38,9 @@ const U = 4;
 /** The step index k, to merge recorded samples with streamed ones. */
 const K = 5;
 const COLUMNS = 6;
+/** The residual ring's columns: t and the speed components of e_k (the angles' are a
+ *  period's worth smaller, Δθ ≈ Δω·Tₛ/2). */
+const RES_COLUMNS = 3;
 
 /** The loop's counters (GET …/stats) as a student reads them: label, unit, what it counts. */
 const STATS = [
@@ -55,15 +60,20 @@ export class LivePanel {
     this.onEvent = onEvent;
     this.ring = new Ring(WINDOW_S * DISPLAY_HZ, COLUMNS);
     this.row = new Float64Array(COLUMNS);
+    this.resRing = new Ring(WINDOW_S * DISPLAY_HZ, RES_COLUMNS);
+    this.resRow = new Float64Array(RES_COLUMNS);
+    this.residuals = 0;
     this.dirty = false;
     this.lastDraw = 0;
     this.raf = 0;
     this.frames = 0;
     this.samples = 0;
     this.lastK = -1;
+    this.lastResK = -1;
     this.redraws = 0;
     this.el = h('section.live-col', { 'aria-label': 'Live run' });
     this.plotBox = h('div.plot-box');
+    this.residualBox = h('div.plot-box.residual-plot');
     this.drawing = new PendulumDrawing(250, info.config.params.l1, info.config.params.l2);
     this.readout = {};
     const cell = (key, label, unit) => {
@@ -82,10 +92,11 @@ export class LivePanel {
     this.el.append(
       h('div.progress-row', h('span.progress-label', 'Run time'), this.progress, this.progressText),
       this.plotBox,
+      this.residualBox,
       h('div.side',
         h('figure.drawing', this.drawing.canvas, h('figcaption', 'Links 1 (blue) and 2 (orange); dashed: reference θ₁')),
         h('div.numbers',
-          h('dl.readout', cell('t', 't', 's'), cell('theta1', 'θ₁', 'rad'), cell('r1', 'r₁', 'rad'), cell('theta2', 'θ₂', 'rad'), cell('u', 'u', 'N·m')),
+          h('dl.readout', cell('t', 't', 's'), cell('theta1', 'θ₁', 'rad'), cell('r1', 'r₁', 'rad'), cell('theta2', 'θ₂', 'rad'), cell('u', 'u', 'N·m'), cell('residual', 'residual ω₂', 'rad/s')),
           refControl,
           h('h3', 'Loop'),
           h('dl.stats', STATS.map(stat)),
@@ -137,10 +148,18 @@ export class LivePanel {
 
   start() {
     this.plots = threePanels(this.plotBox, { windowS: WINDOW_S, height: 165, label: 'Live' });
+    this.residualPlot = linePlot(this.residualBox, {
+      title: 'Residual: measured − design model\'s one-step prediction',
+      y: 'e (rad/s)',
+      series: [['ω₁', '#1f4fb4', null], ['ω₂', '#d62728', null]],
+      height: 150,
+      windowS: WINDOW_S,
+      label: 'Live residual of the design model (speeds; 0 when the plant is the design)',
+    });
     const ts = this.info.config.loop.ts;
     const decimation = Math.max(1, Math.round(1 / (ts * DISPLAY_HZ)));
     this.decimation = decimation;
-    this.stream = new Stream(this.info.id, { batchHz: BATCH_HZ, decimation, fields: 'k,t,x,r,u' }, {
+    this.stream = new Stream(this.info.id, { batchHz: BATCH_HZ, decimation, fields: 'k,t,x,r,u,residual' }, {
       frames: (m) => this.frames_(m),
       event: (m) => {
         if (m.event === 'run_started') {
@@ -228,11 +247,14 @@ export class LivePanel {
     const t = [0, WINDOW_S];
     const none = [null, null];
     this.plots.setData(t, none, none, none, none);
+    if (this.residualPlot) this.residualPlot.setData(t, none, none);
   }
 
   reset() {
     this.ring.clear();
+    this.resRing.clear();
     this.lastK = -1;
+    this.lastResK = -1;
     this.dirty = true;
   }
 
@@ -252,6 +274,15 @@ export class LivePanel {
       row[K] = s.k === undefined ? NaN : s.k;
       ring.push(row);
       this.samples++;
+      if (s.residual) {
+        if (s.k !== undefined && s.k <= this.lastResK) this.resRing.clear();
+        this.lastResK = s.k;
+        this.resRow[0] = s.t;
+        this.resRow[1] = s.residual[1];
+        this.resRow[2] = s.residual[3];
+        this.resRing.push(this.resRow);
+        this.residuals++;
+      }
     }
     this.dirty = true;
   }
@@ -274,6 +305,13 @@ export class LivePanel {
       this.readout.theta2.textContent = ring.last(TH2).toFixed(4);
       this.readout.u.textContent = ring.last(U).toFixed(4);
       this.showProgress(lt);
+      if (this.resRing.len > 0) {
+        const [rt, e1, e2] = this.resRing.ordered();
+        this.residualPlot.setData(rt, e1, e2);
+        this.readout.residual.textContent = this.resRing.last(2).toPrecision(3);
+        this.residualBox.dataset.residuals = String(this.residuals);
+        this.residualBox.dataset.lastOmega2 = String(this.resRing.last(2));
+      }
     } else {
       this.empty();
       this.showProgress(NaN);
@@ -301,7 +339,9 @@ export class LivePanel {
     clearInterval(this.statsTimer);
     if (this.stream) this.stream.close();
     if (this.plots) this.plots.destroy();
+    if (this.residualPlot) this.residualPlot.destroy();
     this.plots = null;
+    this.residualPlot = null;
   }
 }
 
