@@ -114,8 +114,8 @@ impl RmsWindow {
             self.at = 0;
             self.sums = [0.0; 4];
             for sq in self.squares.iter() {
-                for i in 0..4 {
-                    self.sums[i] += sq[i];
+                for (sum, v) in self.sums.iter_mut().zip(sq) {
+                    *sum += v;
                 }
             }
         }
