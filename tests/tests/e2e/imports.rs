@@ -33,7 +33,7 @@ fn excitation_csv(srv: &Server) -> String {
                 "params": {"gr": 6.0},
                 "plant": plant(),
                 "controller": {"kind": "swing_up", "u_max_nm": 0.45, "use_true_state": true},
-                "sensor": {"noise_std_rad": 4.4e-4, "seed": 3},
+                "sensor": {"noise_std_rad": [4.4e-4, 4.4e-4], "seed": 3},
                 "maneuver": {"duration_s": 20.0}}}),
         )
         .unwrap(),
