@@ -50,9 +50,12 @@ def zenoh_tls_client(router_port: int, cert: Path | None, key: Path | None, ca: 
         ("transport/link/tls/root_ca_certificate", str(ca)),
     ]
     if cert and key:
+        # zenoh's TLS client shows its certificate only with enable_mtls on its own side
+        # too; without it the handshake goes out bare and the router refuses it.
         settings += [
             ("transport/link/tls/connect_certificate", str(cert)),
             ("transport/link/tls/connect_private_key", str(key)),
+            ("transport/link/tls/enable_mtls", True),
         ]
     for k, v in settings:
         conf.insert_json5(k, json.dumps(v))
@@ -148,10 +151,15 @@ def main() -> int:
     lab = TlsLab()
     lab.check("the TLS lab comes up (router on tls with mTLS, nodes on HTTPS)", lab.up)
     if not lab.results[-1][1]:
-        for name in ("HTTPS with the lab's CA", "zenoh refusals"):
+        for name in (
+            "HTTPS with the lab's CA, refused without it",
+            "telemetry through the router over mutual TLS",
+            "the router refuses zenoh clients without a certificate the CA signed",
+        ):
             lab.results.append((name, False, "not run: the lab did not come up"))
         return lab.report()
     lab.check("HTTPS with the lab's CA, refused without it", lab.https)
+    lab.check("telemetry through the router over mutual TLS", lab.telemetry_over_tls)
     lab.check("the router refuses zenoh clients without a certificate the CA signed", lab.refusals)
     return lab.report()
 
