@@ -47,6 +47,8 @@ services:
       - --tls-cert=/etc/pendulab/tls/node/cert.pem
       - --tls-key=/etc/pendulab/tls/node/key.pem
       - --public-url=https://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_A_PORT:-8081}
+    environment:
+      PENDULAB_ALLOWED_ORIGINS: https://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_B_PORT:-8082}
     volumes:
       - ${PENDULAB_TLS_DIR:-./certs}/ca.pem:/etc/pendulab/tls/ca.pem:ro
       - ${PENDULAB_TLS_DIR:-./certs}/rig-a:/etc/pendulab/tls/node:ro
@@ -64,6 +66,8 @@ services:
       - --tls-cert=/etc/pendulab/tls/node/cert.pem
       - --tls-key=/etc/pendulab/tls/node/key.pem
       - --public-url=https://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_B_PORT:-8082}
+    environment:
+      PENDULAB_ALLOWED_ORIGINS: https://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_A_PORT:-8081}
     volumes:
       - ${PENDULAB_TLS_DIR:-./certs}/ca.pem:/etc/pendulab/tls/ca.pem:ro
       - ${PENDULAB_TLS_DIR:-./certs}/rig-b:/etc/pendulab/tls/node:ro

@@ -16,7 +16,8 @@
 # zenoh-rig-*.json5 / client files before the lab leaves one machine.
 # Ports are published on the host's loopback only; PENDULAB_PUBLISH_ADDR and the
 # PENDULAB_*_PORT variables below move them, PENDULAB_PUBLIC_HOST names the host in the
-# URL each node advertises to the other's dashboard (its Sites view).
+# URL each node advertises to the other's dashboard (its Sites view), and each node admits
+# commands from the other's dashboard (PENDULAB_ALLOWED_ORIGINS), checked with its own tokens.
 #
 # Networks: `lab` carries zenoh between the nodes and the router; each rig has its own
 # network to its node, as a rig's cable would, so a cut of the lab network leaves every
@@ -80,9 +81,11 @@ services:
       - --zenoh-listen=tcp/127.0.0.1:7447
     ports:
       - "${PENDULAB_PUBLISH_ADDR:-127.0.0.1}:${PENDULAB_RIG_A_PORT:-8081}:8080"
-    # Where other nodes' dashboards link to this one (GET /api/v1/sites).
+    # Where other nodes' dashboards link to this one (GET /api/v1/sites), and the other
+    # node's dashboard, which may send commands here with a token of this node.
     environment:
       PENDULAB_PUBLIC_URL: http://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_A_PORT:-8081}
+      PENDULAB_ALLOWED_ORIGINS: http://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_B_PORT:-8082}
     volumes:
       - rig-a-data:/var/lib/pendulab
       - ./zenoh-rig-a.json5:/etc/pendulab/zenoh.json5:ro
@@ -98,9 +101,11 @@ services:
       - --zenoh-listen=tcp/127.0.0.1:7447
     ports:
       - "${PENDULAB_PUBLISH_ADDR:-127.0.0.1}:${PENDULAB_RIG_B_PORT:-8082}:8080"
-    # Where other nodes' dashboards link to this one (GET /api/v1/sites).
+    # Where other nodes' dashboards link to this one (GET /api/v1/sites), and the other
+    # node's dashboard, which may send commands here with a token of this node.
     environment:
       PENDULAB_PUBLIC_URL: http://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_B_PORT:-8082}
+      PENDULAB_ALLOWED_ORIGINS: http://${PENDULAB_PUBLIC_HOST:-127.0.0.1}:${PENDULAB_RIG_A_PORT:-8081}
     volumes:
       - rig-b-data:/var/lib/pendulab
       - ./zenoh-rig-b.json5:/etc/pendulab/zenoh.json5:ro

@@ -467,8 +467,12 @@ class Lab:
 
     def dashboard_over_sites(self) -> str:
         """rig-a's dashboard, in Debian's Chromium on the host (its published port), shows
-        rig-b's running session live from zenoh, and links to rig-b's own dashboard."""
-        from playwright.sync_api import sync_playwright  # the checks' venv has it (run.sh)
+        rig-b's session from zenoh, sends its start and stop to rig-b itself with rig-b's
+        token (rig-b admits rig-a's page by PENDULAB_ALLOWED_ORIGINS), plots it live, and
+        links to rig-b's own dashboard."""
+        # The checks' venv has playwright (run.sh).
+        from playwright.sync_api import Error as PageError
+        from playwright.sync_api import expect, sync_playwright
 
         a, b = self.a(), self.b()
         doc = b.ok("POST", "/api/v1/sessions", {"preset": "table1", "maneuver": {"duration_s": 60.0}})
@@ -481,47 +485,73 @@ class Lab:
                 )
                 return s if seen else None
 
+            t = time.monotonic()
             sites = wait_for("rig-b's session in rig-a's GET /api/v1/sites", 10, listed)
+            listed_s = time.monotonic() - t
             urls = {x["node"]: x.get("url") for x in sites["sites"]}
             require(urls.get("rig-b") == b.base, f"rig-b advertises {urls.get('rig-b')}, not {b.base}")
-            b.ok("POST", f"/api/v1/sessions/{sid}/start", {})
             exe = os.environ.get("CHROMIUM", "/usr/bin/chromium")
             require(Path(exe).exists(), f"{exe} is missing: apt-get install -y chromium")
-            with sync_playwright() as pw:
-                browser = pw.chromium.launch(executable_path=exe, args=["--headless", "--no-sandbox"])
-                try:
-                    page = browser.new_page()
-                    errors: list[str] = []
-                    page.on("pageerror", lambda e: errors.append(str(e)))
-                    page.goto(f"{a.base}/#/sites")
-                    page.wait_for_selector('body[data-ready="true"]', timeout=20_000)
-                    page.fill("#token", a.token)
-                    page.click('#login button[type="submit"]')
-                    row = f'article.site[data-node="rig-b"] tr[data-session="{sid}"]'
-                    page.wait_for_selector(row, timeout=20_000)
-                    page.click(f"{row} a")
-                    page.wait_for_selector(".remote-session", timeout=20_000)
-                    href = page.get_attribute(".remote-session a.open-remote", "href")
-                    require(href == f"{b.base}/#/s/{sid}", f"the link to rig-b is {href}")
-                    received = (
-                        "() => Number(document.querySelector('.remote-session .plot-box').dataset.received || 0)"
-                    )
-                    t = time.monotonic()
-                    page.wait_for_function(f"({received})() > 1000", timeout=20_000)
-                    first_s = time.monotonic() - t
-                    n0 = page.evaluate(received)
-                    time.sleep(2.0)
-                    n1 = page.evaluate(received)
-                    require(n1 > n0 + 500, f"the remote plot stalled: {n0} then {n1} samples 2 s later")
-                    require(not errors, f"the page threw: {errors}")
-                finally:
-                    browser.close()
+            try:
+                with sync_playwright() as pw:
+                    browser = pw.chromium.launch(executable_path=exe, args=["--headless", "--no-sandbox"])
+                    try:
+                        page = browser.new_page()
+                        page.set_default_timeout(20_000)
+                        errors: list[str] = []
+                        page.on("pageerror", lambda e: errors.append(str(e)))
+                        page.on(
+                            "console",
+                            lambda m: errors.append(m.text)
+                            if m.type == "error" and "Failed to load resource" not in m.text
+                            else None,
+                        )
+                        page.goto(f"{a.base}/#/sites")
+                        page.wait_for_selector('body[data-ready="true"]')
+                        page.fill("#token", a.token)
+                        page.click('#login button[type="submit"]')
+                        row = f'article.site[data-node="rig-b"] tr[data-session="{sid}"]'
+                        page.wait_for_selector(row)
+                        page.click(f"{row} a")
+                        page.wait_for_selector(".remote-session")
+                        href = page.get_attribute(".remote-session a.open-remote", "href")
+                        require(href == f"{b.base}/#/s/{sid}", f"the link to rig-b is {href}")
+                        # The command goes to rig-b, which asks for a token of its own.
+                        page.click('[data-remote-action="start"]')
+                        page.fill("#remote-token", b.token)
+                        page.click('form.remote-login button[type="submit"]')
+                        expect(page.locator(".remote-verdict")).to_have_attribute("data-outcome", "accepted")
+                        state = b.ok("GET", f"/api/v1/sessions/{sid}")["state"]
+                        require(state == "running", f"rig-b's session is {state} after the page's start")
+
+                        # Polled from Python: the page's CSP forbids the eval that an expression
+                        # given to wait_for_function needs at each poll.
+                        def received() -> int:
+                            v = page.get_attribute(".remote-session .plot-box", "data-received")
+                            return int(v or 0)
+
+                        t = time.monotonic()
+                        n0 = wait_for("1000 remote samples in rig-a's plot", 20, lambda: (n := received()) > 1000 and n)
+                        first_s = time.monotonic() - t
+                        time.sleep(2.0)
+                        n1 = received()
+                        require(n1 > n0 + 500, f"the remote plot stalled: {n0} then {n1} samples 2 s later")
+                        page.click('[data-remote-action="stop"]')
+                        expect(page.locator("[data-remote-state]")).to_have_text("stopped")
+                        state = b.ok("GET", f"/api/v1/sessions/{sid}")["state"]
+                        require(state == "stopped", f"rig-b's session is {state} after the page's stop")
+                        require(not errors, f"the page logged errors: {errors}")
+                    finally:
+                        browser.close()
+            except (PageError, AssertionError) as e:
+                # A wait or an expectation in the page that did not hold: one failed check.
+                raise CheckFailed(f"rig-a's page: {str(e).splitlines()[0]}") from e
         finally:
             b.call("DELETE", f"/api/v1/sessions/{sid}", timeout=15)
         return (
-            f"rig-a's Sites view in Chromium: rig-b's session {sid[:8]} live "
-            f"(1000 samples {first_s:.1f} s after opening, {n1 - n0} more in 2 s), "
-            f"linked to {b.base}"
+            f"rig-b's session in rig-a's sites {listed_s:.2f} s after it was made; rig-a's Sites view "
+            f"in Chromium started and stopped it on rig-b with rig-b's token, and plotted it live "
+            f"(1000 samples {first_s:.1f} s after the start, {n1 - n0} more in 2 s); linked to {b.base}"
         )
 
     # -- 2: a device session to the end on each node -----------------------------------
@@ -794,6 +824,7 @@ def main() -> int:
     if not lab.results[-1][1]:
         for name in (
             "both nodes visible through the router",
+            "a node's dashboard shows the other's session live and drives it (Chromium)",
             "a device session to the end on each node",
             "the router restarted is rejoined",
             "a node cut off the network",
@@ -804,6 +835,7 @@ def main() -> int:
             lab.results.append((name, False, "not run: the lab did not come up"))
         return lab.report()
     lab.check("both nodes visible through the router", lab.visible)
+    lab.check("a node's dashboard shows the other's session live and drives it (Chromium)", lab.dashboard_over_sites)
     lab.check("a device session to the end on each node", lab.sessions_to_the_end)
     lab.check("the router restarted is rejoined", lab.router_restart)
     lab.check("a node cut off the network", lab.network_cut)

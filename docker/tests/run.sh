@@ -6,7 +6,8 @@
 #   docker/tests/run.sh                    # debug binaries (what `cargo test` built)
 #   PROFILE=release docker/tests/run.sh
 #
-# PROFILE (debug): whose binaries go into the images. BASE_IMAGE (pendulab-base:bookworm,
+# PROFILE (debug): whose binaries go into the images; PENDULAB_TAG (the profile, latest for
+# release) the images' tag, so runs on one engine keep apart. BASE_IMAGE (pendulab-base:bookworm,
 # made here with debootstrap when missing): the images' base. PENDULAB_NO_CARGO=1: take
 # the binaries in target/PROFILE as they are. The zenoh client runs in a venv under
 # target/ (eclipse-zenoh from PyPI, the version of the lab's router), with playwright
@@ -37,7 +38,7 @@ fi
 
 profile=${PROFILE:-debug}
 base=${BASE_IMAGE:-pendulab-base:bookworm}
-case $profile in release) tag=latest ;; *) tag=$profile ;; esac
+case $profile in release) tag=${PENDULAB_TAG:-latest} ;; *) tag=${PENDULAB_TAG:-$profile} ;; esac
 docker/build-images.sh --profile "$profile" --base "$base" --tag "$tag" ${PENDULAB_NO_CARGO:+--no-cargo} ||
   fail "the images did not build (docker/build-images.sh, above)"
 

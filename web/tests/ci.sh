@@ -60,4 +60,4 @@ echo "== browser tests (server: $PENDULAB_SERVER_BIN)"
 cd "$here"
 # No bytecode next to the sources: the tree stays as checked out.
 export PYTHONDONTWRITEBYTECODE=1
-exec "$venv/bin/python" -m pytest -v --durations=0 test_units.py test_dashboard.py
+exec "$venv/bin/python" -m pytest -v --durations=0 test_units.py test_dashboard.py test_sites.py

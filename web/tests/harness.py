@@ -22,7 +22,7 @@ import time
 import urllib.error
 import urllib.parse
 import urllib.request
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -319,6 +319,24 @@ def open_dashboard(page: Page, server: Server, token: str | None = ADMIN, hash: 
         page.fill("#token", token)
         page.click('#login button[type="submit"]')
         page.wait_for_function("() => document.body.dataset.role && document.body.dataset.role !== 'none'")
+
+
+def wait_until(what: str, probe: Callable[[], Any], timeout_s: float = PAGE_TIMEOUT_MS / 1000) -> Any:
+    """Calls `probe` from Python until it returns something truthy, and returns that.
+
+    For waits on the page's state under the server's CSP (no 'unsafe-eval'): playwright's
+    `wait_for_function` with an expression that is not a function (`"x() > 1000"`)
+    evaluates it again at every poll, from the page's own animation frame, where the CSP
+    refuses the eval (EvalError) unless it held the first time; a function (`"() => …"`)
+    is compiled once, inside playwright's own call, and may poll."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        got = probe()
+        if got:
+            return got
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what} (last: {got!r})")
+        time.sleep(0.05)
 
 
 def screenshot(page: Page, name: str, **opts: Any) -> Path:

@@ -167,6 +167,7 @@ pub fn router_with(state: AppState, max_body_bytes: usize, test_hooks: bool) -> 
         routes()
     };
     let resolve_ids = axum::middleware::from_fn_with_state(state.clone(), prefix::resolve);
+    let page = web::router(state.sites.clone());
     let api = routes
         .into_router()
         .fallback(|| async { ApiError::not_found("route", "(no such route)") })
@@ -182,7 +183,7 @@ pub fn router_with(state: AppState, max_body_bytes: usize, test_hooks: bool) -> 
         ))
         .with_state(state)
         // After the layers: the page loads before any token is given.
-        .merge(web::router())
+        .merge(page)
         .method_not_allowed_fallback(not_allowed);
     // Around the routed app, so routing sees the rewritten path (a layer on the router
     // itself runs after routing).

@@ -8,12 +8,20 @@
 //! by a stale cache. These routes are pages, not API operations: they are not in the
 //! OpenAPI document, and they sit outside the API's layers (the page must load before a
 //! token is entered; it holds no secret).
+//!
+//! The page itself (`/`) may also connect to the other sites of the zenoh network: its
+//! `connect-src` lists the origin of every URL the nodes advertise on `pendulab/*/info`,
+//! asked when the page is served, so the Sites view can send a command to the node that
+//! owns a session, with that node's token (the owning node's `--allowed-origins` decides
+//! whether it answers).
 
-use axum::extract::Path;
+use axum::extract::{Path, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::Router;
+
+use crate::zenoh_link::sites::SitesView;
 
 /// One embedded file.
 pub struct Asset {
@@ -27,12 +35,39 @@ pub struct Asset {
 
 include!(concat!(env!("OUT_DIR"), "/web_assets.rs"));
 
-/// The policy of every page and asset: nothing from another origin, nothing inline.
-/// `connect-src 'self'` also admits this origin's `ws:` stream (CSP level 3).
+/// The policy of every asset, and of the page off zenoh: nothing from another origin,
+/// nothing inline. `connect-src 'self'` also admits this origin's `ws:` stream (CSP level 3).
 pub const CONTENT_SECURITY_POLICY: &str = "default-src 'none'; script-src 'self'; \
      style-src 'self'; img-src 'self'; font-src 'self'; connect-src 'self'; \
      manifest-src 'self'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'; \
      object-src 'none'";
+
+/// [`CONTENT_SECURITY_POLICY`] with `origins` added to `connect-src` (each one that
+/// [`origin_of`] made, so no value can end the directive or add another).
+pub fn policy_connecting_to(origins: &[String]) -> String {
+    let mut connect = String::from("connect-src 'self'");
+    for o in origins {
+        connect.push(' ');
+        connect.push_str(o);
+    }
+    CONTENT_SECURITY_POLICY.replacen("connect-src 'self'", &connect, 1)
+}
+
+/// The origin (`scheme://host[:port]`, lower case) of an http(s) URL whose authority is a
+/// plain host name or address and port; `None` for anything else (user info, a scheme other
+/// than http or https, a character a CSP source cannot hold).
+pub fn origin_of(url: &str) -> Option<String> {
+    let (scheme, rest) = url.split_once("://")?;
+    if scheme != "http" && scheme != "https" {
+        return None;
+    }
+    let authority = rest.split('/').next().unwrap_or_default();
+    let plain = authority
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | ':' | '[' | ']'));
+    (!authority.is_empty() && plain)
+        .then(|| format!("{scheme}://{}", authority.to_ascii_lowercase()))
+}
 
 /// The media type of a file by its extension (a vendored `LICENSE` has none: text); `None`
 /// for one the table does not know (a unit test keeps every embedded file known).
@@ -60,29 +95,48 @@ pub fn find(path: &str) -> Option<&'static Asset> {
     ASSETS.iter().find(|a| a.path == path)
 }
 
-/// The dashboard's routes: `GET /` and `GET /assets/{*path}` (HEAD too).
-pub fn router() -> Router {
+/// The dashboard's routes: `GET /` and `GET /assets/{*path}` (HEAD too); `sites` (the
+/// node's zenoh view, `None` off zenoh) gives the page's other origins.
+pub fn router(sites: Option<SitesView>) -> Router {
     Router::new()
         .route("/", get(index))
         .route("/assets/{*path}", get(asset))
+        .with_state(sites)
 }
 
-async fn index(headers: HeaderMap) -> Response {
-    serve("index.html", &headers)
+async fn index(State(sites): State<Option<SitesView>>, headers: HeaderMap) -> Response {
+    let policy = match sites {
+        Some(view) => policy_connecting_to(&site_origins(&view).await),
+        None => CONTENT_SECURITY_POLICY.to_string(),
+    };
+    serve("index.html", &headers, &policy)
+}
+
+/// The origins of the URLs the nodes advertise, sorted; none when zenoh does not answer
+/// (the page still works on its own node).
+async fn site_origins(view: &SitesView) -> Vec<String> {
+    let urls = view.urls().await.unwrap_or_else(|e| {
+        tracing::debug!(error = %e, "the page's CSP names no other site");
+        Vec::new()
+    });
+    let mut origins: Vec<String> = urls.iter().filter_map(|u| origin_of(u)).collect();
+    origins.sort();
+    origins.dedup();
+    origins
 }
 
 async fn asset(Path(path): Path<String>, headers: HeaderMap) -> Response {
-    serve(&format!("assets/{path}"), &headers)
+    serve(&format!("assets/{path}"), &headers, CONTENT_SECURITY_POLICY)
 }
 
 /// Answers one file: 200 with its bytes, 304 when the client holds this version, 404 when
 /// there is no such file (the lookup is an exact match in the embedded table, so `..` or a
 /// path outside `web/` can only miss).
-fn serve(path: &str, headers: &HeaderMap) -> Response {
+fn serve(path: &str, headers: &HeaderMap, policy: &str) -> Response {
     let (Some(a), Some(ct)) = (find(path), content_type(path)) else {
         return (
             StatusCode::NOT_FOUND,
-            security_headers(),
+            security_headers(policy),
             [(header::CONTENT_TYPE, "text/plain; charset=utf-8")],
             "no such page or asset\n",
         )
@@ -99,10 +153,10 @@ fn serve(path: &str, headers: &HeaderMap) -> Response {
         (header::CACHE_CONTROL, HeaderValue::from_static("no-cache")),
     ];
     if fresh {
-        return (StatusCode::NOT_MODIFIED, security_headers(), cache).into_response();
+        return (StatusCode::NOT_MODIFIED, security_headers(policy), cache).into_response();
     }
     (
-        security_headers(),
+        security_headers(policy),
         cache,
         [(header::CONTENT_TYPE, HeaderValue::from_static(ct))],
         a.bytes,
@@ -110,12 +164,12 @@ fn serve(path: &str, headers: &HeaderMap) -> Response {
         .into_response()
 }
 
-fn security_headers() -> [(header::HeaderName, HeaderValue); 4] {
+fn security_headers(policy: &str) -> [(header::HeaderName, HeaderValue); 4] {
+    // Every policy is the constant plus origins that `origin_of` made: visible ASCII.
+    let policy = HeaderValue::from_str(policy)
+        .unwrap_or_else(|_| HeaderValue::from_static(CONTENT_SECURITY_POLICY));
     [
-        (
-            header::CONTENT_SECURITY_POLICY,
-            HeaderValue::from_static(CONTENT_SECURITY_POLICY),
-        ),
+        (header::CONTENT_SECURITY_POLICY, policy),
         (
             header::X_CONTENT_TYPE_OPTIONS,
             HeaderValue::from_static("nosniff"),
@@ -183,12 +237,41 @@ mod tests {
         assert!(!index.contains("<script>") && !index.contains("style="));
     }
 
+    #[test]
+    fn site_origins_are_plain_http_origins_and_extend_connect_src_only() {
+        for (url, origin) in [
+            ("http://127.0.0.1:8081", Some("http://127.0.0.1:8081")),
+            (
+                "https://Rig-B.lab.example/pendulab",
+                Some("https://rig-b.lab.example"),
+            ),
+            ("http://[::1]:8080", Some("http://[::1]:8080")),
+            ("ftp://rig-b", None),
+            ("http://user@rig-b", None),
+            ("http://rig-b; script-src *", None),
+            ("http://", None),
+            ("rig-b:8080", None),
+        ] {
+            assert_eq!(origin_of(url).as_deref(), origin, "{url}");
+        }
+        assert_eq!(policy_connecting_to(&[]), CONTENT_SECURITY_POLICY);
+        let p = policy_connecting_to(&["http://a:1".into(), "https://b".into()]);
+        assert!(
+            p.contains("connect-src 'self' http://a:1 https://b;"),
+            "{p}"
+        );
+        assert_eq!(
+            p.replace(" http://a:1 https://b", ""),
+            CONTENT_SECURITY_POLICY
+        );
+    }
+
     async fn get(path: &str, etag: Option<&str>) -> Response {
         let mut req = Request::get(path);
         if let Some(e) = etag {
             req = req.header(header::IF_NONE_MATCH, e);
         }
-        router()
+        router(None)
             .oneshot(req.body(Body::empty()).unwrap())
             .await
             .unwrap()

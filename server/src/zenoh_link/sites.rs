@@ -157,6 +157,27 @@ impl SitesView {
         }
     }
 
+    /// The URL every node that answers in time advertises (`pendulab/*/info`, one query
+    /// for all), this node's too; a reply that is not understood is left out.
+    pub async fn urls(&self) -> Result<Vec<String>, ZenohError> {
+        let replies = self
+            .session
+            .get(keys::info("*"))
+            .timeout(QUERY_TIMEOUT)
+            .await
+            .map_err(zerr("asking for the nodes' info"))?;
+        let mut urls = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            let Ok(sample) = reply.result() else { continue };
+            if let Ok(info) = serde_json::from_slice::<NodeInfo>(&sample.payload().to_bytes()) {
+                urls.push(info.url);
+            }
+        }
+        urls.sort();
+        urls.dedup();
+        Ok(urls)
+    }
+
     /// The first answer to `key`, parsed.
     async fn ask<T: serde::de::DeserializeOwned>(&self, key: String) -> Result<T, String> {
         let replies = self

@@ -221,3 +221,187 @@ fn a_node_lists_both_sites_and_streams_the_other_nodes_session() {
     .unwrap();
     assert!(a.terminate().unwrap());
 }
+
+/// `connect-src` of a `Content-Security-Policy`, its sources after `'self'`.
+fn connect_sources(csp: &str) -> Vec<String> {
+    csp.split(';')
+        .map(str::trim)
+        .find_map(|d| d.strip_prefix("connect-src "))
+        .map(|d| d.split_whitespace().map(str::to_string).collect())
+        .unwrap_or_default()
+}
+
+#[test]
+fn a_sites_page_commands_the_owning_node_with_that_nodes_token() {
+    let _s = serial();
+    let (da, db) = (
+        TempDir::new("sites-cmd-a").unwrap(),
+        TempDir::new("sites-cmd-b").unwrap(),
+    );
+    let (pa, pb) = (
+        endpoint(free_port().unwrap()),
+        endpoint(free_port().unwrap()),
+    );
+    let a = Server::start_with(da.path(), &["--node", "cmd-a", "--zenoh-listen", &pa]).unwrap();
+    // b admits pages from a's origin, and only those besides its own.
+    let b = Server::start_with(
+        db.path(),
+        &[
+            "--node",
+            "cmd-b",
+            "--zenoh-listen",
+            &pb,
+            "--zenoh-connect",
+            &pa,
+            "--allowed-origins",
+            &a.base,
+        ],
+    )
+    .unwrap();
+    let page_origin = a.base.as_str();
+    let evil = "http://evil.example";
+
+    // a's page may connect to b: its CSP lists b's advertised origin once b is known.
+    let csp = wait_for(WAIT, || {
+        let r = a.as_token(None).get("/").unwrap();
+        assert_eq!(r.status(), StatusCode::OK);
+        let csp = r.headers()["content-security-policy"]
+            .to_str()
+            .unwrap()
+            .to_string();
+        Ok(connect_sources(&csp).contains(&b.base).then_some(csp))
+    })
+    .unwrap();
+    assert_eq!(
+        connect_sources(&csp)[0],
+        "'self'",
+        "its own origin first: {csp}"
+    );
+    assert!(
+        csp.contains("script-src 'self';") && !csp.contains("unsafe"),
+        "only connect-src grows: {csp}"
+    );
+    // Assets keep the fixed policy: only the document's connect-src counts.
+    let asset = a.as_token(None).get("/assets/js/api.js").unwrap();
+    assert_eq!(
+        connect_sources(asset.headers()["content-security-policy"].to_str().unwrap()),
+        ["'self'"]
+    );
+
+    let (st, v) = json_of(
+        b.post("/api/v1/sessions", &json!({"maneuver": {"duration_s": 30}}))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    let id = v["id"].as_str().unwrap().to_string();
+    let start = format!("/api/v1/sessions/{id}/start");
+    let stop = format!("/api/v1/sessions/{id}/stop");
+    let from_page = b.as_token(None);
+
+    // The preflight: allowed for a's origin, with the Authorization header and no
+    // credentials (cookies) admitted; another origin gets no CORS headers at all.
+    let preflight = |origin: &str| {
+        from_page
+            .send_with(
+                "OPTIONS",
+                &start,
+                &[
+                    ("origin", origin),
+                    ("access-control-request-method", "POST"),
+                    (
+                        "access-control-request-headers",
+                        "authorization,content-type",
+                    ),
+                ],
+                "",
+            )
+            .unwrap()
+    };
+    let r = preflight(page_origin);
+    assert!(r.status().is_success(), "{}", r.status());
+    let h = r.headers();
+    assert_eq!(h["access-control-allow-origin"], page_origin);
+    let allowed = h["access-control-allow-headers"]
+        .to_str()
+        .unwrap()
+        .to_ascii_lowercase();
+    assert!(allowed.contains("authorization"), "{allowed}");
+    assert!(h["access-control-allow-methods"]
+        .to_str()
+        .unwrap()
+        .contains("POST"));
+    assert!(h.get("access-control-allow-credentials").is_none());
+    let r = preflight(evil);
+    assert!(
+        r.headers().get("access-control-allow-origin").is_none(),
+        "{:?}",
+        r.headers()
+    );
+
+    let command = |path: &str, origin: &str, token: &str| {
+        let auth = format!("Bearer {token}");
+        from_page
+            .send_with(
+                "POST",
+                path,
+                &[
+                    ("origin", origin),
+                    ("authorization", &auth),
+                    ("content-type", "application/json"),
+                ],
+                "{}",
+            )
+            .unwrap()
+    };
+    let b_admin = b.token().unwrap().to_string();
+
+    // A token b does not know: 401, readable by the page (CORS headers on the refusal).
+    let r = command(&start, page_origin, "plb_not-a-token-of-b");
+    assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
+    assert_eq!(r.headers()["access-control-allow-origin"], page_origin);
+    let ct = r.headers()["content-type"].to_str().unwrap().to_string();
+    assert!(ct.starts_with("application/problem+json"), "{ct}");
+    // a's own admin token means nothing to b.
+    let r = command(&start, page_origin, a.token().unwrap());
+    assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
+    // b's observer may not drive it: 403, and nothing changed.
+    let (st, tok) = json_of(
+        b.post(
+            "/api/v1/tokens",
+            &json!({"name": "watcher", "role": "observer"}),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st, StatusCode::CREATED, "{tok}");
+    let r = command(&start, page_origin, tok["token"].as_str().unwrap());
+    assert_eq!(r.status(), StatusCode::FORBIDDEN);
+    // b's own token from a page b does not admit: 403.
+    let r = command(&start, evil, &b_admin);
+    assert_eq!(r.status(), StatusCode::FORBIDDEN);
+    let (_, s) = json_of(b.get(&format!("/api/v1/sessions/{id}")).unwrap()).unwrap();
+    assert_eq!(s["state"], "idle", "a refused command changed nothing: {s}");
+
+    // b's token from a's page: accepted by b, and a's view of the network shows it.
+    let (st, v) = json_of(command(&start, page_origin, &b_admin)).unwrap();
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "running", "{v}");
+    wait_for(WAIT, || {
+        let l = sites(&a);
+        let running = site(&l, "cmd-b").is_some_and(|s| {
+            s["sessions"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|x| x["id"] == id.as_str() && x["state"] == "running")
+        });
+        Ok(running.then_some(()))
+    })
+    .unwrap();
+    let r = command(&stop, page_origin, &b_admin);
+    assert_eq!(r.status(), StatusCode::OK);
+    assert_eq!(r.headers()["access-control-allow-origin"], page_origin);
+    assert!(b.terminate().unwrap());
+    assert!(a.terminate().unwrap());
+}

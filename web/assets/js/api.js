@@ -111,6 +111,49 @@ export const del = (path) => json('DELETE', path);
 /** RFC 7396 merge patch. */
 export const patch = (path, body) => json('PATCH', path, body, 'application/merge-patch+json');
 
+/** The token this tab holds for another site `node` (sessionStorage, like this node's). */
+export function siteToken(node) {
+  return sessionStorage.getItem(`${TOKEN_KEY}@${node}`) || '';
+}
+
+export function setSiteToken(node, t) {
+  if (t) sessionStorage.setItem(`${TOKEN_KEY}@${node}`, t);
+  else sessionStorage.removeItem(`${TOKEN_KEY}@${node}`);
+}
+
+/**
+ * A JSON request to another node's API at `base` (its advertised URL) with that node's
+ * `token`: a CORS request (the page's CSP and the node's `--allowed-origins` both have to
+ * admit it) carrying the token in its Authorization header only, never a cookie. Its
+ * answers are that node's: they tell none of this node's listeners. Throws ApiError, with
+ * status 0 when the node could not be reached or refused this page's origin.
+ */
+export async function remote(base, method, path, token, body) {
+  const init = {
+    method,
+    mode: 'cors',
+    credentials: 'omit',
+    cache: 'no-store',
+    headers: { Accept: 'application/json, application/problem+json', Authorization: `Bearer ${token}` },
+  };
+  if (body !== undefined) {
+    init.headers['Content-Type'] = 'application/json';
+    init.body = JSON.stringify(body);
+  }
+  let resp;
+  try {
+    resp = await fetch(`${base}${path}`, init);
+  } catch (e) {
+    throw new ApiError(0, null, `${base} cannot be reached from this page, or does not admit its origin ${location.origin} (${e.message})`);
+  }
+  let doc = null;
+  if ((resp.headers.get('Content-Type') || '').includes('json')) {
+    try { doc = await resp.json(); } catch { /* a body that is not JSON: status only */ }
+  }
+  if (!resp.ok) throw new ApiError(resp.status, doc, `${method} ${path}: HTTP ${resp.status}`);
+  return doc;
+}
+
 /**
  * Who the caller is: `{name, role, auth}`. A server without the auth routes (404) admits
  * everyone, so it reads as an admin without auth.

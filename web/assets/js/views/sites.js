@@ -1,8 +1,10 @@
 // Every site of the zenoh network (GET /api/v1/sites): each node with its rigs and
 // sessions, this node marked, and a link to every other node's own dashboard. A remote
-// session opens read-only here (#/sites/NODE/ID): its live plot from zenoh through this
-// node (/api/v1/sites/{node}/sessions/{id}/stream); driving it is done on its own node,
-// with a token of that node, through the "open on NODE" link.
+// session opens here (#/sites/NODE/ID): its live plot from zenoh through this node
+// (/api/v1/sites/{node}/sessions/{id}/stream), and its commands (start, stop, e-stop) sent
+// straight to the owning node's API at its advertised URL with a token of that node,
+// asked for at the first command and kept for the tab. The owning node checks the token
+// and the page's origin (its --allowed-origins); its refusal is shown as it said it.
 //
 // Bounded as the live view is: the node puts every sample, the page keeps every
 // decimation-th in a ring of WINDOW_S × DISPLAY_HZ rows and redraws at most REDRAW_HZ.
@@ -23,7 +25,7 @@ export async function renderSites(main, ctx, node, id) {
   if (node && id) return renderRemote(main, ctx, node, id);
   const box = h('section.card', h('h1', 'Sites'));
   const list = h('div.sites');
-  const note = h('p.help', 'Every node on this lab\'s zenoh network, asked every two seconds. A remote session opens here read-only; to drive it, open it on its own node and log in there.');
+  const note = h('p.help', 'Every node on this lab\'s zenoh network, asked every two seconds. A remote session opens here with its live plot; its commands go to its own node, with a token of that node.');
   box.append(note, list);
   mount(main, box);
 
@@ -69,6 +71,81 @@ function siteCard(s) {
     h('h3', 'Rigs'), rigs);
 }
 
+/** The commands of a remote session, sent to the node that owns it (`site.url`) with a
+ *  token of that node; `state` shows the state that node answers with. */
+function remoteControls(site, id, state) {
+  const node = site.node;
+  const verdict = h('p.remote-verdict', { role: 'status', 'aria-live': 'polite' });
+  const input = h('input#remote-token', { type: 'password', name: 'remote-token', placeholder: 'plb_…', spellcheck: 'false', autocomplete: 'off' });
+  const form = h('form.remote-login', { hidden: true, autocomplete: 'off' },
+    h('label', { for: 'remote-token' }, `A token of ${node}`), input,
+    h('button.primary', { type: 'submit' }, 'Send'));
+  const buttons = [];
+  let pending = null; // the command waiting for a token
+  const say = (text, bad) => {
+    verdict.textContent = text;
+    verdict.classList.toggle('bad', bad);
+    verdict.dataset.outcome = bad ? 'refused' : 'accepted';
+  };
+
+  async function send(op, label) {
+    const token = api.siteToken(node);
+    if (!token) {
+      pending = { op, label };
+      form.hidden = false;
+      input.focus();
+      verdict.textContent = `${label} goes to ${node}, which needs a token of its own.`;
+      verdict.classList.remove('bad');
+      delete verdict.dataset.outcome;
+      return;
+    }
+    for (const b of buttons) b.disabled = true;
+    try {
+      const doc = await api.remote(site.url, 'POST', `/api/v1/sessions/${api.seg(id)}/${op}`, token, {});
+      say(`${node} accepted ${label.toLowerCase()}${doc && doc.state ? `: the session is ${doc.state}` : ''}.`, false);
+      if (doc && doc.state) {
+        state.textContent = doc.state;
+        state.className = `state state-${doc.state}`;
+      }
+    } catch (e) {
+      if (e.status === 401) {
+        // A token the owning node does not know (or no longer): asked again, not kept.
+        api.setSiteToken(node, null);
+        pending = { op, label };
+        form.hidden = false;
+        say(`${node} refused the token (401): ${e.message}`, true);
+      } else if (e.status === 403) {
+        // Known there, but not allowed this: another token of that node may be.
+        pending = { op, label };
+        form.hidden = false;
+        say(`${node} refused ${label.toLowerCase()} (403): ${e.message}`, true);
+      } else if (e.status) {
+        say(`${node} answered ${e.status}: ${e.message}`, true);
+      } else {
+        say(e.message, true);
+      }
+    } finally {
+      for (const b of buttons) b.disabled = false;
+    }
+  }
+
+  form.addEventListener('submit', (ev) => {
+    ev.preventDefault();
+    const t = input.value.trim();
+    if (!t) return;
+    api.setSiteToken(node, t);
+    input.value = '';
+    form.hidden = true;
+    const next = pending;
+    pending = null;
+    if (next) send(next.op, next.label);
+  });
+  for (const [op, label, cls] of [['start', 'Start', 'primary'], ['stop', 'Stop', null], ['estop', 'E-stop', 'danger']]) {
+    buttons.push(h(`button${cls ? '.' + cls : ''}`, { type: 'button', dataset: { remoteAction: op }, onclick: () => send(op, label) }, label));
+  }
+  return h('div.remote-commands', h('div.controls', { role: 'group', 'aria-label': `Commands to ${node}` }, buttons), form, verdict);
+}
+
 /** The remote stream: the live view's socket, at the sites route. */
 class RemoteStream extends Stream {
   constructor(node, id, on) {
@@ -99,10 +176,10 @@ async function renderRemote(main, ctx, node, id) {
   mount(main, h('section.card.remote-session', { dataset: { node, session: id } },
     back,
     h('h1', 'Session ', h('code', { title: id }, shortId(id)), ` on ${node} `, state),
-    h('p.remote-note', 'Read-only: this node relays the telemetry from zenoh. ',
-      url ? h('a.open-remote', { href: url, rel: 'noopener' }, `open on ${node}`) : `${node} did not say where its dashboard is`,
-      url ? ' to drive it (with a token of that node).' : '.'),
+    h('p.remote-note', 'This node relays the telemetry from zenoh; commands go to ', node, ' itself. ',
+      url ? h('a.open-remote', { href: url, rel: 'noopener' }, `open on ${node}`) : `${node} did not say where its dashboard is.`),
     h('p', `owner ${info.owner} · ${info.plant}`),
+    site.url ? remoteControls(site, id, state) : null,
     plotBox, streamState));
 
   const plots = threePanels(plotBox, { windowS: WINDOW_S, height: 165, label: `Live on ${node}` });
