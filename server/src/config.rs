@@ -1,20 +1,21 @@
-//! The server's options: defaults, an optional TOML file, `PENDULAB_*` variables and flags.
+//! The server's options: each written once in [`Config`], which yields its flag, its
+//! `PENDULAB_*` variable, its TOML key, its default and its help ([`crate::options`]).
 //!
-//! Precedence, lowest first: built-in defaults, the TOML file (`--config FILE`), then each
-//! flag or its environment variable (clap merges those two: a flag beats its variable).
+//! Precedence, lowest first: the default, the TOML file (`--config FILE`), the variable,
+//! the flag ([`from_command_line`]).
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// The shards' SCHED_FIFO priority unless told otherwise: mid-range, as ros2_control's
 /// default; above every normal thread, below the kernel's own RT threads' usual 99.
 pub const DEFAULT_RT_PRIORITY: u8 = 50;
 
 /// Where the shard threads run (`--rt-cpus`, `rt_cpus` in the file).
-#[derive(Debug, Clone, Default, PartialEq, Eq, Deserialize)]
-#[serde(try_from = "RtCpusInFile")]
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "RtCpusInFile", into = "RtCpusInFile")]
 pub enum RtCpus {
     /// Pinned to [`pendulab_lab::rt::auto_shard_cpus`] (the first CPU of two) when the
     /// process may use two or more CPUs and SCHED_FIFO is granted; otherwise not pinned.
@@ -54,11 +55,21 @@ impl std::str::FromStr for RtCpus {
 }
 
 /// `rt_cpus` as a TOML file may spell it: `"auto"`, `"none"` or `[0]`.
-#[derive(Deserialize)]
+#[derive(Serialize, Deserialize)]
 #[serde(untagged)]
 enum RtCpusInFile {
     Word(String),
     Cpus(Vec<usize>),
+}
+
+impl From<RtCpus> for RtCpusInFile {
+    fn from(c: RtCpus) -> RtCpusInFile {
+        match c {
+            RtCpus::Auto => RtCpusInFile::Word("auto".into()),
+            RtCpus::Unpinned => RtCpusInFile::Word("none".into()),
+            RtCpus::List(cpus) => RtCpusInFile::Cpus(cpus),
+        }
+    }
 }
 
 impl TryFrom<RtCpusInFile> for RtCpus {
@@ -76,134 +87,141 @@ impl TryFrom<RtCpusInFile> for RtCpus {
 }
 
 /// Everything [`crate::run`] needs to know.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+///
+/// Each option is written once, here: its doc is the `--help` text, its name the TOML key
+/// and (in kebab case) the flag, whose variable is `PENDULAB_` and the flag in capitals;
+/// its `default_value_t` is the default of all three (see [`crate::options`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
-    /// Address to listen on; port 0 picks a free one (the bound address is logged).
+    /// Address to listen on; port 0 picks a free port (the bound address is printed).
+    #[arg(long, value_name = "ADDR:PORT", default_value = "127.0.0.1:8080")]
     pub listen: SocketAddr,
-    /// Directory of the run store (`pendulab.sqlite` inside), created on first start.
+    /// Data directory: the run store (`pendulab.sqlite` inside), created on first start.
+    #[arg(long, value_name = "DIR", default_value = "./pendulab-data")]
     pub data_dir: PathBuf,
-    /// This node's name (zenoh key expressions, logs); default: the host name.
+    /// Node name (zenoh key expressions, logs) [default: the host name].
+    #[arg(long, value_name = "NAME", default_value_t = default_node(), hide_default_value = true)]
     pub node: String,
-    /// Request bodies larger than this get 413.
+    /// Largest request body in bytes; larger ones get 413.
+    #[arg(long, value_name = "BYTES", default_value_t = 256 * 1024)]
     pub max_body_bytes: usize,
     /// Sessions that may exist at once; creating more gets 429.
+    #[arg(long, value_name = "N", default_value_t = 256)]
     pub max_sessions: usize,
-    /// Control periods a single run may have (batch or real time); more is a 422.
+    /// Control periods one run may have (batch or real time); more is a 422.
+    #[arg(long, value_name = "N", default_value_t = 5_000_000)]
     pub max_run_steps: u64,
-    /// Real-time shard threads that drive the sessions; 0 picks one per two cores (at least
-    /// one), so a core is left to HTTP, telemetry and the recorder.
+    /// Real-time shard threads that drive the sessions; 0 = one per two cores, at least
+    /// one, so a core is left to HTTP, telemetry and the recorder.
+    #[arg(long, value_name = "N", default_value_t = 0)]
     pub rt_threads: usize,
-    /// How long before a deadline the loop stops sleeping and starts spinning (µs).
+    /// Spin this long before each deadline instead of sleeping, in µs.
+    #[arg(long, value_name = "US", default_value_t = 150)]
     pub spin_margin_us: u64,
-    /// SCHED_FIFO priority (1..=99) of the shard threads; 0 keeps the normal scheduler.
-    /// Asked for by default; without CAP_SYS_NICE (or an RLIMIT_RTPRIO) the server warns
-    /// once and runs under the normal scheduler. `/healthz` → `rt` says what it got.
+    /// SCHED_FIFO priority 1..=99 for the real-time threads; 0 = off. Without CAP_SYS_NICE
+    /// (or an RLIMIT_RTPRIO) the server warns once and runs under the normal scheduler;
+    /// `/healthz` → `rt` says what it got.
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_RT_PRIORITY)]
     pub rt_priority: u8,
     /// Lock the process's memory (`mlockall`) where that cannot make allocations fail
     /// (CAP_IPC_LOCK or an unlimited RLIMIT_MEMLOCK), so no page fault lands in a period.
+    /// File only; `--no-rt` turns it off.
+    #[arg(skip = true)]
     pub mlockall: bool,
-    /// Where the shard threads run: `auto` (pinned where SCHED_FIFO is granted on two or
-    /// more CPUs), `none`, or a list of CPUs; the rest of the server (HTTP, telemetry
-    /// encoding, the recorder, zenoh) then runs on the other CPUs.
+    /// Pin the real-time shard threads to these CPUs (comma-separated) and keep the rest of
+    /// the server off them; `auto`: the first CPU of two when SCHED_FIFO is granted on two
+    /// or more CPUs; `none`: not pinned.
+    #[arg(long, value_name = "CPUS|auto|none", default_value = "auto")]
     pub rt_cpus: RtCpus,
-    /// Capacity of the recorder's queue, in sample batches (a full queue backs up in the
-    /// loop's own buffer; samples are never dropped).
+    /// Recorder queue capacity in sample batches (a full queue backs up in the loop's own
+    /// buffer; samples are never dropped).
+    #[arg(long, value_name = "N", default_value_t = 16_384)]
     pub recorder_queue_batches: usize,
     /// zenoh: the `[zenoh]` table (see [`crate::zenoh_link::conf`]).
+    #[command(flatten)]
     pub zenoh: crate::zenoh_link::ZenohOptions,
-    /// Turn token checks off (one user on a laptop); the server says so loudly at start.
+    /// No tokens: anyone who reaches the port may do anything. For one user on a laptop;
+    /// the server says so loudly at start.
+    #[arg(long)]
     pub no_auth: bool,
-    /// Let reads and streams through without a token, as the `public` observer.
+    /// Reads and streams need no token (as the `public` observer); acting still does.
+    #[arg(long)]
     pub public_read: bool,
-    /// Origins besides the server's own whose pages may act on it (`scheme://host[:port]`).
+    /// Origins besides the server's own whose pages may act on it, comma-separated
+    /// `scheme://host[:port]` (e.g. http://dash.lab:3000).
+    #[arg(long, value_name = "ORIGIN", value_delimiter = ',')]
     pub allowed_origins: Vec<String>,
-    /// The base URL other nodes' dashboards link to (`scheme://host[:port][/path]`), put
-    /// on `pendulab/<node>/info`; default: `http://` and the bound address (the host name
-    /// when it listens on every address).
+    /// The base URL other nodes' dashboards link to (`scheme://host[:port][/path]`), put on
+    /// `pendulab/<node>/info`; unset: http:// and the bound address (the host name when it
+    /// listens on every address).
+    #[arg(long, value_name = "URL")]
     pub public_url: Option<String>,
     /// Requests per second per token below admin.
+    #[arg(long, value_name = "N", default_value_t = 100)]
     pub rate_limit_per_s: u32,
-    /// Requests at once per token below admin, before the rate applies.
+    /// Requests at once per token below admin before the rate applies.
+    #[arg(long, value_name = "N", default_value_t = 200)]
     pub rate_limit_burst: u32,
     /// Open WebSockets per token below admin.
+    #[arg(long, value_name = "N", default_value_t = 32)]
     pub max_streams_per_token: usize,
     /// Sessions one owner below admin may hold at once.
+    #[arg(long, value_name = "N", default_value_t = 16)]
     pub max_sessions_per_owner: usize,
-    /// Connections open at once; 0 picks the descriptor limit less 128.
+    /// Connections open at once, more are refused with 503; 0 = the open-file limit less 128.
+    #[arg(long, value_name = "N", default_value_t = 0)]
     pub max_connections: usize,
-    /// Longest wait for a request head (and between requests on a kept-alive connection), s.
+    /// Seconds a client has to send a whole request head, and may idle between requests on
+    /// a kept-alive connection.
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
     pub header_timeout_s: f64,
     /// Devices that may be registered at once (each holds a link: two threads and a socket
     /// or port; `/metrics` labels device series by id).
+    #[arg(long, value_name = "N", default_value_t = pendulab_lab::devices::DEFAULT_MAX_DEVICES)]
     pub max_devices: usize,
-    /// Serve the test hooks (`POST /api/v1/test/sessions/{id}/freeze`, admin only): for
-    /// end-to-end tests of a stalled loop. Off unless asked for; never in the OpenAPI.
+    /// Serve the test hooks (an admin may freeze a session's loop), for end-to-end tests of
+    /// a stalled loop; never on a lab with real rigs, never in the OpenAPI.
+    #[arg(long)]
     pub test_hooks: bool,
-    /// Worker threads of the design-study pool; 0 means one per core.
+    /// Design-study worker threads; 0 = one per core.
+    #[arg(long, value_name = "N", default_value_t = 0)]
     pub study_threads: usize,
-    /// Start the study workers at the lowest priority (SCHED_BATCH, nice 19).
+    /// Start the study workers at the lowest priority (SCHED_BATCH, nice 19). File only.
+    #[arg(skip = true)]
     pub study_low_priority: bool,
-    /// Ceiling of samples owed to the recorder, in MiB: new runs are refused (503) above a
-    /// quarter of it, and running runs stop ("recorder overloaded") at it.
+    /// MiB of samples the recorder may owe: new runs are refused (503) above a quarter of
+    /// it, running runs stop ("recorder overloaded") at it.
+    #[arg(long, value_name = "MIB", default_value_t = 256)]
     pub recorder_backlog_mb: u64,
-    /// Bytes one stream subscriber may have queued (messages beyond: its oldest dropped).
+    /// KiB one stream subscriber may have queued (messages beyond: its oldest dropped).
+    #[arg(long, value_name = "KIB", default_value_t = 1024)]
     pub stream_buffer_kb: usize,
-    /// Bytes all stream subscribers together may have queued, in MiB; each gets an equal
-    /// share when they are many.
+    /// MiB all stream subscribers together may have queued; each gets an equal share when
+    /// they are many.
+    #[arg(long, value_name = "MIB", default_value_t = 64)]
     pub stream_budget_mb: usize,
     /// Open WebSockets (stream and Foxglove) on one session, whoever holds them.
+    #[arg(long, value_name = "N", default_value_t = 256)]
     pub max_streams_per_session: usize,
     /// Open WebSockets on the whole server, whoever holds them.
+    #[arg(long, value_name = "N", default_value_t = 1024)]
     pub max_streams: usize,
-    /// HTTPS: the certificate chain (PEM, leaf first); with [`Config::tls_key`], every
-    /// connection (REST, WebSockets, the dashboard) is TLS.
+    /// Serve HTTPS (REST, WebSockets, dashboard) with this certificate chain (PEM, leaf
+    /// first); needs --tls-key.
+    #[arg(long, value_name = "PEM")]
     pub tls_cert: Option<PathBuf>,
-    /// HTTPS: the private key of [`Config::tls_cert`] (PEM).
+    /// The private key of --tls-cert (PEM); needs --tls-cert.
+    #[arg(long, value_name = "PEM")]
     pub tls_key: Option<PathBuf>,
-    /// HTTPS with mutual TLS: clients must show a certificate this CA (PEM) signed.
+    /// Mutual TLS: refuse every HTTPS client without a certificate this CA (PEM) signed.
+    #[arg(long, value_name = "PEM")]
     pub tls_client_ca: Option<PathBuf>,
 }
 
 impl Default for Config {
     fn default() -> Self {
-        Self {
-            listen: SocketAddr::from(([127, 0, 0, 1], 8080)),
-            data_dir: PathBuf::from("./pendulab-data"),
-            node: default_node(),
-            max_body_bytes: 256 * 1024,
-            max_sessions: 256,
-            max_run_steps: 5_000_000,
-            rt_threads: 0,
-            spin_margin_us: 150,
-            rt_priority: DEFAULT_RT_PRIORITY,
-            mlockall: true,
-            rt_cpus: RtCpus::Auto,
-            recorder_queue_batches: 16_384,
-            zenoh: crate::zenoh_link::ZenohOptions::default(),
-            no_auth: false,
-            public_read: false,
-            allowed_origins: Vec::new(),
-            public_url: None,
-            rate_limit_per_s: 100,
-            rate_limit_burst: 200,
-            max_streams_per_token: 32,
-            max_sessions_per_owner: 16,
-            max_connections: 0,
-            header_timeout_s: 10.0,
-            max_devices: pendulab_lab::devices::DEFAULT_MAX_DEVICES,
-            test_hooks: false,
-            study_threads: 0,
-            study_low_priority: true,
-            recorder_backlog_mb: 256,
-            stream_buffer_kb: 1024,
-            stream_budget_mb: 64,
-            max_streams_per_session: 256,
-            max_streams: 1024,
-            tls_cert: None,
-            tls_key: None,
-            tls_client_ca: None,
-        }
+        crate::options::defaults()
     }
 }
 
@@ -226,6 +244,12 @@ pub enum ConfigError {
         /// The TOML error.
         source: toml::de::Error,
     },
+    /// The command line could not be parsed, or asked for `--help` or `--version`.
+    #[error(transparent)]
+    Usage(#[from] clap::Error),
+    /// The given options could not be laid over the file's.
+    #[error(transparent)]
+    Overlay(#[from] crate::options::OverlayError),
     /// A value is out of its range.
     #[error("invalid option {name}: {message}")]
     Invalid {
@@ -458,8 +482,9 @@ pub fn default_node() -> String {
         .unwrap_or_else(|| "pendulab".to_string())
 }
 
-/// Command-line flags; each has a `PENDULAB_*` variable.
-#[derive(Debug, Clone, Default, clap::Parser)]
+/// The command line: the file, two switches that stand for several options, and every
+/// option of [`Config`]; each flag has a `PENDULAB_*` variable ([`command`] adds them).
+#[derive(Debug, Clone, clap::Parser)]
 #[command(
     name = "pendulab-server",
     version,
@@ -467,311 +492,276 @@ pub fn default_node() -> String {
 )]
 pub struct Args {
     /// TOML file with any of the options below (flags and variables override it).
-    #[arg(long, env = "PENDULAB_CONFIG", value_name = "FILE")]
+    #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Address to listen on [default: 127.0.0.1:8080]; port 0 picks a free port.
-    #[arg(long, env = "PENDULAB_LISTEN", value_name = "ADDR:PORT")]
-    pub listen: Option<SocketAddr>,
-    /// Data directory [default: ./pendulab-data].
-    #[arg(long, env = "PENDULAB_DATA_DIR", value_name = "DIR")]
-    pub data_dir: Option<PathBuf>,
-    /// Node name [default: the host name].
-    #[arg(long, env = "PENDULAB_NODE", value_name = "NAME")]
-    pub node: Option<String>,
-    /// Largest request body in bytes [default: 262144].
-    #[arg(long, env = "PENDULAB_MAX_BODY_BYTES", value_name = "BYTES")]
-    pub max_body_bytes: Option<usize>,
-    /// Sessions that may exist at once [default: 256].
-    #[arg(long, env = "PENDULAB_MAX_SESSIONS", value_name = "N")]
-    pub max_sessions: Option<usize>,
-    /// Control periods one run may have [default: 5000000].
-    #[arg(long, env = "PENDULAB_MAX_RUN_STEPS", value_name = "N")]
-    pub max_run_steps: Option<u64>,
-    /// Real-time shard threads; 0 = one per two cores, at least one [default: 0].
-    #[arg(long, env = "PENDULAB_RT_THREADS", value_name = "N")]
-    pub rt_threads: Option<usize>,
-    /// Spin this long before each deadline, in µs [default: 150].
-    #[arg(long, env = "PENDULAB_SPIN_MARGIN_US", value_name = "US")]
-    pub spin_margin_us: Option<u64>,
-    /// SCHED_FIFO priority 1..=99 for the real-time threads; 0 = off [default: 50].
-    #[arg(long, env = "PENDULAB_RT_PRIORITY", value_name = "N")]
-    pub rt_priority: Option<u8>,
     /// No real-time scheduling: no SCHED_FIFO and no mlockall (e.g. on a shared laptop).
-    #[arg(long, env = "PENDULAB_NO_RT", conflicts_with = "rt_priority")]
+    #[arg(long, conflicts_with = "rt_priority")]
     pub no_rt: bool,
-    /// Pin the real-time shard threads to these CPUs (comma-separated) and keep the rest of
-    /// the server off them; `auto`: the first CPU of two when SCHED_FIFO is granted on two
-    /// or more CPUs; `none`: not pinned [default: auto].
-    #[arg(long, env = "PENDULAB_RT_CPUS", value_name = "CPUS|auto|none")]
-    pub rt_cpus: Option<RtCpus>,
-    /// Recorder queue capacity in sample batches [default: 16384].
-    #[arg(long, env = "PENDULAB_RECORDER_QUEUE_BATCHES", value_name = "N")]
-    pub recorder_queue_batches: Option<usize>,
-    /// Design-study worker threads; 0 = one per core [default: 0].
-    #[arg(long, env = "PENDULAB_STUDY_THREADS", value_name = "N")]
-    pub study_threads: Option<usize>,
-    /// Run without zenoh.
-    #[arg(long, env = "PENDULAB_NO_ZENOH")]
+    /// Run without zenoh (`enabled = false` under `[zenoh]` in the file).
+    #[arg(long)]
     pub no_zenoh: bool,
-    /// A standard zenoh JSON5 config file to start from (the zenoh flags override it).
-    #[arg(long, env = "PENDULAB_ZENOH_CONFIG", value_name = "FILE")]
-    pub zenoh_config: Option<PathBuf>,
-    /// zenoh endpoint to listen on, repeatable [default: tcp/127.0.0.1:7447, or an
-    /// OS-chosen port when that one is busy].
-    #[arg(
-        long,
-        env = "PENDULAB_ZENOH_LISTEN",
-        value_name = "ENDPOINT",
-        value_delimiter = ','
-    )]
-    pub zenoh_listen: Vec<String>,
-    /// zenoh endpoint (router or peer) to connect to, repeatable, e.g. tcp/router:7447.
-    #[arg(
-        long,
-        env = "PENDULAB_ZENOH_CONNECT",
-        value_name = "ENDPOINT",
-        value_delimiter = ','
-    )]
-    pub zenoh_connect: Vec<String>,
-    /// zenoh role [default: peer].
-    #[arg(long, env = "PENDULAB_ZENOH_MODE", value_name = "MODE")]
-    pub zenoh_mode: Option<crate::zenoh_link::ZenohMode>,
-    /// Turn on zenoh multicast and gossip scouting (off by default: multicast leaves the machine).
-    #[arg(long, env = "PENDULAB_ZENOH_SCOUTING")]
-    pub zenoh_scouting: bool,
-    /// Telemetry batches per second per session on zenoh, 1..=1000 [default: 1000].
-    #[arg(long, env = "PENDULAB_ZENOH_BATCH_HZ", value_name = "HZ")]
-    pub zenoh_batch_hz: Option<f64>,
-    /// No tokens: anyone who reaches the port may do anything. For one user on a laptop.
-    #[arg(long, env = "PENDULAB_NO_AUTH")]
-    pub no_auth: bool,
-    /// Reads and streams need no token (as the `public` observer); acting still does.
-    #[arg(long, env = "PENDULAB_PUBLIC_READ")]
-    pub public_read: bool,
-    /// Origins besides the server's own whose pages may act on it, comma-separated
-    /// (e.g. http://dash.lab:3000).
-    #[arg(
-        long,
-        env = "PENDULAB_ALLOWED_ORIGINS",
-        value_name = "ORIGIN",
-        value_delimiter = ','
-    )]
-    pub allowed_origins: Vec<String>,
-    /// The base URL other nodes' dashboards link to [default: http:// and the bound address].
-    #[arg(long, env = "PENDULAB_PUBLIC_URL", value_name = "URL")]
-    pub public_url: Option<String>,
-    /// Requests per second per token below admin [default: 100].
-    #[arg(long, env = "PENDULAB_RATE_LIMIT_PER_S", value_name = "N")]
-    pub rate_limit_per_s: Option<u32>,
-    /// Requests at once per token below admin before the rate applies [default: 200].
-    #[arg(long, env = "PENDULAB_RATE_LIMIT_BURST", value_name = "N")]
-    pub rate_limit_burst: Option<u32>,
-    /// Open WebSockets per token below admin [default: 32].
-    #[arg(long, env = "PENDULAB_MAX_STREAMS_PER_TOKEN", value_name = "N")]
-    pub max_streams_per_token: Option<usize>,
-    /// Sessions one owner below admin may hold at once [default: 16].
-    #[arg(long, env = "PENDULAB_MAX_SESSIONS_PER_OWNER", value_name = "N")]
-    pub max_sessions_per_owner: Option<usize>,
-    /// Connections open at once; more are refused with 503 [default: 0 = the
-    /// open-file limit less 128].
-    #[arg(long, env = "PENDULAB_MAX_CONNECTIONS", value_name = "N")]
-    pub max_connections: Option<usize>,
-    /// Seconds a client has to send a whole request head, and may idle between requests on
-    /// a kept-alive connection [default: 10].
-    #[arg(long, env = "PENDULAB_HEADER_TIMEOUT_S", value_name = "S")]
-    pub header_timeout_s: Option<f64>,
-    /// Devices that may be registered at once [default: 32].
-    #[arg(long, env = "PENDULAB_MAX_DEVICES", value_name = "N")]
-    pub max_devices: Option<usize>,
-    /// Serve the test hooks (an admin may freeze a session's loop), for end-to-end tests;
-    /// never on a lab with real rigs.
-    #[arg(long, env = "PENDULAB_TEST_HOOKS")]
-    pub test_hooks: bool,
-    /// MiB of samples the recorder may owe: new runs are refused above a quarter, running
-    /// runs stop at it [default: 256].
-    #[arg(long, env = "PENDULAB_RECORDER_BACKLOG_MB", value_name = "MIB")]
-    pub recorder_backlog_mb: Option<u64>,
-    /// KiB one stream subscriber may have queued [default: 1024].
-    #[arg(long, env = "PENDULAB_STREAM_BUFFER_KB", value_name = "KIB")]
-    pub stream_buffer_kb: Option<usize>,
-    /// MiB all stream subscribers together may have queued [default: 64].
-    #[arg(long, env = "PENDULAB_STREAM_BUDGET_MB", value_name = "MIB")]
-    pub stream_budget_mb: Option<usize>,
-    /// Open WebSockets on one session [default: 256].
-    #[arg(long, env = "PENDULAB_MAX_STREAMS_PER_SESSION", value_name = "N")]
-    pub max_streams_per_session: Option<usize>,
-    /// Open WebSockets on the server [default: 1024].
-    #[arg(long, env = "PENDULAB_MAX_STREAMS", value_name = "N")]
-    pub max_streams: Option<usize>,
-    /// Serve HTTPS (REST, WebSockets, dashboard) with this certificate chain (PEM, leaf
-    /// first); needs --tls-key.
-    #[arg(long, env = "PENDULAB_TLS_CERT", value_name = "PEM")]
-    pub tls_cert: Option<PathBuf>,
-    /// The private key of --tls-cert (PEM); needs --tls-cert.
-    #[arg(long, env = "PENDULAB_TLS_KEY", value_name = "PEM")]
-    pub tls_key: Option<PathBuf>,
-    /// Mutual TLS: refuse every HTTPS client without a certificate this CA (PEM) signed.
-    #[arg(long, env = "PENDULAB_TLS_CLIENT_CA", value_name = "PEM")]
-    pub tls_client_ca: Option<PathBuf>,
-    /// zenoh over TLS: the CA (PEM) that signed the router's and the nodes' certificates;
-    /// peers and routers this node connects to, and nodes that connect to it, must show one.
-    #[arg(long, env = "PENDULAB_ZENOH_TLS_CA", value_name = "PEM")]
-    pub zenoh_tls_ca: Option<PathBuf>,
-    /// zenoh over TLS: this node's certificate (PEM), shown on tls/ links it listens on and
-    /// connects with (mutual TLS); needs --zenoh-tls-key and --zenoh-tls-ca.
-    #[arg(long, env = "PENDULAB_ZENOH_TLS_CERT", value_name = "PEM")]
-    pub zenoh_tls_cert: Option<PathBuf>,
-    /// zenoh over TLS: the private key of --zenoh-tls-cert (PEM).
-    #[arg(long, env = "PENDULAB_ZENOH_TLS_KEY", value_name = "PEM")]
-    pub zenoh_tls_key: Option<PathBuf>,
+    /// The options.
+    #[command(flatten)]
+    pub options: Config,
 }
 
-impl Args {
-    /// Defaults, then the file, then flags and variables; checked.
-    pub fn resolve(&self) -> Result<Config, ConfigError> {
-        let mut c = match &self.config {
-            Some(path) => Config::from_file(path)?,
-            None => Config::default(),
-        };
-        if let Some(v) = self.listen {
-            c.listen = v;
-        }
-        if let Some(v) = &self.data_dir {
-            c.data_dir = v.clone();
-        }
-        if let Some(v) = &self.node {
-            c.node = v.clone();
-        }
-        if let Some(v) = self.max_body_bytes {
-            c.max_body_bytes = v;
-        }
-        if let Some(v) = self.max_sessions {
-            c.max_sessions = v;
-        }
-        if let Some(v) = self.max_run_steps {
-            c.max_run_steps = v;
-        }
-        if let Some(v) = self.max_devices {
-            c.max_devices = v;
-        }
-        if self.test_hooks {
-            c.test_hooks = true;
-        }
-        if let Some(v) = self.rt_threads {
-            c.rt_threads = v;
-        }
-        if let Some(v) = self.spin_margin_us {
-            c.spin_margin_us = v;
-        }
-        if let Some(v) = self.rt_priority {
-            c.rt_priority = v;
-        }
-        if self.no_rt {
-            c.rt_priority = 0;
-            c.mlockall = false;
-        }
-        if let Some(v) = &self.rt_cpus {
-            c.rt_cpus = v.clone();
-        }
-        if let Some(v) = self.recorder_queue_batches {
-            c.recorder_queue_batches = v;
-        }
-        if let Some(v) = self.study_threads {
-            c.study_threads = v;
-        }
-        if self.no_zenoh {
-            c.zenoh.enabled = false;
-        }
-        if let Some(v) = &self.zenoh_config {
-            c.zenoh.config = Some(v.clone());
-        }
-        if !self.zenoh_listen.is_empty() {
-            c.zenoh.listen = self.zenoh_listen.clone();
-        }
-        if !self.zenoh_connect.is_empty() {
-            c.zenoh.connect = self.zenoh_connect.clone();
-        }
-        if let Some(v) = self.zenoh_mode {
-            c.zenoh.mode = Some(v);
-        }
-        if self.zenoh_scouting {
-            c.zenoh.scouting = true;
-        }
-        if let Some(v) = self.zenoh_batch_hz {
-            c.zenoh.batch_hz = v;
-        }
-        if self.no_auth {
-            c.no_auth = true;
-        }
-        if self.public_read {
-            c.public_read = true;
-        }
-        if !self.allowed_origins.is_empty() {
-            c.allowed_origins = self.allowed_origins.clone();
-        }
-        if let Some(v) = &self.public_url {
-            c.public_url = Some(v.clone());
-        }
-        if let Some(v) = self.rate_limit_per_s {
-            c.rate_limit_per_s = v;
-        }
-        if let Some(v) = self.rate_limit_burst {
-            c.rate_limit_burst = v;
-        }
-        if let Some(v) = self.max_streams_per_token {
-            c.max_streams_per_token = v;
-        }
-        if let Some(v) = self.max_sessions_per_owner {
-            c.max_sessions_per_owner = v;
-        }
-        if let Some(v) = self.max_connections {
-            c.max_connections = v;
-        }
-        if let Some(v) = self.header_timeout_s {
-            c.header_timeout_s = v;
-        }
-        if let Some(v) = self.recorder_backlog_mb {
-            c.recorder_backlog_mb = v;
-        }
-        if let Some(v) = self.stream_buffer_kb {
-            c.stream_buffer_kb = v;
-        }
-        if let Some(v) = self.stream_budget_mb {
-            c.stream_budget_mb = v;
-        }
-        if let Some(v) = self.max_streams_per_session {
-            c.max_streams_per_session = v;
-        }
-        if let Some(v) = self.max_streams {
-            c.max_streams = v;
-        }
-        if let Some(v) = &self.tls_cert {
-            c.tls_cert = Some(v.clone());
-        }
-        if let Some(v) = &self.tls_key {
-            c.tls_key = Some(v.clone());
-        }
-        if let Some(v) = &self.tls_client_ca {
-            c.tls_client_ca = Some(v.clone());
-        }
-        if let Some(v) = &self.zenoh_tls_ca {
-            c.zenoh.tls_ca = Some(v.clone());
-        }
-        if let Some(v) = &self.zenoh_tls_cert {
-            c.zenoh.tls_cert = Some(v.clone());
-        }
-        if let Some(v) = &self.zenoh_tls_key {
-            c.zenoh.tls_key = Some(v.clone());
-        }
-        c.check()?;
-        Ok(c)
+/// The server's command line, each flag with its `PENDULAB_*` variable.
+pub fn command() -> clap::Command {
+    use clap::CommandFactory as _;
+    crate::options::with_variables(Args::command())
+}
+
+/// The configuration from a command line (`argv[0]` first) and the environment: defaults,
+/// then the file, then variables, then flags; checked. `--help` and `--version` come back
+/// as [`ConfigError::Usage`], whose `exit` prints them.
+pub fn from_command_line<I, T>(argv: I) -> Result<Config, ConfigError>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    use clap::FromArgMatches as _;
+    let matches = command().try_get_matches_from(argv)?;
+    let args = Args::from_arg_matches(&matches)?;
+    let file = match &args.config {
+        Some(path) => Config::from_file(path)?,
+        None => Config::default(),
+    };
+    let mut c = crate::options::overlay(&file, &args.options, &matches)?;
+    if args.no_rt {
+        c.rt_priority = 0;
+        c.mlockall = false;
     }
+    if args.no_zenoh {
+        c.zenoh.enabled = false;
+    }
+    c.check()?;
+    Ok(c)
 }
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)]
     use super::*;
-    use clap::Parser as _;
+
+    /// Held by every test that reads `PENDULAB_*` variables, so one that sets them does not
+    /// leak into another running beside it.
+    static ENV: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+    #[test]
+    fn defaults_are_the_documented_ones() {
+        let c = Config::default();
+        let expected = Config {
+            listen: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            data_dir: PathBuf::from("./pendulab-data"),
+            node: default_node(),
+            max_body_bytes: 262_144,
+            max_sessions: 256,
+            max_run_steps: 5_000_000,
+            rt_threads: 0,
+            spin_margin_us: 150,
+            rt_priority: 50,
+            mlockall: true,
+            rt_cpus: RtCpus::Auto,
+            recorder_queue_batches: 16_384,
+            zenoh: crate::zenoh_link::ZenohOptions {
+                enabled: true,
+                config: None,
+                mode: None,
+                listen: Vec::new(),
+                connect: Vec::new(),
+                scouting: false,
+                batch_hz: 1000.0,
+                tls_ca: None,
+                tls_cert: None,
+                tls_key: None,
+            },
+            no_auth: false,
+            public_read: false,
+            allowed_origins: Vec::new(),
+            public_url: None,
+            rate_limit_per_s: 100,
+            rate_limit_burst: 200,
+            max_streams_per_token: 32,
+            max_sessions_per_owner: 16,
+            max_connections: 0,
+            header_timeout_s: 10.0,
+            max_devices: 32,
+            test_hooks: false,
+            study_threads: 0,
+            study_low_priority: true,
+            recorder_backlog_mb: 256,
+            stream_buffer_kb: 1024,
+            stream_budget_mb: 64,
+            max_streams_per_session: 256,
+            max_streams: 1024,
+            tls_cert: None,
+            tls_key: None,
+            tls_client_ca: None,
+        };
+        assert_eq!(c, expected);
+        assert!(c.check().is_ok());
+        // An empty file is the defaults too (serde's `default` is the same `Default`).
+        assert_eq!(toml::from_str::<Config>("").unwrap(), expected);
+        let _env = ENV.lock().unwrap_or_else(|e| e.into_inner());
+        assert_eq!(from_command_line(["pendulab-server"]).unwrap(), expected);
+    }
+
+    /// `--help` names every option's flag, its variable and its default, from the one
+    /// definition; a file key is the flag's name with `_` (under `[zenoh]` for `--zenoh-*`).
+    #[test]
+    fn help_lists_each_flag_with_its_variable_and_default() {
+        let help = command().render_long_help().to_string();
+        // One entry an option: its `--flag` line (indented less than its help) and the rest.
+        let mut entries: Vec<String> = Vec::new();
+        for line in help.lines() {
+            let indent = line.len() - line.trim_start().len();
+            if indent <= 6 && line.trim_start().starts_with('-') {
+                entries.push(String::new());
+            }
+            if let Some(e) = entries.last_mut() {
+                e.push_str(line.trim_start());
+                e.push('\n');
+            }
+        }
+        for (flag, default) in [
+            ("--listen", Some("127.0.0.1:8080")),
+            ("--data-dir", Some("./pendulab-data")),
+            ("--max-body-bytes", Some("262144")),
+            ("--max-sessions", Some("256")),
+            ("--rt-priority", Some("50")),
+            ("--rt-cpus", Some("auto")),
+            ("--header-timeout-s", Some("10")),
+            ("--max-devices", Some("32")),
+            ("--zenoh-batch-hz", Some("1000")),
+            ("--allowed-origins", None),
+            ("--zenoh-listen", None),
+            ("--no-rt", None),
+            ("--no-zenoh", None),
+            ("--config", None),
+            ("--tls-client-ca", None),
+        ] {
+            let entry = entries
+                .iter()
+                .find(|e| e.starts_with(&format!("{flag} ")) || e.starts_with(&format!("{flag}\n")))
+                .unwrap_or_else(|| panic!("{flag} missing from --help:\n{help}"));
+            let var = crate::options::variable_of(&flag[2..]);
+            assert!(entry.contains(&format!("[env: {var}")), "{entry}");
+            if let Some(d) = default {
+                assert!(entry.contains(&format!("[default: {d}]")), "{entry}");
+            }
+        }
+        let host = format!("[default: {}]", default_node());
+        assert!(!help.contains(&host), "the node's default is described, not printed");
+        let ids: Vec<String> = command()
+            .get_arguments()
+            .filter_map(|a| a.get_long().map(|_| a.get_id().to_string()))
+            .collect();
+        // Every option of the file is a flag, except those of the file only.
+        let file = toml::Table::try_from(Config::default()).unwrap();
+        for (key, v) in &file {
+            let keys: Vec<String> = match v.as_table() {
+                Some(t) => t.keys().map(|k| format!("{key}.{k}")).collect(),
+                None => vec![key.clone()],
+            };
+            for k in keys {
+                let file_only = ["mlockall", "study_low_priority", "zenoh.enabled"];
+                assert_eq!(ids.contains(&k), !file_only.contains(&k.as_str()), "{k}");
+            }
+        }
+    }
+
+    /// Lowest first: default, file, variable, flag; `--no-rt` and `--no-zenoh` beat the file.
+    #[test]
+    fn precedence_is_default_file_variable_flag() {
+        let _env = ENV.lock().unwrap_or_else(|e| e.into_inner());
+        let dir = std::env::temp_dir().join(format!("pendulab-prec-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("c.toml");
+        std::fs::write(
+            &path,
+            "max_sessions = 3\nmax_streams = 7\nno_auth = true\nrt_priority = 20\n\
+             [zenoh]\nbatch_hz = 100\nlisten = [\"tcp/127.0.0.1:7990\"]\n",
+        )
+        .unwrap();
+        let path = path.to_str().unwrap();
+        let resolve = |vars: &[(&str, &str)], flags: &[&str]| {
+            for (k, v) in vars {
+                std::env::set_var(k, v);
+            }
+            let argv = ["pendulab-server", "--config", path].into_iter().chain(flags.iter().copied());
+            let c = from_command_line(argv);
+            for (k, _) in vars {
+                std::env::remove_var(k);
+            }
+            c.unwrap()
+        };
+        let file = resolve(&[], &[]);
+        assert_eq!(file.max_sessions, 3);
+        assert_eq!(file.max_streams, 7);
+        assert!(file.no_auth);
+        assert_eq!(file.zenoh.batch_hz, 100.0);
+        assert_eq!(file.zenoh.listen, ["tcp/127.0.0.1:7990"]);
+        assert_eq!(file.max_body_bytes, 262_144, "not in the file: the default");
+        let var = resolve(
+            &[
+                ("PENDULAB_MAX_SESSIONS", "4"),
+                ("PENDULAB_ZENOH_BATCH_HZ", "50"),
+                ("PENDULAB_MAX_BODY_BYTES", "4096"),
+            ],
+            &[],
+        );
+        assert_eq!(var.max_sessions, 4);
+        assert_eq!(var.zenoh.batch_hz, 50.0);
+        assert_eq!(var.max_body_bytes, 4096);
+        assert_eq!(var.max_streams, 7, "no variable: the file's");
+        assert_eq!(var.zenoh.listen, ["tcp/127.0.0.1:7990"]);
+        let flag = resolve(
+            &[("PENDULAB_MAX_SESSIONS", "4")],
+            &["--max-sessions", "5", "--zenoh-listen", "tcp/127.0.0.1:7991", "--no-zenoh"],
+        );
+        assert_eq!(flag.max_sessions, 5);
+        assert_eq!(flag.zenoh.listen, ["tcp/127.0.0.1:7991"]);
+        assert!(!flag.zenoh.enabled);
+        assert_eq!(flag.rt_priority, 20);
+        let no_rt = resolve(&[("PENDULAB_NO_RT", "true")], &[]);
+        assert_eq!((no_rt.rt_priority, no_rt.mlockall), (0, false));
+        // A bad value names the option and changes nothing: the error is all there is.
+        match resolve_err(&["--config", path, "--max-sessions", "0"]) {
+            ConfigError::Invalid { name, .. } => assert_eq!(name, "max_sessions"),
+            e => panic!("{e}"),
+        }
+        assert!(matches!(
+            resolve_err(&["--max-sessions", "many"]),
+            ConfigError::Usage(_)
+        ));
+        assert!(matches!(
+            resolve_err(&["--no-rt", "--rt-priority", "3"]),
+            ConfigError::Usage(_)
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The TOML of the deployment page is a configuration this server reads.
+    #[test]
+    fn the_documented_file_is_a_configuration() {
+        let page = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/deployment.md");
+        let text = std::fs::read_to_string(page).unwrap();
+        let blocks: Vec<&str> = text
+            .split("```toml\n")
+            .skip(1)
+            .filter_map(|b| b.split("```").next())
+            .collect();
+        assert!(!blocks.is_empty(), "no TOML example in docs/deployment.md");
+        for b in blocks {
+            let c: Config = toml::from_str(b).unwrap_or_else(|e| panic!("{e}\n{b}"));
+            assert_ne!(c, Config::default(), "{b}");
+        }
+    }
+
+    fn resolve_err(flags: &[&str]) -> ConfigError {
+        let argv = std::iter::once("pendulab-server").chain(flags.iter().copied());
+        from_command_line(argv).unwrap_err()
+    }
 
     #[test]
     fn public_url_rule() {
@@ -826,9 +816,13 @@ mod tests {
             let e = bad.parse::<RtCpus>().unwrap_err();
             assert!(e.contains("auto") && e.contains("none"), "{bad}: {e}");
         }
-        let args = Args::try_parse_from(["pendulab-server", "--rt-cpus", "none"]).unwrap();
-        assert_eq!(args.resolve().unwrap().rt_cpus, RtCpus::Unpinned);
-        assert!(Args::try_parse_from(["pendulab-server", "--rt-cpus", "first"]).is_err());
+        let _env = ENV.lock().unwrap_or_else(|e| e.into_inner());
+        let c = from_command_line(["pendulab-server", "--rt-cpus", "none"]).unwrap();
+        assert_eq!(c.rt_cpus, RtCpus::Unpinned);
+        assert!(matches!(
+            from_command_line(["pendulab-server", "--rt-cpus", "first"]),
+            Err(ConfigError::Usage(_))
+        ));
         let file = |text: &str| toml::from_str::<Config>(text).map(|c| c.rt_cpus);
         assert_eq!(file("rt_cpus = \"auto\"").unwrap(), RtCpus::Auto);
         assert_eq!(file("rt_cpus = \"none\"").unwrap(), RtCpus::Unpinned);
@@ -883,12 +877,10 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("c.toml");
         std::fs::write(&path, "listen = \"127.0.0.1:9000\"\nmax_sessions = 3\n").unwrap();
-        let args = Args {
-            config: Some(path.clone()),
-            max_sessions: Some(5),
-            ..Args::default()
-        };
-        let c = args.resolve().unwrap();
+        let _env = ENV.lock().unwrap_or_else(|e| e.into_inner());
+        let p = path.to_str().unwrap();
+        let args = ["pendulab-server", "--config", p, "--max-sessions", "5"];
+        let c = from_command_line(args).unwrap();
         assert_eq!(c.listen.port(), 9000);
         assert_eq!(c.max_sessions, 5);
         std::fs::write(
@@ -896,24 +888,26 @@ mod tests {
             "[zenoh]\nmode = \"client\"\nconnect = [\"tcp/127.0.0.1:7999\"]\nbatch_hz = 100\n",
         )
         .unwrap();
-        let c = args.resolve().unwrap();
+        let c = from_command_line(args).unwrap();
         assert_eq!(c.zenoh.mode, Some(crate::zenoh_link::ZenohMode::Client));
         assert_eq!(c.zenoh.connect, vec!["tcp/127.0.0.1:7999".to_string()]);
         assert_eq!(c.zenoh.batch_hz, 100.0);
         assert!(c.zenoh.enabled);
-        let off = Args {
-            config: Some(path.clone()),
-            no_zenoh: true,
-            zenoh_listen: vec!["tcp/127.0.0.1:7998".into()],
-            ..Args::default()
-        };
-        let c = off.resolve().unwrap();
+        let off = [
+            "pendulab-server",
+            "--config",
+            p,
+            "--no-zenoh",
+            "--zenoh-listen",
+            "tcp/127.0.0.1:7998",
+        ];
+        let c = from_command_line(off).unwrap();
         assert!(!c.zenoh.enabled);
         assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7998".to_string()]);
         std::fs::write(&path, "[zenoh]\nbatch_hz = 0\n").unwrap();
-        assert!(matches!(args.resolve(), Err(ConfigError::Invalid { .. })));
+        assert!(matches!(from_command_line(args), Err(ConfigError::Invalid { .. })));
         std::fs::write(&path, "lisen = 1\n").unwrap();
-        assert!(matches!(args.resolve(), Err(ConfigError::Parse { .. })));
+        assert!(matches!(from_command_line(args), Err(ConfigError::Parse { .. })));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -3,6 +3,8 @@
 //!
 //! # Layout
 //! Each module imports only from those listed above it.
+//! - [`options`]: how an option written once yields its flag, variable, file key and
+//!   default, and the precedence between them.
 //! - [`shutdown`]: SIGINT/SIGTERM handling.
 //! - [`zenoh_link`]: the zenoh adapter: telemetry, events, liveliness, queryables, commands.
 //! - [`config`]: options from defaults, a TOML file, `PENDULAB_*` variables and flags.
@@ -13,6 +15,7 @@
 
 pub mod config;
 pub mod http;
+pub mod options;
 pub mod shutdown;
 pub mod zenoh_link;
 

@@ -1,7 +1,6 @@
 //! `pendulab-server`: parse the options, bind, serve until SIGINT/SIGTERM.
 
 use anyhow::Context as _;
-use clap::Parser as _;
 use std::io::IsTerminal as _;
 
 /// mimalloc, when built with `--features mimalloc` (glibc malloc otherwise).
@@ -31,10 +30,11 @@ fn main() -> anyhow::Result<()> {
         .with_ansi(std::io::stderr().is_terminal())
         .with_writer(std::io::stderr)
         .init();
-    let args = pendulab_server::config::Args::parse();
     // A bad option is a usage error: its message alone (no backtrace) and exit status 2.
-    let mut config = match args.resolve() {
+    let mut config = match pendulab_server::config::from_command_line(std::env::args_os()) {
         Ok(c) => c,
+        // clap's own: the help or version on stdout (0), or a parse error with usage (2).
+        Err(pendulab_server::config::ConfigError::Usage(e)) => e.exit(),
         Err(e) => {
             eprintln!("pendulab-server: {e}");
             std::process::exit(2);

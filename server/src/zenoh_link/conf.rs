@@ -14,7 +14,7 @@
 
 use std::path::PathBuf;
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// The listen endpoint when neither a flag nor a config file names one. If its port is
 /// busy the server warns and listens on an OS-chosen port instead.
@@ -25,7 +25,7 @@ pub const FALLBACK_LISTEN: &str = "tcp/127.0.0.1:0";
 pub const DEFAULT_BATCH_HZ: f64 = 1000.0;
 
 /// Which zenoh role the server's session takes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum ZenohMode {
     /// Talks to peers and routers it connects to or that connect to it (the default).
@@ -47,47 +47,61 @@ impl ZenohMode {
     }
 }
 
-/// `[zenoh]` in the TOML file; each key has a flag and a `PENDULAB_ZENOH_*` variable.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+/// `[zenoh]` in the TOML file. Each field is written once: its doc is the flag's help, its
+/// `id` the file key (`zenoh.listen`), its `long` the flag (`--zenoh-listen`, variable
+/// `PENDULAB_ZENOH_LISTEN`), its `default_value_t` the default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
 #[serde(deny_unknown_fields, default)]
 pub struct ZenohOptions {
     /// Open a zenoh session at all (`--no-zenoh` turns it off).
+    #[arg(skip = true)]
     pub enabled: bool,
-    /// A standard zenoh JSON5 configuration file to start from.
+    /// A standard zenoh JSON5 config file to start from (the zenoh flags override it).
+    #[arg(id = "zenoh.config", long = "zenoh-config", value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// The role; `None` keeps the file's, or peer.
+    /// zenoh role; unset: the zenoh config file's, or peer.
+    #[arg(id = "zenoh.mode", long = "zenoh-mode", value_name = "MODE")]
     pub mode: Option<ZenohMode>,
-    /// Endpoints to listen on; empty keeps the file's, or [`DEFAULT_LISTEN`].
+    /// zenoh endpoint to listen on, repeatable; none: the zenoh config file's, or
+    /// tcp/127.0.0.1:7447 (an OS-chosen port when that one is busy).
+    #[arg(
+        id = "zenoh.listen",
+        long = "zenoh-listen",
+        value_name = "ENDPOINT",
+        value_delimiter = ','
+    )]
     pub listen: Vec<String>,
-    /// Endpoints (routers or peers) to connect to.
+    /// zenoh endpoint (router or peer) to connect to, repeatable, e.g. tcp/router:7447.
+    #[arg(
+        id = "zenoh.connect",
+        long = "zenoh-connect",
+        value_name = "ENDPOINT",
+        value_delimiter = ','
+    )]
     pub connect: Vec<String>,
-    /// Turn multicast and gossip scouting on (off unless asked: multicast leaves the machine).
+    /// Turn on zenoh multicast and gossip scouting (off by default: multicast leaves the machine).
+    #[arg(id = "zenoh.scouting", long = "zenoh-scouting")]
     pub scouting: bool,
-    /// Telemetry batches per second per session on `…/telemetry` (1..=1000).
+    /// Telemetry batches per second per session on zenoh, 1..=1000.
+    #[arg(id = "zenoh.batch_hz", long = "zenoh-batch-hz", value_name = "HZ",
+          default_value_t = DEFAULT_BATCH_HZ)]
     pub batch_hz: f64,
-    /// TLS links: the CA (PEM) that signed the router's and nodes' certificates.
+    /// zenoh over TLS: the CA (PEM) that signed the router's and the nodes' certificates;
+    /// peers and routers this node connects to, and nodes that connect to it, must show one.
+    #[arg(id = "zenoh.tls_ca", long = "zenoh-tls-ca", value_name = "PEM")]
     pub tls_ca: Option<PathBuf>,
-    /// TLS links: this node's certificate (PEM), shown on links it listens on and opens;
-    /// with it, peers that connect must show one too (mutual TLS).
+    /// zenoh over TLS: this node's certificate (PEM), shown on tls/ links it listens on and
+    /// connects with (mutual TLS); needs --zenoh-tls-key and --zenoh-tls-ca.
+    #[arg(id = "zenoh.tls_cert", long = "zenoh-tls-cert", value_name = "PEM")]
     pub tls_cert: Option<PathBuf>,
-    /// TLS links: the private key of [`ZenohOptions::tls_cert`] (PEM).
+    /// zenoh over TLS: the private key of --zenoh-tls-cert (PEM).
+    #[arg(id = "zenoh.tls_key", long = "zenoh-tls-key", value_name = "PEM")]
     pub tls_key: Option<PathBuf>,
 }
 
 impl Default for ZenohOptions {
     fn default() -> Self {
-        Self {
-            enabled: true,
-            config: None,
-            mode: None,
-            listen: Vec::new(),
-            connect: Vec::new(),
-            scouting: false,
-            batch_hz: DEFAULT_BATCH_HZ,
-            tls_ca: None,
-            tls_cert: None,
-            tls_key: None,
-        }
+        crate::options::defaults()
     }
 }
 
