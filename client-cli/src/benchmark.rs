@@ -23,7 +23,7 @@ use pendulab_control::benchmark::runner::{
 use pendulab_control::benchmark::score::{Criterion, ScoreVersion};
 use pendulab_control::benchmark::{board::Scoring, csv};
 use pendulab_protocol::benchmark::{BenchmarkRequest, BenchmarkTable};
-use pendulab_protocol::study::{StudyInfo, StudyRequest};
+use pendulab_protocol::study::StudyRequest;
 use pendulab_protocol::swing_up::SwingUpSpec;
 use pendulab_protocol::{ControllerSpec, Validate};
 use rayon::prelude::*;
@@ -32,8 +32,6 @@ use crate::output::PendingFile;
 use crate::remote::args::ServerArgs;
 use crate::CliError;
 
-/// How often a board's progress on the server is read.
-const POLL: std::time::Duration = std::time::Duration::from_millis(500);
 
 /// `pendulab benchmark`.
 #[derive(Debug, Args)]
@@ -132,7 +130,7 @@ pub fn controller_for(board: &Board, args: &RealAiGymArgs) -> Result<ControllerS
         )));
     }
     let nominal = nominal_config(board, &controller);
-    let cfg = crate::config::apply(nominal, &args.set)?;
+    let cfg = crate::offline::config::apply(nominal, &args.set)?;
     cfg.validate()?;
     Ok(cfg.controller)
 }
@@ -148,7 +146,7 @@ fn realaigym(
         .map_err(|e: pendulab_control::benchmark::BenchmarkError| CliError::usage(e.to_string()))?;
     let board = Board::new(name).with_seed(args.seed);
     let controller = controller_for(&board, args)?;
-    if args.remote || crate::study::server_named() {
+    if args.remote || crate::remote::args::server_named() {
         if args.csv.is_some() {
             return Err(CliError::usage(
                 "--csv writes trajectories of a board run here; the server keeps only each \
@@ -363,26 +361,7 @@ fn remote(
         ..StudyRequest::default()
     };
     let r = crate::remote::client::Remote::new(server)?;
-    let body = serde_json::to_value(&req).context("the study as JSON")?;
-    let info: StudyInfo = r.post("/api/v1/studies", &body)?.parse("study")?;
-    let path = format!("/api/v1/studies/{}", crate::remote::client::seg(&info.id));
-    let bar = crate::remote::progress::bar(
-        if quiet { 0 } else { info.progress.total },
-        "{spinner} board on the server [{bar:40}] {pos}/{len} runs  {msg}",
-    );
-    let end = loop {
-        let now: StudyInfo = r.get(&path)?.parse("study")?;
-        bar.set_position(now.progress.done);
-        bar.set_message(match now.progress.eta_s {
-            Some(eta) => format!("{:.1} runs/s  ETA {eta:.0} s", now.progress.points_per_s),
-            None => now.progress.state.as_str().to_string(),
-        });
-        if now.progress.state.is_final() {
-            break now;
-        }
-        std::thread::sleep(POLL);
-    };
-    bar.finish_and_clear();
+    let (end, _) = crate::remote::studies::follow(&r, &req, "board", "runs", quiet)?;
     match (end.summary.and_then(|s| s.benchmark), end.error) {
         (Some(t), _) => Ok(t),
         (None, Some(e)) => Err(CliError::Failed(anyhow::anyhow!("the board failed: {e}"))),

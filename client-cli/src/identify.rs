@@ -14,7 +14,7 @@ use pendulab_control::identify::{identify, IdentifyError, Trajectory};
 use pendulab_protocol::identify::{Identification, IdentifyJob, IdentifyOptions};
 use pendulab_protocol::{PendulumParams, Validate};
 
-use crate::plot::{draw_error, ensure_font, y_range, FONT};
+use crate::offline::plot::{draw_error, ensure_font, y_range, FONT};
 use crate::remote::args::ServerArgs;
 use crate::remote::client::{seg, Remote};
 use crate::CliError;

@@ -2,32 +2,25 @@
 //! experiments against a running lab server.
 //!
 //! # Layout
-//! - [`args`]: the clap command line (every subcommand; the server ones' types are in
-//!   [`remote::args`]).
+//! By what it does; each module imports only from those listed above it.
 //! - [`assign`]: `--set PATH=VALUE` (or a short name), one vocabulary for every command,
 //!   checked against the wire types' JSON Schema.
-//! - [`benchmark`]: `pendulab benchmark realaigym --board NAME`: RealAIGym's pendubot
-//!   leaderboards run here, the board's table, their CSV.
-//! - [`config`]: preset + `--controller` + `--set` → a validated [`RunConfig`], offline.
-//! - [`analyze`]: `pendulab analyze`: the linear analysis at an equilibrium, as JSON or a table.
-//! - [`control`]: `pendulab control SESSION --lqr`: a client-side LQR as a session's
-//!   external controller, over the WebSocket stream.
-//! - [`watch`]: `pendulab watch SESSION`: a live terminal view of a session's stream.
-//! - [`zlink`]: the CLI as a zenoh client (`--transport zenoh`): config, node name, readiness.
-//! - [`simulate`]: `pendulab simulate`: runs a maneuver, streams CSV, keeps a plot's worth of
-//!   samples, prints the [`pendulab_protocol::RunSummary`].
+//! - [`output`]: files that appear only when complete (temporary file, then rename).
+//! - [`offline`]: the mathematics without a server: `analyze`, `simulate`, the
+//!   configuration they build, CSV and plots.
 //! - [`emulate`]: `pendulab emulate-device`: a rig speaking the device protocol over UDP or a
 //!   pty, the nonlinear model behind it, fault injection; its engine is I/O-free.
-//! - [`metric`]: the per-point quantities of a design study, and their aggregation.
+//! - [`remote`]: the commands against a server (`session`, `run`, `runs`, `watch`,
+//!   `control`): the HTTP client with its token, tables, the progress bar of a real-time
+//!   run, exports, the zenoh client.
 //! - [`study`]: `pendulab study FILE.toml`: a design study on a local `rayon` pool or on a
 //!   server, its CSV, summary and plots.
-//! - [`study_plot`]: a study's heatmap (two axes, infeasible cells crossed) and line plot.
-//! - [`csv`]: the per-step CSV format (header and rows).
-//! - [`plot`]: the three-panel PNG of θ1 with its reference, θ2 and u (the paper's Figs. 5, 6).
-//! - [`output`]: files that appear only when complete (temporary file, then rename).
-//! - [`remote`]: the commands against a server (`session`, `run`, `runs`): the HTTP client
-//!   with its token, tables,
-//!   the progress bar of a real-time run, exports.
+//! - [`benchmark`]: `pendulab benchmark realaigym --board NAME`: RealAIGym's pendubot
+//!   leaderboards run here or on a server, the board's table, their CSV.
+//! - [`identify`]: `pendulab identify`: the model's base parameters fitted from a CSV file
+//!   here, or from a run on a server.
+//! - [`args`]: the clap command line, each subcommand's arguments from the module above
+//!   that runs it.
 //!
 //! `main.rs` only parses the command line and maps a [`CliError`] to an exit code (one
 //! table: [`CliError::exit_code`]). Every check that can fail on the input runs before any
@@ -35,24 +28,19 @@
 //!
 //! [`RunConfig`]: pendulab_protocol::RunConfig
 
-pub mod analyze;
-pub mod args;
 pub mod assign;
-pub mod benchmark;
-pub mod config;
-pub mod control;
-pub mod csv;
-pub mod emulate;
-pub mod identify;
-pub mod metric;
 pub mod output;
-pub mod plot;
+
+pub mod offline;
+
+pub mod emulate;
 pub mod remote;
-pub mod simulate;
+
+pub mod benchmark;
+pub mod identify;
 pub mod study;
-pub mod study_plot;
-pub mod watch;
-pub mod zlink;
+
+pub mod args;
 
 use std::fmt;
 
@@ -160,10 +148,10 @@ pub fn run(cli: args::Cli) -> Result<(), CliError> {
     let mut out = stdout.lock();
     let server = &cli.server;
     match cli.command {
-        args::Command::Analyze(a) => analyze::run(&a, &mut out),
-        args::Command::Simulate(s) => simulate::run(&s, &mut out),
-        args::Command::Watch(w) => watch::run(&w, server, &mut out),
-        args::Command::Control(c) => control::run(&c, server, &mut out),
+        args::Command::Analyze(a) => offline::analyze::run(&a, &mut out),
+        args::Command::Simulate(s) => offline::simulate::run(&s, &mut out),
+        args::Command::Watch(w) => remote::watch::run(&w, server, &mut out),
+        args::Command::Control(c) => remote::control::run(&c, server, &mut out),
         args::Command::EmulateDevice(e) => emulate::run(&e, &mut out),
         args::Command::Session(s) => remote::session::run(&s, server, &mut out),
         args::Command::Run(r) => remote::run::run(&r, server, &mut out),

@@ -27,26 +27,23 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 use anyhow::{anyhow, Context as _};
 use pendulab_control::study::{evaluate_point, needed_torque, summarize_study, Expansion};
 use pendulab_protocol::study::{
-    csv_header, csv_row, PointResult, StudyInfo, StudyRequest, StudySummary,
+    csv_header, csv_row, PointResult, StudyRequest, StudySummary,
 };
+use clap::Args;
 use rayon::prelude::*;
 use serde::Deserialize;
 use serde_json::Value;
 
-use crate::args::StudyArgs;
-use crate::metric::Agg;
+use crate::offline::metric::{Agg, Metric};
 use crate::output::PendingFile;
 use crate::remote::args::ServerArgs;
-use crate::study_plot::{self, PlotKind, PlotSpec};
+use crate::offline::study_plot::{self, PlotKind, PlotSpec};
 use crate::CliError;
 
-/// How often a remote study's progress is read.
-const POLL: Duration = Duration::from_millis(500);
 
 /// The `[output]` table of a study file.
 #[derive(Debug, Default, Deserialize)]
@@ -110,14 +107,42 @@ pub fn read_file(path: &Path) -> Result<(StudyRequest, OutputSpec), CliError> {
     Ok((req, output))
 }
 
-/// Whether the user named a server explicitly (flag or environment): then the study runs
-/// there, as `--remote` asks.
-pub(crate) fn server_named() -> bool {
-    std::env::var_os("PENDULAB_SERVER").is_some()
-        || std::env::args_os().any(|a| {
-            let a = a.to_string_lossy();
-            a == "--server" || a.starts_with("--server=")
-        })
+/// `pendulab study`.
+#[derive(Debug, Args)]
+pub struct StudyArgs {
+    /// The study: a StudyRequest in TOML (`base` merged over `preset`), with an optional
+    /// `[output]` table of files to write (see docs/studies/*.toml).
+    pub file: PathBuf,
+    /// Run it on the lab server (--server) instead of in this process.
+    #[arg(long)]
+    pub remote: bool,
+    /// Worker threads of a local study; 0 = one per core.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub threads: usize,
+    /// Write the points as CSV here [default: the file's [output] csv, else FILE.csv].
+    #[arg(long, value_name = "FILE.csv")]
+    pub csv: Option<PathBuf>,
+    /// Write the summary as JSON here.
+    #[arg(long, value_name = "FILE.json")]
+    pub summary: Option<PathBuf>,
+    /// Also draw a heatmap of --metric over the first two axes (infeasible cells crossed).
+    #[arg(long, value_name = "FILE.png")]
+    pub heatmap: Option<PathBuf>,
+    /// Also draw --metric against the first axis, one line per value of the second.
+    #[arg(long, value_name = "FILE.png")]
+    pub line: Option<PathBuf>,
+    /// What --heatmap and --line show.
+    #[arg(long, value_enum, default_value = "torque")]
+    pub metric: Metric,
+    /// How --heatmap and --line combine the seeds and other axes [default: mean].
+    #[arg(long, value_enum)]
+    pub agg: Option<Agg>,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// Runs `pendulab study`.
@@ -154,7 +179,7 @@ pub fn run(a: &StudyArgs, server: &ServerArgs, out: &mut impl Write) -> Result<(
     let (csv_file, csv) = PendingFile::create(&csv_path)?;
     let t0 = std::time::Instant::now();
     let mut w = std::io::BufWriter::new(csv);
-    let (results, summary) = if a.remote || server_named() {
+    let (results, summary) = if a.remote || crate::remote::args::server_named() {
         // The server's own CSV, as it streams it (its numbers are the stored f64s exactly).
         remote(&req, server, a.quiet, &mut w)?
     } else {
@@ -235,26 +260,7 @@ fn remote(
     csv: &mut impl Write,
 ) -> Result<(Vec<PointResult>, StudySummary), CliError> {
     let r = crate::remote::client::Remote::new(server)?;
-    let body = serde_json::to_value(req).context("the study as JSON")?;
-    let info: StudyInfo = r.post("/api/v1/studies", &body)?.parse("study")?;
-    let path = format!("/api/v1/studies/{}", crate::remote::client::seg(&info.id));
-    let bar = crate::remote::progress::bar(
-        if quiet { 0 } else { info.progress.total },
-        "{spinner} study on the server [{bar:40}] {pos}/{len} points  {msg}",
-    );
-    let end = loop {
-        let now: StudyInfo = r.get(&path)?.parse("study")?;
-        bar.set_position(now.progress.done);
-        bar.set_message(match now.progress.eta_s {
-            Some(eta) => format!("{:.1} points/s  ETA {eta:.0} s", now.progress.points_per_s),
-            None => now.progress.state.as_str().to_string(),
-        });
-        if now.progress.state.is_final() {
-            break now;
-        }
-        std::thread::sleep(POLL);
-    };
-    bar.finish_and_clear();
+    let (end, path) = crate::remote::studies::follow(&r, req, "study", "points", quiet)?;
     r.download(&format!("{path}/results?format=csv"), csv)?;
     let results: Vec<PointResult> = r
         .get(&format!("{path}/results?format=json"))?

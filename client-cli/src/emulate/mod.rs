@@ -15,6 +15,7 @@
 //! first `Enable`, and a `HelloRequest` puts it back there: each session starts where its
 //! maneuver does.
 
+pub mod args;
 pub mod engine;
 
 use std::io::{self, Read, Write};
@@ -27,8 +28,9 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use pendulab_protocol::device::{FaultCode, HOST_TIMEOUT_MS, WATCHDOG_TIMEOUT_MS};
 
-use crate::args::{ConfigArgs, EmulateArgs};
-use crate::config::{self, Overrides};
+use crate::emulate::args::EmulateArgs;
+use crate::offline::args::ConfigArgs;
+use crate::offline::config::{self, Overrides};
 use crate::CliError;
 use engine::{Engine, EngineConfig, FaultInjection};
 
@@ -377,14 +379,17 @@ mod tests {
     use super::*;
     use clap::Parser;
 
+    /// `emulate-device`'s flags alone, parsed as the command line parses them.
+    #[derive(Parser)]
+    struct EmulateDevice {
+        #[command(flatten)]
+        args: EmulateArgs,
+    }
+
     fn args(extra: &[&str]) -> EmulateArgs {
-        let cli =
-            crate::args::Cli::try_parse_from(["pendulab", "emulate-device"].iter().chain(extra))
-                .unwrap();
-        match cli.command {
-            crate::args::Command::EmulateDevice(a) => a,
-            other => panic!("{other:?}"),
-        }
+        EmulateDevice::try_parse_from(["emulate-device"].iter().chain(extra))
+            .unwrap()
+            .args
     }
 
     #[test]

@@ -1,5 +1,6 @@
-//! The command line of the server commands (`session`, `run`, `runs`) and the global
-//! `--server` / `--token` / `--ca-cert` every command that talks to a server reads.
+//! The command line of the server commands (`session`, `run`, `runs`, `watch`, `control`)
+//! and the global `--server` / `--token` / `--ca-cert` every command that talks to a server
+//! reads.
 
 use std::path::PathBuf;
 
@@ -272,4 +273,95 @@ pub enum RunsCommand {
     Export(ExportArgs),
     /// Draw a run's three panels (θ1 and its reference, θ2, u) as a PNG.
     Plot(PlotArgs),
+}
+
+/// `pendulab control`.
+#[derive(Debug, Args)]
+pub struct ControlArgs {
+    /// The session id (its controller must be `external`).
+    pub session: String,
+    /// The control law: the LQR gain schedule of the session's maneuver, designed here.
+    #[arg(long)]
+    pub lqr: bool,
+    /// LQR state weight ρ (default: the session's external spec's).
+    #[arg(long, value_name = "R")]
+    pub rho: Option<f64>,
+    /// LQR input weight η (default: the session's external spec's).
+    #[arg(long, value_name = "E")]
+    pub eta: Option<f64>,
+    /// How observations and torques travel.
+    #[arg(long, value_enum, default_value = "ws")]
+    pub transport: Transport,
+    /// zenoh endpoints and node (with `--transport zenoh`).
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+    /// Start the session once connected (POST …/start), so no period is missed.
+    #[arg(long)]
+    pub start: bool,
+}
+
+/// How the CLI reaches a server's zenoh session (with `--transport zenoh`).
+#[derive(Debug, Clone, Args)]
+pub struct ZenohArgs {
+    /// The server's zenoh endpoint (its `--zenoh-listen`, or a router it is connected
+    /// to), e.g. tcp/127.0.0.1:7447. Repeatable; needed with `--transport zenoh` unless
+    /// the `--zenoh-config` file names one. The CLI joins as a zenoh client with scouting
+    /// off.
+    #[arg(long = "zenoh-connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// A zenoh JSON5 file to start from, e.g. the user and password a router asks for
+    /// (docker/zenoh-operator.json5). Client mode, no listening and no scouting still
+    /// apply; `--zenoh-connect` replaces the file's endpoints.
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// The server's node name in the zenoh keys (`pendulab/<node>/…`); default: asked
+    /// of the server (`GET /healthz`).
+    #[arg(long, value_name = "NAME")]
+    pub node: Option<String>,
+}
+
+/// `--transport`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Transport {
+    /// The session's WebSocket stream (`observations=true`).
+    Ws,
+    /// zenoh (`…/observation`, `…/cmd/torque`).
+    Zenoh,
+}
+
+/// `pendulab watch`.
+#[derive(Debug, Args)]
+pub struct WatchArgs {
+    /// The session id.
+    pub session: String,
+    /// Every Nth sample.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub decimation: u32,
+    /// Messages per second.
+    #[arg(long, default_value_t = 10.0, value_name = "HZ")]
+    pub batch_hz: f64,
+    /// Print the first frames message's line and exit.
+    #[arg(long)]
+    pub once: bool,
+    /// Exit after this many frames messages (one line each).
+    #[arg(long, value_name = "N")]
+    pub count: Option<u64>,
+    /// Where the stream comes from: the WebSocket (`--decimation`, `--batch-hz` ask the
+    /// server), or zenoh's `…/telemetry` and `…/events` (the server's zenoh batch rate;
+    /// `--batch-hz` only limits how many lines a second are printed).
+    #[arg(long, value_enum, default_value = "ws")]
+    pub transport: Transport,
+    /// zenoh endpoints and node (with `--transport zenoh`).
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// Whether the user named a server explicitly (flag or environment): then a study or a
+/// benchmark runs there, as `--remote` asks.
+pub fn server_named() -> bool {
+    std::env::var_os("PENDULAB_SERVER").is_some()
+        || std::env::args_os().any(|a| {
+            let a = a.to_string_lossy();
+            a == "--server" || a.starts_with("--server=")
+        })
 }

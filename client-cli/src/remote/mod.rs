@@ -1,5 +1,5 @@
-//! The commands against a running lab server: `session`, `run`, `runs` (and the client
-//! `watch` and `control` share).
+//! The commands against a running lab server: `session`, `run`, `runs`, `watch` and
+//! `control`, and the HTTP, WebSocket and zenoh clients they share.
 //!
 //! # Layout
 //! Each module imports only from those listed above it.
@@ -12,6 +12,11 @@
 //! - [`session`]: `pendulab session …`.
 //! - [`runs`]: `pendulab runs …`, and the output files (exports, plot) a run is written to.
 //! - [`run`]: `pendulab run`: one experiment end to end, batch or real time.
+//! - [`studies`]: a study on the server, posted and followed to its end with a bar.
+//! - [`zlink`]: the CLI as a zenoh client (`--transport zenoh`): config, node name, readiness.
+//! - [`watch`]: `pendulab watch SESSION`: a live terminal view of a session's stream.
+//! - [`control`]: `pendulab control SESSION --lqr`: a client-side LQR as a session's
+//!   external controller, over the WebSocket stream or zenoh.
 
 pub mod problem;
 
@@ -28,3 +33,10 @@ pub mod session;
 pub mod runs;
 
 pub mod run;
+
+pub mod studies;
+
+pub mod zlink;
+
+pub mod control;
+pub mod watch;

@@ -13,7 +13,7 @@ use super::args::{RemoteConfigArgs, ServerArgs, SessionArgs, SessionCommand, Ses
 use super::client::{seg, Remote, Reply};
 use super::table::{age, now_ms, utc, write_pairs, Table};
 use crate::assign::{self, Document};
-use crate::simulate::describe_controller;
+use crate::offline::simulate::describe_controller;
 use crate::CliError;
 
 /// Runs one `session` subcommand.

@@ -31,7 +31,7 @@ use pendulab_protocol::telemetry::{EventKind, TelemetryMsg};
 use pendulab_protocol::{ControllerSpec, LqgSpec, RunConfig, SessionState};
 use tungstenite::Message;
 
-use crate::args::{ControlArgs, Transport};
+use crate::remote::args::{ControlArgs, Transport};
 use crate::remote::args::ServerArgs;
 use crate::remote::client::Remote;
 use crate::CliError;
@@ -119,7 +119,7 @@ pub fn run(a: &ControlArgs, server: &ServerArgs, out: &mut impl Write) -> Result
     }
     if a.transport == Transport::Zenoh {
         // Endpoints and file checked before anything reaches the server.
-        crate::zlink::config(&a.zenoh)?;
+        crate::remote::zlink::config(&a.zenoh)?;
     }
     let remote = Remote::new(server)?;
     let info: SessionInfo = remote
@@ -274,8 +274,8 @@ fn serve_zenoh(
     use zenoh::Wait as _;
 
     let id = a.session.as_str();
-    let node = crate::zlink::node(&a.zenoh, remote)?;
-    let z = crate::zlink::open(&a.zenoh)?;
+    let node = crate::remote::zlink::node(&a.zenoh, remote)?;
+    let z = crate::remote::zlink::open(&a.zenoh)?;
     let zerr = |what: &'static str| move |e: zenoh::Error| anyhow!("zenoh: {what}: {e}");
     let publisher = z
         .declare_publisher(keys::cmd(&node, id, Cmd::Torque))
@@ -344,7 +344,7 @@ fn serve_zenoh(
         })
         .wait()
         .map_err(zerr("subscribing to the events"))?;
-    crate::zlink::wait_ready(&z, &node, id)?;
+    crate::remote::zlink::wait_ready(&z, &node, id)?;
     if a.start {
         remote.post_empty(&format!("/api/v1/sessions/{id}/start"))?;
     }

@@ -8,11 +8,11 @@ use anyhow::Context;
 use pendulab_control::closed_loop;
 use pendulab_protocol::{ControllerSpec, RunConfig, RunSummary};
 
-use crate::args::SimulateArgs;
-use crate::config::{self, Overrides};
-use crate::csv::CsvSink;
+use crate::offline::args::SimulateArgs;
+use crate::offline::config::{self, Overrides};
+use crate::offline::csv::CsvSink;
 use crate::output::PendingFile;
-use crate::plot::{self, Decimator, PlotLabels};
+use crate::offline::plot::{self, Decimator, PlotLabels};
 use crate::CliError;
 
 /// Most points kept for the plot: ~1 000 px of width get a few buckets each (25 000 steps

@@ -11,7 +11,7 @@ use anyhow::anyhow;
 use pendulab_protocol::keys;
 use zenoh::Wait as _;
 
-use crate::args::ZenohArgs;
+use crate::remote::args::ZenohArgs;
 use crate::remote::client::Remote;
 use crate::CliError;
 

@@ -10,9 +10,9 @@ use serde::Deserialize;
 
 use pendulab_protocol::study::{AxisValue, PointResult, StudyRequest};
 
-use crate::metric::{metric_of, Agg, Metric};
+use crate::offline::metric::{metric_of, Agg, Metric};
 use crate::output::PendingFile;
-use crate::plot::{draw_error, ensure_font, tick_label, y_range, FONT};
+use crate::offline::plot::{draw_error, ensure_font, tick_label, y_range, FONT};
 
 /// Which picture.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]

@@ -5,8 +5,8 @@ use std::io::Write;
 use anyhow::Context;
 use pendulab_protocol::Analysis;
 
-use crate::args::AnalyzeArgs;
-use crate::config::{self, Overrides};
+use crate::offline::args::AnalyzeArgs;
+use crate::offline::config::{self, Overrides};
 use crate::CliError;
 
 /// Builds the configuration, analyzes it and prints the result to `out`.

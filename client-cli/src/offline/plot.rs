@@ -15,7 +15,7 @@ use plotters::style::{register_font, FontStyle};
 use pendulab_protocol::Sample;
 
 /// DejaVu Sans (Debian `fonts-dejavu-core`).
-static DEJAVU_SANS: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 /// The family name the drawing code asks for.
 pub(crate) const FONT: &str = "sans-serif";
 /// Image size (px): wide enough for 25 s of 1 kHz detail, tall enough for three panels.

@@ -8,7 +8,7 @@ use pendulab_protocol::{
     presets, ControllerSpec, LqgSpec, LqrSpec, PolePlacementSpec, RunConfig, Validate,
 };
 
-use crate::args::{ConfigArgs, ControllerChoice, EstimatorChoice};
+use crate::offline::args::{ConfigArgs, ControllerChoice, EstimatorChoice};
 use crate::assign::{self, Assignment, Document};
 use crate::CliError;
 

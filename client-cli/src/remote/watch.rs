@@ -14,7 +14,7 @@ use anyhow::Context as _;
 use pendulab_protocol::telemetry::{EventKind, ReplyMsg, StreamMsg, TelemetryMsg};
 use tungstenite::Message;
 
-use crate::args::{Transport, WatchArgs};
+use crate::remote::args::{Transport, WatchArgs};
 use crate::remote::args::ServerArgs;
 use crate::remote::client::Remote;
 use crate::CliError;
@@ -147,9 +147,9 @@ fn run_zenoh(a: &WatchArgs, remote: &Remote, out: &mut impl Write) -> Result<(),
     use zenoh::Wait as _;
 
     // Endpoints and file checked before the server is asked for its node name.
-    crate::zlink::config(&a.zenoh)?;
-    let node = crate::zlink::node(&a.zenoh, remote)?;
-    let z = crate::zlink::open(&a.zenoh)?;
+    crate::remote::zlink::config(&a.zenoh)?;
+    let node = crate::remote::zlink::node(&a.zenoh, remote)?;
+    let z = crate::remote::zlink::open(&a.zenoh)?;
     // The callbacks never block zenoh: a full queue loses the message (counted, shown
     // with the server's drops).
     let (tx, rx) = sync_channel::<String>(1024);
@@ -175,7 +175,7 @@ fn run_zenoh(a: &WatchArgs, remote: &Remote, out: &mut impl Write) -> Result<(),
         subs.push(sub);
     }
     drop(tx);
-    crate::zlink::wait_ready(&z, &node, &a.session)?;
+    crate::remote::zlink::wait_ready(&z, &node, &a.session)?;
     let mut view = View::new(a);
     let every = Duration::from_secs_f64(1.0 / a.batch_hz);
     let mut last_line: Option<Instant> = None;
