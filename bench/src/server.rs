@@ -1,24 +1,16 @@
-//! One real `pendulab-server` process for a scenario: a fresh temp data dir, 127.0.0.1
-//! port 0, its zenoh on a free loopback port, the admin token from `<data dir>/admin.token`,
-//! and what `/proc/<pid>` says about it (CPU, RSS, threads).
+//! One real `pendulab-server` process for a scenario, started by the shared harness
+//! (`pendulab-test-support`): a fresh temp data dir, 127.0.0.1 port 0, its zenoh on a free
+//! loopback port, the admin token from `<data dir>/admin.token`; and what `/proc/<pid>`
+//! says about it (CPU, RSS, threads).
 
 use std::collections::BTreeMap;
-use std::io::{BufRead as _, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context as _};
 use serde_json::{json, Value};
 
 use crate::host::proc_cpu_s;
-
-/// Every request gives up after this long.
-const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
-/// Below the server's idle timeout (its 10 s header timeout): a scenario that waits
-/// through a baseline must not reuse a connection the server is closing ("connection reset").
-const POOL_IDLE: Duration = Duration::from_secs(5);
 
 /// The server binary: `--server-bin`, else `pendulab-server` beside this binary (both
 /// are in `target/release/` after `cargo build --release -p pendulab-server -p
@@ -42,16 +34,11 @@ pub fn server_binary(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
     )
 }
 
-/// A TCP port on 127.0.0.1 that was free a moment ago.
-pub fn free_port() -> anyhow::Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
-}
-
-/// One running server.
+/// One running server, started by the shared harness ([`pendulab_test_support::Server`]),
+/// with what a scenario reads of it.
 pub struct Server {
-    child: Child,
+    /// The process; `None` only while it is being stopped.
+    inner: Option<pendulab_test_support::Server>,
     /// `http://127.0.0.1:PORT`.
     pub base: String,
     /// `tcp/127.0.0.1:PORT`: its zenoh endpoint.
@@ -62,69 +49,44 @@ pub struct Server {
     pub node: String,
     /// What `/healthz` said about real time.
     pub rt: Value,
+    /// Its pid, read once (the `/proc` figures).
+    pid: u32,
     http: reqwest::blocking::Client,
-    dir: PathBuf,
+    /// Scratch: `data/` and `server.log`, removed when the server is dropped.
+    dir: pendulab_test_support::TempDir,
 }
 
 impl Server {
     /// Starts `bin` with `extra` flags in a fresh data dir and waits for it to listen.
     pub fn start(bin: &Path, extra: &[String]) -> anyhow::Result<Server> {
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0);
-        let dir =
-            std::env::temp_dir().join(format!("pendulab-bench-{}-{nanos}", std::process::id()));
-        std::fs::create_dir_all(&dir)?;
-        let zport = free_port()?;
-        let zenoh = format!("tcp/127.0.0.1:{zport}");
-        let log = std::fs::File::create(dir.join("server.log"))?;
-        let mut child = Command::new(bin)
-            .args(["--listen", "127.0.0.1:0", "--node", "bench", "--data-dir"])
-            .arg(dir.join("data"))
-            .args(["--zenoh-listen", &zenoh])
-            .args(extra)
-            .env("PENDULAB_LOG", "warn,zenoh::net::routing::hat::peer=error")
-            .env("NO_COLOR", "1")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::from(log))
-            .spawn()
-            .with_context(|| format!("starting {}", bin.display()))?;
-        let stdout = child.stdout.take().context("server stdout")?;
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if let Some(addr) = line.strip_prefix("listening on ") {
-                    // The bench may have given up waiting; nothing to do then.
-                    let _ = tx.send(addr.trim().to_string());
-                }
-            }
-        });
-        let base = match rx.recv_timeout(Duration::from_secs(60)) {
-            Ok(b) => b,
-            Err(_) => {
-                let _ = child.kill();
-                let _ = child.wait();
-                let log = std::fs::read_to_string(dir.join("server.log")).unwrap_or_default();
-                bail!("the server did not start in 60 s:\n{log}");
-            }
-        };
-        let token = std::fs::read_to_string(dir.join("data").join("admin.token"))
-            .map(|t| t.trim().to_string())
-            .unwrap_or_default();
-        let http = reqwest::blocking::Client::builder()
-            .timeout(REQUEST_TIMEOUT)
-            .pool_idle_timeout(POOL_IDLE)
-            .no_proxy()
-            .build()?;
+        let dir = pendulab_test_support::TempDir::new("bench").map_err(anyhow::Error::msg)?;
+        let zport = pendulab_test_support::zenoh_peer::free_port().map_err(anyhow::Error::msg)?;
+        let zenoh = pendulab_test_support::zenoh_peer::endpoint(zport);
+        let mut flags = vec!["--node", "bench", "--zenoh-listen", &zenoh];
+        flags.extend(extra.iter().map(String::as_str));
+        let log = dir.path().join("server.log");
+        let inner = pendulab_test_support::Server::launch(
+            &dir.path().join("data"),
+            pendulab_test_support::Launch {
+                bin: Some(bin),
+                extra: &flags,
+                log: Some((&log, "warn,zenoh::net::routing::hat::peer=error")),
+                ca_pem: None,
+            },
+        )
+        .map_err(|e| {
+            let log = std::fs::read_to_string(&log).unwrap_or_default();
+            anyhow::anyhow!("starting {}: {e}\n{log}", bin.display())
+        })?;
         let mut s = Server {
-            child,
-            base,
+            base: inner.base.clone(),
             zenoh,
-            token,
+            token: inner.token().unwrap_or_default().to_string(),
             node: String::new(),
             rt: Value::Null,
-            http,
+            pid: inner.pid().context("the server's pid")?,
+            http: inner.http_client(),
+            inner: Some(inner),
             dir,
         };
         let h = s.get("/healthz")?;
@@ -136,7 +98,7 @@ impl Server {
 
     /// The server's pid.
     pub fn pid(&self) -> u32 {
-        self.child.id()
+        self.pid
     }
 
     /// The SCHED_FIFO priority the server's shards got (0: none), for the baseline.
@@ -274,42 +236,27 @@ impl Server {
 
     /// The server's log so far (warnings and errors).
     pub fn log(&self) -> String {
-        std::fs::read_to_string(self.dir.join("server.log")).unwrap_or_default()
+        std::fs::read_to_string(self.dir.path().join("server.log")).unwrap_or_default()
     }
 
     /// Asks the server to stop (SIGTERM: sessions end with zero torque, the recorder
-    /// commits), waits up to 30 s, then kills it; removes the data dir.
+    /// commits), waits for it (bounded), then kills it; removes the data dir.
     pub fn stop(mut self) {
         self.shutdown();
     }
 
     fn shutdown(&mut self) {
-        if let Some(pid) = rustix::process::Pid::from_raw(self.child.id() as i32) {
-            // Already gone is fine.
-            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+        if let Some(s) = self.inner.take() {
+            // A server that did not exit in time is killed by the harness; either way it
+            // is gone, and the scratch data goes with `dir`.
+            let _ = s.terminate();
         }
-        let deadline = Instant::now() + Duration::from_secs(30);
-        loop {
-            match self.child.try_wait() {
-                Ok(Some(_)) | Err(_) => break,
-                Ok(None) if Instant::now() > deadline => {
-                    let _ = self.child.kill();
-                    let _ = self.child.wait();
-                    break;
-                }
-                Ok(None) => std::thread::sleep(Duration::from_millis(50)),
-            }
-        }
-        // Scratch data only.
-        let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
 
 impl Drop for Server {
     fn drop(&mut self) {
-        if matches!(self.child.try_wait(), Ok(None)) {
-            self.shutdown();
-        }
+        self.shutdown();
     }
 }
 

@@ -1,13 +1,11 @@
 //! `pendulab emulate-device` as a child process: a rig on a loopback UDP port, or behind a
 //! pseudo-terminal the server opens as a serial port.
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use crate::{cli_binary, HarnessResult};
+use crate::{cli_binary, first_line, HarnessResult};
 
 /// The emulator must print its address within this long.
 const START: Duration = Duration::from_secs(30);
@@ -52,27 +50,20 @@ impl Emulator {
             .stderr(Stdio::inherit())
             .spawn()
             .map_err(|e| format!("spawning the emulator: {e}"))?;
-        let stdout = child.stdout.take().ok_or("no stdout")?;
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                let url = if let Some(addr) = line.strip_prefix("udp: ") {
-                    format!("udp://{}", addr.trim())
-                } else if let Some(path) = line.strip_prefix("pty: ") {
-                    format!("serial://{}?baud={PTY_BAUD}", path.trim())
-                } else {
-                    continue;
-                };
-                // The receiver may have given up; nothing to do then.
-                let _ = tx.send(url);
+        let url = first_line(&mut child, START, |line| {
+            if let Some(addr) = line.strip_prefix("udp: ") {
+                Some(format!("udp://{}", addr.trim()))
+            } else {
+                line.strip_prefix("pty: ")
+                    .map(|path| format!("serial://{}?baud={PTY_BAUD}", path.trim()))
             }
         });
-        match rx.recv_timeout(START) {
-            Ok(url) => Ok(Emulator {
+        match url {
+            Some(url) => Ok(Emulator {
                 child: Some(child),
                 url,
             }),
-            Err(_) => {
+            None => {
                 let _ = child.kill();
                 let _ = child.wait();
                 Err("the emulator did not print its address in time".into())

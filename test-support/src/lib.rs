@@ -4,6 +4,7 @@
 //!
 //! # Layout
 //! - [`server_binary`]: the binary, built once per test process with cargo.
+//! - [`first_line`]: waiting (bounded) for the line a child process prints when ready.
 //! - [`cli_binary`]: the `pendulab` CLI, likewise (for tests that drive real clients).
 //! - [`bench_binary`]: the `pendulab-bench` harness, likewise (its smoke test).
 //! - [`Launch`]: how a server is started (binary, flags, log, trusted CA).
@@ -103,6 +104,27 @@ fn build_binary(bin: &str) -> Result<PathBuf, String> {
     } else {
         Err(format!("built, but {} does not exist", path.display()))
     }
+}
+
+/// The first line of `child`'s stdout that `pick` maps to `Some`, waited for at most
+/// `timeout` (`None` when none came). The rest of stdout is read on a thread of its own,
+/// so the child never blocks on a full pipe.
+pub fn first_line<T: Send + 'static>(
+    child: &mut Child,
+    timeout: Duration,
+    pick: impl Fn(&str) -> Option<T> + Send + 'static,
+) -> Option<T> {
+    let stdout = child.stdout.take()?;
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(v) = pick(&line) {
+                // The caller may have given up waiting; nothing to do then.
+                let _ = tx.send(v);
+            }
+        }
+    });
+    rx.recv_timeout(timeout).ok()
 }
 
 /// A scratch directory under the system temp dir, removed on drop.
@@ -250,22 +272,14 @@ impl Server {
             .stderr(stderr)
             .spawn()
             .map_err(|e| format!("spawning the server: {e}"))?;
-        let stdout = child.stdout.take().ok_or("no stdout")?;
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if let Some(addr) = line.strip_prefix("listening on ") {
-                    // The receiver may have given up; nothing to do then.
-                    let _ = tx.send(addr.trim().to_string());
-                }
-            }
+        let addr = first_line(&mut child, START_TIMEOUT, |line| {
+            line.strip_prefix("listening on ")
+                .map(|addr| addr.trim().to_string())
         });
-        let base = match rx.recv_timeout(START_TIMEOUT) {
-            Ok(b) => b,
-            Err(_) => {
-                let _ = child.kill();
-                return Err("the server did not print its address in time".into());
-            }
+        let Some(base) = addr else {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err("the server did not print its address in time".into());
         };
         let mut client = reqwest::blocking::Client::builder()
             .timeout(REQUEST_TIMEOUT)

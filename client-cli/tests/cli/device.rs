@@ -1,69 +1,29 @@
 //! `pendulab emulate-device` as a real process, driven by the lab's `DeviceLink`. Every
 //! wait is bounded; the emulator is killed when a test ends, passing or not.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::path::Path;
+use std::process::Command;
 use std::thread;
 use std::time::{Duration, Instant};
+
+use pendulab_test_support::emulator::Emulator;
 
 use pendulab_lab::device::{Calibration, DeviceLink, DeviceUrl, LinkOptions, LinkState};
 use pendulab_protocol::device::{self, status, FaultCode, Message};
 
 const WAIT: Duration = Duration::from_secs(10);
 
-/// A running emulator, killed on drop.
-struct Emulator {
-    child: Child,
-    /// The first line it printed (`udp: ADDR` or `pty: PATH`).
-    address: String,
+/// `pendulab emulate-device` with `args` (the transport first), from the shared harness;
+/// bounded to 60 s even if the test's kill never runs.
+fn emulator(args: &[&str]) -> Emulator {
+    let mut args = args.to_vec();
+    args.extend(["--duration-s", "60"]);
+    Emulator::start_from(Path::new(env!("CARGO_BIN_EXE_pendulab")), &args).unwrap()
 }
 
-impl Emulator {
-    fn start(args: &[&str]) -> Emulator {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_pendulab"))
-            .arg("emulate-device")
-            .args(args)
-            // Bounded even if the test's kill never runs.
-            .args(["--duration-s", "60"])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("start pendulab emulate-device");
-        let stdout = child.stdout.take().expect("stdout");
-        let (tx, rx) = mpsc::channel();
-        thread::spawn(move || {
-            let mut line = String::new();
-            let _ = BufReader::new(stdout).read_line(&mut line);
-            let _ = tx.send(line);
-        });
-        let address = match rx.recv_timeout(WAIT) {
-            Ok(line) => line.trim().to_string(),
-            Err(_) => {
-                let _ = child.kill();
-                panic!("the emulator printed no address within {WAIT:?}");
-            }
-        };
-        Emulator { child, address }
-    }
-
-    fn url(&self) -> DeviceUrl {
-        let url = if let Some(addr) = self.address.strip_prefix("udp: ") {
-            format!("udp://{addr}")
-        } else if let Some(path) = self.address.strip_prefix("pty: ") {
-            format!("serial://{path}")
-        } else {
-            panic!("unexpected first line {:?}", self.address)
-        };
-        url.parse().expect("a device URL")
-    }
-}
-
-impl Drop for Emulator {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+/// The URL the emulator printed, as the lab's link reads it.
+fn url(emu: &Emulator) -> DeviceUrl {
+    emu.url.parse().unwrap()
 }
 
 fn up(link: &DeviceLink) {
@@ -94,13 +54,13 @@ fn status_until(link: &DeviceLink, pred: impl Fn(u16) -> bool) -> u16 {
 
 #[test]
 fn emulator_over_udp_says_hello_streams_at_1khz_and_its_watchdog_trips() {
-    let emu = Emulator::start(&["--udp", "127.0.0.1:0", "--watchdog-ms", "50"]);
+    let emu = emulator(&["--udp", "127.0.0.1:0", "--watchdog-ms", "50"]);
     assert!(
-        emu.address.starts_with("udp: 127.0.0.1:"),
+        emu.url.starts_with("udp://127.0.0.1:"),
         "{}",
-        emu.address
+        emu.url
     );
-    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    let link = DeviceLink::open(&url(&emu), LinkOptions::default()).unwrap();
     up(&link);
     let hello = link.status().hello.unwrap();
     assert_eq!(hello.counts_per_rev, [4096, 4096]);
@@ -159,9 +119,9 @@ fn emulator_over_udp_says_hello_streams_at_1khz_and_its_watchdog_trips() {
 
 #[test]
 fn emulator_on_a_pty_prints_a_path_the_link_can_open() {
-    let emu = Emulator::start(&["--pty"]);
-    assert!(emu.address.starts_with("pty: /dev/"), "{}", emu.address);
-    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    let emu = emulator(&["--pty"]);
+    assert!(emu.url.starts_with("serial:///dev/"), "{}", emu.url);
+    let link = DeviceLink::open(&url(&emu), LinkOptions::default()).unwrap();
     up(&link);
     let seq = |l: &DeviceLink| l.latest().map(|m| m.measurement.seq);
     let deadline = Instant::now() + WAIT;
@@ -173,7 +133,7 @@ fn emulator_on_a_pty_prints_a_path_the_link_can_open() {
 
 #[test]
 fn emulator_fault_injection_shows_up_in_the_link_counters() {
-    let emu = Emulator::start(&[
+    let emu = emulator(&[
         "--udp",
         "127.0.0.1:0",
         "--corrupt-pct",
@@ -183,7 +143,7 @@ fn emulator_fault_injection_shows_up_in_the_link_counters() {
         "--seed",
         "3",
     ]);
-    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    let link = DeviceLink::open(&url(&emu), LinkOptions::default()).unwrap();
     up(&link);
     thread::sleep(Duration::from_millis(500));
     let s = link.stats();
@@ -194,7 +154,7 @@ fn emulator_fault_injection_shows_up_in_the_link_counters() {
 
 #[test]
 fn emulator_injected_fault_and_pulled_cable_reach_the_host() {
-    let emu = Emulator::start(&[
+    let emu = emulator(&[
         "--udp",
         "127.0.0.1:0",
         "--fault-after-s",
@@ -204,7 +164,7 @@ fn emulator_injected_fault_and_pulled_cable_reach_the_host() {
         "--stop-after-s",
         "1",
     ]);
-    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    let link = DeviceLink::open(&url(&emu), LinkOptions::default()).unwrap();
     up(&link);
     let s = link
         .wait_for(WAIT, |s| s.fault.is_some())
@@ -220,10 +180,10 @@ fn emulator_injected_fault_and_pulled_cable_reach_the_host() {
 
 #[test]
 fn garbage_from_another_address_neither_steals_the_stream_nor_gets_an_answer() {
-    let emu = Emulator::start(&["--udp", "127.0.0.1:0"]);
-    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    let emu = emulator(&["--udp", "127.0.0.1:0"]);
+    let link = DeviceLink::open(&url(&emu), LinkOptions::default()).unwrap();
     up(&link);
-    let addr = emu.address.strip_prefix("udp: ").unwrap().to_string();
+    let addr = emu.url.strip_prefix("udp://").unwrap().to_string();
     let stranger = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     stranger
         .set_read_timeout(Some(Duration::from_millis(300)))
@@ -258,7 +218,7 @@ fn garbage_from_another_address_neither_steals_the_stream_nor_gets_an_answer() {
 
 #[test]
 fn an_unnamed_fault_code_reaches_the_host_as_code_n() {
-    let emu = Emulator::start(&[
+    let emu = emulator(&[
         "--udp",
         "127.0.0.1:0",
         "--fault-after-s",
@@ -266,7 +226,7 @@ fn an_unnamed_fault_code_reaches_the_host_as_code_n() {
         "--fault-code",
         "7",
     ]);
-    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    let link = DeviceLink::open(&url(&emu), LinkOptions::default()).unwrap();
     up(&link);
     let s = link
         .wait_for(WAIT, |s| s.fault.is_some())
@@ -278,7 +238,7 @@ fn an_unnamed_fault_code_reaches_the_host_as_code_n() {
 
 #[test]
 fn a_lost_fault_frame_is_repeated_while_the_device_stays_in_fault() {
-    let emu = Emulator::start(&[
+    let emu = emulator(&[
         "--udp",
         "127.0.0.1:0",
         "--fault-after-s",
@@ -287,7 +247,7 @@ fn a_lost_fault_frame_is_repeated_while_the_device_stays_in_fault() {
         "limit",
         "--lose-fault-frame",
     ]);
-    let link = DeviceLink::open(&emu.url(), LinkOptions::default()).unwrap();
+    let link = DeviceLink::open(&url(&emu), LinkOptions::default()).unwrap();
     up(&link);
     status_until(&link, |s| s & status::FAULT != 0);
     let seen = Instant::now();

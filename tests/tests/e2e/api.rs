@@ -1,6 +1,6 @@
 //! The contract: OpenAPI coverage, health, metrics.
 
-use pendulab_tests::{json, json_of, Server, StatusCode, TempDir};
+use pendulab_test_support::{json, json_of, Server, StatusCode, TempDir};
 
 use crate::serial;
 
@@ -180,7 +180,7 @@ fn the_shard_gets_a_cpu_of_its_own_by_default_and_none_says_unpinned() {
     drop(srv);
     // A CPU the process may not use: refused at start, naming the option.
     let dir = TempDir::new("rt-cpus-bad").unwrap();
-    let out = std::process::Command::new(pendulab_tests::server_binary().unwrap())
+    let out = std::process::Command::new(pendulab_test_support::server_binary().unwrap())
         .args([
             "--listen",
             "127.0.0.1:0",

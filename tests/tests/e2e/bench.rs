@@ -3,7 +3,7 @@
 
 use std::process::Command;
 
-use pendulab_tests::{bench_binary, server_binary, TempDir, Value};
+use pendulab_test_support::{bench_binary, server_binary, TempDir, Value};
 
 use crate::serial;
 

@@ -5,7 +5,7 @@
 use std::net::{SocketAddr, TcpStream};
 use std::time::{Duration, Instant};
 
-use pendulab_tests::{json, json_of, Server, StatusCode, TempDir};
+use pendulab_test_support::{json, json_of, Server, StatusCode, TempDir};
 use tungstenite::WebSocket;
 
 use crate::{serial, short};

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use pendulab_tests::{json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::{json_of, wait_for, Server, StatusCode, TempDir, Value};
 
 use crate::serial;
 

@@ -6,7 +6,7 @@
 use std::collections::{BTreeSet, HashMap};
 use std::f64::consts::FRAC_PI_2;
 
-use pendulab_tests::{json, Response, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::{json, Response, Server, StatusCode, TempDir, Value};
 
 use crate::serial;
 
@@ -559,7 +559,7 @@ fn every_operation_answers_as_documented() {
 
     // Rigs: an emulated device registered, listed, connected, deleted; and the REST e-stop
     // of a running session.
-    let emu = pendulab_tests::emulator::Emulator::start(&[]).unwrap();
+    let emu = pendulab_test_support::emulator::Emulator::start(&[]).unwrap();
     let devices = "/api/v1/devices";
     let device = "/api/v1/devices/{id}";
     let (st, d) = c.post(&srv, devices, devices, json!({"url": emu.url}));
@@ -572,7 +572,7 @@ fn every_operation_answers_as_documented() {
         c.get(&srv, device, "/api/v1/devices/no-such-device").0,
         StatusCode::NOT_FOUND
     );
-    pendulab_tests::wait_for(std::time::Duration::from_secs(10), || {
+    pendulab_test_support::wait_for(std::time::Duration::from_secs(10), || {
         Ok((c.get(&srv, device, &dev).1["link"] == "up").then_some(()))
     })
     .unwrap();
@@ -681,7 +681,7 @@ fn every_operation_answers_as_documented() {
     );
     let (st, _) = c.raw(&srv, "POST", studies, studies, "application/json", "x");
     assert_eq!(st, StatusCode::BAD_REQUEST);
-    pendulab_tests::wait_for(std::time::Duration::from_secs(60), || {
+    pendulab_test_support::wait_for(std::time::Duration::from_secs(60), || {
         Ok((c.get(&srv, study, &sid).1["progress"]["state"] == "done").then_some(()))
     })
     .unwrap();
@@ -781,7 +781,7 @@ fn patch_changes_one_field_and_nothing_on_error() {
     let _s = serial();
     let dir = TempDir::new("patch").unwrap();
     let srv = Server::start(dir.path()).unwrap();
-    let (st, info) = pendulab_tests::json_of(
+    let (st, info) = pendulab_test_support::json_of(
         srv.post(
             "/api/v1/sessions",
             &json!({"maneuver": {"duration_s": 60.0}}),
@@ -791,7 +791,7 @@ fn patch_changes_one_field_and_nothing_on_error() {
     .unwrap();
     assert_eq!(st, StatusCode::CREATED, "{info}");
     let one = format!("/api/v1/sessions/{}", info["id"].as_str().unwrap());
-    let patch = |body: Value| pendulab_tests::json_of(srv.patch(&one, &body).unwrap()).unwrap();
+    let patch = |body: Value| pendulab_test_support::json_of(srv.patch(&one, &body).unwrap()).unwrap();
     let before = info["config"].clone();
 
     // One field changes; everything else stays, including the pacing.
@@ -819,7 +819,7 @@ fn patch_changes_one_field_and_nothing_on_error() {
     assert!(v["config"]["loop"].get("u_max").is_none(), "{v}");
 
     // Invalid, validated whole: 422 naming the field, and nothing changed.
-    let now = pendulab_tests::json_of(srv.get(&one).unwrap()).unwrap().1;
+    let now = pendulab_test_support::json_of(srv.get(&one).unwrap()).unwrap().1;
     for (body, field) in [
         (
             json!({"params": {"m2": -1.0}, "sensor": {"seed": 3}}),
@@ -837,7 +837,7 @@ fn patch_changes_one_field_and_nothing_on_error() {
         assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {p}");
         assert_eq!(field_of(&p), field, "{body}: {p}");
         assert_eq!(
-            pendulab_tests::json_of(srv.get(&one).unwrap()).unwrap().1,
+            pendulab_test_support::json_of(srv.get(&one).unwrap()).unwrap().1,
             now,
             "{body}"
         );
@@ -845,7 +845,7 @@ fn patch_changes_one_field_and_nothing_on_error() {
 
     // While running: only the final θ1 may change.
     let (st, _) =
-        pendulab_tests::json_of(srv.post(&format!("{one}/start"), &json!({})).unwrap()).unwrap();
+        pendulab_test_support::json_of(srv.post(&format!("{one}/start"), &json!({})).unwrap()).unwrap();
     assert_eq!(st, StatusCode::OK);
     for body in [
         json!({"params": {"m2": 0.2}}),
@@ -861,7 +861,7 @@ fn patch_changes_one_field_and_nothing_on_error() {
     assert_eq!(v["config"]["maneuver"]["final"][0], 2.0);
     assert_eq!(v["state"], "running");
     let (st, _) =
-        pendulab_tests::json_of(srv.post(&format!("{one}/stop"), &json!({})).unwrap()).unwrap();
+        pendulab_test_support::json_of(srv.post(&format!("{one}/stop"), &json!({})).unwrap()).unwrap();
     assert_eq!(st, StatusCode::OK);
 }
 

@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use pendulab_tests::{json, json_of, Server, StatusCode, TempDir};
+use pendulab_test_support::{json, json_of, Server, StatusCode, TempDir};
 
 use crate::{serial, short};
 
@@ -140,7 +140,7 @@ fn a_second_server_on_the_same_data_directory_refuses_to_start() {
     let dir = TempDir::new("lock").unwrap();
     let first = Server::start(dir.path()).unwrap();
     let (_, s) = json_of(first.post("/api/v1/sessions", &json!({})).unwrap()).unwrap();
-    let out = std::process::Command::new(pendulab_tests::server_binary().unwrap())
+    let out = std::process::Command::new(pendulab_test_support::server_binary().unwrap())
         .args([
             "--listen",
             "127.0.0.1:0",

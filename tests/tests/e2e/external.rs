@@ -8,7 +8,7 @@ use std::f64::consts::FRAC_PI_2;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 
 use crate::serial;
 
@@ -267,7 +267,7 @@ fn a_client_side_lqr_drives_an_external_session_over_zenoh() {
     use pendulab_control::{equilibrium::u0, Model, Vec4};
     use pendulab_protocol::external::{ExternalMsg, TorqueCmd};
     use pendulab_protocol::{keys, ControllerSpec, LqgSpec, RunConfig};
-    use pendulab_tests::zenoh_peer::{self, endpoint, free_port};
+    use pendulab_test_support::zenoh_peer::{self, endpoint, free_port};
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::Arc;
 
@@ -357,7 +357,7 @@ fn the_cli_client_balances_an_external_session_over_zenoh() {
     let _s = serial();
     let dir = TempDir::new("ext-zenoh-cli").unwrap();
     let zep =
-        pendulab_tests::zenoh_peer::endpoint(pendulab_tests::zenoh_peer::free_port().unwrap());
+        pendulab_test_support::zenoh_peer::endpoint(pendulab_test_support::zenoh_peer::free_port().unwrap());
     let srv = Server::start_with(dir.path(), &["--node", "rig-z", "--zenoh-listen", &zep]).unwrap();
     // Fallback `hold` repeats the last torque in a late period: the pendulum still falls
     // without the client (see the control crate's fallback tests), but a zenoh round trip
@@ -404,7 +404,7 @@ fn watch_over_zenoh_prints_frames_of_a_running_session() {
     let _s = serial();
     let dir = TempDir::new("watch-zenoh").unwrap();
     let zep =
-        pendulab_tests::zenoh_peer::endpoint(pendulab_tests::zenoh_peer::free_port().unwrap());
+        pendulab_test_support::zenoh_peer::endpoint(pendulab_test_support::zenoh_peer::free_port().unwrap());
     let srv = Server::start_with(dir.path(), &["--node", "rig-w", "--zenoh-listen", &zep]).unwrap();
     let body = json!({"maneuver": {"duration_s": 30.0}});
     let (st, v) = json_of(srv.post("/api/v1/sessions", &body).unwrap()).unwrap();

@@ -8,7 +8,7 @@
 use std::net::TcpStream;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use pendulab_tests::{json, json_of, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::{json, json_of, Server, StatusCode, TempDir, Value};
 use tungstenite::client::ClientRequestBuilder;
 use tungstenite::{Message, WebSocket};
 

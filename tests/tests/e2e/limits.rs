@@ -7,7 +7,7 @@ use std::io::{Read as _, Write as _};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
-use pendulab_tests::{Server, StatusCode, TempDir};
+use pendulab_test_support::{Server, StatusCode, TempDir};
 
 use crate::serial;
 

@@ -5,8 +5,8 @@ use std::f64::consts::FRAC_PI_4;
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
-use pendulab_tests::emulator::Emulator;
-use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::emulator::Emulator;
+use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 
 use crate::serial;
 

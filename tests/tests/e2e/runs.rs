@@ -1,6 +1,6 @@
 //! create → configure → batch run → read the run → export, and the exports' contents.
 
-use pendulab_tests::{json, json_of, Server, StatusCode, TempDir};
+use pendulab_test_support::{json, json_of, Server, StatusCode, TempDir};
 
 use crate::{serial, short};
 

@@ -5,7 +5,7 @@
 use std::net::TcpStream;
 use std::time::Duration;
 
-use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 use tungstenite::client::ClientRequestBuilder;
 use tungstenite::{Message, WebSocket};
 
@@ -36,7 +36,7 @@ fn create(srv: &Server) -> (StatusCode, Value) {
     .unwrap()
 }
 
-fn status(r: pendulab_tests::Response) -> StatusCode {
+fn status(r: pendulab_test_support::Response) -> StatusCode {
     r.status()
 }
 
@@ -516,7 +516,7 @@ fn without_auth_everyone_is_the_admin_and_public_read_lets_readers_in() {
 fn client_text_cannot_forge_or_flood_log_lines() {
     use ::zenoh::Wait as _;
     use pendulab_protocol::keys;
-    use pendulab_tests::zenoh_peer::{self, endpoint, free_port};
+    use pendulab_test_support::zenoh_peer::{self, endpoint, free_port};
     let _s = serial();
     let dir = TempDir::new("sec-inject").unwrap();
     let log = dir.path().with_extension("log");

@@ -2,7 +2,7 @@
 
 use std::time::{Duration, Instant};
 
-use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 
 use crate::{serial, short};
 

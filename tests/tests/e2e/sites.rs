@@ -4,8 +4,8 @@
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
-use pendulab_tests::zenoh_peer::{endpoint, free_port};
-use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::zenoh_peer::{endpoint, free_port};
+use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 use tungstenite::{Message, WebSocket};
 
 use crate::serial;

@@ -7,8 +7,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use pendulab_protocol::keys;
-use pendulab_tests::zenoh_peer::{self, endpoint, free_port};
-use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::zenoh_peer::{self, endpoint, free_port};
+use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 use tungstenite::Message;
 use zenoh::Wait as _;
 
@@ -172,7 +172,7 @@ fn a_study_runs_to_done_reports_progress_and_exports_every_point() {
     .unwrap_or_else(|e| panic!("no done on {key}: {e}; {:?}", seen.lock().unwrap()));
 }
 
-fn status_of(r: Result<pendulab_tests::Response, String>) -> StatusCode {
+fn status_of(r: Result<pendulab_test_support::Response, String>) -> StatusCode {
     r.unwrap().status()
 }
 
@@ -302,7 +302,7 @@ metric = "max_abs_u"
         String::from_utf8_lossy(&out.stdout).into_owned()
     };
     let here = run(
-        std::process::Command::new(pendulab_tests::cli_binary().unwrap())
+        std::process::Command::new(pendulab_test_support::cli_binary().unwrap())
             .env_remove("PENDULAB_SERVER")
             .args(["study", "--quiet"])
             .arg(&file),

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 
 use crate::serial;
 

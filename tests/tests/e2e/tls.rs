@@ -13,8 +13,8 @@ use std::time::Duration;
 
 use ::zenoh::Wait as _;
 use pendulab_protocol::keys;
-use pendulab_tests::zenoh_peer::{self, free_port};
-use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::zenoh_peer::{self, free_port};
+use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 use rcgen::{
     BasicConstraints, CertificateParams, CertifiedIssuer, DnType, ExtendedKeyUsagePurpose, IsCa,
     KeyPair, KeyUsagePurpose,
@@ -384,7 +384,7 @@ fn tls_options_that_do_not_go_together_or_cannot_be_read_stop_the_start() {
     let dir = TempDir::new("tls-options").unwrap();
     let pki = Pki::new(dir.path(), "lab-ca");
     let (cert, key) = pki.issue("server", &["127.0.0.1"]);
-    let bin = pendulab_tests::server_binary().unwrap();
+    let bin = pendulab_test_support::server_binary().unwrap();
     let run = |args: &[&str]| {
         let out = std::process::Command::new(&bin)
             .args([

@@ -1,7 +1,7 @@
 //! The dashboard as the real binary serves it: the page and its modules embedded, each with
 //! its media type and the strict policy, outside the API (no token needed to load it).
 
-use pendulab_tests::{Server, StatusCode, TempDir};
+use pendulab_test_support::{Server, StatusCode, TempDir};
 
 use crate::serial;
 

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 
 use ::zenoh::Wait as _;
 use pendulab_protocol::keys;
-use pendulab_tests::zenoh_peer::{self, endpoint, free_port, Zsub};
-use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::zenoh_peer::{self, endpoint, free_port, Zsub};
+use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 
 use crate::serial;
 
