@@ -32,7 +32,6 @@ use crate::output::PendingFile;
 use crate::remote::args::ServerArgs;
 use crate::CliError;
 
-
 /// `pendulab benchmark`.
 #[derive(Debug, Args)]
 pub struct BenchmarkArgs {

@@ -29,21 +29,18 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, Context as _};
-use pendulab_control::study::{evaluate_point, needed_torque, summarize_study, Expansion};
-use pendulab_protocol::study::{
-    csv_header, csv_row, PointResult, StudyRequest, StudySummary,
-};
 use clap::Args;
+use pendulab_control::study::{evaluate_point, needed_torque, summarize_study, Expansion};
+use pendulab_protocol::study::{csv_header, csv_row, PointResult, StudyRequest, StudySummary};
 use rayon::prelude::*;
 use serde::Deserialize;
 use serde_json::Value;
 
 use crate::offline::metric::{Agg, Metric};
+use crate::offline::study_plot::{self, PlotKind, PlotSpec};
 use crate::output::PendingFile;
 use crate::remote::args::ServerArgs;
-use crate::offline::study_plot::{self, PlotKind, PlotSpec};
 use crate::CliError;
-
 
 /// The `[output]` table of a study file.
 #[derive(Debug, Default, Deserialize)]

@@ -651,7 +651,10 @@ mod tests {
             }
         }
         let host = format!("[default: {}]", default_node());
-        assert!(!help.contains(&host), "the node's default is described, not printed");
+        assert!(
+            !help.contains(&host),
+            "the node's default is described, not printed"
+        );
         let ids: Vec<String> = command()
             .get_arguments()
             .filter_map(|a| a.get_long().map(|_| a.get_id().to_string()))
@@ -688,7 +691,9 @@ mod tests {
             for (k, v) in vars {
                 std::env::set_var(k, v);
             }
-            let argv = ["pendulab-server", "--config", path].into_iter().chain(flags.iter().copied());
+            let argv = ["pendulab-server", "--config", path]
+                .into_iter()
+                .chain(flags.iter().copied());
             let c = from_command_line(argv);
             for (k, _) in vars {
                 std::env::remove_var(k);
@@ -717,7 +722,13 @@ mod tests {
         assert_eq!(var.zenoh.listen, ["tcp/127.0.0.1:7990"]);
         let flag = resolve(
             &[("PENDULAB_MAX_SESSIONS", "4")],
-            &["--max-sessions", "5", "--zenoh-listen", "tcp/127.0.0.1:7991", "--no-zenoh"],
+            &[
+                "--max-sessions",
+                "5",
+                "--zenoh-listen",
+                "tcp/127.0.0.1:7991",
+                "--no-zenoh",
+            ],
         );
         assert_eq!(flag.max_sessions, 5);
         assert_eq!(flag.zenoh.listen, ["tcp/127.0.0.1:7991"]);
@@ -905,9 +916,15 @@ mod tests {
         assert!(!c.zenoh.enabled);
         assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7998".to_string()]);
         std::fs::write(&path, "[zenoh]\nbatch_hz = 0\n").unwrap();
-        assert!(matches!(from_command_line(args), Err(ConfigError::Invalid { .. })));
+        assert!(matches!(
+            from_command_line(args),
+            Err(ConfigError::Invalid { .. })
+        ));
         std::fs::write(&path, "lisen = 1\n").unwrap();
-        assert!(matches!(from_command_line(args), Err(ConfigError::Parse { .. })));
+        assert!(matches!(
+            from_command_line(args),
+            Err(ConfigError::Parse { .. })
+        ));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

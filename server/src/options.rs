@@ -52,9 +52,7 @@ pub fn overlay<T>(file: &T, given: &T, matches: &clap::ArgMatches) -> Result<T, 
 where
     T: serde::Serialize + serde::de::DeserializeOwned,
 {
-    let table = |v: &T| {
-        toml::Table::try_from(v).map_err(|e| OverlayError(e.to_string()))
-    };
+    let table = |v: &T| toml::Table::try_from(v).map_err(|e| OverlayError(e.to_string()));
     let mut merged = table(file)?;
     let given = table(given)?;
     for id in matches.ids() {

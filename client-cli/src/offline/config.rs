@@ -8,8 +8,8 @@ use pendulab_protocol::{
     presets, ControllerSpec, LqgSpec, LqrSpec, PolePlacementSpec, RunConfig, Validate,
 };
 
-use crate::offline::args::{ConfigArgs, ControllerChoice, EstimatorChoice};
 use crate::assign::{self, Assignment, Document};
+use crate::offline::args::{ConfigArgs, ControllerChoice, EstimatorChoice};
 use crate::CliError;
 
 /// The command-line choices that shape a configuration beyond the shared [`ConfigArgs`].

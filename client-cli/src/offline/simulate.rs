@@ -11,8 +11,8 @@ use pendulab_protocol::{ControllerSpec, RunConfig, RunSummary};
 use crate::offline::args::SimulateArgs;
 use crate::offline::config::{self, Overrides};
 use crate::offline::csv::CsvSink;
-use crate::output::PendingFile;
 use crate::offline::plot::{self, Decimator, PlotLabels};
+use crate::output::PendingFile;
 use crate::CliError;
 
 /// Most points kept for the plot: ~1 000 px of width get a few buckets each (25 000 steps

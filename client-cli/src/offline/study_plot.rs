@@ -11,8 +11,8 @@ use serde::Deserialize;
 use pendulab_protocol::study::{AxisValue, PointResult, StudyRequest};
 
 use crate::offline::metric::{metric_of, Agg, Metric};
-use crate::output::PendingFile;
 use crate::offline::plot::{draw_error, ensure_font, tick_label, y_range, FONT};
+use crate::output::PendingFile;
 
 /// Which picture.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]

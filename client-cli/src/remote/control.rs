@@ -31,8 +31,8 @@ use pendulab_protocol::telemetry::{EventKind, TelemetryMsg};
 use pendulab_protocol::{ControllerSpec, LqgSpec, RunConfig, SessionState};
 use tungstenite::Message;
 
-use crate::remote::args::{ControlArgs, Transport};
 use crate::remote::args::ServerArgs;
+use crate::remote::args::{ControlArgs, Transport};
 use crate::remote::client::Remote;
 use crate::CliError;
 

@@ -18,9 +18,9 @@ use super::args::{
 };
 use super::client::{seg, Remote};
 use super::table::{age, now_ms, num, utc, Table};
-use crate::output::PendingFile;
 use crate::offline::plot::{self, Decimator, PlotLabels};
 use crate::offline::simulate::{describe_controller, plot_title, write_summary};
+use crate::output::PendingFile;
 use crate::CliError;
 
 /// Points kept for a plot (as `simulate --plot`).

@@ -14,8 +14,8 @@ use anyhow::Context as _;
 use pendulab_protocol::telemetry::{EventKind, ReplyMsg, StreamMsg, TelemetryMsg};
 use tungstenite::Message;
 
-use crate::remote::args::{Transport, WatchArgs};
 use crate::remote::args::ServerArgs;
+use crate::remote::args::{Transport, WatchArgs};
 use crate::remote::client::Remote;
 use crate::CliError;
 

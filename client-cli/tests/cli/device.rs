@@ -55,11 +55,7 @@ fn status_until(link: &DeviceLink, pred: impl Fn(u16) -> bool) -> u16 {
 #[test]
 fn emulator_over_udp_says_hello_streams_at_1khz_and_its_watchdog_trips() {
     let emu = emulator(&["--udp", "127.0.0.1:0", "--watchdog-ms", "50"]);
-    assert!(
-        emu.url.starts_with("udp://127.0.0.1:"),
-        "{}",
-        emu.url
-    );
+    assert!(emu.url.starts_with("udp://127.0.0.1:"), "{}", emu.url);
     let link = DeviceLink::open(&url(&emu), LinkOptions::default()).unwrap();
     up(&link);
     let hello = link.status().hello.unwrap();

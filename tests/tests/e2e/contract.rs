@@ -791,7 +791,8 @@ fn patch_changes_one_field_and_nothing_on_error() {
     .unwrap();
     assert_eq!(st, StatusCode::CREATED, "{info}");
     let one = format!("/api/v1/sessions/{}", info["id"].as_str().unwrap());
-    let patch = |body: Value| pendulab_test_support::json_of(srv.patch(&one, &body).unwrap()).unwrap();
+    let patch =
+        |body: Value| pendulab_test_support::json_of(srv.patch(&one, &body).unwrap()).unwrap();
     let before = info["config"].clone();
 
     // One field changes; everything else stays, including the pacing.
@@ -819,7 +820,9 @@ fn patch_changes_one_field_and_nothing_on_error() {
     assert!(v["config"]["loop"].get("u_max").is_none(), "{v}");
 
     // Invalid, validated whole: 422 naming the field, and nothing changed.
-    let now = pendulab_test_support::json_of(srv.get(&one).unwrap()).unwrap().1;
+    let now = pendulab_test_support::json_of(srv.get(&one).unwrap())
+        .unwrap()
+        .1;
     for (body, field) in [
         (
             json!({"params": {"m2": -1.0}, "sensor": {"seed": 3}}),
@@ -837,7 +840,9 @@ fn patch_changes_one_field_and_nothing_on_error() {
         assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {p}");
         assert_eq!(field_of(&p), field, "{body}: {p}");
         assert_eq!(
-            pendulab_test_support::json_of(srv.get(&one).unwrap()).unwrap().1,
+            pendulab_test_support::json_of(srv.get(&one).unwrap())
+                .unwrap()
+                .1,
             now,
             "{body}"
         );
@@ -845,7 +850,8 @@ fn patch_changes_one_field_and_nothing_on_error() {
 
     // While running: only the final θ1 may change.
     let (st, _) =
-        pendulab_test_support::json_of(srv.post(&format!("{one}/start"), &json!({})).unwrap()).unwrap();
+        pendulab_test_support::json_of(srv.post(&format!("{one}/start"), &json!({})).unwrap())
+            .unwrap();
     assert_eq!(st, StatusCode::OK);
     for body in [
         json!({"params": {"m2": 0.2}}),
@@ -861,7 +867,8 @@ fn patch_changes_one_field_and_nothing_on_error() {
     assert_eq!(v["config"]["maneuver"]["final"][0], 2.0);
     assert_eq!(v["state"], "running");
     let (st, _) =
-        pendulab_test_support::json_of(srv.post(&format!("{one}/stop"), &json!({})).unwrap()).unwrap();
+        pendulab_test_support::json_of(srv.post(&format!("{one}/stop"), &json!({})).unwrap())
+            .unwrap();
     assert_eq!(st, StatusCode::OK);
 }
 

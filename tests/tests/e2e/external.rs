@@ -356,8 +356,9 @@ fn a_client_side_lqr_drives_an_external_session_over_zenoh() {
 fn the_cli_client_balances_an_external_session_over_zenoh() {
     let _s = serial();
     let dir = TempDir::new("ext-zenoh-cli").unwrap();
-    let zep =
-        pendulab_test_support::zenoh_peer::endpoint(pendulab_test_support::zenoh_peer::free_port().unwrap());
+    let zep = pendulab_test_support::zenoh_peer::endpoint(
+        pendulab_test_support::zenoh_peer::free_port().unwrap(),
+    );
     let srv = Server::start_with(dir.path(), &["--node", "rig-z", "--zenoh-listen", &zep]).unwrap();
     // Fallback `hold` repeats the last torque in a late period: the pendulum still falls
     // without the client (see the control crate's fallback tests), but a zenoh round trip
@@ -403,8 +404,9 @@ fn the_cli_client_balances_an_external_session_over_zenoh() {
 fn watch_over_zenoh_prints_frames_of_a_running_session() {
     let _s = serial();
     let dir = TempDir::new("watch-zenoh").unwrap();
-    let zep =
-        pendulab_test_support::zenoh_peer::endpoint(pendulab_test_support::zenoh_peer::free_port().unwrap());
+    let zep = pendulab_test_support::zenoh_peer::endpoint(
+        pendulab_test_support::zenoh_peer::free_port().unwrap(),
+    );
     let srv = Server::start_with(dir.path(), &["--node", "rig-w", "--zenoh-listen", &zep]).unwrap();
     let body = json!({"maneuver": {"duration_s": 30.0}});
     let (st, v) = json_of(srv.post("/api/v1/sessions", &body).unwrap()).unwrap();

@@ -43,7 +43,11 @@ fn code(dir: &Path, name: &str, folders: Folders) -> String {
             .filter(|p| p.extension().is_some_and(|e| e == "rs"))
             .collect();
         files.sort();
-        return files.iter().map(|f| code_of(f)).collect::<Vec<_>>().join("\n");
+        return files
+            .iter()
+            .map(|f| code_of(f))
+            .collect::<Vec<_>>()
+            .join("\n");
     }
     let file = [dir.join(format!("{name}.rs")), folder.join("mod.rs")]
         .into_iter()
