@@ -12,6 +12,7 @@ mod bench;
 mod budgets;
 mod cli;
 mod contract;
+mod docs;
 mod durability;
 mod external;
 mod foxglove;
@@ -38,6 +39,6 @@ fn serial() -> MutexGuard<'static, ()> {
 }
 
 /// A short maneuver, so batch runs stay quick in debug builds.
-fn short(duration_s: f64) -> pendulab_tests::Value {
-    pendulab_tests::json!({"duration_s": duration_s})
+fn short(duration_s: f64) -> pendulab_test_support::Value {
+    pendulab_test_support::json!({"duration_s": duration_s})
 }
