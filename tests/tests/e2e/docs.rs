@@ -85,7 +85,10 @@ fn snippets_of(path: &Path) -> Vec<Snippet> {
 }
 
 fn all_snippets() -> Vec<Snippet> {
-    doc_files().iter().flat_map(|f| snippets_of(f)).collect()
+    doc_files()
+        .iter()
+        .flat_map(|f| snippets_of(f.as_path()))
+        .collect()
 }
 
 /// Runs `script` in bash in `dir`, bounded; `Err` with what it printed when it fails.

@@ -45,7 +45,7 @@ fn code(dir: &Path, name: &str, folders: Folders) -> String {
         files.sort();
         return files
             .iter()
-            .map(|f| code_of(f))
+            .map(|f| code_of(f.as_path()))
             .collect::<Vec<_>>()
             .join("\n");
     }
