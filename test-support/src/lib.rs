@@ -1,16 +1,20 @@
-//! End-to-end test harness: builds and starts the real `pendulab-server` binary on a free
-//! loopback port, and talks to it over HTTP with bounded timeouts.
+//! The one harness that starts pendulab's processes for every test and the bench: the real
+//! `pendulab-server` binary on a free loopback port (talked to over HTTP with bounded
+//! timeouts), the `pendulab` CLI's device emulator, zenoh peers.
 //!
 //! # Layout
 //! - [`server_binary`]: the binary, built once per test process with cargo.
+//! - [`first_line`]: waiting (bounded) for the line a child process prints when ready.
 //! - [`cli_binary`]: the `pendulab` CLI, likewise (for tests that drive real clients).
 //! - [`bench_binary`]: the `pendulab-bench` harness, likewise (its smoke test).
+//! - [`Launch`]: how a server is started (binary, flags, log, trusted CA).
 //! - [`Server`]: one running server process with its own data directory, and HTTP helpers.
 //! - [`TempDir`]: a scratch directory removed on drop.
 //! - [`emulator`]: `pendulab emulate-device` on a loopback UDP port, killable.
 //! - [`zenoh_peer`]: zenoh sessions for tests (loopback, scouting off), free ports, `zsub`.
 //!
-//! The tests themselves live in `tests/e2e/` (one test binary, modules inside).
+//! The end-to-end tests live in `tests/e2e/` (one test binary, modules inside); the CLI's
+//! tests and `pendulab-bench` start their processes here too.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -102,6 +106,27 @@ fn build_binary(bin: &str) -> Result<PathBuf, String> {
     }
 }
 
+/// The first line of `child`'s stdout that `pick` maps to `Some`, waited for at most
+/// `timeout` (`None` when none came). The rest of stdout is read on a thread of its own,
+/// so the child never blocks on a full pipe.
+pub fn first_line<T: Send + 'static>(
+    child: &mut Child,
+    timeout: Duration,
+    pick: impl Fn(&str) -> Option<T> + Send + 'static,
+) -> Option<T> {
+    let stdout = child.stdout.take()?;
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(v) = pick(&line) {
+                // The caller may have given up waiting; nothing to do then.
+                let _ = tx.send(v);
+            }
+        }
+    });
+    rx.recv_timeout(timeout).ok()
+}
+
 /// A scratch directory under the system temp dir, removed on drop.
 pub struct TempDir(PathBuf);
 
@@ -144,6 +169,21 @@ pub struct Server {
     token: Option<String>,
 }
 
+/// How a server is started; every field has a default ([`Launch::default`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Launch<'a> {
+    /// The binary; default: [`server_binary`], built with cargo in the tests' profile.
+    pub bin: Option<&'a Path>,
+    /// Flags after `--listen 127.0.0.1:0 --data-dir DIR` (and an OS-chosen zenoh port
+    /// unless one of them names zenoh).
+    pub extra: &'a [&'a str],
+    /// Where stderr goes and the `PENDULAB_LOG` filter it is written at; default: the
+    /// caller's stderr at `warn`.
+    pub log: Option<(&'a Path, &'a str)>,
+    /// HTTPS: the only CA the requests trust (PEM), not the system's roots.
+    pub ca_pem: Option<&'a [u8]>,
+}
+
 impl Server {
     /// Starts the server on `127.0.0.1:0` with `data_dir`, waiting for its address line.
     pub fn start(data_dir: &Path) -> HarnessResult<Server> {
@@ -152,18 +192,31 @@ impl Server {
 
     /// Same, with extra flags.
     pub fn start_with(data_dir: &Path, extra: &[&str]) -> HarnessResult<Server> {
-        Self::spawn(data_dir, extra, None, None)
+        Self::launch(
+            data_dir,
+            Launch {
+                extra,
+                ..Launch::default()
+            },
+        )
     }
 
     /// Same, for a server that serves HTTPS (`extra` has `--tls-cert` and `--tls-key`): its
     /// requests trust the CA `ca_pem` only, not the system's roots.
     pub fn start_tls(data_dir: &Path, extra: &[&str], ca_pem: &[u8]) -> HarnessResult<Server> {
-        Self::spawn(data_dir, extra, None, Some(ca_pem))
+        Self::launch(
+            data_dir,
+            Launch {
+                extra,
+                ca_pem: Some(ca_pem),
+                ..Launch::default()
+            },
+        )
     }
 
     /// Same, with the server's log (at `info`) written to `log` instead of the test's stderr.
     pub fn start_logged(data_dir: &Path, extra: &[&str], log: &Path) -> HarnessResult<Server> {
-        Self::spawn(data_dir, extra, Some((log, "info")), None)
+        Self::start_logged_at(data_dir, extra, log, "info")
     }
 
     /// Same, with the log at `level` (a `PENDULAB_LOG` filter, e.g. `debug`): for tests
@@ -174,16 +227,28 @@ impl Server {
         log: &Path,
         level: &str,
     ) -> HarnessResult<Server> {
-        Self::spawn(data_dir, extra, Some((log, level)), None)
+        Self::launch(
+            data_dir,
+            Launch {
+                extra,
+                log: Some((log, level)),
+                ..Launch::default()
+            },
+        )
     }
 
-    fn spawn(
-        data_dir: &Path,
-        extra: &[&str],
-        log: Option<(&Path, &str)>,
-        ca_pem: Option<&[u8]>,
-    ) -> HarnessResult<Server> {
-        let bin = server_binary()?;
+    /// Starts a server as `how` says with `data_dir`, waiting (bounded) for its address line.
+    pub fn launch(data_dir: &Path, how: Launch<'_>) -> HarnessResult<Server> {
+        let Launch {
+            bin,
+            extra,
+            log,
+            ca_pem,
+        } = how;
+        let bin = match bin {
+            Some(b) => b.to_path_buf(),
+            None => server_binary()?,
+        };
         let (stderr, level) = match log {
             Some((path, level)) => (
                 Stdio::from(std::fs::File::create(path).map_err(|e| format!("log file: {e}"))?),
@@ -207,22 +272,14 @@ impl Server {
             .stderr(stderr)
             .spawn()
             .map_err(|e| format!("spawning the server: {e}"))?;
-        let stdout = child.stdout.take().ok_or("no stdout")?;
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if let Some(addr) = line.strip_prefix("listening on ") {
-                    // The receiver may have given up; nothing to do then.
-                    let _ = tx.send(addr.trim().to_string());
-                }
-            }
+        let addr = first_line(&mut child, START_TIMEOUT, |line| {
+            line.strip_prefix("listening on ")
+                .map(|addr| addr.trim().to_string())
         });
-        let base = match rx.recv_timeout(START_TIMEOUT) {
-            Ok(b) => b,
-            Err(_) => {
-                let _ = child.kill();
-                return Err("the server did not print its address in time".into());
-            }
+        let Some(base) = addr else {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err("the server did not print its address in time".into());
         };
         let mut client = reqwest::blocking::Client::builder()
             .timeout(REQUEST_TIMEOUT)
@@ -249,6 +306,12 @@ impl Server {
             client,
             token,
         })
+    }
+
+    /// The HTTP client the helpers use (no proxy, bounded timeouts), for callers that build
+    /// their own requests.
+    pub fn http_client(&self) -> reqwest::blocking::Client {
+        self.client.clone()
     }
 
     /// The admin token requests carry (for CLI runs: `PENDULAB_TOKEN`), if auth is on.
