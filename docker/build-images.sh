@@ -12,7 +12,7 @@
 #
 # --profile release|debug (PROFILE): which cargo profile's binaries go in. release runs
 #   `cargo build --release` of the two binaries; debug runs `cargo build --workspace
-#   --bins`, the feature set `cargo test --workspace` has already built them with (a
+#   --bins --examples`, the feature set `cargo test --workspace` has already built them with (a
 #   no-op then, where `-p` would rebuild tokio, hyper and zenoh with other features).
 # --base IMAGE (BASE_IMAGE): the image everything is built FROM. pendulab-base:bookworm
 #   is made here first if missing (docker/base/build.sh: debootstrap, needs root).
@@ -58,7 +58,7 @@ if [[ -n $cargo_build ]]; then
   if [[ $profile == release ]]; then
     cargo build --release --locked -p pendulab-server -p pendulab-cli --bins
   else
-    cargo build --locked --workspace --bins
+    cargo build --locked --workspace --bins --examples
   fi
 fi
 for bin in pendulab-server pendulab; do

@@ -8,7 +8,7 @@
 #
 # PENDULAB_SERVER_BIN picks the server binary (PENDULAB_CLI_BIN the CLI, default: the one
 # beside it, which the emulated rig's test runs); otherwise both are built first with
-# `cargo build --workspace --bins --locked` (the feature set `cargo test --workspace`
+# `cargo build --workspace --bins --examples --locked` (the feature set `cargo test --workspace`
 # builds: a no-op after the Rust tests, where `-p pendulab-server` alone would rebuild
 # tokio, hyper and zenoh with other features). PYTHON picks the interpreter (>= 3.11).
 set -euo pipefail
@@ -30,8 +30,8 @@ fi
 if [ -z "${PENDULAB_SERVER_BIN:-}" ]; then
   target="${CARGO_TARGET_DIR:-target}"
   case "$target" in /*) ;; *) target="$root/$target" ;; esac
-  echo "== building the server (cargo build --workspace --bins)"
-  (cd "$root" && cargo build --workspace --bins --locked)
+  echo "== building the server (cargo build --workspace --bins --examples)"
+  (cd "$root" && cargo build --workspace --bins --examples --locked)
   export PENDULAB_SERVER_BIN="$target/debug/pendulab-server"
 fi
 export PENDULAB_CLI_BIN="${PENDULAB_CLI_BIN:-$(dirname "$PENDULAB_SERVER_BIN")/pendulab}"

@@ -83,9 +83,10 @@ fn build_binary(bin: &str) -> Result<PathBuf, String> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
     // Every binary of the workspace, so the feature set is the one `cargo test --workspace`
-    // already built its dependencies with (`-p` alone resolves other features and rebuilds
-    // tokio, hyper and zenoh a second time).
-    cmd.args(["build", "--workspace", "--bins"]);
+    // already built its dependencies with: `-p` alone resolves other features, and so do
+    // binaries alone, without a target that takes the dev-dependencies (the examples are
+    // the smallest such target); either rebuilds tokio, hyper and zenoh a second time.
+    cmd.args(["build", "--workspace", "--bins", "--examples"]);
     let release = profile_is_release();
     if release {
         cmd.arg("--release");
@@ -94,7 +95,9 @@ fn build_binary(bin: &str) -> Result<PathBuf, String> {
         .status()
         .map_err(|e| format!("running cargo build: {e}"))?;
     if !status.success() {
-        return Err(format!("cargo build --workspace --bins failed: {status}"));
+        return Err(format!(
+            "cargo build --workspace --bins --examples failed: {status}"
+        ));
     }
     let path = target_dir()
         .join(if release { "release" } else { "debug" })

@@ -35,10 +35,10 @@ if [ -z "${PENDULAB_SERVER_BIN:-}" ]; then
   export PENDULAB_SERVER_BIN="$target/debug/pendulab-server"
 fi
 if [ ! -x "$PENDULAB_SERVER_BIN" ]; then
-  # `--workspace --bins`: the feature set `cargo test --workspace` builds, where
+  # `--workspace --bins --examples`: the feature set `cargo test --workspace` builds, where
   # `-p pendulab-server` alone would rebuild tokio and zenoh with other features.
-  echo "== building pendulab-server (cargo build --workspace --bins)"
-  (cd "$root" && cargo build --workspace --bins --locked)
+  echo "== building pendulab-server (cargo build --workspace --bins --examples)"
+  (cd "$root" && cargo build --workspace --bins --examples --locked)
 fi
 
 # The wheel carries its own node driver; the browser is Debian's, never a download.

@@ -85,7 +85,7 @@ class Server:
         binary = server_binary()
         if not binary.is_file():
             raise RuntimeError(
-                f"no server binary at {binary}: cargo build --workspace --bins, or set PENDULAB_SERVER_BIN"
+                f"no server binary at {binary}: cargo build --workspace --bins --examples, or set PENDULAB_SERVER_BIN"
             )
         fresh = data_dir is None
         data_dir = Path(tempfile.mkdtemp(prefix="pendulab-web-")) if data_dir is None else data_dir

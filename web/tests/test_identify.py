@@ -9,7 +9,6 @@ import json
 import re
 from typing import Any
 
-import pytest
 from playwright.sync_api import Playwright, expect
 
 from harness import Server, lab, open_dashboard, screenshot
@@ -29,20 +28,16 @@ def session(server: Server, body: dict[str, Any]) -> str:
     return r.body["id"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the fit of this run is refused on the server: 'the identified model is not physical "
-    "with the prior's masses' (d1, i_o1 out of range); the page shows that refusal",
-)
 def test_a_finished_run_is_identified_and_applied_to_the_design_model(pw: Playwright) -> None:
     with lab(pw) as (server, b):
-        # A 20 s swing (the swing-up's pumping too weak to catch) on the heavier truth,
-        # recorded as a batch run of this session.
+        # A 20 s excitation swing on the heavier truth, recorded as a batch run of this
+        # session: the speeds sweep from rest to large and back below upright energy.
         sid = session(server, {
             "preset": "table1",
             # The masses as the rig's (a scale weighs them): the fit solves the rest.
             "params": {"gr": 6.0, "m1": 0.33, "m2": 0.56},
-            "controller": {"kind": "swing_up", "u_max_nm": 0.45, "use_true_state": True},
+            "controller": {"kind": "excitation", "signal": "swing", "amplitude_nm": 2.0,
+                           "level": 0.9, "f_hi_hz": 6.0, "use_true_state": True},
             "sensor": {"noise_std_rad": [4.4e-4, 4.4e-4], "seed": 3},
             "maneuver": {"duration_s": 20.0},
         })

@@ -2,7 +2,7 @@
 127.0.0.1:0 with a fresh data directory and a free zenoh port, scouting off.
 
 The binary is ``$PENDULAB_SERVER_BIN``, else the workspace's debug build, built with
-cargo first (``cargo build --workspace --bins``: the same feature set ``cargo test
+cargo first (``cargo build --workspace --bins --examples``: the same feature set ``cargo test
 --workspace`` builds, so it is a no-op after the Rust tests). If the server wrote
 ``<data dir>/admin.token`` (auth on), every client here uses that token.
 """
@@ -58,9 +58,9 @@ def server_binary() -> Path:
             pytest.exit(f"PENDULAB_SERVER_BIN={env} does not exist", returncode=2)
         return p
     cargo = os.environ.get("CARGO", "cargo")
-    r = subprocess.run([cargo, "build", "--workspace", "--bins"], cwd=ROOT, timeout=1800)
+    r = subprocess.run([cargo, "build", "--workspace", "--bins", "--examples"], cwd=ROOT, timeout=1800)
     if r.returncode != 0:
-        pytest.exit("cargo build --workspace --bins failed", returncode=2)
+        pytest.exit("cargo build --workspace --bins --examples failed", returncode=2)
     target = Path(os.environ.get("CARGO_TARGET_DIR") or "target")
     if not target.is_absolute():
         target = ROOT / target

@@ -4,7 +4,7 @@
 //! envelope ended at once a 422 saying so, and the CLI fits an exported file offline to
 //! the same numbers.
 
-use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 
 use crate::serial;
 

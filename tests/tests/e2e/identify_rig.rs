@@ -15,8 +15,8 @@ use std::time::Duration;
 
 use pendulab_control::identify::regressor::{base_of, CF1, CF2, N};
 use pendulab_protocol::PendulumParams;
-use pendulab_tests::emulator::Emulator;
-use pendulab_tests::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::emulator::Emulator;
+use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir, Value};
 
 use crate::serial;
 

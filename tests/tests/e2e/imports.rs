@@ -5,7 +5,7 @@
 
 use std::f64::consts::FRAC_PI_2;
 
-use pendulab_tests::{json, json_of, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::{json, json_of, Server, StatusCode, TempDir, Value};
 
 use crate::serial;
 

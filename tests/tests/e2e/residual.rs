@@ -6,7 +6,7 @@
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
-use pendulab_tests::{json, json_of, Server, StatusCode, TempDir, Value};
+use pendulab_test_support::{json, json_of, Server, StatusCode, TempDir, Value};
 use tungstenite::{Message, WebSocket};
 
 use crate::{serial, short};
