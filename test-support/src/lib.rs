@@ -87,6 +87,25 @@ fn build_binary(bin: &str) -> Result<PathBuf, String> {
     // binaries alone, without a target that takes the dev-dependencies (the examples are
     // the smallest such target); either rebuilds tokio, hyper and zenoh a second time.
     cmd.args(["build", "--workspace", "--bins", "--examples"]);
+    // The variables cargo sets for the running test describe the test's package, not the
+    // build: build scripts that watch them (ring's watches CARGO_MANIFEST_DIR and
+    // CARGO_PKG_*) would run again, and ring, rustls and everything above them (reqwest,
+    // zenoh's TLS, the server) would be rebuilt, here and again by the next cargo run from
+    // a shell.
+    for (key, _) in std::env::vars_os() {
+        if let Some(key) = key.to_str() {
+            if key.starts_with("CARGO_MANIFEST_")
+                || key.starts_with("CARGO_PKG_")
+                || key.starts_with("CARGO_BIN_")
+                || matches!(
+                    key,
+                    "CARGO_CRATE_NAME" | "CARGO_PRIMARY_PACKAGE" | "CARGO_TARGET_TMPDIR"
+                )
+            {
+                cmd.env_remove(key);
+            }
+        }
+    }
     let release = profile_is_release();
     if release {
         cmd.arg("--release");

@@ -208,6 +208,8 @@ fn garbage_from_another_address_neither_steals_the_stream_nor_gets_an_answer() {
     // One valid frame, and the stranger is the host now (UDP has no other notion of one).
     let (hb, n) = device::encode_array(&Message::Heartbeat(device::Heartbeat { seq: 9 }));
     stranger.send_to(&hb[..n], &addr).unwrap();
+    // The short timeout above bounds a silence; an answer may take a loaded machine longer.
+    stranger.set_read_timeout(Some(WAIT)).unwrap();
     let n = stranger.recv(&mut buf).expect("a valid frame is answered");
     assert!(device::decode(&buf[..n]).is_ok());
 }

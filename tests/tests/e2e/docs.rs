@@ -95,6 +95,9 @@ fn all_snippets() -> Vec<Snippet> {
 fn run_script(script: &str, dir: &Path, server: &Server, path: &str) -> Result<(), String> {
     let prelude = "set -euo pipefail\nshopt -s expand_aliases\n\
                    curl() { command curl --fail-with-body \"$@\"; }\n";
+    let (out_path, err_path) = (dir.join(".snippet.stdout"), dir.join(".snippet.stderr"));
+    let out_file = std::fs::File::create(&out_path).map_err(|e| e.to_string())?;
+    let err_file = std::fs::File::create(&err_path).map_err(|e| e.to_string())?;
     let mut child = Command::new("bash")
         .arg("-c")
         .arg(format!("{prelude}{script}"))
@@ -103,8 +106,10 @@ fn run_script(script: &str, dir: &Path, server: &Server, path: &str) -> Result<(
         .env("PENDULAB_SERVER", &server.base)
         .env("PENDULAB_TOKEN", server.token().unwrap_or_default())
         .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        // Files, not pipes: a snippet may print more than a pipe holds (a run's CSV), and
+        // nothing reads a pipe while the loop below waits.
+        .stdout(out_file.try_clone().map_err(|e| e.to_string())?)
+        .stderr(err_file.try_clone().map_err(|e| e.to_string())?)
         .spawn()
         .map_err(|e| format!("bash: {e}"))?;
     let deadline = Instant::now() + SNIPPET_TIMEOUT;
@@ -119,15 +124,24 @@ fn run_script(script: &str, dir: &Path, server: &Server, path: &str) -> Result<(
             None => std::thread::sleep(Duration::from_millis(50)),
         }
     }
-    let out = child.wait_with_output().map_err(|e| e.to_string())?;
-    if out.status.success() {
+    let status = child.wait().map_err(|e| e.to_string())?;
+    if status.success() {
         Ok(())
     } else {
+        // The tail of each: enough to see the failing command without a run's CSV.
+        let tail = |p: &Path| {
+            let text = std::fs::read(p).unwrap_or_default();
+            let text = String::from_utf8_lossy(&text).into_owned();
+            let start = text.len().saturating_sub(4000);
+            let start = (start..text.len())
+                .find(|&i| text.is_char_boundary(i))
+                .unwrap_or(0);
+            text[start..].to_string()
+        };
         Err(format!(
-            "{}\n--- stdout\n{}\n--- stderr\n{}",
-            out.status,
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
+            "{status}\n--- stdout (tail)\n{}\n--- stderr (tail)\n{}",
+            tail(&out_path),
+            tail(&err_path)
         ))
     }
 }

@@ -23,8 +23,8 @@ fn plant_m22_m2r2() -> (f64, f64) {
     (ig2 + m2 * r2 * r2 + ir * gr * gr, m2 * r2)
 }
 
-/// A 20 s run that swings both links wide: the swing-up's pumping at a torque too weak to
-/// catch. Its CSV export is the "file recorded elsewhere".
+/// A 20 s excitation swing: the speeds sweep from rest to large and back below upright
+/// energy. Its CSV export is the "file recorded elsewhere".
 fn excitation_csv(srv: &Server) -> String {
     let (st, sim) = json_of(
         srv.post(
@@ -32,7 +32,8 @@ fn excitation_csv(srv: &Server) -> String {
             &json!({"config": {
                 "params": {"gr": 6.0},
                 "plant": plant(),
-                "controller": {"kind": "swing_up", "u_max_nm": 0.45, "use_true_state": true},
+                "controller": {"kind": "excitation", "signal": "swing", "amplitude_nm": 2.0,
+                               "level": 0.9, "f_hi_hz": 6.0, "use_true_state": true},
                 "sensor": {"noise_std_rad": [4.4e-4, 4.4e-4], "seed": 3},
                 "maneuver": {"duration_s": 20.0}}}),
         )
