@@ -51,6 +51,12 @@ const CONTROLLER = {
   release_level: { sym: 'c_{out}', text: 'swing up again above this (> c_{in})' },
   u_max_nm: { sym: 'u_{max}', unit: 'N·m', text: 'swing-up torque limit' },
   start: { sym: 'start', text: 'hanging at rest, or the maneuver’s initial state' },
+  signal: { sym: 'signal', text: 'multisine or chirp around hanging, or a wide swing that separates friction from inertia' },
+  amplitude_nm: { sym: 'u_{peak}', unit: 'N·m', text: 'peak excitation torque (the loop’s limit still applies)' },
+  f_lo_hz: { sym: 'f_{lo}', unit: 'Hz', text: 'lowest excited frequency' },
+  f_hi_hz: { sym: 'f_{hi}', unit: 'Hz', text: 'highest excited frequency (below a quarter of the sampling rate)' },
+  level: { sym: 'level', text: 'swing: peak energy, as a fraction of the way from hanging to upright' },
+  seed: { sym: 'seed', text: 'multisine phases from this seed (empty: Schroeder’s)' },
 };
 
 const KIND_LABELS = {
@@ -61,6 +67,7 @@ const KIND_LABELS = {
   external: 'External (your client)',
   swing_up: 'Swing-up (energy, then LQR catch)',
   trajectory_swing_up: 'Swing-up (optimised plan, TVLQR, LQR catch)',
+  excitation: 'Excitation (for identification: multisine, chirp or wide swing)',
 };
 
 const MANEUVER = {
