@@ -9,15 +9,16 @@ use pendulab_test_support::{json, json_of, wait_for, Server, StatusCode, TempDir
 use crate::serial;
 
 /// The plant the run integrates: Table 1 with link 2 heavier, its centre of mass moved,
-/// rotors and friction; the design (`params`) is plain Table 1.
-fn plant() -> Value {
+/// rotors and friction; the design (`params`) is plain Table 1. The import tests record
+/// their file from the same run.
+pub(crate) fn plant() -> Value {
     json!({"m1": 0.33, "m2": 0.56, "l1": 0.3, "l2": 0.3, "d1": 0.012, "d2": 0.008,
            "r1": 0.16, "r2": 0.17, "i_o1": 0.0098, "i_g2": 0.0041,
            "cf1": 0.08, "cf2": 0.05, "ir": 4e-5, "gr": 6.0})
 }
 
 /// base parameters of the plant above (docs/identification.md).
-fn plant_base() -> [(&'static str, f64); 4] {
+pub(crate) fn plant_base() -> [(&'static str, f64); 4] {
     let (m1, m2, l1, r1, r2, io1, ig2, ir, gr) =
         (0.33, 0.56, 0.3, 0.16, 0.17, 0.0098, 0.0041, 4e-5, 6.0f64);
     [
@@ -31,21 +32,26 @@ fn plant_base() -> [(&'static str, f64); 4] {
     ]
 }
 
+/// A 20 s run of the excitation controller's wide swing on [`plant`], as a configuration.
+pub(crate) fn excitation_config() -> Value {
+    // The speeds sweep from rest to large and back below upright energy. (The swing-up's
+    // pumping at a torque too weak to catch spins both links whole turns at up to 30 rad/s,
+    // where the ±25 ms windows' parallel filtering no longer holds and the fit is biased
+    // past a physical model.)
+    json!({
+        "params": {"gr": 6.0},
+        "plant": plant(),
+        "controller": {"kind": "excitation", "signal": "swing", "amplitude_nm": 2.0,
+                       "level": 0.9, "f_hi_hz": 6.0, "use_true_state": true},
+        "sensor": {"noise_std_rad": [4.4e-4, 4.4e-4], "seed": 3},
+        "maneuver": {"duration_s": 20.0}})
+}
+
 fn excitation_run(srv: &Server) -> String {
-    // The excitation controller's wide swing: the speeds sweep from rest to large and back
-    // below upright energy. (The swing-up's pumping at a torque too weak to catch spins
-    // both links whole turns at up to 30 rad/s, where the ±25 ms windows' parallel
-    // filtering no longer holds and the fit is biased past a physical model.)
     let (st, sim) = json_of(
         srv.post(
             "/api/v1/runs/simulate",
-            &json!({"config": {
-                "params": {"gr": 6.0},
-                "plant": plant(),
-                "controller": {"kind": "excitation", "signal": "swing", "amplitude_nm": 2.0,
-                               "level": 0.9, "f_hi_hz": 6.0, "use_true_state": true},
-                "sensor": {"noise_std_rad": [4.4e-4, 4.4e-4], "seed": 3},
-                "maneuver": {"duration_s": 20.0}}}),
+            &json!({ "config": excitation_config() }),
         )
         .unwrap(),
     )

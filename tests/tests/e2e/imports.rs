@@ -7,20 +7,19 @@ use std::f64::consts::FRAC_PI_2;
 
 use pendulab_test_support::{json, json_of, Server, StatusCode, TempDir, Value};
 
+use crate::identify::{excitation_config, plant_base};
 use crate::serial;
 
-/// The plant the excitation run integrates: Table 1 with link 2 heavier, its centre of
-/// mass moved, rotors and friction behind a 6:1 gear.
-fn plant() -> Value {
-    json!({"m1": 0.33, "m2": 0.56, "l1": 0.3, "l2": 0.3, "d1": 0.012, "d2": 0.008,
-           "r1": 0.16, "r2": 0.17, "i_o1": 0.0098, "i_g2": 0.0041,
-           "cf1": 0.08, "cf2": 0.05, "ir": 4e-5, "gr": 6.0})
-}
-
-/// M22 = I_G2 + m2 r2² + Ir gr² and m2r2 of [`plant`] (docs/identification.md).
+/// M22 and m2r2 of the excitation run's plant (docs/identification.md).
 fn plant_m22_m2r2() -> (f64, f64) {
-    let (m2, r2, ig2, ir, gr) = (0.56, 0.17, 0.0041, 4e-5, 6.0f64);
-    (ig2 + m2 * r2 * r2 + ir * gr * gr, m2 * r2)
+    let base = plant_base();
+    let of = |name: &str| {
+        base.iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, v)| *v)
+            .unwrap()
+    };
+    (of("M22"), of("m2r2"))
 }
 
 /// A 20 s excitation swing: the speeds sweep from rest to large and back below upright
@@ -29,13 +28,7 @@ fn excitation_csv(srv: &Server) -> String {
     let (st, sim) = json_of(
         srv.post(
             "/api/v1/runs/simulate",
-            &json!({"config": {
-                "params": {"gr": 6.0},
-                "plant": plant(),
-                "controller": {"kind": "excitation", "signal": "swing", "amplitude_nm": 2.0,
-                               "level": 0.9, "f_hi_hz": 6.0, "use_true_state": true},
-                "sensor": {"noise_std_rad": [4.4e-4, 4.4e-4], "seed": 3},
-                "maneuver": {"duration_s": 20.0}}}),
+            &json!({ "config": excitation_config() }),
         )
         .unwrap(),
     )
